@@ -1,0 +1,137 @@
+"""The ``ftgrasp`` command line: the only place that prints or exits.
+
+Library code raises `FtgraspError`s; here they become one-line messages on stderr with exit code 2 for
+usage/profile errors and 1 for runtime faults.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import click
+import yaml
+
+from ftgrasp import __version__
+from ftgrasp.errors import FtgraspError, ProfileError
+from ftgrasp.profile import DEFAULT_PROFILE, Profile, load_profile
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+class _FlowListDumper(yaml.SafeDumper):
+    """Writes short lists of scalars inline (``xyz: [0 mm, 0 mm, 162.4 mm]``) so profiles stay readable."""
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: Any) -> yaml.Node:
+    flow = all(not isinstance(v, dict | list | tuple) for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_FlowListDumper.add_representer(list, _represent_list)
+_FlowListDumper.add_representer(tuple, _represent_list)
+
+
+class FtgraspClickError(click.ClickException):
+    """An `FtgraspError` on its way out: message and exit code preserved."""
+
+    def __init__(self, exc: FtgraspError) -> None:
+        super().__init__(str(exc))
+        self.exit_code = exc.exit_code  # type: ignore[misc]
+
+    def show(self, file: Any = None) -> None:
+        click.echo(f"ftgrasp: error: {self.format_message()}", err=True)
+
+
+def profile_options(func: F) -> F:
+    """``--profile`` and ``--set`` for every command that loads a profile."""
+    func = click.option("--set", "overrides", multiple=True, metavar="KEY.PATH=VALUE",
+                        help="override one profile value, e.g. --set motions.approach.speed='3.6 mm/s'")(func)
+    func = click.option("--profile", "-p", "profile_name", default=DEFAULT_PROFILE, show_default=True,
+                        metavar="NAME|FILE", help="a shipped profile name or a YAML file")(func)
+    return func
+
+
+def _load(profile_name: str, overrides: tuple[str, ...]) -> Profile:
+    return load_profile(profile_name, list(overrides))
+
+
+class FtgraspGroup(click.Group):
+    """A click group that turns `FtgraspError`s from any subcommand into clean exits."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except FtgraspError as exc:
+            raise FtgraspClickError(exc) from exc
+
+
+@click.group(cls=FtgraspGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="ftgrasp")
+def cli() -> None:
+    """Force-accommodation grasp controller: approach, level, grasp and release with a wrist F/T sensor."""
+
+
+@cli.command("drivers")
+def drivers_cmd() -> None:
+    """List every registered driver, its role, and whether it can load here."""
+    from ftgrasp.registry import describe
+
+    infos = describe()
+    if not infos:
+        click.echo("no drivers registered")
+        return
+    width = max(len(i.name) for i in infos)
+    for info in infos:
+        status = "ok" if info.loadable else f"cannot load: {info.problem}"
+        click.echo(f"{info.name:<{width}}  {info.role or '?':<7}  {info.origin:<9}  {status}")
+
+
+@cli.group("profile")
+def profile_group() -> None:
+    """Show or check parameter profiles."""
+
+
+@profile_group.command("show")
+@click.argument("name", required=False, default=DEFAULT_PROFILE, metavar="[NAME|FILE]")
+@click.option("--set", "overrides", multiple=True, metavar="KEY.PATH=VALUE", help="override one value")
+@click.option("--si", is_flag=True, help="plain SI numbers instead of quantities with units")
+def profile_show(name: str, overrides: tuple[str, ...], si: bool) -> None:
+    """Print the fully resolved profile (extends and overrides applied), with units."""
+    profile = _load(name, overrides)
+    click.echo(yaml.dump(profile.dump(units=not si), Dumper=_FlowListDumper, sort_keys=False,
+                         allow_unicode=True, width=110), nl=False)
+
+
+@profile_group.command("check")
+@click.argument("file", metavar="FILE")
+@click.option("--set", "overrides", multiple=True, metavar="KEY.PATH=VALUE", help="override one value")
+def profile_check(file: str, overrides: tuple[str, ...]) -> None:
+    """Validate a profile, including each driver's name and options, without opening any device."""
+    from ftgrasp.registry import driver_class, validate_options
+
+    profile = _load(file, overrides)
+    lines = []
+    for role in ("ft", "arm", "gripper"):
+        settings = getattr(profile.drivers, role)
+        if settings is None:
+            continue
+        where = f"{file}: drivers.{role}.options"
+        try:
+            cls = driver_class(settings.driver, role)
+        except FtgraspError as exc:
+            raise ProfileError(f"{file}: drivers.{role}.driver: {exc}") from None
+        validate_options(cls, settings.options, where)
+        lines.append(f"  {role:<8} {settings.driver}")
+    click.echo(f"{file}: ok ({profile.name}, period {profile.loop.period * 1e3:g} ms)")
+    for line in lines:
+        click.echo(line)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point."""
+    cli.main(args=argv, prog_name="ftgrasp")
+
+
+if __name__ == "__main__":
+    main()

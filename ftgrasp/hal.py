@@ -1,0 +1,282 @@
+"""The three hardware roles and their data types.
+
+Modelled on ros2_control's split: a sensor can only be read, actuators are read and written. Every driver has
+the lifecycle
+
+    unconfigured --configure()--> inactive --activate()--> active --deactivate()--> inactive --close()--> closed
+
+``configure()`` opens the link and makes the device readable, ``activate()`` allows commands, ``close()`` is
+safe to call any number of times from any state, and every driver is a context manager (``with`` configures on
+entry if needed and closes on exit). Subclasses implement the ``_on_*`` hooks; the base class enforces the order
+and turns misuse into a `DriverError` that names the driver.
+
+All values are SI: metres, radians, newtons, newton-metres, seconds. Poses are 4x4 homogeneous matrices.
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict
+
+from ftgrasp.errors import DriverError
+
+Array = NDArray[np.float64]
+
+
+@dataclass(slots=True)
+class WrenchSample:
+    """One reading of a wrist force/torque sensor, in the sensor frame, after the device's calibration.
+
+    ``wrench`` is (fx, fy, fz, tx, ty, tz) in N and N·m; ``stamp`` the host's monotonic time (s) at which the
+    sample arrived; ``seq`` a number that increases by at least one for each new sample from the device (a
+    sequence that does not advance means the sensor stopped); ``saturated`` is true when any gauge was at its
+    limit (the wrench is then unusable); ``status`` is the device's status word, 0 when healthy.
+    """
+
+    wrench: Array
+    stamp: float
+    seq: int
+    saturated: bool = False
+    status: int = 0
+
+
+@dataclass(slots=True)
+class ArmState:
+    """Where the arm is: ``flange`` pose (4x4, base frame, m), ``joints`` (rad) when known, ``stamp`` (s)."""
+
+    flange: Array
+    joints: Array | None
+    stamp: float
+
+
+class GripperCommand(enum.Enum):
+    """What a gripper can be told to do."""
+
+    OPEN = "open"
+    CLOSE = "close"
+
+
+@dataclass(slots=True)
+class GripperState:
+    """What a gripper reports.
+
+    ``opening`` is the distance between the fingers (m) when the gripper can measure it, else None;
+    ``open_switch``/``closed_switch`` are the end-stop switches; ``pressure_ok`` false means supply pressure
+    was lost; ``commanded`` is the last command written (None before the first).
+    """
+
+    opening: float | None
+    open_switch: bool
+    closed_switch: bool
+    pressure_ok: bool
+    stamp: float
+    commanded: GripperCommand | None = None
+
+
+class Lifecycle(enum.Enum):
+    UNCONFIGURED = "unconfigured"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
+    CLOSED = "closed"
+
+
+@runtime_checkable
+class Simulation(Protocol):
+    """A simulated world that the sim clock advances by one loop period instead of sleeping."""
+
+    @property
+    def time(self) -> float:
+        """Simulated time in s."""
+        ...
+
+    def advance(self, dt: float) -> None:
+        """Advance the world by ``dt`` seconds."""
+        ...
+
+
+@dataclass
+class DriverContext:
+    """What the session gives every driver it builds.
+
+    ``shared`` lets drivers of one session share a resource (e.g. the twin's one physics world, one CAN bus)
+    through `get_or_create`; a driver that simulates its device registers the world in ``simulation`` so the
+    session can drive it with the sim clock. ``settings`` carries profile sections a driver may need (the
+    twin scene, the tool geometry), as plain dicts of SI values.
+    """
+
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    shared: dict[str, Any] = field(default_factory=dict)
+    simulation: Simulation | None = None
+    gui: bool = False
+
+    def get_or_create(self, key: str, factory: Callable[[], Any]) -> Any:
+        if key not in self.shared:
+            self.shared[key] = factory()
+        return self.shared[key]
+
+
+class NoOptions(BaseModel):
+    """Options of a driver that takes none."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class Driver(ABC):  # noqa: B024 - abstract through its role subclasses
+    """Base of every driver: the lifecycle, the context manager, and the name used in messages.
+
+    A subclass sets ``role`` and ``Options`` (a pydantic model, ``extra="forbid"``, validated from the
+    profile's ``drivers.<role>.options``) and implements the ``_on_*`` hooks it needs.
+    """
+
+    role: ClassVar[str] = ""
+    Options: ClassVar[type[BaseModel]] = NoOptions
+
+    def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
+                 name: str | None = None) -> None:
+        self.options = options if options is not None else self.Options()
+        self.context = context if context is not None else DriverContext()
+        self.name = name or type(self).__name__
+        self.state = Lifecycle.UNCONFIGURED
+
+    # --- lifecycle -------------------------------------------------------------------------------------
+    def configure(self) -> None:
+        """Open the link; afterwards ``read()`` works. Raises `DriverError` with what to check."""
+        self._require(Lifecycle.UNCONFIGURED, "configure")
+        self._on_configure()
+        self.state = Lifecycle.INACTIVE
+
+    def activate(self) -> None:
+        """Allow commands (actuators) or start streaming (sensors)."""
+        self._require(Lifecycle.INACTIVE, "activate")
+        self._on_activate()
+        self.state = Lifecycle.ACTIVE
+
+    def deactivate(self) -> None:
+        """Stop accepting commands and leave the device in its safe state."""
+        self._require(Lifecycle.ACTIVE, "deactivate")
+        try:
+            self._on_deactivate()
+        finally:
+            self.state = Lifecycle.INACTIVE
+
+    def close(self) -> None:
+        """Release the device. Safe to call twice and from any state; deactivates first when active."""
+        if self.state is Lifecycle.CLOSED:
+            return
+        try:
+            if self.state is Lifecycle.ACTIVE:
+                self.deactivate()
+        finally:
+            try:
+                if self.state is not Lifecycle.UNCONFIGURED:
+                    self._on_close()
+            finally:
+                self.state = Lifecycle.CLOSED
+
+    def identity(self) -> dict[str, Any]:
+        """What the device says it is (model, serial, firmware); shown by ``ftgrasp check``."""
+        return {"driver": self.name}
+
+    def _require(self, expected: Lifecycle, action: str) -> None:
+        if self.state is not expected:
+            raise DriverError(f"{self.name}: cannot {action} while {self.state.value} "
+                              f"(expected {expected.value})")
+
+    def _require_readable(self) -> None:
+        if self.state not in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
+            raise DriverError(f"{self.name}: read while {self.state.value}; call configure() first")
+
+    def _require_active(self) -> None:
+        if self.state is not Lifecycle.ACTIVE:
+            raise DriverError(f"{self.name}: command while {self.state.value}; call activate() first")
+
+    def _on_configure(self) -> None:  # noqa: B027 - optional hook
+        pass
+
+    def _on_activate(self) -> None:  # noqa: B027 - optional hook
+        pass
+
+    def _on_deactivate(self) -> None:  # noqa: B027 - optional hook
+        pass
+
+    def _on_close(self) -> None:  # noqa: B027 - optional hook
+        pass
+
+    # --- context manager -------------------------------------------------------------------------------
+    def __enter__(self) -> Self:
+        if self.state is Lifecycle.UNCONFIGURED:
+            self.configure()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name!r} {self.state.value}>"
+
+
+class ForceTorqueSensor(Driver):
+    """A wrist force/torque sensor: read-only. It applies the device's calibration and nothing else."""
+
+    role: ClassVar[str] = "ft"
+
+    def read(self) -> WrenchSample:
+        """The newest sample, without waiting on the device. Raises `DriverError` on a link failure."""
+        self._require_readable()
+        return self._read()
+
+    @abstractmethod
+    def _read(self) -> WrenchSample: ...
+
+
+class Arm(Driver):
+    """A Cartesian-commanded arm: the driver does its own kinematics."""
+
+    role: ClassVar[str] = "arm"
+
+    def read(self) -> ArmState:
+        self._require_readable()
+        return self._read()
+
+    def write(self, flange_setpoint: Array) -> None:
+        """Command the flange pose (4x4, base frame) for the next control period."""
+        self._require_active()
+        self._write(flange_setpoint)
+
+    @abstractmethod
+    def _read(self) -> ArmState: ...
+
+    @abstractmethod
+    def _write(self, flange_setpoint: Array) -> None: ...
+
+
+class Gripper(Driver):
+    """A gripper commanded open or closed."""
+
+    role: ClassVar[str] = "gripper"
+
+    def read(self) -> GripperState:
+        self._require_readable()
+        return self._read()
+
+    def write(self, command: GripperCommand) -> None:
+        self._require_active()
+        self._write(command)
+
+    @abstractmethod
+    def _read(self) -> GripperState: ...
+
+    @abstractmethod
+    def _write(self, command: GripperCommand) -> None: ...
+
+
+ROLES: dict[str, type[Driver]] = {"ft": ForceTorqueSensor, "arm": Arm, "gripper": Gripper}

@@ -1,0 +1,74 @@
+"""Pydantic field types that accept quantities with units and store SI floats.
+
+``Length`` accepts ``0.0001``, ``"0.1 mm"`` or ``"0.01 cm"`` and stores 1e-4 (m). When a model is dumped with
+``context={"units": True}`` each value is written back as a quantity string in a unit people read
+(``"0.1 mm"``), which loads again to the same number.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from pydantic import BeforeValidator, PlainSerializer, SerializationInfo
+from pydantic_core import PydanticCustomError
+
+from ftgrasp.errors import UnitError
+from ftgrasp.units import Quantity, to_si
+
+#: The unit each kind is shown in by ``ftgrasp profile show``.
+DISPLAY: dict[str, str] = {
+    "length": "mm", "speed": "mm/s", "acceleration": "m/s**2", "angle": "deg", "angular_speed": "deg/s",
+    "force": "N", "torque": "N*m", "time": "ms", "frequency": "Hz", "mass": "kg", "pressure": "bar",
+    "area": "mm**2", "stiffness": "N/mm", "rotational_stiffness": "N*m/rad", "force_gain": "mm/N",
+    "torque_gain": "deg/(N*m)", "dimensionless": "",
+}
+_SI = {"length": "m", "speed": "m/s", "acceleration": "m/s**2", "angle": "rad", "angular_speed": "rad/s",
+       "force": "N", "torque": "N*m", "time": "s", "frequency": "Hz", "mass": "kg", "pressure": "Pa",
+       "area": "m**2", "stiffness": "N/m", "rotational_stiffness": "N*m/rad", "force_gain": "m/N",
+       "torque_gain": "rad/(N*m)"}
+
+
+def _parser(kind: str) -> Any:
+    def parse(value: Any) -> float:
+        # The key path is added by the profile loader from pydantic's error location.
+        try:
+            return to_si(value, kind, key="")
+        except UnitError as exc:
+            raise PydanticCustomError("quantity", str(exc).removeprefix(": ")) from None
+    return parse
+
+
+def _serializer(kind: str) -> Any:
+    def serialize(value: float, info: SerializationInfo) -> Any:
+        context = info.context or {}
+        if not context.get("units") or kind == "dimensionless":
+            return value
+        shown = Quantity(value, _SI[kind]).to(DISPLAY[kind]).magnitude
+        return f"{float(shown):.6g} {DISPLAY[kind]}"
+    return serialize
+
+
+# One Annotated alias per kind, spelled out so that type checkers see real type aliases.
+Length = Annotated[float, BeforeValidator(_parser("length")), PlainSerializer(_serializer("length"))]
+Speed = Annotated[float, BeforeValidator(_parser("speed")), PlainSerializer(_serializer("speed"))]
+Acceleration = Annotated[float, BeforeValidator(_parser("acceleration")), PlainSerializer(_serializer("acceleration"))]
+Angle = Annotated[float, BeforeValidator(_parser("angle")), PlainSerializer(_serializer("angle"))]
+AngularSpeed = Annotated[float, BeforeValidator(_parser("angular_speed")),
+                          PlainSerializer(_serializer("angular_speed"))]
+Force = Annotated[float, BeforeValidator(_parser("force")), PlainSerializer(_serializer("force"))]
+Torque = Annotated[float, BeforeValidator(_parser("torque")), PlainSerializer(_serializer("torque"))]
+Time = Annotated[float, BeforeValidator(_parser("time")), PlainSerializer(_serializer("time"))]
+Frequency = Annotated[float, BeforeValidator(_parser("frequency")), PlainSerializer(_serializer("frequency"))]
+Mass = Annotated[float, BeforeValidator(_parser("mass")), PlainSerializer(_serializer("mass"))]
+Pressure = Annotated[float, BeforeValidator(_parser("pressure")), PlainSerializer(_serializer("pressure"))]
+Area = Annotated[float, BeforeValidator(_parser("area")), PlainSerializer(_serializer("area"))]
+Stiffness = Annotated[float, BeforeValidator(_parser("stiffness")), PlainSerializer(_serializer("stiffness"))]
+RotationalStiffness = Annotated[float, BeforeValidator(_parser("rotational_stiffness")),
+                                 PlainSerializer(_serializer("rotational_stiffness"))]
+ForceGain = Annotated[float, BeforeValidator(_parser("force_gain")), PlainSerializer(_serializer("force_gain"))]
+TorqueGain = Annotated[float, BeforeValidator(_parser("torque_gain")), PlainSerializer(_serializer("torque_gain"))]
+Number = Annotated[float, BeforeValidator(_parser("dimensionless")), PlainSerializer(_serializer("dimensionless"))]
+
+Vec3Length = tuple[Length, Length, Length]
+Vec3Angle = tuple[Angle, Angle, Angle]
+Vec3 = tuple[Number, Number, Number]

@@ -1,0 +1,37 @@
+# An example for a real cell: a Robotiq FT 300 on RS-485, a PUMA 560 retrofitted with six CiA 402 drives on
+# CAN, and a pneumatic gripper on a CiA 401 I/O node. Copy it and change ports, node ids and the tool frame.
+extends: thesis
+name: lab-example
+description: real drivers over their own protocols (edit the ports and ids for your cell)
+drivers:
+  ft:
+    driver: robotiq-ft300
+    options:
+      port: /dev/ttyUSB0        # any pyserial URL: /dev/ttyUSB0, socket://host:port, rfc2217://host:port
+      slave_id: 9
+  arm:
+    driver: cia402-puma
+    options:
+      interface: socketcan
+      channel: can0
+      bitrate: 1000000
+      node_ids: [1, 2, 3, 4, 5, 6]
+  gripper:
+    driver: cia401-valve
+    options:
+      interface: socketcan
+      channel: can0
+      node_id: 10
+loop:
+  clock: wall
+  realtime: true
+tool:
+  flange_to_sensor: {xyz: [0 mm, 0 mm, 0 mm]}
+  flange_to_tool: {xyz: [0 mm, 0 mm, 162.4 mm]}
+payload:
+  mass: 0.9 kg                  # replace with `ftgrasp calibrate` output: payload: {file: payload.yaml}
+  com: [0 mm, 0 mm, 60 mm]
+limits:
+  max_force: 300 N
+  max_torque: 20 N*m
+  max_speed: 20 mm/s
