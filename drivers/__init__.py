@@ -19,7 +19,11 @@ from ftgrasp.hal import Driver
 ENTRY_POINT_GROUP = "ftgrasp.drivers"
 
 #: Built-in drivers. The role each serves is read from the class (``Driver.role``) once loaded.
-BUILTIN: dict[str, str] = {}
+BUILTIN: dict[str, str] = {
+    "sim-ft": "drivers.sim.drivers:SimForceTorqueSensor",
+    "sim-arm": "drivers.sim.drivers:SimArm",
+    "sim-gripper": "drivers.sim.drivers:SimGripper",
+}
 
 
 @dataclass(frozen=True)

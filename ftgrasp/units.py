@@ -49,7 +49,7 @@ KINDS: dict[str, tuple[str, str]] = {
 
 
 @lru_cache(maxsize=64)
-def _unit(kind: str) -> pint.Unit:
+def _unit(kind: str) -> Any:
     return ureg.Unit(KINDS[kind][0])
 
 
@@ -61,19 +61,25 @@ def to_si(value: Any, kind: str, key: str = "value") -> float:
     or the result is not finite.
     """
     si_unit, example = KINDS[kind]
-    expected = f"a {kind.replace('_', ' ')} such as '{example}'" + (f" or a number in {si_unit}" if si_unit else "")
+    what = kind.replace("_", " ")
+    article = "an" if what[0] in "aeiou" else "a"
+    expected = f"{article} {what} such as '{example}'" + (f" or a number in {si_unit}" if si_unit else "")
     if isinstance(value, bool):
         raise UnitError(f"{key}: got {value!r}; expected {expected}")
     if isinstance(value, int | float):
         number = float(value)
     elif isinstance(value, str):
         text = value.strip()
+        if not text:  # pint reads "" as the number 1
+            raise UnitError(f"{key}: got an empty string; expected {expected}")
         try:
             parsed: Any = ureg.parse_expression(text)
         except Exception as exc:  # pint raises several unrelated types for garbage input
             raise UnitError(f"{key}: cannot read {value!r} as a quantity; expected {expected}") from exc
         if isinstance(parsed, int | float):
             number = float(parsed)
+        elif parsed.units == ureg.dimensionless:  # a bare number such as "0.028" (pint wraps it): SI
+            number = float(parsed.magnitude)
         else:
             try:
                 number = float(parsed.to(_unit(kind)).magnitude)

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
@@ -157,7 +157,7 @@ def test_angles_hand_cases() -> None:
     assert tilt(np.eye(3), rot_x(0.2)) == pytest.approx(0.2)
     assert tilt(np.eye(3), rot_z(1.0)) == pytest.approx(0.0, abs=1e-15)  # spinning about z does not tilt
     assert tilt(np.eye(3), rot_y(1e-8)) == pytest.approx(1e-8, rel=1e-6)
-    d, a = pose_error(transform(p=[0.0, 0.0, 0.1]), transform(rot_z(0.3), [0.03, 0.04, 0.1]))
+    d, a = pose_error(transform(rot_z(0.5), [0.0, 0.0, 0.1]), transform(rot_z(0.8), [0.03, 0.04, 0.1]))
     assert (d, a) == pytest.approx((0.05, 0.3))
 
 
@@ -266,12 +266,26 @@ def test_log_then_exp_recovers_any_rotation(R: F64) -> None:
 
 
 @FAST
-@given(axis, st.floats(1e-12, 1e-3))
-def test_exp_log_small_angles(u: F64, theta: float) -> None:
+@given(axis, st.floats(-12.0, -3.0))
+@example(np.array([0.6, 0.0, 0.8]), -3.05)
+def test_exp_log_small_angles(u: F64, log10_theta: float) -> None:
+    # below 1e-3 rad both use series; dropping their θ² terms would be a 1e-7 relative error at the top end.
+    # log-uniform angles, so the top decade (where that error shows) is drawn as often as the bottom one
+    theta = 10.0**log10_theta
     r = theta * u
     R = exp_so3(r)
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-15)
-    np.testing.assert_allclose(log_so3(R), r, rtol=1e-6, atol=1e-18)
+    # error relative to |r|, not per component: a component 1e-10 of |r| carries |r|-sized rounding
+    assert float(np.linalg.norm(log_so3(R) - r)) <= 1e-12 * theta
+
+
+@FAST
+@given(pose, rotvec, position)
+def test_pose_error_of_a_known_offset(T: F64, r: F64, dp: F64) -> None:
+    # move by dp and turn by r in T's own axes: the origin moves |dp|, the frame turns |r|
+    d, a = pose_error(T, T @ transform(exp_so3(r), dp))
+    assert d == pytest.approx(float(np.linalg.norm(dp)), abs=1e-12)
+    assert a == pytest.approx(float(np.linalg.norm(r)), abs=1e-9)
 
 
 @FAST

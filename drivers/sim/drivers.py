@@ -1,0 +1,87 @@
+"""The kinematic cell's three drivers: ``sim-ft``, ``sim-arm``, ``sim-gripper``."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+from pydantic import BaseModel
+
+from drivers.sim.world import SimArmOptions, SimCellOptions, SimWorld, register_options, world_for
+from ftgrasp.hal import (
+    Arm,
+    ArmState,
+    DriverContext,
+    ForceTorqueSensor,
+    Gripper,
+    GripperCommand,
+    GripperState,
+    NoOptions,
+    WrenchSample,
+)
+
+OPEN_WIDTH = 0.08
+CLOSED_WIDTH = 0.0
+
+
+class _SimDriver:
+    world: SimWorld
+    context: DriverContext
+    role: ClassVar[str]
+
+    def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
+                 name: str | None = None) -> None:
+        super().__init__(options, context, name)  # type: ignore[call-arg]
+        register_options(self.context, self.role, self.options)  # type: ignore[attr-defined]
+
+    def _attach(self) -> None:
+        self.world = world_for(self.context)
+
+
+class SimForceTorqueSensor(_SimDriver, ForceTorqueSensor):
+    """The wrench the kinematic cell's contacts and payload put on the sensor, in the sensor frame."""
+
+    Options: ClassVar[type[BaseModel]] = SimCellOptions
+
+    def _on_configure(self) -> None:
+        self._attach()
+
+    def _read(self) -> WrenchSample:
+        w = self.world
+        return WrenchSample(w.wrench.copy(), stamp=w.time, seq=w.seq)
+
+    def identity(self) -> dict[str, Any]:
+        return {"driver": self.name, "model": "kinematic spring cell"}
+
+
+class SimArm(_SimDriver, Arm):
+    """A Cartesian arm that reaches each setpoint (or lags it by ``servo_lag``)."""
+
+    Options: ClassVar[type[BaseModel]] = SimArmOptions
+
+    def _on_configure(self) -> None:
+        self._attach()
+
+    def _read(self) -> ArmState:
+        return ArmState(self.world.flange.copy(), None, self.world.time)
+
+    def _write(self, flange_setpoint: Any) -> None:
+        self.world.command = flange_setpoint.copy()
+
+
+class SimGripper(_SimDriver, Gripper):
+    """Fingers that open or close in one tick; closed on nothing reports the closed switch."""
+
+    Options: ClassVar[type[BaseModel]] = NoOptions
+
+    def _on_configure(self) -> None:
+        self._attach()
+        self._commanded: GripperCommand | None = None
+
+    def _read(self) -> GripperState:
+        closed = self.world.gripper_closed
+        return GripperState(CLOSED_WIDTH if closed else OPEN_WIDTH, open_switch=not closed, closed_switch=closed,
+                            pressure_ok=True, stamp=self.world.time, commanded=self._commanded)
+
+    def _write(self, command: GripperCommand) -> None:
+        self._commanded = command
+        self.world.gripper_closed = command is GripperCommand.CLOSE

@@ -1,0 +1,1 @@
+"""The accommodation laws (thesis chapter 4), position moves, and the safety limits."""

@@ -1,0 +1,182 @@
+"""Session records: a folder per run with the resolved profile, a per-tick log, events and a summary.
+
+The tick log ``ticks.csv`` and the event log ``events.jsonl`` are written line by line and flushed to the
+operating system after every tick, so a process that is killed (even with SIGKILL) loses at most the tick it
+was writing; `read_session` ignores a torn last line. ``summary.json`` is written at the end, also after a fault.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from ftgrasp.errors import ConfigError
+
+Array = NDArray[np.float64]
+
+AXES6 = ("fx", "fy", "fz", "tx", "ty", "tz")
+#: Columns of ticks.csv, in order. Setpoint and measured pose are the tool frame S relative to its start pose
+#: (translation in m, rotation vector in rad, both in the start tool frame); ``raw_*`` is the sensor's wrench
+#: in the sensor frame, ``w_*`` the processed wrench in the active motion's frame (N, N·m).
+COLUMNS: tuple[str, ...] = (
+    "t", "tick", "lateness_ms", "motion", "seq",
+    "sp_x", "sp_y", "sp_z", "sp_rx", "sp_ry", "sp_rz",
+    "ms_x", "ms_y", "ms_z", "ms_rx", "ms_ry", "ms_rz",
+    *(f"raw_{a}" for a in AXES6), *(f"w_{a}" for a in AXES6),
+    "opening",
+)
+_FLOAT_COLUMNS = tuple(c for c in COLUMNS if c not in ("tick", "motion", "seq"))
+
+
+def new_session_dir(out: str | Path, command: str) -> Path:
+    """Create ``out/<YYYYmmdd-HHMMSS>-<command>[-n]`` and return it; a clear error when it cannot be made."""
+    root = Path(out).expanduser()
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        for n in range(1000):
+            folder = root / (f"{stamp}-{command}" + (f"-{n}" if n else ""))
+            try:
+                folder.mkdir()
+            except FileExistsError:
+                continue
+            return folder
+    except OSError as exc:
+        raise ConfigError(
+            f"cannot create the session folder under {root}: {exc.strerror}; choose another --out") from exc
+    raise ConfigError(f"cannot create a new session folder under {root}: too many sessions this second")
+
+
+class Recorder:
+    """Writes one session folder. Use as a context manager; `close` is safe twice."""
+
+    def __init__(self, folder: Path, profile: dict[str, Any]) -> None:
+        self.folder = folder
+        (folder / "profile.yaml").write_text(yaml.safe_dump(profile, sort_keys=False, allow_unicode=True))
+        self._ticks: TextIO = open(folder / "ticks.csv", "w", newline="", buffering=1 << 16)  # noqa: SIM115
+        self._events: TextIO = open(folder / "events.jsonl", "w", buffering=1 << 12)  # noqa: SIM115
+        self._ticks.write(",".join(COLUMNS) + "\n")
+        self._ticks.flush()
+        self._line = io.StringIO()
+        self.rows = 0
+        self.closed = False
+
+    def tick(self, t: float, tick: int, lateness: float, motion: str, seq: int, setpoint: Array, measured: Array,
+             raw: Array, processed: Array, opening: float | None) -> None:
+        """One row: times in s (lateness in s, logged in ms), poses as 6-vectors (m, rad), wrenches (N, N·m)."""
+        parts = [f"{t:.6f}", str(tick), f"{lateness * 1e3:.4f}", motion, str(seq)]
+        parts.extend(f"{v:.9g}" for v in setpoint)
+        parts.extend(f"{v:.9g}" for v in measured)
+        parts.extend(f"{v:.6g}" for v in raw)
+        parts.extend(f"{v:.6g}" for v in processed)
+        parts.append("" if opening is None else f"{opening:.6g}")
+        self._ticks.write(",".join(parts) + "\n")
+        self._ticks.flush()
+        self.rows += 1
+
+    def event(self, kind: str, t: float, **data: Any) -> None:
+        """An event (motion start/end, fault, warning) with its evidence; flushed at once."""
+        self._events.write(json.dumps({"t": t, "kind": kind, **data}, default=_jsonable) + "\n")
+        self._events.flush()
+
+    def close(self, summary: dict[str, Any] | None = None) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for f in (self._ticks, self._events):
+            with contextlib.suppress(OSError):
+                f.close()
+        if summary is not None:
+            write_json(self.folder / "summary.json", summary)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+    tmp.replace(path)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, Path):
+        return str(value)
+    return str(value)
+
+
+@dataclass
+class SessionLog:
+    """A session read back: ``columns`` name → array (one entry per tick), ``motion`` names per tick."""
+
+    folder: Path
+    columns: dict[str, Array]
+    motion: list[str]
+    ticks: NDArray[np.int64]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    summary: dict[str, Any] | None = None
+    profile: dict[str, Any] | None = None
+
+    def __len__(self) -> int:
+        return len(self.motion)
+
+
+def read_session(folder: str | Path) -> SessionLog:
+    """Load a session folder; a torn last line (a killed process) is dropped, not an error."""
+    root = Path(folder)
+    path = root / "ticks.csv"
+    if not path.is_file():
+        raise ConfigError(f"{root}: not a session folder (no ticks.csv)")
+    values: dict[str, list[float]] = {c: [] for c in _FLOAT_COLUMNS}
+    motion: list[str] = []
+    ticks: list[int] = []
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None or tuple(header) != COLUMNS:
+            raise ConfigError(f"{path}: unexpected header; written by another version of ftgrasp?")
+        for row in reader:
+            if len(row) != len(COLUMNS):
+                break  # a torn last line
+            try:
+                rec = dict(zip(COLUMNS, row, strict=True))
+                floats = {c: float(rec[c]) if rec[c] != "" else math.nan for c in _FLOAT_COLUMNS}
+                tick = int(rec["tick"])
+            except ValueError:
+                break
+            for c, v in floats.items():
+                values[c].append(v)
+            motion.append(rec["motion"])
+            ticks.append(tick)
+    events = []
+    ev_path = root / "events.jsonl"
+    if ev_path.is_file():
+        for line in ev_path.read_text().splitlines():
+            try:
+                events.append(json.loads(line))
+            except json.JSONDecodeError:
+                break
+    summary = json.loads((root / "summary.json").read_text()) if (root / "summary.json").is_file() else None
+    profile = yaml.safe_load((root / "profile.yaml").read_text()) if (root / "profile.yaml").is_file() else None
+    return SessionLog(root, {c: np.asarray(v) for c, v in values.items()}, motion,
+                      np.asarray(ticks, dtype=np.int64), events, summary, profile)

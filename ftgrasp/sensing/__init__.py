@@ -1,0 +1,1 @@
+"""Wrench processing: bias, filters, gravity compensation, contact-point identification."""
