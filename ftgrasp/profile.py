@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from ftgrasp.errors import ProfileError
 from ftgrasp.quantities import (
@@ -65,7 +65,7 @@ class LoopSettings(Section):
     @classmethod
     def _period(cls, v: float) -> float:
         if v < 0.001:
-            raise ValueError(f"period must be at least 1 ms (got {v * 1e3:g} ms)")
+            raise ValueError("period must be at least 1 ms")
         return v
 
     @field_validator("spin", "max_sample_age")
@@ -173,13 +173,13 @@ class WorkspaceSettings(Section):
     y: tuple[Length, Length] = (-0.05, 0.05)
     z: tuple[Length, Length] = (-0.10, 0.35)
 
-    @model_validator(mode="after")
-    def _ordered(self) -> WorkspaceSettings:
-        for axis in ("x", "y", "z"):
-            lo, hi = getattr(self, axis)
-            if lo >= hi:
-                raise ValueError(f"workspace.{axis}: the lower bound must be below the upper bound")
-        return self
+    @field_validator("x", "y", "z")
+    @classmethod
+    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
+        # A field validator, so the error names the axis (limits.workspace.x) and shows what was written.
+        if v[0] >= v[1]:
+            raise ValueError("the lower bound must be below the upper bound")
+        return v
 
 
 class LimitSettings(Section):
@@ -413,9 +413,9 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     return out
 
 
-def _model_at(loc: tuple[int | str, ...]) -> type[BaseModel] | None:
-    """The section model that owns the key at ``loc`` (for "did you mean" hints)."""
-    model: type[BaseModel] | None = Profile
+def _model_at(loc: tuple[int | str, ...], root: type[BaseModel] | None = None) -> type[BaseModel] | None:
+    """The section model that owns the key at ``loc`` under ``root`` (for "did you mean" hints)."""
+    model: type[BaseModel] | None = root or Profile
     for part in loc[:-1]:
         if model is None or not isinstance(part, str) or part not in model.model_fields:
             return None
@@ -425,8 +425,12 @@ def _model_at(loc: tuple[int | str, ...]) -> type[BaseModel] | None:
     return model
 
 
-def format_validation_error(source: str, exc: ValidationError, limit: int = 3) -> str:
-    """One line per problem (at most ``limit``): file, key path, bad value, expected form."""
+def format_validation_error(source: str, exc: ValidationError, limit: int = 3,
+                            model: type[BaseModel] | None = None) -> str:
+    """One line per problem (at most ``limit``): file, key path, bad value, expected form.
+
+    ``model`` is the schema that was validated (default `Profile`), where "did you mean" looks for keys.
+    """
     lines = []
     errors = exc.errors(include_url=False)
     for err in errors[:limit]:
@@ -435,8 +439,8 @@ def format_validation_error(source: str, exc: ValidationError, limit: int = 3) -
         kind = err["type"]
         value = err.get("input")
         if kind == "extra_forbidden":
-            model = _model_at(loc)
-            known = list(model.model_fields) if model is not None else []
+            owner = _model_at(loc, model)
+            known = list(owner.model_fields) if owner is not None else []
             close = difflib.get_close_matches(str(loc[-1]), known, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else (
                 f"; known keys here: {', '.join(known)}" if known else "")
@@ -445,7 +449,8 @@ def format_validation_error(source: str, exc: ValidationError, limit: int = 3) -
             lines.append(f"{source}: {key}: required but missing")
         else:
             msg = err["msg"].removeprefix("Value error, ")
-            shown = "" if isinstance(value, dict) else f" (got {value!r})"
+            # A quantity error already quotes the value it could not use.
+            shown = "" if isinstance(value, dict) or kind == "quantity" else f" (got {value!r})"
             lines.append(f"{source}: {key}: {msg}{shown}")
     if len(errors) > limit:
         lines.append(f"{source}: ... and {len(errors) - limit} more")

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any
 
 from pydantic import BeforeValidator, PlainSerializer, SerializationInfo
@@ -43,8 +44,12 @@ def _serializer(kind: str) -> Any:
         context = info.context or {}
         if not context.get("units") or kind == "dimensionless":
             return value
-        shown = Quantity(value, _SI[kind]).to(DISPLAY[kind]).magnitude
-        return f"{float(shown):.6g} {DISPLAY[kind]}"
+        shown = float(Quantity(value, _SI[kind]).to(DISPLAY[kind]).magnitude)
+        # Six digits read well; when they would not load back to the same number, write all of them.
+        text = f"{shown:.6g}"
+        if not math.isclose(float(text), shown, rel_tol=1e-12):
+            text = repr(shown)
+        return f"{text} {DISPLAY[kind]}"
     return serialize
 
 

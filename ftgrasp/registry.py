@@ -45,7 +45,7 @@ def validate_options(cls: type[Driver], options: dict[str, Any], where: str) -> 
     try:
         return cls.Options.model_validate(options)
     except ValidationError as exc:
-        raise ProfileError(format_validation_error(where, exc)) from None
+        raise ProfileError(format_validation_error(where, exc, model=cls.Options)) from None
 
 
 def build(role: str, name: str, options: dict[str, Any], context: DriverContext, where: str) -> Driver:

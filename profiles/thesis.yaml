@@ -29,7 +29,7 @@ limits:
 motions:
   approach:                    # FOR_DRIVE_MODE, thesis 4.2
     direction: [0.0, 0.0, 1.0]     # appendix default direction, tool frame
-    speed: 0.1 mm / (28 ms)        # for_drive: 0.1 mm per sample = 3.6 mm/s
+    speed: 3.6 mm/s                # for_drive: 0.1 mm per 28 ms sample, "3.6 mm/sec" in 6.5.1
     force_threshold: 50 FTU        # FOR_THRESHOLD
     max_distance: 300 mm           # maxdist default
     position_tolerance: 0.01 mm    # POS_THRESHOLD

@@ -1,0 +1,40 @@
+"""Shared fixtures: the repository root on sys.path (so ``tests.fixtures`` imports under plain ``pytest``),
+a registry holding only the fake drivers, and a helper that writes a profile file."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    # Fake drivers are registered as "tests.fixtures.fake_drivers:FakeFT", imported by the registry itself.
+    sys.path.insert(0, str(ROOT))
+
+import drivers  # noqa: E402
+from tests.fixtures import fake_drivers  # noqa: E402
+
+
+@pytest.fixture
+def fake_registry(monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, str]]:
+    """The registry as if the fake drivers were built in and no package declared entry points."""
+    table = dict(fake_drivers.TABLE)
+    monkeypatch.setattr(drivers, "BUILTIN", table)
+    monkeypatch.setattr(drivers, "_entry_point_targets", lambda: {})
+    yield table
+
+
+@pytest.fixture
+def write_profile(tmp_path: Path) -> Callable[..., Path]:
+    """``write_profile(text, name="p.yaml")`` writes a profile into tmp_path and returns its path."""
+
+    def write(text: str, name: str = "p.yaml") -> Path:
+        path = tmp_path / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+        return path
+
+    return write

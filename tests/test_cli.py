@@ -1,0 +1,258 @@
+"""The command line: every command through click's CliRunner, and the installed console script once."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from importlib.metadata import version
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner, Result
+
+import drivers
+import ftgrasp
+import ftgrasp.registry
+from ftgrasp.cli import cli
+from ftgrasp.profile import SHIPPED, load_profile
+from tests.fixtures import FAKE_CELL, MINIMAL, assert_same_si, fake_drivers
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(*args: str) -> Result:
+    return CliRunner().invoke(cli, list(args))
+
+
+def _project_version() -> str:
+    with (ROOT / "pyproject.toml").open("rb") as f:
+        project_version: str = tomllib.load(f)["project"]["version"]
+    return project_version
+
+
+# --- --version and --help -----------------------------------------------------------------------------------
+def test_version() -> None:
+    result = run("--version")
+    assert result.exit_code == 0
+    assert result.stdout == f"ftgrasp, version {_project_version()}\n"
+    assert ftgrasp.__version__ == version("ftgrasp") == _project_version()
+
+
+def test_help_lists_the_commands() -> None:
+    result = run("-h")
+    assert result.exit_code == 0
+    assert "drivers" in result.stdout and "profile" in result.stdout
+    assert "show" in run("profile", "--help").stdout
+
+
+def test_unknown_command_is_a_usage_error() -> None:
+    result = run("grasp-it-now")
+    assert result.exit_code == 2
+    assert "No such command 'grasp-it-now'" in result.stderr
+
+
+# --- drivers ------------------------------------------------------------------------------------------------
+def _rows(output: str) -> dict[str, list[str]]:
+    """``ftgrasp drivers`` output as name → [role, origin, status...]."""
+    return {line.split()[0]: line.split(None, 3)[1:] for line in output.splitlines()}
+
+
+def test_drivers_lists_each_with_its_role(fake_registry: dict[str, str]) -> None:
+    result = run("drivers")
+    assert result.exit_code == 0
+    rows = _rows(result.stdout)
+    assert rows == {"fake-arm": ["arm", "built-in", "ok"], "fake-ft": ["ft", "built-in", "ok"],
+                    "fake-gripper": ["gripper", "built-in", "ok"]}
+
+
+def test_drivers_reports_a_driver_that_cannot_load(monkeypatch: pytest.MonkeyPatch,
+                                                   fake_registry: dict[str, str]) -> None:
+    fake_registry["acme-ft"] = f"{fake_drivers.BROKEN_MODULE}:AcmeFT"
+    monkeypatch.setattr(drivers, "_entry_point_targets",
+                        lambda: {"plugin-arm": ("tests.fixtures.fake_drivers:FakeArm", "acme-drivers")})
+    result = run("drivers")
+    assert result.exit_code == 0  # one broken driver does not break the listing
+    rows = _rows(result.stdout)
+    assert rows["fake-ft"] == ["ft", "built-in", "ok"]
+    assert rows["plugin-arm"] == ["arm", "acme-drivers", "ok"]
+    role, origin, status = rows["acme-ft"]
+    assert (role, origin) == ("?", "built-in")
+    assert status == (f"cannot load: cannot import {fake_drivers.BROKEN_MODULE} (ModuleNotFoundError: "
+                      f"No module named '{fake_drivers.MISSING_VENDOR_MODULE}')")
+
+
+def test_drivers_with_none_registered(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(drivers, "BUILTIN", {})
+    monkeypatch.setattr(drivers, "_entry_point_targets", lambda: {})
+    result = run("drivers")
+    assert (result.exit_code, result.stdout) == (0, "no drivers registered\n")
+
+
+def test_a_runtime_error_exits_1_with_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(ftgrasp.registry, "REGISTRY_MODULE", "ftgrasp_test_no_such_registry")
+    result = run("drivers")
+    assert result.exit_code == 1
+    assert "Traceback" not in result.output
+    assert result.stderr.startswith("ftgrasp: error: the driver registry (ftgrasp_test_no_such_registry) "
+                                    "is not installed")
+    assert result.stderr.count("\n") == 1
+
+
+# --- profile show -------------------------------------------------------------------------------------------
+def test_profile_show_default_is_the_twin_with_units(tmp_path: Path) -> None:
+    result = run("profile", "show")
+    assert result.exit_code == 0
+    shown = yaml.safe_load(result.stdout)
+    assert shown["name"] == "twin"
+    assert shown["loop"]["period"] == "28 ms"
+    assert shown["motions"]["approach"]["force_threshold"] == "69.50346273844531 N"  # 50 FTU, every digit
+    assert shown["motions"]["backdrive"]["speed"] == "1.8 mm/s"
+    assert "xyz: [0 mm, 0 mm, 162.4 mm]" in result.stdout  # short lists stay on one line
+    # What `profile show` prints is a profile: it loads again to the same values.
+    again = tmp_path / "shown.yaml"
+    again.write_text(result.stdout, encoding="utf-8")
+    assert_same_si(load_profile(str(again)), load_profile("twin"), rel=1e-9)
+
+
+def test_profile_show_with_set(tmp_path: Path) -> None:
+    result = run("profile", "show", "thesis", "--set", "loop.period=14 ms",
+                 "--set", "motions.approach.direction=[0, 0, -1]")
+    assert result.exit_code == 0
+    shown = yaml.safe_load(result.stdout)
+    assert shown["name"] == "thesis"
+    assert shown["loop"]["period"] == "14 ms"
+    assert shown["motions"]["approach"]["direction"] == [0.0, 0.0, -1.0]
+    again = tmp_path / "shown.yaml"
+    again.write_text(result.stdout, encoding="utf-8")
+    assert load_profile(str(again)).loop.period == pytest.approx(0.014, rel=1e-12)
+
+
+def test_profile_show_si(tmp_path: Path) -> None:
+    result = run("profile", "show", "twin", "--si")
+    assert result.exit_code == 0
+    shown = yaml.safe_load(result.stdout)
+    assert shown["loop"]["period"] == 0.028
+    assert shown["motions"]["approach"]["force_threshold"] == pytest.approx(69.5035, abs=1e-4)
+    assert shown["motions"]["level"]["torque_threshold"] == pytest.approx(1.7654, abs=1e-4)
+    assert shown["tool"]["flange_to_tool"]["xyz"] == pytest.approx([0.0, 0.0, 0.1624])
+    again = tmp_path / "si.yaml"
+    again.write_text(result.stdout, encoding="utf-8")
+    assert_same_si(load_profile(str(again)), load_profile("twin"), rel=1e-15)
+
+
+def test_profile_show_a_file(tmp_path: Path) -> None:
+    path = tmp_path / "cell.yaml"
+    path.write_text(MINIMAL + "loop: {period: 5 ms}\n", encoding="utf-8")
+    result = run("profile", "show", str(path))
+    assert result.exit_code == 0
+    shown = yaml.safe_load(result.stdout)
+    assert (shown["name"], shown["loop"]["period"]) == ("cell", "5 ms")
+    assert shown["drivers"]["ft"]["driver"] == "fake-ft"
+    assert shown["drivers"]["gripper"] is None
+
+
+def test_profile_show_unknown_profile() -> None:
+    result = run("profile", "show", "twn")
+    assert result.exit_code == 2
+    assert "Traceback" not in result.output
+    assert "ftgrasp: error: profile 'twn' not found" in result.stderr
+    shipped = ", ".join(sorted(p.stem for p in SHIPPED.glob("*.yaml")))
+    assert f"shipped profiles: {shipped}" in result.stderr
+
+
+def test_profile_show_bad_set() -> None:
+    result = run("profile", "show", "--set", "motions.approach.speed")
+    assert result.exit_code == 2
+    assert result.stderr == ("ftgrasp: error: --set 'motions.approach.speed': expected key.path=value, "
+                             "e.g. --set motions.approach.speed='3.6 mm/s'\n")
+
+
+# --- profile check ------------------------------------------------------------------------------------------
+@pytest.mark.usefixtures("fake_registry")
+def test_profile_check_ok() -> None:
+    result = run("profile", "check", str(FAKE_CELL))
+    assert result.exit_code == 0, result.output
+    assert result.stdout.splitlines() == [
+        f"{FAKE_CELL}: ok (fake-cell, period 28 ms)",
+        "  ft       fake-ft",
+        "  arm      fake-arm",
+        "  gripper  fake-gripper",
+    ]
+
+
+@pytest.mark.usefixtures("fake_registry")
+def test_profile_check_with_set() -> None:
+    result = run("profile", "check", str(FAKE_CELL), "--set", "loop.period=14 ms")
+    assert result.exit_code == 0
+    assert result.stdout.splitlines()[0] == f"{FAKE_CELL}: ok (fake-cell, period 14 ms)"
+    bad = run("profile", "check", str(FAKE_CELL), "--set", "drivers.ft.options.rate=0")
+    assert bad.exit_code == 2
+    assert "drivers.ft.options: rate: Input should be greater than 0 (got 0)" in bad.stderr
+
+
+@pytest.mark.usefixtures("fake_registry")
+def test_profile_check_without_a_gripper(tmp_path: Path) -> None:
+    path = tmp_path / "two.yaml"
+    path.write_text(MINIMAL, encoding="utf-8")
+    result = run("profile", "check", str(path))
+    assert result.exit_code == 0
+    assert result.stdout.splitlines()[1:] == ["  ft       fake-ft", "  arm      fake-arm"]
+
+
+@pytest.mark.usefixtures("fake_registry")
+def test_profile_check_a_shipped_profile_with_drivers_not_registered() -> None:
+    result = run("profile", "check", "twin")
+    assert result.exit_code == 2
+    assert result.stderr.startswith("ftgrasp: error: twin: drivers.ft.driver: unknown driver 'twin-ft' "
+                                    "for role 'ft'; known: fake-arm, fake-ft, fake-gripper")
+
+
+@pytest.mark.usefixtures("fake_registry")
+def test_profile_check_role_mismatch(tmp_path: Path) -> None:
+    path = tmp_path / "swap.yaml"
+    path.write_text("drivers:\n  ft: {driver: fake-arm}\n  arm: {driver: fake-arm}\n", encoding="utf-8")
+    result = run("profile", "check", str(path))
+    assert result.exit_code == 2
+    assert (f"{path}: drivers.ft.driver: driver 'fake-arm' is a 'arm' driver, not a 'ft' driver"
+            in result.stderr)
+
+
+def test_profile_check_driver_that_cannot_import(tmp_path: Path, fake_registry: dict[str, str]) -> None:
+    fake_registry["acme-ft"] = f"{fake_drivers.BROKEN_MODULE}:AcmeFT"
+    path = tmp_path / "acme.yaml"
+    path.write_text("drivers:\n  ft: {driver: acme-ft}\n  arm: {driver: fake-arm}\n", encoding="utf-8")
+    result = run("profile", "check", str(path))
+    assert result.exit_code == 2
+    assert "Traceback" not in result.output
+    assert (f"drivers.ft.driver: driver 'acme-ft': cannot import {fake_drivers.BROKEN_MODULE} "
+            f"(ModuleNotFoundError: No module named '{fake_drivers.MISSING_VENDOR_MODULE}')") in result.stderr
+
+
+def test_profile_check_needs_a_file() -> None:
+    result = run("profile", "check")
+    assert result.exit_code == 2
+    assert "Missing argument 'FILE'" in result.stderr
+
+
+# --- the installed program ----------------------------------------------------------------------------------
+def test_console_script_version() -> None:
+    script = Path(sys.executable).parent / "ftgrasp"
+    assert script.is_file(), f"console script not installed next to {sys.executable}; run `pip install -e .`"
+    done = subprocess.run([str(script), "--version"], capture_output=True, text=True, timeout=60, check=False)
+    assert (done.returncode, done.stdout, done.stderr) == (0, f"ftgrasp, version {_project_version()}\n", "")
+
+
+def test_showing_a_profile_imports_no_driver_code() -> None:
+    # --help and profile commands must work when a vendor package is missing: no driver module is imported.
+    code = ("import sys\n"
+            "from ftgrasp.cli import cli\n"
+            "cli.main(['profile', 'show', 'lab-example'], standalone_mode=False)\n"
+            "loaded = [m for m in sys.modules if m == 'drivers' or m.startswith('drivers.')]\n"
+            "print(sorted(loaded), file=sys.stderr)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          check=False)
+    assert done.returncode == 0, done.stderr
+    assert "name: lab-example" in done.stdout
+    assert done.stderr.strip() == "[]"

@@ -1,0 +1,184 @@
+"""Units at the edge: the testbed's FTU/LTU, quantity strings, plain SI numbers, errors a user can act on."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+from pydantic import BaseModel, ValidationError
+
+from ftgrasp.errors import ConfigError, UnitError
+from ftgrasp.quantities import Angle, Force, Speed, Time
+from ftgrasp.units import KINDS, format_si, to_si
+
+
+# --- the thesis's own units --------------------------------------------------------------------------------
+def test_ftu_is_five_ounce_force() -> None:
+    assert to_si("1 FTU", "force") == pytest.approx(1.3901, abs=1e-4)
+    assert to_si("50 FTU", "force") == pytest.approx(69.503, abs=1e-3)  # FOR_THRESHOLD
+    assert to_si("-8 FTU", "force") == pytest.approx(-11.121, abs=1e-3)  # BACK_THRESHOLD
+
+
+def test_ltu_is_a_quarter_ftu_inch() -> None:
+    assert to_si("1 LTU", "torque") == pytest.approx(1.3901 * 0.0254 / 4, rel=1e-4)
+    assert to_si("200 LTU", "torque") == pytest.approx(1.766, abs=1e-3)  # ROT_THRESHOLD
+    assert to_si("200 LTU", "torque") == pytest.approx(to_si("50 FTU", "force") * 0.0254, rel=1e-12)
+
+
+# --- quantity strings ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("text", "kind", "si"),
+    [
+        ("3.6 mm/s", "speed", 0.0036),
+        ("11.1 deg", "angle", math.radians(11.1)),
+        ("28 ms", "time", 0.028),
+        ("0.37 in", "length", 0.009398),
+        ("5 lb", "mass", 2.26796185),
+        ("20 N/mm", "stiffness", 20_000.0),
+        ("104 Hz", "frequency", 104.0),
+        ("5 bar", "pressure", 5e5),
+        ("1 deg/s", "angular_speed", math.radians(1.0)),
+        ("  28 ms  ", "time", 0.028),
+    ],
+)
+def test_quantity_strings_become_si(text: str, kind: str, si: float) -> None:
+    assert to_si(text, kind) == pytest.approx(si, rel=1e-9)
+
+
+def test_per_sample_speed_of_the_appendix() -> None:
+    # for_drive moves 0.1 mm per 28 ms sample. The thesis calls that 3.6 mm/s; it is 3.571 mm/s (0.8 % less).
+    per_sample = to_si("0.1 mm/(28 ms)", "speed")
+    assert per_sample == pytest.approx(0.1e-3 / 0.028, rel=1e-12)
+    assert per_sample == to_si("0.1 mm / (28 ms)", "speed")  # spaces do not matter
+    assert per_sample == pytest.approx(to_si("3.6 mm/s", "speed"), rel=0.01)
+    assert per_sample != pytest.approx(to_si("3.6 mm/s", "speed"), rel=1e-3)
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_every_example_in_error_messages_is_accepted(kind: str) -> None:
+    # Each error message offers KINDS[kind][1] as the form to write: it must load, to a non-zero SI value.
+    example = KINDS[kind][1]
+    value = to_si(example, kind)
+    assert math.isfinite(value) and value != 0.0
+
+
+# --- plain numbers are SI -----------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("value", "kind", "si"),
+    [
+        (0.028, "time", 0.028),
+        (50, "force", 50.0),
+        (-11.12, "force", -11.12),
+        (0, "length", 0.0),
+        ("0.028", "time", 0.028),  # a quoted number, e.g. from a command-line option
+        ("-0.5", "length", -0.5),
+        ("0.5", "dimensionless", 0.5),
+        ("50 %", "dimensionless", 0.5),
+    ],
+)
+def test_plain_numbers_are_si(value: Any, kind: str, si: float) -> None:
+    result = to_si(value, kind)
+    assert isinstance(result, float)
+    assert result == pytest.approx(si, rel=1e-12, abs=0.0)
+
+
+# --- errors -------------------------------------------------------------------------------------------------
+def _error(value: Any, kind: str, key: str = "motions.approach.speed") -> str:
+    with pytest.raises(UnitError) as info:
+        to_si(value, kind, key)
+    assert isinstance(info.value, ConfigError) and info.value.exit_code == 2  # nothing moved: usage error
+    message = str(info.value)
+    assert message.startswith(f"{key}: "), message
+    return message
+
+
+def test_wrong_dimension_names_key_value_and_expected_form() -> None:
+    message = _error("3.6 mm", "speed")
+    assert "'3.6 mm' has units of [length]" in message
+    assert message.endswith("expected a speed such as '3.6 mm/s' or a number in m/s")
+
+
+def test_wrong_dimension_for_a_period() -> None:
+    message = _error("28 mm", "time", key="loop.period")
+    assert message == ("loop.period: '28 mm' has units of [length]; "
+                       "expected a time such as '28 ms' or a number in s")
+
+
+def test_expected_form_reads_as_english() -> None:
+    assert "expected an angle such as '11.1 deg' or a number in rad" in _error("3 kg", "angle")
+    assert "expected an acceleration such as" in _error("3 kg", "acceleration")
+
+
+def test_garbage_string_is_rejected() -> None:
+    message = _error("fast!!", "speed")
+    assert "cannot read 'fast!!' as a quantity" in message
+    assert "'3.6 mm/s'" in message
+
+
+def test_unknown_unit_is_rejected() -> None:
+    assert "cannot read '3 parsecs/blink' as a quantity" in _error("3 parsecs/blink", "speed")
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf"), "nan", "inf N", "1e400"])
+def test_non_finite_values_are_rejected(value: Any) -> None:
+    assert "is not a finite number" in _error(value, "force")
+
+
+@pytest.mark.parametrize("value", [True, False])
+def test_booleans_are_not_numbers(value: bool) -> None:
+    # YAML reads `yes`/`no`/`on` as booleans; a bool is an int in Python, so this must be caught explicitly.
+    assert f"got {value!r}; expected a force such as '50 FTU'" in _error(value, "force")
+
+
+@pytest.mark.parametrize(("value", "type_name"), [(None, "NoneType"), ([1, 2], "list"), ({"a": 1}, "dict")])
+def test_other_types_are_rejected_with_their_type(value: Any, type_name: str) -> None:
+    assert f"({type_name}); expected a force" in _error(value, "force")
+
+
+@pytest.mark.parametrize("value", ["", "   "])
+def test_empty_string_is_not_the_number_one(value: str) -> None:
+    # pint reads "" as 1; an empty `--set loop.period=` must not become a 1 s period.
+    assert "empty string" in _error(value, "time")
+
+
+# --- display ------------------------------------------------------------------------------------------------
+def test_format_si_for_people() -> None:
+    assert format_si(0.0036, "speed", "mm/s") == "3.6 mm/s"
+    assert format_si(0.028, "time") == "0.028 s"
+    assert format_si(0.5, "dimensionless") == "0.5"
+
+
+# --- pydantic field types -----------------------------------------------------------------------------------
+class _Motion(BaseModel):
+    speed: Speed
+    threshold: Force
+    period: Time = 0.028
+    tilt: Angle = 0.0
+
+
+def test_quantity_fields_store_si_and_dump_with_units() -> None:
+    m = _Motion(speed="0.1 mm/(28 ms)", threshold="50 FTU", tilt="11.1 deg")
+    assert m.speed == pytest.approx(0.0035714285714, rel=1e-9)
+    assert m.threshold == pytest.approx(69.5035, abs=1e-4)
+    shown = m.model_dump(context={"units": True})
+    assert shown["period"] == "28 ms"
+    assert shown["tilt"] == "11.1 deg"
+    assert shown["speed"].endswith(" mm/s")
+    assert m.model_dump() == {"speed": m.speed, "threshold": m.threshold, "period": 0.028, "tilt": m.tilt}
+
+
+def test_quantity_fields_round_trip_through_their_display_units() -> None:
+    m = _Motion(speed="0.1 mm/(28 ms)", threshold="50 FTU", period=0.0123456789, tilt=0.35)
+    again = _Motion.model_validate(m.model_dump(context={"units": True}))
+    for name in ("speed", "threshold", "period", "tilt"):
+        assert getattr(again, name) == pytest.approx(getattr(m, name), rel=1e-12), name
+
+
+def test_quantity_field_error_names_the_expected_form() -> None:
+    with pytest.raises(ValidationError) as info:
+        _Motion(speed="3.6 mm", threshold=1.0)
+    (err,) = info.value.errors()
+    assert err["loc"] == ("speed",)
+    assert err["msg"] == ("'3.6 mm' has units of [length]; "
+                          "expected a speed such as '3.6 mm/s' or a number in m/s")
