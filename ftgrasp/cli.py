@@ -6,6 +6,8 @@ usage/profile errors and 1 for runtime faults.
 
 from __future__ import annotations
 
+import contextlib
+import json
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -126,6 +128,67 @@ def profile_check(file: str, overrides: tuple[str, ...]) -> None:
     click.echo(f"{file}: ok ({profile.name}, period {profile.loop.period * 1e3:g} ms)")
     for line in lines:
         click.echo(line)
+
+
+def run_options(func: F) -> F:
+    """Options of every command that moves the arm."""
+    func = click.option("--json", "as_json", is_flag=True, help="print one JSON object with the results")(func)
+    func = click.option("--out", type=click.Path(file_okay=False), default=None,
+                        help="folder for session records [profile record.out, default sessions/]")(func)
+    return profile_options(func)
+
+
+def _finish(summary: dict[str, Any], as_json: bool, lines: list[str]) -> None:
+    """Print the outcome and exit: 0 on success, 1 on a failed step or a fault."""
+    if as_json:
+        click.echo(json.dumps(summary, default=str))
+    else:
+        for line in lines:
+            click.echo(line)
+        if summary.get("folder"):
+            click.echo(f"session: {summary['folder']}")
+    fault = summary.get("fault")
+    if fault:
+        if not as_json:
+            click.echo(f"ftgrasp: fault: {fault['message']}", err=True)
+        raise SystemExit(1)
+    if not summary.get("ok"):
+        raise SystemExit(1)
+
+
+@cli.command("approach")
+@run_options
+def approach_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None, as_json: bool) -> None:
+    """Bias, approach along the tool Z axis until contact (translational accommodation), then relieve."""
+    from ftgrasp.errors import SafetyFault
+    from ftgrasp.record import write_json
+    from ftgrasp.session import Session
+    from ftgrasp.strategy.approach import approach
+
+    profile = _load(profile_name, overrides)
+    session = Session(profile, "approach", out=out)
+    steps = []
+    with contextlib.suppress(SafetyFault), session:
+        steps = approach(session)
+    summary = session.summary()
+    summary["steps"] = [s.as_dict() for s in steps]
+    summary["ok"] = bool(steps) and all(s.ok for s in steps) and summary["fault"] is None
+    if session.folder is not None:
+        write_json(session.folder / "summary.json", summary)
+    lines = []
+    for s in steps:
+        ev = s.evidence
+        extra = ""
+        if "distance" in ev:
+            extra = f", travelled {ev['distance'] * 1e3:.2f} mm"
+        if "delta_force" in ev:
+            extra += f", force along the approach {ev['delta_force']:.1f} N"
+        lines.append(f"{s.step}: {'ok' if s.ok else 'FAILED'} ({s.reason}{extra})")
+    loop = summary.get("loop") or {}
+    if loop:
+        lines.append(f"loop: {loop['ticks']} ticks at {loop['period_ms']:g} ms, {loop['overruns']} overruns, "
+                     f"lateness p99 {loop['lateness_ms_p99']:.3f} ms")
+    _finish(summary, as_json, lines)
 
 
 def main(argv: list[str] | None = None) -> None:

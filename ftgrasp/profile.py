@@ -205,6 +205,9 @@ class ApproachSettings(Bounded):
     force_threshold: Force = Field(69.5, description="FOR_THRESHOLD, 50 FTU")
     max_distance: Length = 0.3
     position_tolerance: Length = 1e-5
+    stall_fraction: Number = Field(
+        0.01, description="contact is also declared at (1 − this)·threshold: the law slows to zero exactly at the"
+                          " threshold, so without overshoot it would only approach it")
 
 
 class BackdriveSettings(Bounded):

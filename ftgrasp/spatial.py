@@ -90,8 +90,11 @@ def transform(R: ArrayLike | None = None, p: ArrayLike | None = None) -> FloatAr
 def inverse(T: ArrayLike) -> FloatArray:
     """The inverse pose, in closed form [[Rᵀ, −Rᵀp], [0, 1]] (exact for rigid T, cheaper than a solve)."""
     T = _mat(T, 4, "T")
-    R, p = T[:3, :3], T[:3, 3]
-    return transform(R.T, -R.T @ p)
+    out = np.eye(4, dtype=np.float64)
+    Rt = T[:3, :3].T
+    out[:3, :3] = Rt
+    out[:3, 3] = -(Rt @ T[:3, 3])
+    return out
 
 
 def rot_x(a: float) -> FloatArray:
@@ -126,9 +129,8 @@ def exp_so3(r: ArrayLike) -> FloatArray:
     R = I + (sin θ/θ) K + ((1 − cos θ)/θ²) K², K = skew(r), θ = |r|. Both coefficients use their Taylor
     series below 1e-3 rad so that r → 0 gives I + K + K²/2 smoothly instead of 0/0.
     """
-    r = _vec(r, 3, "r")
-    K = skew(r)
-    t2 = float(r @ r)
+    x, y, z = _vec(r, 3, "r")
+    t2 = x * x + y * y + z * z
     t = math.sqrt(t2)
     if t < _SMALL_ANGLE:
         a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
@@ -137,7 +139,11 @@ def exp_so3(r: ArrayLike) -> FloatArray:
         a = math.sin(t) / t
         # 2 sin²(θ/2) instead of 1 − cos θ: no cancellation for moderate θ.
         b = 2.0 * math.sin(0.5 * t) ** 2 / t2
-    return np.eye(3, dtype=np.float64) + a * K + b * (K @ K)
+    # I + a K + b K², written out: this runs every control tick, and one array build beats five.
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    return np.array([[1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
+                     [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
+                     [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)]], dtype=np.float64)
 
 
 def rotation_angle(R: ArrayLike) -> float:
@@ -147,8 +153,9 @@ def rotation_angle(R: ArrayLike) -> float:
     where arccos of the trace alone loses half the digits near 0 and π.
     """
     R = _mat(R, 3, "R")
-    s = 0.5 * float(np.linalg.norm(_vee(R)))
-    c = 0.5 * (float(np.trace(R)) - 1.0)
+    wx, wy, wz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+    s = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz)
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
     return math.atan2(s, c)
 
 
@@ -310,9 +317,10 @@ def tilt(R_a: ArrayLike, R_b: ArrayLike) -> float:
     atan2(|za × zb|, za · zb) rather than arccos(za · zb): accurate for tiny tilts, where the tilt cone check
     lives.
     """
-    za = _mat(R_a, 3, "R_a")[:, 2]
-    zb = _mat(R_b, 3, "R_b")[:, 2]
-    return math.atan2(float(np.linalg.norm(np.cross(za, zb))), float(za @ zb))
+    ax, ay, az = _mat(R_a, 3, "R_a")[:, 2]
+    bx, by, bz = _mat(R_b, 3, "R_b")[:, 2]
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
 
 
 def pose_error(T_a: ArrayLike, T_b: ArrayLike) -> tuple[float, float]:

@@ -294,7 +294,7 @@ def test_first_order_delta_agrees_to_second_order(pu: F64, ru: F64, scale: float
     p, r = 0.01 * pu, scale * ru
     size = float(np.linalg.norm(p) + np.linalg.norm(r))
     diff = float(np.linalg.norm(delta_exact(p, r) - delta_first_order(p, r)))
-    assert diff <= 1.0 * size**2
+    assert diff <= 1.0 * size**2 + 4e-16  # + a few ulps of the unit entries
     assume(float(np.linalg.norm(r)) > 1e-4)  # the ratio needs a difference well above rounding
     half = float(np.linalg.norm(delta_exact(p / 2, r / 2) - delta_first_order(p / 2, r / 2)))
     assert half / diff == pytest.approx(0.25, abs=0.01)  # halving the arguments quarters the error

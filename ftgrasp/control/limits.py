@@ -54,7 +54,8 @@ class SafetyLimits:
 
     def check_setpoint(self, new: Array, previous: Array) -> None:
         """Raise `SafetyFault` when the tool-frame setpoint ``new`` (4x4) steps, leaves the box or tilts too far."""
-        step = float(np.linalg.norm(new[:3, 3] - previous[:3, 3]))
+        dx, dy, dz = new[0, 3] - previous[0, 3], new[1, 3] - previous[1, 3], new[2, 3] - previous[2, 3]
+        step = math.sqrt(dx * dx + dy * dy + dz * dz)
         if step > self.max_step:
             raise SafetyFault(
                 f"setpoint step {step * 1e3:.3f} mm in one tick exceeds limits.max_speed × period"
@@ -65,7 +66,8 @@ class SafetyLimits:
                 f"setpoint rotation {math.degrees(turn):.3f} deg in one tick exceeds limits.max_angular_speed"
                 f" × period = {math.degrees(self.max_turn):.3f} deg", {"turn_rad": turn, "limit_rad": self.max_turn})
         local = self.start_inv[:3, :3] @ new[:3, 3] + self.start_inv[:3, 3]
-        if np.any(local < self.lo) or np.any(local > self.hi):
+        if not (self.lo[0] <= local[0] <= self.hi[0] and self.lo[1] <= local[1] <= self.hi[1]
+                and self.lo[2] <= local[2] <= self.hi[2]):
             axis = "xyz"[int(np.argmax(np.maximum(self.lo - local, local - self.hi)))]
             raise SafetyFault(
                 f"setpoint leaves the workspace box along {axis}: tool at ({local[0] * 1e3:.1f}, {local[1] * 1e3:.1f},"

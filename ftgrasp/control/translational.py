@@ -1,0 +1,144 @@
+"""Translational position accommodation (thesis 4.2; appendix ``find_rot_evfn``, ``FOR_DRIVE_MODE``).
+
+The tool moves along a unit direction u (in the motion frame M) by a nominal increment ΔP per tick; on contact
+the increment shrinks in proportion to the contact force along u:
+
+    δF = (f − f_init) · u,      K = ΔP / F_thr,      dp = (ΔP + K·δF) · u,      dr = 0.
+
+Sign convention. ``Tick.wrench`` is the force *on the tool*. Approaching a surface along +u, the surface's
+reaction on the tool points along −u, so δF is negative in contact and the speed ΔP·(1 + δF/F_thr) falls
+linearly to exactly zero at δF = −F_thr. The thesis prints the update as ``ΔP·u − K·δF·u``, which slows down
+only for a δF that grows positive with contact (a sensor that reports the force the tool exerts); its own
+appendix code writes ``t->p += (for_drive + fdiff*gain)*dir``, the form used here. A force pulling the tool
+along +u (δF > 0) speeds it up, to at most 2ΔP per tick just before |δF| reaches F_thr.
+
+Stopping (appendix order): contact first — |δF| ≥ F_thr ends the motion with ``Finished("contact")`` and the
+wrench at contact in ``data`` (the thesis saves it for the next step: contact-point identification and
+backdrive). Then distance: with remaining = max_distance − |p|, remaining < position_tolerance ends it with
+``Finished("no contact")``; a remaining distance below ΔP shrinks the increment to the remainder, and the gain
+K = ΔP/F_thr is recomputed from the shrunk increment, as the appendix does (``for_drive = FABS(pdiff)``;
+``gain = for_drive / FOR_THRESHOLD``), so the last free-space step lands exactly on max_distance. The
+appendix tests ``FABS(pdiff) < POS_THRESHOLD``; here a negative remainder (already past the limit) also ends
+the motion instead of moving on.
+
+``stall_fraction`` (default 0, the thesis's behaviour) also declares contact when the law has slowed to at
+most that fraction of ΔP, i.e. δF ≤ −(1 − stall_fraction)·F_thr. Without it, a contact with no latency and no
+overshoot is approached geometrically — δF tends to −F_thr but never reaches it — and only the tick budget
+ends the motion; with latency or noise (the testbed overshot by ~500 %) the threshold is crossed.
+
+Buffers: the arrays in the returned `Step` belong to the motion and are rewritten on the next call; copy them
+to keep them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ftgrasp.control.base import Array, Finished, Motion, Step, Tick
+
+if TYPE_CHECKING:
+    from ftgrasp.profile import ApproachSettings
+
+__all__ = ["TranslationalAccommodation", "unit_vector"]
+
+
+def unit_vector(v: ArrayLike, name: str) -> Array:
+    """``v`` (3,) scaled to unit length; ValueError for a wrong shape, a non-finite or a zero vector."""
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (3,):
+        raise ValueError(f"{name} must have 3 components, got {a.shape[0]}")
+    n = float(np.linalg.norm(a))
+    if not math.isfinite(n) or n == 0.0:
+        raise ValueError(f"{name} must be a finite non-zero vector, got {a.tolist()}")
+    return a / n
+
+
+def _positive(value: float, name: str) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v > 0.0):
+        raise ValueError(f"{name} must be positive, got {value!r}")
+    return v
+
+
+def _fraction(value: float, name: str) -> float:
+    v = float(value)
+    if not 0.0 <= v < 1.0:
+        raise ValueError(f"{name} must be in [0, 1), got {value!r}")
+    return v
+
+
+class TranslationalAccommodation(Motion):
+    """Approach along ``direction`` u at ``increment`` ΔP (m per tick) until the contact force along u
+    reaches ``force_threshold`` F_thr (N, > 0), or ``max_distance`` (m) is travelled without contact
+    (within ``position_tolerance``, m). See the module docstring for the law and its signs."""
+
+    name = "approach"
+
+    def __init__(self, direction: ArrayLike, increment: float, force_threshold: float, max_distance: float,
+                 position_tolerance: float, max_ticks: int, frame: Array | None = None, *,
+                 stall_fraction: float = 0.0) -> None:
+        super().__init__(max_ticks, frame)
+        self.direction = unit_vector(direction, "direction")
+        self.increment = _positive(increment, "increment")
+        self.force_threshold = _positive(force_threshold, "force_threshold")
+        self.max_distance = _positive(max_distance, "max_distance")
+        self.position_tolerance = float(position_tolerance)
+        if not (math.isfinite(self.position_tolerance) and self.position_tolerance >= 0.0):
+            raise ValueError(f"position_tolerance must be ≥ 0, got {position_tolerance!r}")
+        self.stall_fraction = _fraction(stall_fraction, "stall_fraction")
+        self._u = tuple(self.direction.tolist())
+        self._slow_limit = -(1.0 - self.stall_fraction) * self.force_threshold
+        self._f_init = (0.0, 0.0, 0.0)
+        self._started = False
+        self._dp: Array = np.zeros(3)
+        self._dr: Array = np.zeros(3)
+        self._out = Step(self._dp, self._dr)
+        self._reset()
+
+    def _reset(self) -> None:
+        self.drive = self.increment                      # ΔP, shrunk near max_distance
+        self.gain = self.drive / self.force_threshold    # K
+        self.delta_force = 0.0                           # δF of the latest tick
+
+    @classmethod
+    def from_settings(cls, settings: ApproachSettings, period: float, frame: Array | None = None, *,
+                      stall_fraction: float = 0.0) -> TranslationalAccommodation:
+        """From the profile's ``motions.approach``: ΔP = speed × period."""
+        return cls(settings.direction, settings.speed * _positive(period, "period"), settings.force_threshold,
+                   settings.max_distance, settings.position_tolerance, settings.max_ticks, frame,
+                   stall_fraction=stall_fraction)
+
+    def _step(self, tick: Tick) -> Step | Finished:
+        w = tick.wrench.tolist()
+        if tick.index == 0 or not self._started:
+            self._f_init = (w[0], w[1], w[2])
+            self._started = True
+            self._reset()
+        ux, uy, uz = self._u
+        f0 = self._f_init
+        dF = (w[0] - f0[0]) * ux + (w[1] - f0[1]) * uy + (w[2] - f0[2]) * uz
+        self.delta_force = dF
+        px, py, pz = tick.p.tolist()
+        dist = math.sqrt(px * px + py * py + pz * pz)
+        if abs(dF) >= self.force_threshold or dF <= self._slow_limit:
+            return Finished("contact", True, {"wrench": w, "delta_force": dF, "distance": dist,
+                                              "ticks": tick.index, "p": [px, py, pz]})
+        remaining = self.max_distance - dist
+        if remaining < self.position_tolerance:
+            return Finished("no contact", False, {"distance": dist, "delta_force": dF, "ticks": tick.index,
+                                                  "wrench": w, "p": [px, py, pz]})
+        if remaining < self.drive:
+            self.drive = remaining
+            self.gain = remaining / self.force_threshold
+        s = self.drive + self.gain * dF
+        self._dp[:] = (s * ux, s * uy, s * uz)
+        self._dr[:] = (0.0, 0.0, 0.0)
+        return self._out
+
+    def evidence(self, tick: Tick) -> dict[str, Any]:
+        return {**super().evidence(tick), "delta_force": self.delta_force,
+                "distance": float(np.linalg.norm(tick.p))}

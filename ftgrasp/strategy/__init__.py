@@ -1,0 +1,1 @@
+"""The grasp strategy: sequences of motions with typed results (thesis chapter 5)."""

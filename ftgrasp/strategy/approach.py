@@ -1,0 +1,44 @@
+"""Step 1 of the grasp, the approach (thesis 5.2): bias at rest, translational position accommodation along
+the finger Z axis until contact, then backdrive to relieve the contact force (appendix: FOR_DRIVE_MODE then
+BACKDRIVE_MODE)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ftgrasp.control.backdrive import Backdrive
+from ftgrasp.control.translational import TranslationalAccommodation
+from ftgrasp.session import Session
+
+
+@dataclass
+class StepResult:
+    """The typed result of one strategy step: ``ok``, a ``reason`` word and the measured ``evidence``."""
+
+    step: str
+    ok: bool
+    reason: str
+    evidence: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"step": self.step, "ok": self.ok, "reason": self.reason, "evidence": self.evidence}
+
+
+def approach(session: Session, relieve: bool = True) -> list[StepResult]:
+    """Bias, approach until contact, and (``relieve``) back off until the contact force has relieved."""
+    m = session.profile.motions
+    period = session.profile.loop.period
+    session.take_bias()
+    contact = session.run(TranslationalAccommodation.from_settings(m.approach, period,
+                                                                   stall_fraction=m.approach.stall_fraction))
+    results = [StepResult("approach", contact.ok, contact.reason, dict(contact.data))]
+    if not contact.ok or not relieve:
+        return results
+    reference = np.zeros(6)
+    relief = session.run(Backdrive.from_settings(m.backdrive, period, direction=m.approach.direction,
+                                                 reference_wrench=reference))
+    results.append(StepResult("relieve", relief.ok, relief.reason, dict(relief.data)))
+    return results
