@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import warnings
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -191,8 +192,15 @@ def approach_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None,
     _finish(summary, as_json, lines)
 
 
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    """Warnings (e.g. SCHED_FIFO refused) as one line for people, not a source location."""
+    click.echo(f"ftgrasp: warning: {message}", err=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point."""
+    warnings.showwarning = _show_warning
     cli.main(args=argv, prog_name="ftgrasp")
 
 
