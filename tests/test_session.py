@@ -177,3 +177,30 @@ def test_sigkill_loses_at_most_the_last_tick(tmp_path: Path) -> None:
     t = log.columns["t"]
     assert np.all(np.diff(t) > 0)
     assert len(COLUMNS) == len(log.columns) + 3
+
+
+def test_a_driver_exception_is_a_fault_that_names_the_driver(tmp_path: Path) -> None:
+    from ftgrasp.errors import DriverError
+
+    s = Session(sim_profile(), "approach", out=tmp_path)
+    calls = {"n": 0}
+    with pytest.raises(SafetyFault) as info, s:
+        original = s.arm._write
+
+        def flaky(setpoint: np.ndarray) -> None:
+            calls["n"] += 1
+            if calls["n"] == 30:
+                raise DriverError("sim-arm: CAN bus off (check the cable)")
+            original(setpoint)
+
+        s.arm._write = flaky  # type: ignore[method-assign]
+        approach(s)
+    assert "driver fault: sim-arm: CAN bus off" in str(info.value)
+    summary = json.loads((s.folder / "summary.json").read_text())
+    assert summary["fault"]["evidence"]["driver_error"].startswith("sim-arm")
+    log = read_session(s.folder)
+    world = s.context.simulation
+    assert world is not None
+    # The failed tick is not logged as done: the last logged setpoint is the arm's last accepted command.
+    assert (world.command @ s.E)[2, 3] == pytest.approx(0.02 - log.columns["sp_z"][-1], abs=1e-12)
+    assert log.motion[-1] == "approach" and log.ticks[-1] == 25
