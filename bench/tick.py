@@ -25,6 +25,8 @@ from ftgrasp.control.move import PositionMove
 from ftgrasp.control.rotational import RotationalAccommodation
 from ftgrasp.control.translational import TranslationalAccommodation
 from ftgrasp.profile import load_profile
+from ftgrasp.sensing.filters import make_filter
+from ftgrasp.sensing.gravity import GravityCompensator, Payload
 from ftgrasp.sensing.pipeline import WrenchPipeline
 from ftgrasp.session import frame_matrix
 
@@ -44,16 +46,22 @@ def motions(profile_name: str, ticks: int) -> dict[str, Motion]:
     }
 
 
-def bench_motion(motion: Motion, profile_name: str, ticks: int) -> np.ndarray:
-    p = load_profile(profile_name, ["limits.max_force=1e6", "limits.max_torque=1e6", "limits.workspace.z=[-1, 1]",
-                                    "limits.workspace.x=[-1, 1]", "limits.workspace.y=[-1, 1]",
+def bench_motion(motion: Motion, profile_name: str, ticks: int, extra: list[str]) -> np.ndarray:
+    p = load_profile(profile_name, [*extra, "limits.max_force=1e6", "limits.max_torque=1e6",
+                                    "limits.workspace.z=[-1, 1]", "limits.workspace.x=[-1, 1]",
+                                    "limits.workspace.y=[-1, 1]",
                                     "limits.max_speed=100", "limits.max_angular_speed=100", "limits.tilt_cone=3"])
     E = frame_matrix(p.tool.flange_to_tool)
     E_inv = spatial.inverse(E)
-    pipeline = WrenchPipeline(E_inv @ frame_matrix(p.tool.flange_to_sensor))
+    # The full compute pipeline: bias → filter (the profile's) → gravity compensation of a 1.2 kg payload.
+    payload = Payload(1.2, np.array([0.005, -0.003, 0.06]), np.zeros(3), np.zeros(3))
+    gravity = GravityCompensator(payload, p.gravity.g)
+    pipeline = WrenchPipeline(E_inv @ frame_matrix(p.tool.flange_to_sensor), make_filter(p.filter, p.loop.period),
+                              gravity)
     pipeline.set_bias(np.array([0.1, -0.2, 0.3, 0.01, 0.02, -0.01]))
     pipeline.set_motion_frame(motion.frame)
     tool0 = spatial.transform(spatial.rot_x(np.pi), np.array([0.5, 0.0, 0.3]))
+    gravity.rebias(tool0[:3, :3])
     limits = SafetyLimits(p.limits, p.loop.period, tool0)
     rng = np.random.default_rng(1)
     raws = rng.normal(0.0, [1.0, 1.0, 1.0, 0.02, 0.02, 0.02], size=(ticks, 6))
@@ -89,16 +97,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=20000)
     ap.add_argument("--profile", default="twin")
+    ap.add_argument("--filter", choices=["none", "window", "lowpass", "kalman"], default=None,
+                    help="override the profile's filter")
     args = ap.parse_args()
     per: dict[str, dict[str, float]] = {}
     everything = []
     for name, motion in motions(args.profile, args.ticks).items():
-        us = bench_motion(motion, args.profile, args.ticks)
+        us = bench_motion(motion, args.profile, args.ticks, [f"filter.kind={args.filter}"] if args.filter else [])
         everything.append(us)
         per[name] = {"median": round(float(np.median(us)), 2), "p99": round(float(np.percentile(us, 99)), 2),
                      "ticks": len(us)}
     allus = np.concatenate(everything)
-    print(json.dumps({"tick_us_median": round(float(np.median(allus)), 2),
+    print(json.dumps({"filter": args.filter or "profile", "tick_us_median": round(float(np.median(allus)), 2),
                       "tick_us_p99": round(float(np.percentile(allus, 99)), 2),
                       "ticks": len(allus), "per_motion": per}))
 

@@ -16,7 +16,7 @@ import click
 import yaml
 
 from ftgrasp import __version__
-from ftgrasp.errors import FtgraspError, ProfileError
+from ftgrasp.errors import DriverError, FtgraspError, ProfileError
 from ftgrasp.profile import DEFAULT_PROFILE, Profile, load_profile
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -131,6 +131,48 @@ def profile_check(file: str, overrides: tuple[str, ...]) -> None:
         click.echo(line)
 
 
+@cli.command("check")
+@profile_options
+@click.option("--seconds", type=float, default=2.0, show_default=True, help="how long to measure the F/T sensor")
+@click.option("--json", "as_json", is_flag=True, help="print one JSON object")
+def check_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float, as_json: bool) -> None:
+    """Open each configured driver (moving nothing): identity, F/T sample rate and noise, arm and gripper state."""
+    from dataclasses import asdict
+
+    from ftgrasp.check import check_profile
+
+    profile = _load(profile_name, overrides)
+    reports = check_profile(profile, seconds=seconds)
+    ok = all(r.ok for r in reports)
+    if as_json:
+        click.echo(json.dumps({"ok": ok, "profile": profile.name, "roles": [asdict(r) for r in reports]}))
+    else:
+        for r in reports:
+            click.echo(f"{r.role:<8} {r.driver:<16} {'ok' if r.ok else 'FAILED'}")
+            for key, value in {**r.identity, **r.measured}.items():
+                if key != "driver":
+                    click.echo(f"    {key}: {value}")
+            if r.problem:
+                click.echo(f"    problem: {r.problem}")
+    if not ok:
+        bad = next(r for r in reports if not r.ok)
+        raise FtgraspClickError(DriverError(f"check failed for {bad.role} ({bad.driver}): {bad.problem}"))
+
+
+@cli.command("monitor")
+@profile_options
+@click.option("--seconds", type=float, default=None, help="stop after this long (default: until q or Ctrl-C)")
+def monitor_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float | None) -> None:
+    """Live wrench display of the F/T sensor (keys: b bias, u unbias, q quit). Nothing moves."""
+    from rich.console import Console
+
+    from ftgrasp.monitor import monitor
+
+    profile = _load(profile_name, overrides)
+    last = monitor(profile, Console(), seconds=seconds)
+    click.echo(f"{last['samples']} samples in {last['seconds']:g} s")
+
+
 def run_options(func: F) -> F:
     """Options of every command that moves the arm."""
     func = click.option("--json", "as_json", is_flag=True, help="print one JSON object with the results")(func)
@@ -196,6 +238,42 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
                   file: Any = None, line: str | None = None) -> None:
     """Warnings (e.g. SCHED_FIFO refused) as one line for people, not a source location."""
     click.echo(f"ftgrasp: warning: {message}", err=True)
+
+
+@cli.command("calibrate")
+@run_options
+@click.option("--output", "-o", type=click.Path(dir_okay=False), default="payload.yaml", show_default=True,
+              help="payload file to write (use it with `payload: {file: ...}` in a profile)")
+def calibrate_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None, as_json: bool, output: str) -> None:
+    """Identify the payload (mass, centre of mass, sensor offsets) by turning the tool through several poses."""
+    from pathlib import Path
+
+    from ftgrasp.errors import SafetyFault
+    from ftgrasp.record import write_json
+    from ftgrasp.session import Session
+    from ftgrasp.strategy.calibrate import Calibration, calibrate
+
+    profile = _load(profile_name, overrides)
+    session = Session(profile, "calibrate", out=out)
+    result: Calibration | None = None
+    with contextlib.suppress(SafetyFault), session:
+        result = calibrate(session, Path(output))
+    summary = session.summary()
+    lines: list[str] = []
+    if result is not None:
+        f = result.fit
+        summary["payload"] = {"mass_kg": f.mass, "com_m": list(f.com), "force_offset_N": list(f.force_offset),
+                              "torque_offset_Nm": list(f.torque_offset), "force_rms_N": f.force_rms,
+                              "torque_rms_Nm": f.torque_rms, "condition": f.condition, "mass_std_kg": f.mass_std,
+                              "com_std_m": list(f.com_std), "file": str(result.file)}
+        lines = [f"mass {f.mass:.4f} kg (± {f.mass_std:.4f}), centre of mass "
+                 f"({', '.join(f'{v * 1e3:.2f}' for v in f.com)}) mm in the sensor frame",
+                 f"residual {f.force_rms:.3f} N, {f.torque_rms:.4f} N*m over {f.n_poses} poses; "
+                 f"condition number {f.condition:.1f}",
+                 f"written: {result.file}"]
+    if session.folder is not None:
+        write_json(session.folder / "summary.json", summary)
+    _finish(summary, as_json, lines)
 
 
 def main(argv: list[str] | None = None) -> None:

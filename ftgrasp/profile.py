@@ -190,6 +190,8 @@ class LimitSettings(Section):
     workspace: WorkspaceSettings = Field(default_factory=WorkspaceSettings)
     tilt_cone: Angle = Field(0.35, description="largest tilt of the tool Z axis from the start")
     max_payload: Mass = Field(2.27, description="the PUMA's payload in motion: 5 lb with gripper and ORU")
+    sensor_force_range: Force = Field(1000.0, description="a raw force component beyond this is out of range")
+    sensor_torque_range: Torque = Field(100.0, description="a raw torque component beyond this is out of range")
 
 
 # --- motions -------------------------------------------------------------------------------------------
@@ -289,6 +291,15 @@ class TwinSettings(Section):
     pin_position: tuple[Length, Length] = (0.0, 0.0)
 
 
+class CalibrateSettings(Section):
+    """`ftgrasp calibrate`: payload identification from static readings in several orientations."""
+
+    poses: int = Field(6, ge=3, description="orientations, the start included")
+    cone: Angle = Field(0.34, description="largest tilt from the start (must fit inside limits.tilt_cone)")
+    samples: int = Field(150, ge=1, description="readings averaged per pose (6 poses × 150 meet 1 % mass)")
+    settle: Time = Field(0.5, description="wait after each move before sampling")
+
+
 class RecordSettings(Section):
     out: str = "sessions"
     figures: bool = True
@@ -310,6 +321,7 @@ class Profile(Section):
     motions: MotionSettings = Field(default_factory=MotionSettings)
     strategy: StrategySettings = Field(default_factory=StrategySettings)
     twin: TwinSettings = Field(default_factory=TwinSettings)
+    calibrate: CalibrateSettings = Field(default_factory=CalibrateSettings)
     record: RecordSettings = Field(default_factory=RecordSettings)
 
     def dump(self, units: bool = True) -> dict[str, Any]:

@@ -17,7 +17,7 @@ import math
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -34,6 +34,8 @@ from ftgrasp.loop import Clock, ControlLoop, LoopStats, SimClock, TickTiming, Wa
 from ftgrasp.profile import FrameSettings, Profile
 from ftgrasp.record import Recorder, new_session_dir
 from ftgrasp.sensing.bias import compute_bias
+from ftgrasp.sensing.filters import make_filter
+from ftgrasp.sensing.gravity import GravityCompensator
 from ftgrasp.sensing.pipeline import WrenchPipeline
 
 Array = NDArray[np.float64]
@@ -60,7 +62,9 @@ class Session:
         self.E = frame_matrix(profile.tool.flange_to_tool)
         self.E_inv = spatial.inverse(self.E)
         self.flange_to_sensor = frame_matrix(profile.tool.flange_to_sensor)
-        self.pipeline = WrenchPipeline(self.E_inv @ self.flange_to_sensor)
+        self.gravity = GravityCompensator.from_settings(profile.payload, profile.gravity)
+        self.pipeline = WrenchPipeline(self.E_inv @ self.flange_to_sensor,
+                                       make_filter(profile.filter, profile.loop.period), self.gravity)
         self.drivers: list[Driver] = []
         self.ft: ForceTorqueSensor
         self.arm: Arm
@@ -153,15 +157,20 @@ class Session:
         samples = np.zeros((n, 6))
         count = 0
 
-        def collect(w_raw: Array) -> None:
-            nonlocal count
+        R_sensor = np.eye(3)
+
+        def collect(w_raw: Array, flange: Array) -> None:
+            nonlocal count, R_sensor
             if count < n:
                 samples[count] = w_raw
                 count += 1
+            R_sensor = (flange @ self.flange_to_sensor)[:3, :3]
 
-        self.run(_Hold(n), on_raw=collect)
+        self.run(Hold(n), on_sample=collect)
         bias = compute_bias(samples[:count], self.profile.bias.max_force_spread, self.profile.bias.max_torque_spread)
         self.pipeline.set_bias(bias)
+        if self.gravity is not None:
+            self.gravity.rebias(R_sensor)
         self._event("bias", bias=bias.tolist(), samples=count)
         return bias
 
@@ -171,8 +180,11 @@ class Session:
         self.gripper.write(command)
         self._event("gripper", command=command.value)
 
-    def run(self, motion: Motion, on_raw: Any = None) -> Finished:
-        """Run ``motion`` to its end through the loop; returns its `Finished`. Faults raise `SafetyFault`."""
+    def run(self, motion: Motion, on_sample: Callable[[Array, Array], None] | None = None) -> Finished:
+        """Run ``motion`` to its end through the loop; returns its `Finished`. Faults raise `SafetyFault`.
+
+        ``on_sample(raw_wrench, flange_pose)`` is called with every good sample (e.g. to average readings).
+        """
         tool_at_start = self.tool_cmd.copy()
         M = motion.frame
         M_inv = spatial.inverse(M)
@@ -190,8 +202,8 @@ class Session:
             arm = self.arm.read()
             grip: GripperState | None = self.gripper.read() if self.gripper is not None else None
             self._watchdog(sample.wrench, sample.seq, sample.stamp, sample.saturated, sample.status)
-            if on_raw is not None:
-                on_raw(sample.wrench)
+            if on_sample is not None:
+                on_sample(sample.wrench, arm.flange)
             R_sensor = (arm.flange @ self.flange_to_sensor)[:3, :3]
             w = self.pipeline.process(sample.wrench, R_sensor)
             self.limits.check_wrench(self.pipeline.tool)
@@ -234,6 +246,12 @@ class Session:
         if not (math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2]) and math.isfinite(w[3])
                 and math.isfinite(w[4]) and math.isfinite(w[5])):
             raise SafetyFault("the F/T sensor sent a sample with NaN or inf; check the sensor and its cable",
+                              {"wrench": w.tolist(), "seq": seq})
+        lim = self.profile.limits
+        if (max(abs(w[0]), abs(w[1]), abs(w[2])) > lim.sensor_force_range
+                or max(abs(w[3]), abs(w[4]), abs(w[5])) > lim.sensor_torque_range):
+            raise SafetyFault("the F/T sample is out of the sensor's range (limits.sensor_force_range "
+                              f"{lim.sensor_force_range:g} N, sensor_torque_range {lim.sensor_torque_range:g} N*m)",
                               {"wrench": w.tolist(), "seq": seq})
         if saturated:
             raise SafetyFault("the F/T sensor is saturated (a gauge at its limit); the wrench is unusable",
@@ -323,7 +341,7 @@ class Session:
         return out
 
 
-class _Hold(Motion):
+class Hold(Motion):
     """Hold the setpoint for ``n`` ticks (used to take the bias at rest)."""
 
     name = "hold"

@@ -1,0 +1,1 @@
+"""Real wrist force/torque sensor drivers."""

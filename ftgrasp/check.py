@@ -1,0 +1,120 @@
+"""``ftgrasp check``: open every driver of a profile and report what it is and how it behaves, moving nothing.
+
+For the F/T sensor: its identity, the measured rate of new samples and the noise (standard deviation per axis)
+over a short window. For the arm and the gripper: their identity and the state they report. Actuators are
+configured but never activated, so no command can reach them. A simulated cell is advanced in real time while
+it is measured.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ftgrasp import registry
+from ftgrasp.errors import DriverError, FtgraspError
+from ftgrasp.hal import Arm, Driver, DriverContext, ForceTorqueSensor, Gripper
+from ftgrasp.profile import Profile
+
+
+@dataclass
+class RoleReport:
+    role: str
+    driver: str
+    ok: bool
+    identity: dict[str, Any] = field(default_factory=dict)
+    measured: dict[str, Any] = field(default_factory=dict)
+    problem: str | None = None
+
+
+def measure_sensor(ft: ForceTorqueSensor, seconds: float, context: DriverContext) -> dict[str, Any]:
+    """Sample ``ft`` for ``seconds``: new-sample rate (Hz), noise std per axis (N, N·m), sample age p99 (ms)."""
+    seqs: list[int] = []
+    wrenches: list[np.ndarray] = []
+    ages: list[float] = []
+    sim = context.simulation
+    start = last = time.monotonic()
+    while (now := time.monotonic()) - start < seconds:
+        if sim is not None:
+            sim.advance(now - last)
+        last = now
+        sample = ft.read()
+        if not seqs or sample.seq != seqs[-1]:
+            seqs.append(sample.seq)
+            wrenches.append(sample.wrench.copy())
+            stamp_now = sim.time if sim is not None else time.monotonic()
+            ages.append(stamp_now - sample.stamp)
+        time.sleep(0.001)
+    elapsed = time.monotonic() - start
+    w = np.array(wrenches) if wrenches else np.zeros((0, 6))
+    rate = (len(seqs) - 1) / elapsed if len(seqs) > 1 else 0.0
+    return {
+        "rate_hz": round(rate, 1),
+        "samples": len(seqs),
+        "noise_std": [round(float(v), 4) for v in (w.std(axis=0) if len(w) > 1 else np.zeros(6))],
+        "mean": [round(float(v), 3) for v in (w.mean(axis=0) if len(w) else np.zeros(6))],
+        "age_ms_p99": round(float(np.percentile(ages, 99)) * 1e3, 2) if ages else None,
+    }
+
+
+def check_profile(profile: Profile, seconds: float = 2.0, min_rate_hz: float = 1.0) -> list[RoleReport]:
+    """Open each configured driver in turn and report; never raises for a device problem (it is reported)."""
+    context = DriverContext(settings={"tool": profile.tool.model_dump(), "twin": profile.twin.model_dump(),
+                                      "payload": profile.payload.model_dump()})
+    reports: list[RoleReport] = []
+    built: list[tuple[str, str, Driver]] = []
+    for role in ("ft", "arm", "gripper"):
+        settings = getattr(profile.drivers, role)
+        if settings is None:
+            continue
+        try:
+            built.append((role, settings.driver, registry.build(role, settings.driver, settings.options, context,
+                                                                 where=f"{profile.name}: drivers.{role}.options")))
+        except FtgraspError as exc:
+            reports.append(RoleReport(role, settings.driver, False, problem=str(exc)))
+    try:
+        for _, _, driver in built:
+            with contextlib.suppress(DriverError):
+                driver.configure()  # failures are reported below, per role
+        for role, name, driver in built:
+            reports.append(_check_one(role, name, driver, context, seconds, min_rate_hz))
+    finally:
+        for _, _, driver in built:
+            with contextlib.suppress(Exception):
+                driver.close()
+    order = {"ft": 0, "arm": 1, "gripper": 2}
+    return sorted(reports, key=lambda r: order[r.role])
+
+
+def _check_one(role: str, name: str, driver: Driver, context: DriverContext, seconds: float,
+               min_rate_hz: float) -> RoleReport:
+    report = RoleReport(role, name, True)
+    try:
+        if driver.state.value == "unconfigured":
+            driver.configure()  # raises the driver's own message
+        report.identity = driver.identity()
+        if isinstance(driver, ForceTorqueSensor):
+            driver.activate()
+            report.measured = measure_sensor(driver, seconds, context)
+            if report.measured["rate_hz"] < min_rate_hz:
+                report.ok = False
+                report.problem = (f"no new samples ({report.measured['rate_hz']} Hz over {seconds:g} s): "
+                                  "the sensor is not streaming; check its link and power")
+        elif isinstance(driver, Arm):
+            state = driver.read()
+            report.measured = {"flange_xyz_mm": [round(float(v) * 1e3, 2) for v in state.flange[:3, 3]],
+                               "joints_deg": None if state.joints is None else
+                               [round(float(np.degrees(v)), 2) for v in state.joints]}
+        elif isinstance(driver, Gripper):
+            g = driver.read()
+            report.measured = {"opening_mm": None if g.opening is None else round(g.opening * 1e3, 2),
+                               "open_switch": g.open_switch, "closed_switch": g.closed_switch,
+                               "pressure_ok": g.pressure_ok}
+    except FtgraspError as exc:
+        report.ok = False
+        report.problem = str(exc)
+    return report
