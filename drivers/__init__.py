@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
+from typing import Any
 from importlib.metadata import entry_points
 
 from ftgrasp.errors import DriverLoadError, DriverNotFound
@@ -23,7 +24,29 @@ BUILTIN: dict[str, str] = {
     "sim-ft": "drivers.sim.drivers:SimForceTorqueSensor",
     "sim-arm": "drivers.sim.drivers:SimArm",
     "sim-gripper": "drivers.sim.drivers:SimGripper",
+    "ati-netcanoem": "drivers.ft.ati_netcanoem:AtiNetCanOem",
+    "robotiq-ft300": "drivers.ft.robotiq_ft300:RobotiqFT300",
 }
+
+
+#: Device emulators for ``ftgrasp emulate NAME [ARGS...]``: each is a ``main(argv) -> int`` with its own options.
+EMULATORS: dict[str, str] = {
+    "ft300": "drivers.emulators.ft300:main",
+    "atican": "drivers.emulators.atican:main",
+}
+
+
+def emulator_main(name: str) -> Any:
+    """The ``main(argv)`` of emulator ``name``; `DriverNotFound` for an unknown name, `DriverLoadError` when its
+    module does not import."""
+    if name not in EMULATORS:
+        raise DriverNotFound(f"unknown emulator {name!r}; known: {', '.join(sorted(EMULATORS))}")
+    module_name, _, attr = EMULATORS[name].partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:
+        raise DriverLoadError(f"emulator {name!r}: cannot import {module_name} ({type(exc).__name__}: {exc})") from exc
+    return getattr(module, attr)
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,7 @@ def measure_sensor(ft: ForceTorqueSensor, seconds: float, context: DriverContext
         if not seqs or sample.seq != seqs[-1]:
             seqs.append(sample.seq)
             wrenches.append(sample.wrench.copy())
-            stamp_now = sim.time if sim is not None else time.monotonic()
+            stamp_now = sim.time if sim is not None and ft.simulated else time.monotonic()
             ages.append(stamp_now - sample.stamp)
         time.sleep(0.001)
     elapsed = time.monotonic() - start

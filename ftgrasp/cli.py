@@ -173,6 +173,26 @@ def monitor_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float | 
     click.echo(f"{last['samples']} samples in {last['seconds']:g} s")
 
 
+@cli.command("emulate", context_settings={"ignore_unknown_options": True, "allow_interspersed_args": False})
+@click.argument("device")
+@click.argument("args", nargs=-1, type=click.UNPROCESSED)
+def emulate_cmd(device: str, args: tuple[str, ...]) -> None:
+    """Play a device over its own wire format so a profile can be tried with no hardware.
+
+    DEVICE is one of the registered emulators (ft300, atican, ...); the options after it are the emulator's own
+    (`ftgrasp emulate ft300 --help`). It prints how to point a profile at it and runs until Ctrl-C.
+    """
+    from ftgrasp.registry import emulator_main
+
+    main_fn = emulator_main(device)
+    try:
+        code = main_fn(list(args))
+    except KeyboardInterrupt:
+        code = 0
+    if code:
+        raise SystemExit(code)
+
+
 def run_options(func: F) -> F:
     """Options of every command that moves the arm."""
     func = click.option("--json", "as_json", is_flag=True, help="print one JSON object with the results")(func)

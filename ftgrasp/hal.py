@@ -35,8 +35,8 @@ Array = NDArray[np.float64]
 class WrenchSample:
     """One reading of a wrist force/torque sensor, in the sensor frame, after the device's calibration.
 
-    ``wrench`` is (fx, fy, fz, tx, ty, tz) in N and N·m; ``stamp`` the host's monotonic time (s) at which the
-    sample arrived; ``seq`` a number that increases by at least one for each new sample from the device (a
+    ``wrench`` is (fx, fy, fz, tx, ty, tz) in N and N·m; ``stamp`` the time (s) at which the sample arrived:
+    ``time.monotonic()`` for a real device, the simulation's time for a simulated one (``Driver.simulated``); ``seq`` a number that increases by at least one for each new sample from the device (a
     sequence that does not advance means the sensor stopped); ``saturated`` is true when any gauge was at its
     limit (the wrench is then unusable); ``status`` is the device's status word, 0 when healthy.
     """
@@ -138,6 +138,8 @@ class Driver(ABC):  # noqa: B024 - abstract through its role subclasses
 
     role: ClassVar[str] = ""
     Options: ClassVar[type[BaseModel]] = NoOptions
+    #: True for a driver of a simulated device: its stamps are the simulation's time, not time.monotonic().
+    simulated: ClassVar[bool] = False
 
     def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
                  name: str | None = None) -> None:

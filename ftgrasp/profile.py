@@ -381,6 +381,21 @@ def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _drop_options_of_replaced_drivers(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """A layer that names a different driver for a role starts that role afresh: the options of the parent's
+    driver mean nothing to the new one (a Robotiq port is not an option of the spring cell)."""
+    base_drivers, over_drivers = base.get("drivers"), over.get("drivers")
+    if not isinstance(base_drivers, dict) or not isinstance(over_drivers, dict):
+        return base
+    out = copy.deepcopy(base)
+    for role, settings in over_drivers.items():
+        old = base_drivers.get(role)
+        if (isinstance(settings, dict) and isinstance(old, dict) and "driver" in settings
+                and settings["driver"] != old.get("driver")):
+            out["drivers"][role] = {}
+    return out
+
+
 def _load_layers(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     if path in chain:
         cycle = " → ".join(p.name for p in (*chain, path))
@@ -395,7 +410,8 @@ def _load_layers(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
         parent_path = find_profile(parent, relative_to=path.parent)
     except ProfileError as exc:
         raise ProfileError(f"{path}: extends: {exc}") from None
-    return merge(_load_layers(parent_path, (*chain, path)), data)
+    parent_data = _load_layers(parent_path, (*chain, path))
+    return merge(_drop_options_of_replaced_drivers(parent_data, data), data)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -415,6 +431,8 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     out = copy.deepcopy(data)
     for text in overrides:
         path, value = parse_override(text)
+        if len(path) == 3 and path[0] == "drivers" and path[2] == "driver":
+            out = _drop_options_of_replaced_drivers(out, {"drivers": {path[1]: {"driver": value}}})
         node = out
         for i, part in enumerate(path[:-1]):
             nxt = node.get(part)

@@ -38,6 +38,16 @@ def describe() -> list[Any]:
     return infos
 
 
+def emulator_main(name: str) -> Any:
+    """The ``main(argv) -> int`` of the device emulator ``name`` (``ftgrasp emulate``)."""
+    return _registry().emulator_main(name)
+
+
+def emulator_names() -> list[str]:
+    names: list[str] = sorted(_registry().EMULATORS)
+    return names
+
+
 def validate_options(cls: type[Driver], options: dict[str, Any], where: str) -> BaseModel:
     """Validate a driver's options from the profile with the driver's own schema."""
     from ftgrasp.profile import format_validation_error

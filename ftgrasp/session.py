@@ -127,6 +127,11 @@ class Session:
             return SimClock(lp.period, sim)
         return WallClock(lp.period, spin=lp.spin, realtime=lp.realtime)
 
+    def _ft_now(self) -> float:
+        """Now, on the F/T driver's time base (simulated time for a simulated sensor)."""
+        sim = self.context.simulation
+        return sim.time if sim is not None and self.ft.simulated else time.monotonic()
+
     def _stamp_now(self) -> float:
         sim = self.context.simulation
         return sim.time if sim is not None else time.monotonic()
@@ -264,7 +269,7 @@ class Session:
         else:
             self._stale = 0
             self._last_seq = seq
-        age = self._stamp_now() - stamp
+        age = self._ft_now() - stamp
         if age > lp.max_sample_age:
             raise SafetyFault(f"the F/T sample is {age * 1e3:.0f} ms old (limit loop.max_sample_age "
                               f"{lp.max_sample_age * 1e3:.0f} ms); the sensor's stream stalled",

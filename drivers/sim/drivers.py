@@ -24,6 +24,7 @@ CLOSED_WIDTH = 0.0
 
 
 class _SimDriver:
+    simulated: ClassVar[bool] = True
     world: SimWorld
     context: DriverContext
     role: ClassVar[str]
