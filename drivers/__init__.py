@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Any
 from importlib.metadata import entry_points
+from typing import Any
 
 from ftgrasp.errors import DriverLoadError, DriverNotFound
 from ftgrasp.hal import Driver

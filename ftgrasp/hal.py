@@ -36,8 +36,9 @@ class WrenchSample:
     """One reading of a wrist force/torque sensor, in the sensor frame, after the device's calibration.
 
     ``wrench`` is (fx, fy, fz, tx, ty, tz) in N and N·m; ``stamp`` the time (s) at which the sample arrived:
-    ``time.monotonic()`` for a real device, the simulation's time for a simulated one (``Driver.simulated``); ``seq`` a number that increases by at least one for each new sample from the device (a
-    sequence that does not advance means the sensor stopped); ``saturated`` is true when any gauge was at its
+    ``time.monotonic()`` for a real device, the simulation's time for a simulated one (``Driver.simulated``);
+    ``seq`` a number that increases by at least one for each new sample from the device (a sequence that does
+    not advance means the sensor stopped); ``saturated`` is true when any gauge was at its
     limit (the wrench is then unusable); ``status`` is the device's status word, 0 when healthy.
     """
 
@@ -232,7 +233,8 @@ class ForceTorqueSensor(Driver):
     role: ClassVar[str] = "ft"
 
     def read(self) -> WrenchSample:
-        """The newest sample, without waiting on the device. Raises `DriverError` on a link failure."""
+        """The newest sample: a streaming device's latest, or one poll's round trip (bounded by the driver's
+        timeout) for a device that only answers polls. Raises `DriverError` on a link failure."""
         self._require_readable()
         return self._read()
 

@@ -1,0 +1,63 @@
+"""`ftgrasp check`, `monitor` and `emulate` against the kinematic cell and the F/T emulators."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from click.testing import CliRunner
+
+from drivers.emulators.atican import AtiCanEmulator
+from drivers.emulators.ft300 import FT300Emulator
+from drivers.emulators.sources import ConstantWrench
+from ftgrasp.cli import cli
+
+WRENCH = [2.0, -1.0, 25.0, 0.1, -0.2, 0.03]
+
+
+def _profile(tmp_path: Path, ft: str) -> str:
+    path = tmp_path / "p.yaml"
+    path.write_text(f"extends: sim\ndrivers:\n  ft: {ft}\n")
+    return str(path)
+
+
+def test_check_reports_identity_rate_and_noise_of_the_ft300(tmp_path: Path) -> None:
+    with FT300Emulator(ConstantWrench(np.array(WRENCH))) as emu:
+        profile = _profile(tmp_path, f"{{driver: robotiq-ft300, options: {{port: {emu.port}, rate_check_s: 0.2}}}}")
+        result = CliRunner().invoke(cli, ["check", "--profile", profile, "--seconds", "0.6", "--json"])
+    assert result.exit_code == 0, result.output
+    ft = json.loads(result.output)["roles"][0]
+    assert ft["identity"]["firmware"].startswith("F")
+    assert 80.0 <= ft["measured"]["rate_hz"] <= 110.0
+    assert np.allclose(ft["measured"]["mean"], WRENCH, atol=0.011)
+    assert max(ft["measured"]["noise_std"]) < 0.01
+
+
+def test_check_on_the_ati_node_and_a_failure_with_its_hint(tmp_path: Path) -> None:
+    bus = {"interface": "virtual", "channel": "check-ati"}
+    ft = "{driver: ati-netcanoem, options: {interface: virtual, channel: check-ati, timeout_s: 0.05}}"
+    with AtiCanEmulator(bus, source=ConstantWrench(np.array(WRENCH))):
+        ok = CliRunner().invoke(cli, ["check", "--profile", _profile(tmp_path, ft), "--seconds", "0.3"])
+    assert ok.exit_code == 0, ok.output
+    assert "serial: FT-EMU01" in ok.output
+    # No node on the bus any more: non-zero exit, and the message says what to check.
+    bad = CliRunner().invoke(cli, ["check", "--profile", _profile(tmp_path, ft), "--seconds", "0.3"])
+    assert bad.exit_code == 1
+    assert "did not answer" in bad.output and "check the bus, the base id and the bitrate" in bad.output
+
+
+def test_monitor_shows_the_wrench_and_stops(tmp_path: Path) -> None:
+    result = CliRunner().invoke(cli, ["monitor", "--profile", "sim", "--seconds", "0.3",
+                                      "--set", "drivers.ft.options.noise_force=0"])
+    assert result.exit_code == 0, result.output
+    assert "wrist wrench" in result.output and "Fz" in result.output
+    assert "samples in" in result.output
+
+
+def test_emulate_prints_how_to_point_a_profile_at_it() -> None:
+    result = CliRunner().invoke(cli, ["emulate", "ft300", "--for", "0.2"])
+    assert result.exit_code == 0, result.output
+    assert "driver: robotiq-ft300, options: {port: /dev/pts/" in result.output
+    unknown = CliRunner().invoke(cli, ["emulate", "nope"])
+    assert unknown.exit_code == 2 and "unknown emulator" in unknown.output and "ft300" in unknown.output
