@@ -26,6 +26,9 @@ BUILTIN: dict[str, str] = {
     "sim-gripper": "drivers.sim.drivers:SimGripper",
     "ati-netcanoem": "drivers.ft.ati_netcanoem:AtiNetCanOem",
     "robotiq-ft300": "drivers.ft.robotiq_ft300:RobotiqFT300",
+    "cia402-puma": "drivers.arm.cia402:Cia402PumaArm",
+    "cia401-valve": "drivers.gripper.cia401_valve:Cia401ValveGripper",
+    "modbus-valve": "drivers.gripper.modbus_valve:ModbusValveGripper",
 }
 
 
@@ -33,6 +36,8 @@ BUILTIN: dict[str, str] = {
 EMULATORS: dict[str, str] = {
     "ft300": "drivers.emulators.ft300:main",
     "atican": "drivers.emulators.atican:main",
+    "gripper": "drivers.emulators.cia401:main",
+    "gripper-modbus": "drivers.emulators.modbus_io:main",
 }
 
 
