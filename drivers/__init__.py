@@ -24,6 +24,9 @@ BUILTIN: dict[str, str] = {
     "sim-ft": "drivers.sim.drivers:SimForceTorqueSensor",
     "sim-arm": "drivers.sim.drivers:SimArm",
     "sim-gripper": "drivers.sim.drivers:SimGripper",
+    "twin-ft": "drivers.twin.drivers:TwinForceTorqueSensor",
+    "twin-arm": "drivers.twin.drivers:TwinArm",
+    "twin-gripper": "drivers.twin.drivers:TwinGripper",
     "ati-netcanoem": "drivers.ft.ati_netcanoem:AtiNetCanOem",
     "robotiq-ft300": "drivers.ft.robotiq_ft300:RobotiqFT300",
     "cia402-puma": "drivers.arm.cia402:Cia402PumaArm",
@@ -36,6 +39,8 @@ BUILTIN: dict[str, str] = {
 EMULATORS: dict[str, str] = {
     "ft300": "drivers.emulators.ft300:main",
     "atican": "drivers.emulators.atican:main",
+    "arm": "drivers.emulators.cia402:main",
+    "cell": "drivers.emulators.cell:main",
     "gripper": "drivers.emulators.cia401:main",
     "gripper-modbus": "drivers.emulators.modbus_io:main",
 }

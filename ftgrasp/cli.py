@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import warnings
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -299,6 +300,8 @@ def calibrate_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None
 def main(argv: list[str] | None = None) -> None:
     """Console entry point."""
     warnings.showwarning = _show_warning
+    logging.basicConfig(format="ftgrasp: %(levelname)s: %(message)s", level=logging.WARNING)
+    logging.captureWarnings(False)
     cli.main(args=argv, prog_name="ftgrasp")
 
 

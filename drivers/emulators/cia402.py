@@ -533,3 +533,20 @@ def run_cli(interface: str = "udp_multicast", channel: str = DEFAULT_UDP_GROUP,
                     raise DriverError(f"CiA 402 emulator stopped: {emulator.error}") from emulator.error
         except KeyboardInterrupt:
             pass
+
+
+def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
+    """``ftgrasp emulate arm [--interface udp_multicast] [--channel GROUP] [--for S]``"""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="ftgrasp emulate arm", description="six CiA 402 drives of a PUMA 560")
+    ap.add_argument("--interface", default="udp_multicast", help="python-can interface")
+    ap.add_argument("--channel", default=DEFAULT_UDP_GROUP, help="python-can channel")
+    ap.add_argument("--nodes", type=int, nargs=6, default=(1, 2, 3, 4, 5, 6), help="the six node ids")
+    ap.add_argument("--for", dest="duration", type=float, help="stop after this many seconds")
+    a = ap.parse_args(argv)
+    stop = threading.Event()
+    if a.duration is not None:
+        threading.Timer(a.duration, stop.set).start()
+    run_cli(a.interface, a.channel, a.nodes, echo=echo, stop=stop)
+    return 0
