@@ -63,8 +63,7 @@ def measure_sensor(ft: ForceTorqueSensor, seconds: float, context: DriverContext
 
 def check_profile(profile: Profile, seconds: float = 2.0, min_rate_hz: float = 1.0) -> list[RoleReport]:
     """Open each configured driver in turn and report; never raises for a device problem (it is reported)."""
-    context = DriverContext(settings={"tool": profile.tool.model_dump(), "twin": profile.twin.model_dump(),
-                                      "payload": profile.payload.model_dump()})
+    context = registry.driver_context(profile)
     reports: list[RoleReport] = []
     built: list[tuple[str, str, Driver]] = []
     for role in ("ft", "arm", "gripper"):

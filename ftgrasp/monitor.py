@@ -21,7 +21,7 @@ from rich.table import Table
 from rich.text import Text
 
 from ftgrasp import registry
-from ftgrasp.hal import DriverContext, ForceTorqueSensor
+from ftgrasp.hal import ForceTorqueSensor
 from ftgrasp.profile import Profile
 
 AXES = (("Fx", "N"), ("Fy", "N"), ("Fz", "N"), ("Tx", "N·m"), ("Ty", "N·m"), ("Tz", "N·m"))
@@ -69,8 +69,7 @@ def monitor(profile: Profile, console: Console, seconds: float | None = None,
             refresh_hz: float = 10.0) -> dict[str, Any]:
     """Run the display until ``q``, Ctrl-C or ``seconds``; returns the last reading and statistics."""
     settings = profile.drivers.ft
-    context = DriverContext(settings={"tool": profile.tool.model_dump(), "twin": profile.twin.model_dump(),
-                                      "payload": profile.payload.model_dump()})
+    context = registry.driver_context(profile)
     ft = registry.build("ft", settings.driver, settings.options, context, where=f"{profile.name}: drivers.ft.options")
     assert isinstance(ft, ForceTorqueSensor)
     bias = np.zeros(6)

@@ -58,6 +58,13 @@ def validate_options(cls: type[Driver], options: dict[str, Any], where: str) -> 
         raise ProfileError(format_validation_error(where, exc, model=cls.Options)) from None
 
 
+def driver_context(profile: Any, gui: bool = False) -> DriverContext:
+    """The context the drivers of one session share: the profile sections a driver may need, as SI dicts."""
+    return DriverContext(settings={"tool": profile.tool.model_dump(), "twin": profile.twin.model_dump(),
+                                   "payload": profile.payload.model_dump(), "loop": profile.loop.model_dump()},
+                         gui=gui)
+
+
 def build(role: str, name: str, options: dict[str, Any], context: DriverContext, where: str) -> Driver:
     """Load, validate and construct the driver ``name`` for ``role`` (nothing is opened yet)."""
     cls = driver_class(name, role)

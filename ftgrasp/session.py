@@ -29,7 +29,7 @@ from ftgrasp import registry, spatial
 from ftgrasp.control.base import Finished, Motion, Step, Tick
 from ftgrasp.control.limits import SafetyLimits
 from ftgrasp.errors import ConfigError, DriverError, FtgraspError, Interrupted, SafetyFault
-from ftgrasp.hal import Arm, Driver, DriverContext, ForceTorqueSensor, Gripper, GripperCommand, GripperState
+from ftgrasp.hal import Arm, Driver, ForceTorqueSensor, Gripper, GripperCommand, GripperState
 from ftgrasp.loop import Clock, ControlLoop, LoopStats, SimClock, TickTiming, WallClock
 from ftgrasp.profile import FrameSettings, Profile
 from ftgrasp.record import Recorder, new_session_dir
@@ -57,8 +57,7 @@ class Session:
         self.profile = profile
         self.command = command
         self.out = Path(out) if out is not None else Path(profile.record.out)
-        self.context = DriverContext(settings={"tool": profile.tool.model_dump(), "twin": profile.twin.model_dump(),
-                                               "payload": profile.payload.model_dump()}, gui=gui)
+        self.context = registry.driver_context(profile, gui)
         self.E = frame_matrix(profile.tool.flange_to_tool)
         self.E_inv = spatial.inverse(self.E)
         self.flange_to_sensor = frame_matrix(profile.tool.flange_to_sensor)
