@@ -21,4 +21,4 @@ motions:
   approach:
     max_ticks: 20000
 twin:
-  scene: lug
+  scene: block     # the lug and pin scenes arrive with the rest of the twin

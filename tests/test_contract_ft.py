@@ -47,7 +47,7 @@ def device(name: str) -> Iterator[tuple[dict[str, Any], float | None]]:
         bus = {"interface": "virtual", "channel": f"contract-{next(_channels)}"}
         with AtiCanEmulator(bus, base_id=0x0A, source=ConstantWrench(WRENCH)):
             yield {**bus, "base_id": 0x0A, "timeout_s": 0.05}, 0.01
-    elif name == "sim-ft":
+    elif name in ("sim-ft", "twin-ft"):
         yield {}, None
     else:
         pytest.skip(f"no emulator known to the contract for {name}")

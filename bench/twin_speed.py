@@ -1,0 +1,91 @@
+"""How much faster than real time the PyBullet twin runs on the sim clock.
+
+A 20 s scenario at 28 ms control ticks with 1 kHz physics: the arm holds still for the first half, then the tool
+moves slowly (a 10 mm, 0.1 Hz circle in the horizontal plane plus a 5 mm vertical sway). Every tick reads the
+F/T sensor and the arm and writes a flange setpoint through the drivers, as a session does. The time inside
+``stepSimulation`` is measured separately, so the report says what dominates. Prints one JSON object:
+
+    python bench/twin_speed.py [--seconds 20] [--period 0.028]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from drivers.twin.drivers import TwinArm, TwinForceTorqueSensor, TwinGripper
+from ftgrasp.hal import DriverContext
+
+
+def run(seconds: float, period: float) -> dict[str, Any]:
+    context = DriverContext(settings={"twin": {"scene": "block"}})
+    ft, arm, gripper = TwinForceTorqueSensor(None, context), TwinArm(None, context), TwinGripper(None, context)
+    t_build = time.perf_counter()
+    for d in (ft, arm, gripper):
+        d.configure()
+    for d in (ft, arm, gripper):
+        d.activate()
+    build = time.perf_counter() - t_build
+    world = arm.world
+    p = world.p
+    # Time spent inside pybullet's stepSimulation, by wrapping the function the world calls.
+    inside = [0.0]
+    real_step = p.stepSimulation
+
+    def timed_step(**kw: Any) -> Any:
+        t = time.perf_counter()
+        out = real_step(**kw)
+        inside[0] += time.perf_counter() - t
+        return out
+
+    p.stepSimulation = timed_step
+    start = arm.read().flange.copy()
+    ticks = round(seconds / period)
+    t0 = time.perf_counter()
+    sim0 = world.time
+    for k in range(ticks):
+        t = k * period
+        setpoint = start.copy()
+        if t >= seconds / 2:
+            s = t - seconds / 2
+            setpoint[0, 3] += 0.010 * (math.cos(2 * math.pi * 0.1 * s) - 1.0)
+            setpoint[1, 3] += 0.010 * math.sin(2 * math.pi * 0.1 * s)
+            setpoint[2, 3] += 0.005 * math.sin(2 * math.pi * 0.05 * s)
+        world.advance(period)
+        ft.read()
+        arm.read()
+        gripper.read()
+        arm.write(setpoint)
+    wall = time.perf_counter() - t0
+    sim = world.time - sim0
+    tracking = float(np.linalg.norm(arm.read().flange[:3, 3] - setpoint[:3, 3]))
+    p.stepSimulation = real_step
+    for d in (gripper, arm, ft):
+        d.close()
+    steps = round(sim / 0.001)
+    return {
+        "realtime_factor": round(sim / wall, 1),
+        "sim_seconds": round(sim, 3), "wall_seconds": round(wall, 3), "ticks": ticks, "physics_steps": steps,
+        "us_per_physics_step": round(wall / steps * 1e6, 1),
+        "us_in_stepSimulation": round(inside[0] / steps * 1e6, 1),
+        "fraction_in_stepSimulation": round(inside[0] / wall, 3),
+        "build_seconds": round(build, 3),
+        "final_tracking_error_mm": round(tracking * 1e3, 3),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--period", type=float, default=0.028)
+    args = parser.parse_args()
+    print(json.dumps(run(args.seconds, args.period)))
+
+
+if __name__ == "__main__":
+    main()

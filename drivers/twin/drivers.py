@@ -1,0 +1,144 @@
+"""The PyBullet twin's three drivers: ``twin-ft``, ``twin-arm``, ``twin-gripper``.
+
+They share one `TwinWorld` through the driver context (built when the first of them is configured, closed when
+the last is closed) and register it as the session's simulation, so the session runs them on the sim clock.
+All stamps are the world's physics time (s).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel
+
+from drivers.arm import puma560
+from drivers.twin.world import TwinArmOptions, TwinSensorOptions, TwinWorld, register_options, world_for
+from ftgrasp.hal import (
+    Arm,
+    ArmState,
+    DriverContext,
+    ForceTorqueSensor,
+    Gripper,
+    GripperCommand,
+    GripperState,
+    NoOptions,
+    WrenchSample,
+)
+
+Array = NDArray[np.float64]
+OPEN_WIDTH = 0.08  # m between the fingers when open (state only until the pneumatic model exists)
+CLOSED_WIDTH = 0.0
+
+
+class _TwinDriver:
+    simulated: ClassVar[bool] = True
+    world: TwinWorld
+    context: DriverContext
+    role: ClassVar[str]
+
+    def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
+                 name: str | None = None) -> None:
+        super().__init__(options, context, name)  # type: ignore[call-arg]
+        register_options(self.context, self.role, self.options)  # type: ignore[attr-defined]
+
+    def _attach(self) -> None:
+        self.world = world_for(self.context)
+        self.world.attach(self)
+
+    def _on_configure(self) -> None:
+        self._attach()
+
+    def _on_close(self) -> None:
+        world = getattr(self, "world", None)
+        if world is not None:
+            world.detach(self)
+
+
+class SensorModel(Protocol):
+    """How the twin's sensor turns the true wrench into what it reports (extension point: rate, window filter,
+    delivery latency, speed-dependent noise). ``sample`` gets the true wrench (N, N·m, sensor frame) and the
+    world time (s) and returns the reported wrench."""
+
+    def sample(self, wrench: Array, time: float) -> Array: ...
+
+
+class IdealSensorModel:
+    """Reports the true wrench at the end of each control period."""
+
+    def sample(self, wrench: Array, time: float) -> Array:
+        return wrench.copy()
+
+
+class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
+    """The wrist F/T sensor: PyBullet's reaction at the sensor's fixed joint, in the sensor frame, as the sensor
+    reports it (the tool's weight along gravity at rest; see `TwinWorld.read_reaction`). One new sample (seq + 1)
+    per `TwinWorld.advance`."""
+
+    Options: ClassVar[type[BaseModel]] = TwinSensorOptions
+
+    def _on_configure(self) -> None:
+        super()._on_configure()
+        self.model: SensorModel = IdealSensorModel()
+
+    def _read(self) -> WrenchSample:
+        w = self.world
+        return WrenchSample(self.model.sample(w.wrench, w.time), stamp=w.time, seq=w.seq)
+
+    def identity(self) -> dict[str, Any]:
+        return {"driver": self.name, "model": "PyBullet twin: fixed-joint reaction, ideal sensor"}
+
+
+class TwinArm(_TwinDriver, Arm):
+    """The PUMA 560 on joint position servos. ``write`` solves the closed-form IK (the start configuration, the
+    solution nearest the last target) and ramps the joints there over the next period; ``read`` is the FK of
+    the *measured* joint angles, so servo lag and inertia show. IK failures raise `KinematicsError`."""
+
+    Options: ClassVar[type[BaseModel]] = TwinArmOptions
+
+    def _on_configure(self) -> None:
+        super()._on_configure()
+        self.configuration = puma560.configuration_of(self.world.q_start)
+        self._q_target = self.world.servo.target.copy()
+
+    def _read(self) -> ArmState:
+        q = self.world.joint_positions()
+        return ArmState(puma560.fkine(q), q, self.world.time)
+
+    def _write(self, flange_setpoint: Any) -> None:
+        T = np.asarray(flange_setpoint, dtype=float)
+        q = puma560.ikine(T, self.configuration, self._q_target)
+        self._q_target = q
+        # Ramped over one control period, as the servo sees it: the physics steps of the last advance.
+        self.world.servo.command(q, self.world.last_advance_steps)
+
+    def identity(self) -> dict[str, Any]:
+        return {"driver": self.name, "model": "PyBullet twin: PUMA 560 (standard DH), joint position servos",
+                "configuration": self.configuration.code}
+
+    def tool_pose(self) -> Array:
+        """The measured tool frame S (4x4, base frame): FK of the joints times E."""
+        T: Array = self._read().flange @ self.world.E
+        return T
+
+
+class TwinGripper(_TwinDriver, Gripper):
+    """Two fingers that open or close in one tick (state only; the pneumatic model comes later)."""
+
+    Options: ClassVar[type[BaseModel]] = NoOptions
+
+    def _on_configure(self) -> None:
+        super()._on_configure()
+        self._commanded: GripperCommand | None = None
+        self._closed = False
+
+    def _read(self) -> GripperState:
+        closed = self._closed
+        return GripperState(CLOSED_WIDTH if closed else OPEN_WIDTH, open_switch=not closed, closed_switch=closed,
+                            pressure_ok=True, stamp=self.world.time, commanded=self._commanded)
+
+    def _write(self, command: GripperCommand) -> None:
+        self._commanded = command
+        self._closed = command is GripperCommand.CLOSE
+
