@@ -47,8 +47,6 @@ the joint angle (rad) at which the drive reads 0 counts. Gear ratios are signed 
 
 from __future__ import annotations
 
-import enum
-import errno
 import functools
 import logging
 import math
@@ -66,7 +64,43 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.arm import puma560
+from drivers.arm.cia402_protocol import (
+    ABSENT,
+    COB_EMCY,
+    COB_HEARTBEAT,
+    COB_RPDO1,
+    COB_SYNC,
+    COB_TPDO1,
+    CW_DISABLE_VOLTAGE,
+    CW_ENABLE_OPERATION,
+    CW_FAULT_RESET,
+    CW_QUICK_STOP,
+    DEVICE_PROFILE_402,
+    FAULTED,
+    MODE_CSP,
+    NMT_PRE_OPERATIONAL,
+    NMT_RESET_COMMUNICATION,
+    NMT_START,
+    NMT_STATES,
+    PDO1,
+    PDO_INVALID,
+    PDO_NO_RTR,
+    RPDO1_MAP,
+    SYNCHRONOUS,
+    TOWARD_ENABLED,
+    TPDO1_MAP,
+)
+
+# re-exported: the protocol used to live here, and tests and tools import these names from this module
+from drivers.arm.cia402_protocol import CW_SHUTDOWN as CW_SHUTDOWN
+from drivers.arm.cia402_protocol import CW_SWITCH_ON as CW_SWITCH_ON
+from drivers.arm.cia402_protocol import EMCY_CODES as EMCY_CODES
+from drivers.arm.cia402_protocol import SW_FOLLOWING_ERROR as SW_FOLLOWING_ERROR
+from drivers.arm.cia402_protocol import DriveState as DriveState
+from drivers.arm.cia402_protocol import JointScaling as JointScaling
+from drivers.arm.cia402_protocol import describe_emcy as describe_emcy
 from drivers.arm.puma560 import Configuration, KinematicsError
+from drivers.can_link import bus_config, connect_network, open_bus
 from ftgrasp.errors import DeviceTimeout, DriverError
 from ftgrasp.hal import Arm, ArmState, Lifecycle
 from ftgrasp.quantities import Angle, AngularSpeed, Time
@@ -74,137 +108,7 @@ from ftgrasp.quantities import Angle, AngularSpeed, Time
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
 
-# --- CiA 402 at the bit level ----------------------------------------------------------------------------
-MODE_CSP = 8  # modes of operation 0x6060: cyclic synchronous position
-CW_DISABLE_VOLTAGE, CW_QUICK_STOP, CW_SHUTDOWN = 0x0000, 0x0002, 0x0006
-CW_SWITCH_ON, CW_ENABLE_OPERATION, CW_FAULT_RESET = 0x0007, 0x000F, 0x0080
-SW_FOLLOWING_ERROR = 0x2000  # statusword bit 13 in CSP
-DEVICE_PROFILE_402 = 402
-PDO_INVALID = 0x8000_0000  # COB-ID bit 31: PDO disabled
-PDO_NO_RTR = 0x4000_0000
-SYNCHRONOUS = 1  # transmission type: every SYNC
-#: RPDO1 and TPDO1 as mapped by the driver: (controlword | statusword) u16, (target | actual position) i32.
-PDO1 = struct.Struct("<Hi")
-RPDO1_MAP = (0x6040_0010, 0x607A_0020)
-TPDO1_MAP = (0x6041_0010, 0x6064_0020)
-COB_SYNC, COB_EMCY, COB_TPDO1, COB_RPDO1, COB_HEARTBEAT = 0x080, 0x080, 0x180, 0x200, 0x700
-NMT_START, NMT_PRE_OPERATIONAL, NMT_RESET_COMMUNICATION = 0x01, 0x80, 0x82
-NMT_STATES = {0: "boot-up", 4: "stopped", 5: "operational", 127: "pre-operational"}
-ABSENT = (0x0602_0000, 0x0609_0011)  # SDO aborts: object / subindex does not exist
 MISSED_TPDO_LIMIT = 3  # SYNCs without a drive's TPDO before it is a fault
-
-#: EMCY error codes (CiA 301 / CiA 402) → what they mean; other codes fall back to their class.
-EMCY_CODES: dict[int, str] = {
-    0x1000: "generic error", 0x2310: "overcurrent", 0x2320: "short circuit", 0x3210: "DC link overvoltage",
-    0x3220: "DC link undervoltage", 0x4210: "drive temperature too high", 0x4310: "motor temperature too high",
-    0x5530: "memory error", 0x7305: "encoder error", 0x7500: "communication error",
-    0x8110: "CAN overrun (frames lost)", 0x8120: "CAN error passive", 0x8130: "heartbeat or life guard error",
-    0x8140: "recovered from bus-off", 0x8611: "following error", 0x8612: "reference limit",
-    0xFF00: "device specific error",
-}
-
-
-def describe_emcy(code: int) -> str:
-    """``"overcurrent"`` for 0x2310; a class name (``"current"``) for codes not in `EMCY_CODES`."""
-    if code in EMCY_CODES:
-        return EMCY_CODES[code]
-    classes = {0x1: "generic", 0x2: "current", 0x3: "voltage", 0x4: "temperature", 0x5: "device hardware",
-               0x6: "device software", 0x7: "additional modules", 0x8: "monitoring", 0x9: "external error"}
-    return classes.get(code >> 12, "device specific") + " error"
-
-
-class DriveState(enum.Enum):
-    """The CiA 402 power state machine, value = (statusword mask, bits)."""
-
-    NOT_READY_TO_SWITCH_ON = (0x4F, 0x00)
-    SWITCH_ON_DISABLED = (0x4F, 0x40)
-    READY_TO_SWITCH_ON = (0x6F, 0x21)
-    SWITCHED_ON = (0x6F, 0x23)
-    OPERATION_ENABLED = (0x6F, 0x27)
-    QUICK_STOP_ACTIVE = (0x6F, 0x07)
-    FAULT_REACTION_ACTIVE = (0x4F, 0x0F)
-    FAULT = (0x4F, 0x08)
-
-    @property
-    def bits(self) -> int:
-        """The statusword bits 0-6 of this state."""
-        return self.value[1]
-
-    @property
-    def label(self) -> str:
-        return self.name.lower().replace("_", " ")
-
-    @classmethod
-    def of(cls, statusword: int) -> DriveState:
-        """The state a statusword shows (bits 0-3, 5, 6)."""
-        return _STATE_OF_BITS[statusword & 0x7F]
-
-
-def _state_of(bits: int) -> DriveState:
-    for state in DriveState:
-        mask, pattern = state.value
-        if bits & mask == pattern:
-            return state
-    return DriveState.NOT_READY_TO_SWITCH_ON  # unreached: the 0x4F patterns cover every value
-
-
-_STATE_OF_BITS = tuple(_state_of(bits) for bits in range(128))  # the hot path decodes six per read
-
-
-FAULTED = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
-
-#: The controlword that takes a drive in each state one step toward operation enabled.
-TOWARD_ENABLED: dict[DriveState, int] = {
-    DriveState.NOT_READY_TO_SWITCH_ON: CW_DISABLE_VOLTAGE,  # the drive leaves it by itself
-    DriveState.SWITCH_ON_DISABLED: CW_SHUTDOWN,
-    DriveState.READY_TO_SWITCH_ON: CW_SWITCH_ON,
-    DriveState.SWITCHED_ON: CW_ENABLE_OPERATION,
-    DriveState.OPERATION_ENABLED: CW_ENABLE_OPERATION,
-    DriveState.QUICK_STOP_ACTIVE: CW_DISABLE_VOLTAGE,  # via switch on disabled, never straight back (16)
-    DriveState.FAULT_REACTION_ACTIVE: CW_DISABLE_VOLTAGE,
-    DriveState.FAULT: CW_DISABLE_VOLTAGE,  # fault reset is a rising edge of bit 7: 0x0000, then 0x0080
-}
-
-
-@dataclass(frozen=True)
-class JointScaling:
-    """Joint angle (rad) ↔ motor encoder counts for six joints: the driver's and the emulator's conversion.
-
-    ``counts = direction · gear · counts_per_rev / (2π) · (q − joint_offset)``; one count is
-    2π / (|gear| · counts_per_rev) rad at the joint (6.1 µrad for joint 1 at 16384 counts/rev).
-    """
-
-    counts_per_rev: int
-    gear_ratios: tuple[float, ...]
-    joint_offsets: tuple[float, ...]
-    directions: tuple[int, ...]
-
-    def __post_init__(self) -> None:
-        per_rad = (np.asarray(self.directions, dtype=np.float64) * np.asarray(self.gear_ratios, dtype=np.float64)
-                   * self.counts_per_rev / (2.0 * math.pi))
-        object.__setattr__(self, "_per_rad", per_rad)
-        object.__setattr__(self, "_offset", np.asarray(self.joint_offsets, dtype=np.float64))
-
-    @property
-    def counts_per_rad(self) -> Array:
-        """Signed counts per joint radian (6,)."""
-        per_rad: Array = object.__getattribute__(self, "_per_rad")
-        return per_rad
-
-    def to_counts_float(self, q: Array) -> Array:
-        """Exact (unrounded) counts for joint angles ``q`` (rad)."""
-        offset: Array = object.__getattribute__(self, "_offset")
-        return self.counts_per_rad * (np.asarray(q, dtype=np.float64) - offset)
-
-    def to_counts(self, q: Array) -> NDArray[np.int64]:
-        """Counts (int64, rounded to the nearest count) for joint angles ``q`` (rad)."""
-        return np.rint(self.to_counts_float(q)).astype(np.int64)
-
-    def to_joints(self, counts: NDArray[Any]) -> Array:
-        """Joint angles (rad) for encoder ``counts``."""
-        offset: Array = object.__getattribute__(self, "_offset")
-        q: Array = np.asarray(counts, dtype=np.float64) / self.counts_per_rad + offset
-        return q
 
 
 # --- options ------------------------------------------------------------------------------------------------
@@ -650,28 +554,11 @@ class Cia402PumaArm(Arm):
     # --- configure steps -----------------------------------------------------------------------------------
     def _open_network(self) -> None:
         o = self.opts
-        config: dict[str, Any] = {"interface": o.interface, "channel": o.channel}
-        if o.bitrate is not None:
-            config["bitrate"] = o.bitrate
-        if o.interface == "socketcan":  # the kernel drops other nodes' traffic
-            config["can_filters"] = [{"can_id": base + n, "can_mask": 0x7FF, "extended": False}
-                                     for n in o.node_ids for base in (COB_EMCY, COB_TPDO1, 0x580, COB_HEARTBEAT)]
-        try:
-            bus = can.Bus(**config)
-        except Exception as exc:  # python-can raises CanError, OSError, ImportError, ValueError by backend
-            if o.interface not in can.VALID_INTERFACES:
-                hint = f"use one of python-can's interfaces: {', '.join(sorted(can.VALID_INTERFACES))}"
-            elif o.interface == "socketcan" and getattr(exc, "errno", None) == errno.EAFNOSUPPORT:
-                hint = "this kernel has no SocketCAN: `modprobe can_raw` (and `vcan` for a virtual interface)"
-            elif o.interface == "socketcan":
-                hint = f"check `ip link show {o.channel}` and that the bitrate matches"
-            else:
-                hint = "check that the adapter is connected, its driver is installed and the bitrate matches"
-            raise DriverError(f"{self.name}: cannot open CAN interface {o.interface} channel {o.channel}: {exc}; "
-                              f"{hint}") from exc
-        net: Any = canopen.Network(bus)
-        net.NOTIFIER_CYCLE = 0.02  # the notifier's recv timeout bounds how long close() waits for its thread
-        net.connect()
+        # on socketcan the kernel drops other nodes' traffic
+        config = bus_config(o.interface, o.channel, o.bitrate, socketcan_filters=[
+            (base + n, 0x7FF) for n in o.node_ids for base in (COB_EMCY, COB_TPDO1, 0x580, COB_HEARTBEAT)])
+        # the notifier's recv timeout bounds how long close() waits for its thread
+        net: Any = connect_network(canopen.Network(open_bus(config, self.name)), 0.02)
         self._net = net
         self._nodes = []
         for j, n in enumerate(o.node_ids):

@@ -24,15 +24,16 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 import can
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.can_link import open_bus, standard_frame
+from drivers.emulators.base import ThreadedEmulator, point_profile, serve_until_stopped
 from drivers.emulators.sources import ConstantWrench, ReplayWrench, SpringContact, WrenchSource
-from ftgrasp.errors import ConfigError, DriverError
+from ftgrasp.errors import ConfigError
 
 Array = NDArray[np.float64]
 
@@ -64,7 +65,7 @@ def quantisation_tolerance(matrix: Array, counts_per_force: float = COUNTS_PER_F
     return tolerance
 
 
-class AtiCanEmulator:
+class AtiCanEmulator(ThreadedEmulator):
     """A Net CAN OEM node: ``AtiCanEmulator({"interface": "virtual", "channel": "t1"}, base_id=0x0A, source)``.
 
     ``source(t)`` gives the wrench (N, N·m, t in s since `start`); default zero. Fault injection:
@@ -79,6 +80,7 @@ class AtiCanEmulator:
                  unit_codes: tuple[int, int] = (2, 3)) -> None:
         if not 0 <= base_id <= 0x7F:
             raise ValueError(f"base id 0x{base_id:X} out of range 0–0x7F")
+        super().__init__()
         self.bus_config = dict(bus_config)
         self.base_id = base_id
         self.source: WrenchSource = source if source is not None else ConstantWrench()
@@ -90,7 +92,6 @@ class AtiCanEmulator:
         self.calibrations: list[Array] = [base, (2 * base).astype(np.float32).astype(np.float64)]
         self.offset = np.asarray(gauge_offset, dtype=np.float64)
         self.requests: collections.Counter[int] = collections.Counter()
-        self.error: BaseException | None = None
         self._active = 0
         self._status = 0
         self._saturated: int | None = None
@@ -98,8 +99,6 @@ class AtiCanEmulator:
         self._drop_second = 0
         self._delay_s = 0.0
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._bus: can.BusABC | None = None
         self._t0 = 0.0
         # udp_multicast hands our own replies back; the set-calibration echo looks like a request
@@ -151,48 +150,25 @@ class AtiCanEmulator:
         return out
 
     # --- thread --------------------------------------------------------------------------------------
-    def start(self) -> Self:
-        """Open the bus and answer requests in a background thread. Raises `DriverError` if the bus won't open."""
-        if self._thread is not None:
-            return self
-        try:
-            self._bus = can.Bus(**self.bus_config)
-        except Exception as exc:
-            hint = "; `pip install msgpack` (python-can's udp_multicast needs it)" if "msgpack" in str(exc) else ""
-            raise DriverError(f"ATI CAN emulator: cannot open CAN interface {self.bus_config.get('interface')} "
-                              f"channel {self.bus_config.get('channel')}: {exc}{hint}") from exc
-        self._stop.clear()
-        self._t0 = time.monotonic()
-        self._thread = threading.Thread(target=self._run, name=f"atican-0x{self.base_id:02X}", daemon=True)
-        self._thread.start()
-        return self
+    def _thread_name(self) -> str:
+        return f"atican-0x{self.base_id:02X}"
 
-    def stop(self) -> None:
-        """Stop answering and close the bus; safe to call twice."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+    def _open(self) -> None:
+        """Open the bus (`start` then answers requests in a thread); `DriverError` if the bus won't open."""
+        self._bus = open_bus(self.bus_config, "ATI CAN emulator", hint=False, msgpack_hint=True)
+        self._t0 = time.monotonic()
+
+    def _close(self) -> None:
         if self._bus is not None:
             self._bus.shutdown()
             self._bus = None
 
-    def __enter__(self) -> Self:
-        return self.start()
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
-
     def _run(self) -> None:
         assert self._bus is not None
-        try:
-            while not self._stop.is_set():
-                msg = self._bus.recv(_POLL_S)
-                if msg is not None:
-                    self._handle(msg)
-        except BaseException as exc:  # recorded for run_cli and tests; the thread must not die silently
-            self.error = exc
+        while not self._stop.is_set():
+            msg = self._bus.recv(_POLL_S)
+            if msg is not None:
+                self._handle(msg)
 
     def _handle(self, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.arbitration_id >> 4 != self.base_id:
@@ -214,7 +190,7 @@ class AtiCanEmulator:
             time.sleep(delay)
         assert self._bus is not None
         for reply_op, payload in replies:
-            reply = can.Message(arbitration_id=(self.base_id << 4) | reply_op, data=payload, is_extended_id=False)
+            reply = standard_frame((self.base_id << 4) | reply_op, payload)
             if self._loopback:
                 self._echoes[(reply.arbitration_id, payload)] += 1
             self._bus.send(reply)
@@ -281,16 +257,8 @@ def run_cli(interface: str = "udp_multicast", channel: str = DEFAULT_UDP_GROUP, 
         echo(f"ATI Net CAN OEM emulator: base id 0x{base_id:02X} on {interface} channel {channel}, "
              f"source {source_kind}; serial {emulator.serial.decode().strip()}, "
              f"{COUNTS_PER_FORCE} counts/N, {COUNTS_PER_TORQUE} counts/N·m")
-        echo("point a profile at it with:")
-        echo(f"  drivers: {{ft: {{driver: ati-netcanoem, options: {{interface: {interface}, channel: {channel}, "
-             f"base_id: {base_id}}}}}}}")
-        echo("Ctrl-C to stop")
-        try:
-            while not stop.wait(0.2):
-                if emulator.error is not None:
-                    raise DriverError(f"ATI CAN emulator stopped: {emulator.error}") from emulator.error
-        except KeyboardInterrupt:
-            pass
+        point_profile(echo, "ft", "ati-netcanoem", f"interface: {interface}, channel: {channel}, base_id: {base_id}")
+        serve_until_stopped(emulator, stop=stop, label="ATI CAN emulator")
 
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:

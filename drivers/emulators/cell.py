@@ -13,13 +13,13 @@ from __future__ import annotations
 import argparse
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from types import TracebackType
 from typing import Any, Self
 
 import numpy as np
 
 from drivers.arm import puma560
 from drivers.emulators.atican import AtiCanEmulator
+from drivers.emulators.base import EmulatorContext
 from drivers.emulators.cia401 import Cia401ValveEmulator, PneumaticCylinder
 from drivers.emulators.cia402 import DEFAULT_UDP_GROUP, START_JOINTS, Cia402ArmEmulator
 from drivers.emulators.sources import SpringContact
@@ -28,7 +28,7 @@ from ftgrasp import spatial
 TOOL = spatial.transform(p=[0.0, 0.0, 0.1624])  # flange → tool frame S (the thesis's plate tool)
 
 
-class EmulatedCell:
+class EmulatedCell(EmulatorContext):
     """Arm, gripper and F/T sensor emulators on ``bus_config``, the sensor feeling a spring plane
     ``surface_below`` (m) under the tool's start position, of ``stiffness`` (N/m)."""
 
@@ -64,13 +64,6 @@ class EmulatedCell:
     def stop(self) -> None:
         for emulator in (self.ft, self.valve, self.arm):
             emulator.stop()
-
-    def __enter__(self) -> Self:
-        return self.start()
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
 
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:

@@ -1,7 +1,7 @@
 """A pneumatic gripper behind a CiA 401 digital I/O node on a python-can bus, for the ``cia401-valve`` driver.
 
-Also home of the gripper model both I/O emulators wrap (`PneumaticCylinder`, `Wiring`; the Modbus one is in
-`drivers.emulators.modbus_io`).
+The gripper model both I/O emulators wrap (`PneumaticCylinder`, `Wiring`, `CylinderRig`) is in
+`drivers.emulators.cylinder` and importable from here; the Modbus one is in `drivers.emulators.modbus_io`.
 
 The node is a canopen `LocalNode` serving the objects of `drivers.gripper.cia401_valve.object_dictionary`:
 SDO, NMT (boot-up, then pre-operational), the producer heartbeat (0x1017), RPDO1 → outputs 0x6200 and inputs
@@ -22,191 +22,22 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from types import TracebackType
-from typing import Any, Literal, Self
+from typing import Any
 
 import can
 import canopen
 
+from drivers.can_link import connect_network, open_bus
+from drivers.emulators.base import point_profile, serve_until_stopped
+from drivers.emulators.cylinder import CylinderRig as CylinderRig
+from drivers.emulators.cylinder import PneumaticCylinder as PneumaticCylinder
+from drivers.emulators.cylinder import Position as Position
+from drivers.emulators.cylinder import ValveKind as ValveKind
+from drivers.emulators.cylinder import Wiring as Wiring
 from drivers.gripper.cia401_valve import object_dictionary
-from ftgrasp.errors import DriverError
 
 DEFAULT_UDP_GROUP = "239.74.163.2"  # python-can's UdpMulticastBus.DEFAULT_GROUP_IPv4
 _TICK_S = 0.002
-Position = Literal["open", "closed"]  # a valve position, an end stop, a reed switch
-ValveKind = Literal["single", "double"]
-
-
-# --- the gripper model ---------------------------------------------------------------------------------
-class PneumaticCylinder:
-    """Two fingers on a double-acting cylinder behind a 5/2 valve, with reed switches and a pressure switch.
-
-    ``opening`` runs from ``stroke`` (m, fully open) to 0 (closed); with air the fingers move towards the
-    valve's side at a flow-limited ``stroke / full_stroke_time`` (m/s); a part of width ``w`` between them stops
-    them at ``w``; without air they stay where they are. The reed switches are on within ``switch_band`` (m)
-    of their end stop. The valve: ``single`` follows `set_solenoid` (energised = not ``rest``; off = the spring
-    returns it to ``rest``); ``double`` follows `set_coils` (one coil on switches it, none or both hold).
-    Not thread-safe: the emulators lock around it.
-    """
-
-    def __init__(self, stroke: float = 0.08, full_stroke_time: float = 0.2, valve: ValveKind = "single",
-                 rest: Position = "closed", spool: Position | None = None, switch_band: float = 0.001) -> None:
-        if stroke <= 0 or full_stroke_time <= 0:
-            raise ValueError("stroke and full_stroke_time must be positive")
-        self.stroke = stroke
-        self.speed = stroke / full_stroke_time
-        self.valve = valve
-        self.rest: Position = rest
-        self.spool: Position = spool if spool is not None else rest
-        self.opening = 0.0 if self.spool == "closed" else stroke
-        self.switch_band = switch_band
-        self.part_width: float | None = None
-        self.pressure = True
-        self.stuck: dict[Position, bool] = {}
-
-    # --- the valve -----------------------------------------------------------------------------------
-    def set_solenoid(self, on: bool) -> None:
-        """Single-solenoid valve: energised → the position that is not ``rest``; off → ``rest`` (spring)."""
-        if self.valve != "single":
-            raise ValueError("set_solenoid is for a single-solenoid valve; use set_coils")
-        other: Position = "open" if self.rest == "closed" else "closed"
-        self.spool = other if on else self.rest
-
-    def set_coils(self, close: bool, open: bool) -> None:
-        """Double-solenoid valve: the close coil alone closes, the open coil alone opens, none or both hold."""
-        if self.valve != "double":
-            raise ValueError("set_coils is for a double-solenoid valve; use set_solenoid")
-        if close != open:
-            self.spool = "closed" if close else "open"
-
-    # --- the world -----------------------------------------------------------------------------------
-    def advance(self, dt: float) -> None:
-        """Move the fingers for ``dt`` seconds."""
-        if not self.pressure or dt <= 0:
-            return
-        step = self.speed * dt
-        if self.spool == "open":
-            self.opening = min(self.stroke, self.opening + step)
-            return
-        w = self.part_width
-        floor = w if w is not None and self.opening >= w - 1e-12 else 0.0
-        self.opening = max(floor, self.opening - step)
-
-    def set_part(self, width: float | None) -> None:
-        """Put a part of ``width`` (m) between the fingers (it stops them when they close on it), or take it
-        away (None: closed fingers then go on closing)."""
-        if width is not None and not 0 < width < self.stroke:
-            raise ValueError(f"a part must be narrower than the stroke ({self.stroke * 1e3:g} mm), got {width}")
-        self.part_width = width
-
-    def stick_switch(self, which: Position, value: bool | None) -> None:
-        """Hold the ``open`` or ``closed`` reed switch at ``value`` whatever the fingers do; None frees it."""
-        if value is None:
-            self.stuck.pop(which, None)
-        else:
-            self.stuck[which] = value
-
-    @property
-    def open_switch(self) -> bool:
-        """The open end-stop switch (made = True)."""
-        return self.stuck.get("open", self.opening >= self.stroke - self.switch_band)
-
-    @property
-    def closed_switch(self) -> bool:
-        """The closed end-stop switch (made = True)."""
-        return self.stuck.get("closed", self.opening <= self.switch_band)
-
-    @property
-    def pressure_ok(self) -> bool:
-        """The supply pressure switch (made = pressure present)."""
-        return self.pressure
-
-    @property
-    def holding(self) -> bool:
-        """True when the fingers are closed on the part (valve closed, fingers at the part's width)."""
-        return self.spool == "closed" and self.part_width is not None and abs(self.opening - self.part_width) < 1e-9
-
-
-@dataclass(frozen=True)
-class Wiring:
-    """Which output drives which solenoid and which input each switch is on (bit numbers for CiA 401, coil
-    and discrete-input addresses for Modbus). ``active_low``: a made switch reads 0. Unwired inputs read 0."""
-
-    output: int = 0
-    close_output: int = 0
-    open_output: int = 1
-    open_input: int = 0
-    closed_input: int = 1
-    pressure_input: int | None = 2
-    active_low: bool = False
-
-    def drive(self, cylinder: PneumaticCylinder, level: Callable[[int], bool]) -> None:
-        """Make the valve follow the outputs; ``level(output)`` is an output's state."""
-        if cylinder.valve == "single":
-            cylinder.set_solenoid(level(self.output))
-        else:
-            cylinder.set_coils(level(self.close_output), level(self.open_output))
-
-    def input_levels(self, cylinder: PneumaticCylinder) -> dict[int, bool]:
-        """Input → electrical level for the wired switches."""
-        made = {self.open_input: cylinder.open_switch, self.closed_input: cylinder.closed_switch}
-        if self.pressure_input is not None:
-            made[self.pressure_input] = cylinder.pressure_ok
-        return {channel: on != self.active_low for channel, on in made.items()}
-
-
-class CylinderRig:
-    """A cylinder with its wiring, stepped in real time under a lock, with the faults a test injects; the base
-    of both I/O emulators."""
-
-    def __init__(self, cylinder: PneumaticCylinder | None = None, wiring: Wiring | None = None) -> None:
-        self.cylinder = cylinder if cylinder is not None else PneumaticCylinder()
-        self.wiring = wiring if wiring is not None else Wiring()
-        self._lock = threading.RLock()
-        self._last_step = time.monotonic()
-
-    def _step(self) -> None:
-        """Advance the cylinder to now (call with the lock held)."""
-        now = time.monotonic()
-        self.cylinder.advance(now - self._last_step)
-        self._last_step = now
-
-    @property
-    def opening(self) -> float:
-        """The finger opening now (m)."""
-        with self._lock:
-            self._step()
-            return self.cylinder.opening
-
-    @property
-    def holding(self) -> bool:
-        """True when the fingers are closed on the part."""
-        with self._lock:
-            self._step()
-            return self.cylinder.holding
-
-    def set_part(self, width: float | None) -> None:
-        """See `PneumaticCylinder.set_part` (m)."""
-        with self._lock:
-            self._step()
-            self.cylinder.set_part(width)
-
-    def stick_switch(self, which: Position, value: bool | None) -> None:
-        """See `PneumaticCylinder.stick_switch`."""
-        with self._lock:
-            self.cylinder.stick_switch(which, value)
-
-    def lose_pressure(self) -> None:
-        """The air supply fails: the fingers stop where they are and the pressure switch opens."""
-        with self._lock:
-            self._step()
-            self.cylinder.pressure = False
-
-    def restore_pressure(self) -> None:
-        """The air supply is back."""
-        with self._lock:
-            self._step()
-            self.cylinder.pressure = True
 
 
 def _bits(levels: Mapping[int, bool]) -> int:
@@ -272,7 +103,6 @@ class Cia401ValveEmulator(CylinderRig):
             raise ValueError(f"node id {node_id} out of range 1–127")
         self.bus_config = dict(bus_config)
         self.node_id = node_id
-        self.error: BaseException | None = None
         self.comm_faults = 0
         self.fault_reason: str | None = None
         self.off_bus = False
@@ -284,8 +114,6 @@ class Cia401ValveEmulator(CylinderRig):
         self._tpdo = _Tpdo()
         self._node: Any = self._make_node()
         self._network: _NodeNetwork | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self.wiring.drive(self.cylinder, self._output)
 
     def _make_node(self) -> Any:
@@ -366,51 +194,27 @@ class Cia401ValveEmulator(CylinderRig):
             self._boot()
 
     # --- thread --------------------------------------------------------------------------------------
-    def start(self) -> Self:
-        """Open the bus, boot the node and run it in a background thread. Raises `DriverError` if the bus
-        won't open."""
-        if self._thread is not None:
-            return self
-        try:
-            bus = can.Bus(**self.bus_config)
-        except Exception as exc:
-            raise DriverError(f"CiA 401 emulator: cannot open CAN interface {self.bus_config.get('interface')} "
-                              f"channel {self.bus_config.get('channel')}: {exc}") from exc
-        network = _NodeNetwork(bus, self)
-        network.NOTIFIER_CYCLE = 0.05  # canopen's default (1 s) would make stop() wait up to a second
-        network[self.node_id] = self._node
-        network.connect()
-        self._network = network
-        self._boot()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"cia401-node-{self.node_id}", daemon=True)
-        self._thread.start()
-        return self
+    def _thread_name(self) -> str:
+        return f"cia401-node-{self.node_id}"
 
-    def stop(self) -> None:
-        """Stop the node and close the bus; safe to call twice."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+    def _open(self) -> None:
+        """Open the bus and boot the node (`start` then runs it in a thread); `DriverError` if the bus won't open."""
+        network = _NodeNetwork(open_bus(self.bus_config, "CiA 401 emulator", hint=False), self)
+        network[self.node_id] = self._node
+        # canopen's default notifier cycle (1 s) would make stop() wait up to a second
+        self._network = connect_network(network, 0.05)
+        self._boot()
+
+    def _close(self) -> None:
+        """Stop the heartbeat and close the bus."""
         network, self._network = self._network, None
         if network is not None:
             self._node.nmt.stop_heartbeat()
             network.disconnect()
 
-    def __enter__(self) -> Self:
-        return self.start()
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
-
     def _run(self) -> None:
-        try:
-            while not self._stop.wait(_TICK_S):
-                self._tick()
-        except BaseException as exc:  # recorded for run_cli and tests; the thread must not die silently
-            self.error = exc
+        while not self._stop.wait(_TICK_S):
+            self._tick()
 
     # --- the node's behaviour ------------------------------------------------------------------------
     def _boot(self) -> None:
@@ -554,16 +358,10 @@ def run_cli(interface: str = "udp_multicast", channel: str = DEFAULT_UDP_GROUP, 
              + (f" (rest {rest})" if valve == "single" else "") + ", 80 mm stroke in 0.2 s"
              + (f", a {part_mm:g} mm part between the fingers" if part_mm is not None else ""))
         outputs = "output: 0" if valve == "single" else "close_output: 0, open_output: 1"
-        echo("point a profile at it with:")
-        echo(f"  drivers: {{gripper: {{driver: cia401-valve, options: {{interface: {interface}, channel: {channel}, "
-             f"node_id: {node_id}, valve: {valve}, {outputs}, open_input: 0, closed_input: 1, pressure_input: 2}}}}}}")
-        echo("Ctrl-C to stop")
-        try:
-            while not stop.wait(0.2):
-                if emulator.error is not None:
-                    raise DriverError(f"CiA 401 emulator stopped: {emulator.error}") from emulator.error
-        except KeyboardInterrupt:
-            pass
+        point_profile(echo, "gripper", "cia401-valve", f"interface: {interface}, channel: {channel}, "
+                      f"node_id: {node_id}, valve: {valve}, {outputs}, open_input: 0, closed_input: 1, "
+                      "pressure_input: 2")
+        serve_until_stopped(emulator, stop=stop, label="CiA 401 emulator")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -37,25 +37,18 @@ import struct
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
-import can
 import canopen
 import numpy as np
 from canopen import SdoAbortedError
 from numpy.typing import NDArray
 
 from drivers.arm import puma560
-from drivers.arm.cia402 import (
-    CW_FAULT_RESET,
-    MODE_CSP,
-    SW_FOLLOWING_ERROR,
-    DriveState,
-    JointScaling,
-)
+from drivers.arm.cia402_protocol import CW_FAULT_RESET, MODE_CSP, SW_FOLLOWING_ERROR, DriveState, JointScaling
+from drivers.can_link import connect_network, open_bus
+from drivers.emulators.base import ThreadedEmulator, point_profile, serve_until_stopped
 from drivers.emulators.cia402_od import MAPPABLE, PDO_INVALID, build_drive_od
-from ftgrasp.errors import DriverError
 
 Array = NDArray[np.float64]
 DEFAULT_UDP_GROUP = "239.74.163.2"  # python-can's UdpMulticastBus.DEFAULT_GROUP_IPv4
@@ -116,7 +109,7 @@ class _Drive:
         return sw
 
 
-class Cia402ArmEmulator:
+class Cia402ArmEmulator(ThreadedEmulator):
     """Six CiA 402 drives of a PUMA 560 on one python-can bus (see the module docstring).
 
     ``bus_config`` is passed to ``can.Bus`` (e.g. ``{"interface": "virtual", "channel": "t1"}``); the conversion
@@ -132,6 +125,7 @@ class Cia402ArmEmulator:
                  following_error_limit: float = 0.05, quick_stop_option: int = 6) -> None:
         if len(node_ids) != 6 or len(set(node_ids)) != 6:
             raise ValueError(f"need six distinct node ids, got {list(node_ids)}")
+        super().__init__()
         self.bus_config = dict(bus_config)
         self.node_ids = tuple(node_ids)
         self.scaling = JointScaling(counts_per_rev, tuple(gear_ratios), tuple(joint_offsets), tuple(directions))
@@ -140,12 +134,9 @@ class Cia402ArmEmulator:
         self._windows = [round(abs(c) * following_error_limit) for c in self.scaling.counts_per_rad]
         self.quick_stop_option = quick_stop_option
         self.syncs = 0
-        self.error: BaseException | None = None
         self.drives: list[_Drive] = []
         self._routes: dict[int, tuple[_Drive, int, list[Entry]]] = {}  # RPDO COB-ID → (drive, type, entries)
         self._lock = threading.RLock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._net: Any = None
 
     # --- what the drives are doing -------------------------------------------------------------------------
@@ -213,21 +204,14 @@ class Cia402ArmEmulator:
             self.drives[joint - 1].stalled = stalled
 
     # --- start and stop ------------------------------------------------------------------------------------
-    def start(self) -> Self:
-        """Open the bus, boot the six drives (boot-up, pre-operational) and watch heartbeats in a thread.
+    def _thread_name(self) -> str:
+        return "cia402-emulator"
 
-        Raises `DriverError` when the bus does not open.
-        """
-        if self._net is not None:
-            return self
-        try:
-            bus = can.Bus(**self.bus_config)
-        except Exception as exc:
-            raise DriverError(f"CiA 402 emulator: cannot open CAN interface {self.bus_config.get('interface')} "
-                              f"channel {self.bus_config.get('channel')}: {exc}") from exc
-        net: Any = canopen.Network(bus)
-        net.NOTIFIER_CYCLE = 0.02  # bounds how long stop() waits for the notifier thread
-        net.connect()
+    def _open(self) -> None:
+        """Open the bus and boot the six drives (boot-up, pre-operational); `start` then watches heartbeats in a
+        thread. `DriverError` when the bus does not open."""
+        # the notifier cycle bounds how long stop() waits for the notifier thread
+        net: Any = connect_network(canopen.Network(open_bus(self.bus_config, "CiA 402 emulator", hint=False)), 0.02)
         self._net = net
         self.drives = []
         for j, n in enumerate(self.node_ids):
@@ -244,29 +228,14 @@ class Cia402ArmEmulator:
         for d in self.drives:
             d.node.nmt.send_command(0x81)  # power on: boot-up message
             d.node.nmt.send_command(0x80)  # then pre-operational (heartbeat from 0x1017, 0 = off)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._watch, name="cia402-emulator", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        """Stop the heartbeats and close the bus; safe to call twice."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+    def _close(self) -> None:
+        """Stop the heartbeats and close the bus."""
         net, self._net = self._net, None
         if net is not None:
             for d in self.drives:
                 d.node.nmt.stop_heartbeat()
             net.disconnect()
-
-    def __enter__(self) -> Self:
-        return self.start()
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
 
     # --- object dictionary callbacks (notifier thread) -----------------------------------------------------
     def _on_read(self, d: _Drive, *, index: int, subindex: int, od: Any) -> int | None:
@@ -489,24 +458,22 @@ class Cia402ArmEmulator:
                 if d.consumer is not None and d.consumer[0] == can_id - 0x700:
                     d.consumer_last, d.consumer_tripped = now, False
 
-    def _watch(self) -> None:
-        try:
-            while not self._stop.wait(_POLL_S):
-                now, tripped = time.monotonic(), []
-                with self._lock:
-                    for d in self.drives:
-                        if (d.consumer is None or d.consumer_last is None or d.consumer_tripped
-                                or now - d.consumer_last <= d.consumer[1]):
-                            continue
-                        d.consumer_tripped = True
-                        d.error_register |= _error_register(EMCY_HEARTBEAT)
-                        if d.state in (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE):
-                            self._fault(d, EMCY_HEARTBEAT)
-                        tripped.append(d)
-                for d in tripped:
-                    d.node.emcy.send(EMCY_HEARTBEAT, d.error_register)
-        except BaseException as exc:  # recorded for run_cli and tests; the thread must not die silently
-            self.error = exc
+    def _run(self) -> None:
+        """The thread: watch the heartbeats the drives consume."""
+        while not self._stop.wait(_POLL_S):
+            now, tripped = time.monotonic(), []
+            with self._lock:
+                for d in self.drives:
+                    if (d.consumer is None or d.consumer_last is None or d.consumer_tripped
+                            or now - d.consumer_last <= d.consumer[1]):
+                        continue
+                    d.consumer_tripped = True
+                    d.error_register |= _error_register(EMCY_HEARTBEAT)
+                    if d.state in (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE):
+                        self._fault(d, EMCY_HEARTBEAT)
+                    tripped.append(d)
+            for d in tripped:
+                d.node.emcy.send(EMCY_HEARTBEAT, d.error_register)
 
 
 def run_cli(interface: str = "udp_multicast", channel: str = DEFAULT_UDP_GROUP,
@@ -523,16 +490,9 @@ def run_cli(interface: str = "udp_multicast", channel: str = DEFAULT_UDP_GROUP,
         q = np.degrees(emulator.joints())
         echo(f"CiA 402 PUMA 560 emulator: six drives, nodes {list(node_ids)} on {interface} channel {channel}; "
              f"joints at ({', '.join(f'{x:.1f}' for x in q)}) deg")
-        echo("point a profile at it with:")
-        echo(f"  drivers: {{arm: {{driver: cia402-puma, options: {{interface: {interface}, channel: {channel}, "
-             f"node_ids: {list(node_ids)}}}}}}}")
-        echo("Ctrl-C to stop")
-        try:
-            while not stop.wait(0.2):
-                if emulator.error is not None:
-                    raise DriverError(f"CiA 402 emulator stopped: {emulator.error}") from emulator.error
-        except KeyboardInterrupt:
-            pass
+        point_profile(echo, "arm", "cia402-puma", f"interface: {interface}, channel: {channel}, "
+                      f"node_ids: {list(node_ids)}")
+        serve_until_stopped(emulator, stop=stop, label="CiA 402 emulator")
 
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:

@@ -14,33 +14,27 @@ frame). Requests with a valid CRC are kept in `requests`, so a test can check th
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import random
 import select
 import struct
 import threading
 import time
-import tty
 from collections.abc import Callable, Sequence
-from types import TracebackType
-from typing import Self
 
 import numpy as np
 
+from drivers.emulators.base import PtyEmulator, profile_line, serve_until_stopped
 from drivers.emulators.sources import ConstantWrench, ReplayWrench, SpringContact, WrenchSource
-from drivers.ft.robotiq_ft300 import OUTPUT_STREAM, REG_OUTPUT, SCALE, crc16_modbus, encode_frame
+from drivers.ft.robotiq_ft300 import OUTPUT_STREAM, REG_OUTPUT, SCALE, encode_frame
+from drivers.serial_link import crc16_modbus, with_crc
 
 JAM_RUN = 10  # this many 0xFF bytes in a row stop the stream
 _MODBUS_GAP_S = 0.05  # a partial request older than this is dropped (RTU frames end with a silence)
 _TICK_S = 0.01
 
 
-def _with_crc(body: bytes) -> bytes:
-    return body + crc16_modbus(body).to_bytes(2, "little")
-
-
-class FT300Emulator:
+class FT300Emulator(PtyEmulator):
     """An FT 300 played on a pty, in a thread. ``source(t)`` gives the wrench (N, N·m) at t s after `start`.
 
     ``firmware`` is three letters, a dash and three numbers (registers 500–502); ``serial_number`` three
@@ -48,9 +42,12 @@ class FT300Emulator:
     sensor does.
     """
 
+    record_errors = False  # an exception in the device loop ends the thread, printed by Python
+
     def __init__(self, source: WrenchSource | None = None, slave_id: int = 9, rate_hz: float = 100.0,
                  firmware: str = "FTS-3.0.5", serial_number: str = "RFT-2718", streaming_at_boot: bool = False,
                  seed: int = 0) -> None:
+        super().__init__()
         self.source: WrenchSource = source if source is not None else ConstantWrench()
         self._lock = threading.Lock()
         self._slave_id = slave_id
@@ -65,13 +62,6 @@ class FT300Emulator:
         self._jams = 0
         self._frames_sent = 0
         self._dropped = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._master, self._slave = os.openpty()
-        for fd in (self._master, self._slave):
-            tty.setraw(fd)
-        os.set_blocking(self._master, False)  # a port nobody reads fills up; frames are then dropped, not queued
-        self._port = os.ttyname(self._slave)
         self._t0 = time.monotonic()
 
     @staticmethod
@@ -88,11 +78,6 @@ class FT300Emulator:
         return regs
 
     # --- public API --------------------------------------------------------------------------------------
-    @property
-    def port(self) -> str:
-        """The pty slave's path (e.g. ``/dev/pts/7``): give it to the driver as its ``port``."""
-        return self._port
-
     @property
     def streaming(self) -> bool:
         with self._lock:
@@ -114,31 +99,6 @@ class FT300Emulator:
     def frames_sent(self) -> int:
         with self._lock:
             return self._frames_sent
-
-    def start(self) -> Self:
-        if self._thread is None:
-            self._t0 = time.monotonic()
-            self._thread = threading.Thread(target=self._run, name="ft300-emulator", daemon=True)
-            self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        """Stop the thread and close the pty (idempotent)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        for fd in (self._master, self._slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-        self._master = self._slave = -1
-
-    def __enter__(self) -> Self:
-        return self.start()
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
 
     def inject_bad_crc(self, n: int) -> None:
         """The next ``n`` stream frames carry a wrong CRC."""
@@ -166,6 +126,12 @@ class FT300Emulator:
             self._slave_id = slave_id
 
     # --- the device --------------------------------------------------------------------------------------
+    def _thread_name(self) -> str:
+        return "ft300-emulator"
+
+    def _open(self) -> None:
+        self._t0 = time.monotonic()
+
     def _run(self) -> None:
         rx = bytearray()
         last_rx = time.monotonic()
@@ -236,16 +202,16 @@ class FT300Emulator:
             regs = self._registers_now()
             wanted = range(first, first + count)
             if not 1 <= count <= 125 or any(r not in regs for r in wanted):
-                return _with_crc(bytes([addr, func | 0x80, 2]))
+                return with_crc(bytes([addr, func | 0x80, 2]))
             data = b"".join(regs[r].to_bytes(2, "big") for r in wanted)
-            return _with_crc(bytes([addr, func, len(data)]) + data)
+            return with_crc(bytes([addr, func, len(data)]) + data)
         if func == 16 and first == REG_OUTPUT and count == 1:
             value = int.from_bytes(frame[7:9], "big")
             with self._lock:
                 self._registers[REG_OUTPUT] = value
                 self._streaming = value == OUTPUT_STREAM
-            return _with_crc(frame[:6])
-        return _with_crc(bytes([addr, func | 0x80, 2 if func == 16 else 1]))
+            return with_crc(frame[:6])
+        return with_crc(bytes([addr, func | 0x80, 2 if func == 16 else 1]))
 
     def _registers_now(self) -> dict[int, int]:
         raw = np.clip(np.rint(self.source(time.monotonic() - self._t0) * SCALE), -32768, 32767).astype(int)
@@ -307,13 +273,8 @@ def run_cli(rate_hz: float = 100.0, source_kind: str = "constant", wrench: Seque
     with emulator:
         echo(f"Robotiq FT 300 emulator on {emulator.port} (slave {slave_id}, {rate_hz:g} Hz, {source_kind} "
              "source); Ctrl-C stops it. Point a profile at it with:")
-        echo(f"  drivers: {{ft: {{driver: robotiq-ft300, options: {{port: {emulator.port}, slave_id: {slave_id}}}}}}}")
-        end = None if duration_s is None else time.monotonic() + duration_s
-        try:
-            while end is None or time.monotonic() < end:
-                time.sleep(0.1 if end is None else max(0.0, min(0.1, end - time.monotonic())))
-        except KeyboardInterrupt:
-            pass
+        echo(profile_line("ft", "robotiq-ft300", f"port: {emulator.port}, slave_id: {slave_id}"))
+        serve_until_stopped(emulator, duration_s=duration_s, poll_s=0.1)
         echo(f"stopped after {emulator.frames_sent} frames, {len(emulator.requests)} Modbus requests, "
              f"{emulator.jams} stream stops")
     return 0

@@ -20,33 +20,17 @@ import contextlib
 import os
 import select
 import struct
-import threading
 import time
-import tty
 from collections.abc import Callable, Sequence
-from types import TracebackType
-from typing import Self
 
-from drivers.emulators.cia401 import CylinderRig, PneumaticCylinder, Position, ValveKind, Wiring
+from drivers.emulators.base import PtyEmulator, profile_line, serve_until_stopped
+from drivers.emulators.cylinder import CylinderRig, PneumaticCylinder, Position, ValveKind, Wiring
+from drivers.serial_link import crc16_modbus as crc16_modbus
+from drivers.serial_link import with_crc as with_crc
 
 _GAP_S = 0.05  # a partial request older than this is dropped (RTU frames end with a silence)
 _TICK_S = 0.002
 ILLEGAL_FUNCTION, ILLEGAL_ADDRESS, ILLEGAL_VALUE = 1, 2, 3
-
-
-def crc16_modbus(data: bytes | bytearray) -> int:
-    """CRC-16/MODBUS (reflected polynomial 0xA001, init 0xFFFF), sent low byte first."""
-    crc = 0xFFFF
-    for b in data:
-        crc ^= b
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
-    return crc
-
-
-def with_crc(body: bytes) -> bytes:
-    """``body`` followed by its CRC, low byte first."""
-    return body + crc16_modbus(body).to_bytes(2, "little")
 
 
 def pack_bits(values: Sequence[bool]) -> bytes:
@@ -58,7 +42,7 @@ def pack_bits(values: Sequence[bool]) -> bytes:
     return bytes(out)
 
 
-class ModbusIOEmulator(CylinderRig):
+class ModbusIOEmulator(CylinderRig, PtyEmulator):
     """A Modbus RTU I/O module (``slave_id``, default 1) driving a `PneumaticCylinder`, on a pty, in a thread.
 
     ``coils`` (list of bool, index = address - ``coil_base``) are the outputs, all off at power-up.
@@ -76,22 +60,9 @@ class ModbusIOEmulator(CylinderRig):
         self._requests: list[bytes] = []
         self._silent = False
         self._silent_until = 0.0
-        self.error: BaseException | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._master, self._slave = os.openpty()
-        for fd in (self._master, self._slave):
-            tty.setraw(fd)
-        os.set_blocking(self._master, False)
-        self._port = os.ttyname(self._slave)
         self.wiring.drive(self.cylinder, self._coil)
 
     # --- public API ----------------------------------------------------------------------------------
-    @property
-    def port(self) -> str:
-        """The pty slave's path (e.g. ``/dev/pts/7``): give it to the driver as its ``port``."""
-        return self._port
-
     @property
     def slave_id(self) -> int:
         return self._slave_id
@@ -137,33 +108,10 @@ class ModbusIOEmulator(CylinderRig):
         with self._lock:
             self._silent = False
 
-    def start(self) -> Self:
-        if self._thread is None:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="modbus-io-emulator", daemon=True)
-            self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        """Stop the thread and close the pty (idempotent)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        for fd in (self._master, self._slave):
-            if fd >= 0:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-        self._master = self._slave = -1
-
-    def __enter__(self) -> Self:
-        return self.start()
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
-
     # --- the module ----------------------------------------------------------------------------------
+    def _thread_name(self) -> str:
+        return "modbus-io-emulator"
+
     def _coil(self, address: int) -> bool:
         i = address - self.coil_base
         return 0 <= i < self.n_coils and self._coils[i]
@@ -171,20 +119,17 @@ class ModbusIOEmulator(CylinderRig):
     def _run(self) -> None:
         rx = bytearray()
         last_rx = time.monotonic()
-        try:
-            while not self._stop.is_set():
-                readable, _, _ = select.select([self._master], [], [], _TICK_S)
-                if readable:
-                    with contextlib.suppress(BlockingIOError, OSError):
-                        rx += os.read(self._master, 4096)
-                    last_rx = time.monotonic()
-                    self._serve(rx)
-                elif rx and time.monotonic() - last_rx > _GAP_S:
-                    rx.clear()
-                with self._lock:
-                    self._step()
-        except BaseException as exc:  # recorded for run_cli and tests; the thread must not die silently
-            self.error = exc
+        while not self._stop.is_set():
+            readable, _, _ = select.select([self._master], [], [], _TICK_S)
+            if readable:
+                with contextlib.suppress(BlockingIOError, OSError):
+                    rx += os.read(self._master, 4096)
+                last_rx = time.monotonic()
+                self._serve(rx)
+            elif rx and time.monotonic() - last_rx > _GAP_S:
+                rx.clear()
+            with self._lock:
+                self._step()
 
     def _serve(self, rx: bytearray) -> None:
         while len(rx) >= 8:
@@ -272,14 +217,9 @@ def run_cli(slave_id: int = 1, valve: ValveKind = "single", rest: Position = "cl
         outputs = "output: 0" if valve == "single" else "close_output: 0, open_output: 1"
         echo(f"Modbus RTU gripper I/O module on {emulator.port} (slave {slave_id}, {valve}-solenoid valve"
              + (f", rest {rest}" if valve == "single" else "") + "); Ctrl-C stops it. Point a profile at it with:")
-        echo(f"  drivers: {{gripper: {{driver: modbus-valve, options: {{port: {emulator.port}, slave_id: {slave_id}, "
-             f"valve: {valve}, {outputs}, open_input: 0, closed_input: 1, pressure_input: 2}}}}}}")
-        end = None if duration_s is None else time.monotonic() + duration_s
-        try:
-            while end is None or time.monotonic() < end:
-                time.sleep(0.1 if end is None else max(0.0, min(0.1, end - time.monotonic())))
-        except KeyboardInterrupt:
-            pass
+        echo(profile_line("gripper", "modbus-valve", f"port: {emulator.port}, slave_id: {slave_id}, valve: {valve}, "
+                          f"{outputs}, open_input: 0, closed_input: 1, pressure_input: 2"))
+        serve_until_stopped(emulator, duration_s=duration_s, poll_s=0.1)
         echo(f"stopped after {len(emulator.requests)} Modbus requests")
     return 0
 

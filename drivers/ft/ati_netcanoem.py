@@ -25,7 +25,6 @@ Decisions the reference leaves open:
 
 from __future__ import annotations
 
-import errno
 import struct
 import time
 from collections.abc import Sequence
@@ -36,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from drivers.can_link import BUS_OFF_HINT, SEND_HINT, bus_config, is_bus_off, open_bus, standard_frame
 from ftgrasp.errors import DeviceTimeout, DriverError
 from ftgrasp.hal import Array, DriverContext, ForceTorqueSensor, WrenchSample
 from ftgrasp.quantities import Time
@@ -87,7 +87,7 @@ def frame_id(base_id: int, opcode: int) -> int:
 
 def encode_request(base_id: int, opcode: int, payload: bytes = b"") -> can.Message:
     """A request frame (standard 11-bit id, data = ``payload``, at most 8 bytes)."""
-    return can.Message(arbitration_id=frame_id(base_id, opcode), data=payload, is_extended_id=False)
+    return standard_frame(frame_id(base_id, opcode), payload)
 
 
 def _data(frame: can.Message, size: int, what: str) -> bytes:
@@ -231,28 +231,10 @@ class AtiNetCanOem(ForceTorqueSensor):
     # --- configure -----------------------------------------------------------------------------------
     def _open_bus(self) -> can.BusABC:
         o = self.opts
-        config: dict[str, Any] = {"interface": o.interface, "channel": o.channel}
-        if o.bitrate is not None:
-            config["bitrate"] = o.bitrate
-        if o.receive_own_messages:
-            config["receive_own_messages"] = True
-        if o.interface == "socketcan":  # kernel filter: other nodes' traffic never reaches Python
-            config["can_filters"] = [{"can_id": o.base_id << 4, "can_mask": 0x7F0, "extended": False}]
-        try:
-            return can.Bus(**config)
-        except Exception as exc:  # python-can raises CanError, OSError, ImportError, ValueError by backend
-            if o.interface not in can.VALID_INTERFACES:
-                hint = f"use one of python-can's interfaces: {', '.join(sorted(can.VALID_INTERFACES))}"
-            elif o.interface == "udp_multicast" and "msgpack" in str(exc):
-                hint = "python-can's udp_multicast needs the msgpack package: `pip install msgpack`"
-            elif o.interface == "socketcan" and getattr(exc, "errno", None) == errno.EAFNOSUPPORT:
-                hint = "this kernel has no SocketCAN: `modprobe can_raw` (and `vcan` for a virtual interface)"
-            elif o.interface == "socketcan":
-                hint = f"check `ip link show {o.channel}` and that the bitrate matches"
-            else:
-                hint = "check that the adapter is connected, its driver is installed and the bitrate matches"
-            raise DriverError(f"{self.name}: cannot open CAN interface {o.interface} channel {o.channel}: "
-                              f"{exc}; {hint}") from exc
+        extra = {"receive_own_messages": True} if o.receive_own_messages else {}
+        # on socketcan a kernel filter keeps other nodes' traffic from ever reaching Python
+        config = bus_config(o.interface, o.channel, o.bitrate, socketcan_filters=[(o.base_id << 4, 0x7F0)], **extra)
+        return open_bus(config, self.name, msgpack_hint=True)
 
     def _read_device(self) -> None:
         o, t = self.opts, self.opts.configure_timeout_s
@@ -301,7 +283,7 @@ class AtiNetCanOem(ForceTorqueSensor):
             self._bus.send(msg)
         except can.CanError as exc:
             raise DriverError(f"{self.label}: cannot send on {self.opts.interface} channel {self.opts.channel}: "
-                              f"{exc}; check the cable, the termination and that the bus is not off") from exc
+                              f"{exc}; {SEND_HINT}") from exc
 
     def _next(self, deadline: float) -> can.Message | None:
         """The next frame from this sensor before ``deadline`` (monotonic s), else None."""
@@ -319,10 +301,9 @@ class AtiNetCanOem(ForceTorqueSensor):
                     return None
                 continue
             if msg.is_error_frame:
-                if msg.arbitration_id & 0x40:
+                if is_bus_off(msg):
                     raise DriverError(f"{self.label}: CAN bus-off on {self.opts.interface} channel "
-                                      f"{self.opts.channel}: check the termination, the wiring and that every "
-                                      "node uses the same bitrate")
+                                      f"{self.opts.channel}: {BUS_OFF_HINT}")
                 continue
             if msg.is_rx and not msg.is_extended_id and not msg.is_remote_frame and msg.arbitration_id >> 4 == base:
                 return msg

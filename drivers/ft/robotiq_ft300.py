@@ -14,7 +14,6 @@ failed within one second; faults latch until the driver is closed.
 
 from __future__ import annotations
 
-import errno
 import os
 import struct
 import threading
@@ -31,6 +30,9 @@ import serial
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from drivers import serial_link
+from drivers.serial_link import crc16_modbus as crc16_modbus
+from drivers.serial_link import with_crc
 from ftgrasp.errors import DeviceTimeout, DriverError
 from ftgrasp.hal import DriverContext, ForceTorqueSensor, WrenchSample
 from ftgrasp.quantities import Frequency, Time
@@ -52,35 +54,10 @@ _BAD_CRC_WINDOW_S = 1.0
 _READ_POLL_S = 0.02  # the reader thread's longest block, so close() never waits longer than this
 
 
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
-
-
-def crc16_modbus(data: bytes | bytearray | memoryview) -> int:
-    """CRC-16/MODBUS (reflected polynomial 0xA001, init 0xFFFF); ``b"123456789"`` gives 0x4B37.
-
-    On the wire it is sent low byte first.
-    """
-    crc = 0xFFFF
-    for b in bytes(data):
-        crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ b) & 0xFF]
-    return crc
-
-
 def encode_frame(wrench: Array | list[float] | tuple[float, ...]) -> bytes:
     """One 16-byte stream frame for ``wrench`` (fx, fy, fz in N, tx, ty, tz in N·m), clipped to int16."""
     raw = np.clip(np.rint(np.asarray(wrench, dtype=float) * SCALE), -32768, 32767).astype(int)
-    body = HEADER + _WRENCH.pack(*(int(v) for v in raw))
-    return body + crc16_modbus(body).to_bytes(2, "little")
+    return with_crc(HEADER + _WRENCH.pack(*(int(v) for v in raw)))
 
 
 def _decode(frame: bytes | bytearray) -> Array:
@@ -136,26 +113,9 @@ def _saturated(wrench: Array) -> bool:
 
 
 def open_port(url: str, baudrate: int = 19200, timeout_s: float = 0.2) -> Any:
-    """Open a pyserial URL (device path, ``socket://``, ``rfc2217://``) at 8N1; raise `DriverError` saying what
-    to check. Returns the pyserial port object (exclusively locked when it is a local device)."""
-    try:
-        return serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
-                                     timeout=timeout_s, write_timeout=1.0, exclusive=True)
-    except ValueError as exc:  # an unknown URL scheme or an unsupported setting
-        raise DriverError(f"cannot open {url!r}: {exc}; use a device path (/dev/ttyUSB0), socket://host:port "
-                          "or rfc2217://host:port") from exc
-    except serial.SerialException as exc:
-        code = exc.errno
-        if code == errno.ENOENT:
-            msg = f"no such port {url}: is the adapter plugged in? ls /dev/serial/by-id"
-        elif code in (errno.EBUSY, errno.EAGAIN):
-            msg = f"{url} is busy: another program has it open (find it with `fuser {url}`)"
-        elif code == errno.EACCES:
-            msg = (f"permission denied on {url}: add yourself to the dialout group "
-                   "(sudo usermod -aG dialout $USER, then log in again)")
-        else:
-            msg = f"cannot open {url}: {exc}: check the port name, or that the serial server is up"
-        raise DriverError(msg) from exc
+    """Open the sensor's port at 8N1 (`drivers.serial_link.open_port`, FT 300 defaults); raise `DriverError`
+    saying what to check. Returns the pyserial port object (exclusively locked when it is a local device)."""
+    return serial_link.open_port(url, baudrate, timeout_s)
 
 
 class FT300Modbus:

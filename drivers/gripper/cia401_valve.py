@@ -32,7 +32,6 @@ open gripper stays open, a closed one closed).
 from __future__ import annotations
 
 import contextlib
-import errno
 import math
 import struct
 import threading
@@ -53,6 +52,7 @@ from canopen.objectdictionary import (
 )
 from pydantic import BaseModel, Field, model_validator
 
+from drivers.can_link import BUS_OFF_HINT, SEND_HINT, bus_config, connect_network, is_bus_off, open_bus
 from drivers.gripper.valve import ValveGripper, ValveOptions
 from ftgrasp.errors import DeviceTimeout, DriverError
 from ftgrasp.quantities import Time
@@ -167,7 +167,7 @@ class _BusOffListener(can.Listener):
         self._on_bus_off = on_bus_off
 
     def on_message_received(self, msg: can.Message) -> None:
-        if msg.is_error_frame and msg.arbitration_id & 0x40:
+        if is_bus_off(msg):
             self._on_bus_off()
 
 
@@ -230,27 +230,9 @@ class Cia401ValveGripper(ValveGripper):
     # --- configure -----------------------------------------------------------------------------------
     def _open(self) -> None:
         o = self.opts
-        config: dict[str, Any] = {"interface": o.interface, "channel": o.channel}
-        if o.bitrate is not None:
-            config["bitrate"] = o.bitrate
-        try:
-            bus = can.Bus(**config)
-        except Exception as exc:  # python-can raises CanError, OSError, ImportError, ValueError by backend
-            if o.interface not in can.VALID_INTERFACES:
-                hint = f"use one of python-can's interfaces: {', '.join(sorted(can.VALID_INTERFACES))}"
-            elif o.interface == "socketcan" and getattr(exc, "errno", None) == errno.EAFNOSUPPORT:
-                hint = "this kernel has no SocketCAN: `modprobe can_raw` (and `vcan` for a virtual interface)"
-            elif o.interface == "socketcan":
-                hint = f"check `ip link show {o.channel}` and that the bitrate matches"
-            else:
-                hint = "check that the adapter is connected, its driver is installed and the bitrate matches"
-            raise DriverError(f"{self.name}: cannot open CAN interface {o.interface} channel {o.channel}: "
-                              f"{exc}; {hint}") from exc
-        network = canopen.Network(bus)
-        network.NOTIFIER_CYCLE = _NOTIFIER_CYCLE_S
-        listeners: list[Any] = network.listeners
-        listeners.append(_BusOffListener(self._note_bus_off))
-        self._network = network.connect()
+        bus = open_bus(bus_config(o.interface, o.channel, o.bitrate), self.name)
+        network = connect_network(canopen.Network(bus), _NOTIFIER_CYCLE_S, [_BusOffListener(self._note_bus_off)])
+        self._network = network
         node = canopen.RemoteNode(o.node_id, object_dictionary(o.node_id))
         node.sdo.RESPONSE_TIMEOUT = o.timeout_s
         network.add_node(node)
@@ -375,8 +357,7 @@ class Cia401ValveGripper(ValveGripper):
             bus_off, state, hb_stamp, in_byte, in_stamp = (self._bus_off, self._hb_state, self._hb_stamp,
                                                            self._in_byte, self._in_stamp)
         if bus_off:
-            raise DriverError(f"{self.label}: CAN bus-off: check the termination, the wiring and that every node "
-                              "uses the same bitrate")
+            raise DriverError(f"{self.label}: CAN bus-off: {BUS_OFF_HINT}")
         now = time.monotonic()
         if now - hb_stamp > o.stale_after:
             raise DeviceTimeout(f"{self.label}: no heartbeat for {(now - hb_stamp) * 1e3:.0f} ms (limit "
@@ -418,8 +399,7 @@ class Cia401ValveGripper(ValveGripper):
             raise DriverError(f"{self.label} refused {what}: {exc}: is this a CiA 401 I/O module with "
                               "0x6200/0x6000 and the error objects 0x6206/0x6207?") from exc
         except can.CanError as exc:
-            raise DriverError(f"{self.label}: cannot send ({what}): {exc}; check the cable, the termination and that "
-                              "the bus is not off") from exc
+            raise DriverError(f"{self.label}: cannot send ({what}): {exc}; {SEND_HINT}") from exc
 
     def _upload(self, index: int, subindex: int, what: str) -> int:
         node = self._node

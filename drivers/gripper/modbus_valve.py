@@ -18,7 +18,6 @@ switches them off; with a single-solenoid valve at ``rest: closed`` that still h
 
 from __future__ import annotations
 
-import errno
 import math
 import threading
 import time
@@ -30,33 +29,11 @@ import serial
 from pydantic import BaseModel, Field, model_validator
 
 from drivers.gripper.valve import ValveGripper, ValveOptions
+from drivers.serial_link import open_port
 from ftgrasp.errors import DeviceTimeout, DriverError
 from ftgrasp.quantities import Time
 
 T = TypeVar("T")
-
-
-def open_port(url: str, baudrate: int, parity: str, stopbits: int, timeout_s: float) -> Any:
-    """Open a pyserial URL (device path, ``socket://``, ``rfc2217://``) at 8 data bits; raise `DriverError` saying
-    what to check. Returns the pyserial port object (exclusively locked when it is a local device)."""
-    try:
-        return serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity=parity, stopbits=stopbits,
-                                     timeout=timeout_s, write_timeout=1.0, exclusive=True)
-    except ValueError as exc:  # an unknown URL scheme or an unsupported setting
-        raise DriverError(f"cannot open {url!r}: {exc}; use a device path (/dev/ttyUSB0), socket://host:port "
-                          "or rfc2217://host:port") from exc
-    except serial.SerialException as exc:
-        code = exc.errno
-        if code == errno.ENOENT:
-            msg = f"no such port {url}: is the RS-485 adapter plugged in? ls /dev/serial/by-id"
-        elif code in (errno.EBUSY, errno.EAGAIN):
-            msg = f"{url} is busy: another program has it open (find it with `fuser {url}`)"
-        elif code == errno.EACCES:
-            msg = (f"permission denied on {url}: add yourself to the dialout group "
-                   "(sudo usermod -aG dialout $USER, then log in again)")
-        else:
-            msg = f"cannot open {url}: {exc}: check the port name, or that the serial server is up"
-        raise DriverError(msg) from exc
 
 
 class ModbusValveOptions(ValveOptions):
@@ -109,7 +86,8 @@ class ModbusValveGripper(ValveGripper):
     def _on_configure(self) -> None:
         o = self.opts
         try:
-            self._port = open_port(o.port, o.baudrate, o.parity, o.stopbits, o.timeout_s)
+            self._port = open_port(o.port, o.baudrate, o.timeout_s, parity=o.parity, stopbits=o.stopbits,
+                                   adapter="RS-485 adapter")
         except DriverError as exc:
             raise DriverError(f"{self.name}: {exc}") from exc.__cause__
         try:
