@@ -13,7 +13,7 @@ drivers:
     options: {interface: udp_multicast, channel: 239.74.163.2, base_id: 10, timeout_s: 10 ms}
   arm:
     driver: cia402-puma
-    options: {interface: udp_multicast, channel: 239.74.163.2, node_ids: [1, 2, 3, 4, 5, 6], sync_period: 28 ms}
+    options: {interface: udp_multicast, channel: 239.74.163.2, node_ids: [1, 2, 3, 4, 5, 6]}
   gripper:
     driver: cia401-valve
     options: {interface: udp_multicast, channel: 239.74.163.2, node_id: 10}

@@ -135,7 +135,8 @@ class Cia402PumaArmOptions(BaseModel):
                       Literal[1, -1]] = Field((1,) * 6, description="+1, or -1 where the motor is wired reversed")
     configuration: str = Field("keep", description="IK configuration code ('run', 'ruf', ...) or 'keep' the one "
                                                    "of the joints read at activate")
-    sync_period: Time = Field(0.028, gt=0, description="s, the loop period: one SYNC per write")
+    sync_period: Time | None = Field(None, gt=0, description="s, one SYNC per write; default: the profile's loop"
+                                                              " period (28 ms without one)")
     heartbeat_period_s: Time = Field(0.1, gt=0, description="s, the drives' heartbeat producer time (0x1017)")
     heartbeat_timeout_s: Time = Field(0.3, gt=0, description="s without a drive's heartbeat before it is a fault")
     master_node_id: int | None = Field(0x7F, ge=1, le=127, description="node id of this controller's own "
@@ -206,6 +207,9 @@ class Cia402PumaArm(Arm):
         opts = self.options
         assert isinstance(opts, Cia402PumaArmOptions)
         self.opts: Cia402PumaArmOptions = opts
+        # The drives' interpolation period is the controller's loop period unless the profile says otherwise.
+        self.sync_period: float = (opts.sync_period if opts.sync_period is not None
+                                   else float(self.context.settings.get("loop", {}).get("period", 0.028)))
         self.scaling = JointScaling(opts.counts_per_rev, tuple(opts.gear_ratios), tuple(opts.joint_offsets),
                                     tuple(opts.directions))
         self._net: Any = None  # canopen.Network
@@ -225,7 +229,7 @@ class Cia402PumaArm(Arm):
         self._q_cmd = np.zeros(6)  # the joint targets of the last SYNC (rad)
         self._target = np.zeros(6, dtype=np.int64)  # the same in counts
         self._fault: str | None = None
-        self._max_step = opts.max_joint_speed * opts.sync_period
+        self._max_step = opts.max_joint_speed * self.sync_period
 
     def _who(self, j: int) -> str:
         return f"joint {j + 1} (node {self.opts.node_ids[j]})"
@@ -340,7 +344,7 @@ class Cia402PumaArm(Arm):
         step = np.abs(q - self._q_cmd)
         j = int(np.argmax(step))
         if step[j] > self._max_step:
-            raise _Fault(f"{self._who(j)}: IK step {step[j]:.3f} rad in one {self.opts.sync_period * 1e3:g} ms "
+            raise _Fault(f"{self._who(j)}: IK step {step[j]:.3f} rad in one {self.sync_period * 1e3:g} ms "
                          f"period > {self._max_step:.3f} rad (max_joint_speed {self.opts.max_joint_speed:g} rad/s): "
                          "a configuration change near a singularity or a jump in the setpoint; no command sent")
         counts = self.scaling.to_counts(q)
@@ -542,7 +546,7 @@ class Cia402PumaArm(Arm):
                 words = [command] * 6
             started = time.monotonic()
             self._exchange(None, controlwords=words)
-            time.sleep(max(0.0, self.opts.sync_period - (time.monotonic() - started)))
+            time.sleep(max(0.0, self.sync_period - (time.monotonic() - started)))
 
     def _error_code(self, j: int) -> str:
         try:
@@ -635,7 +639,7 @@ class Cia402PumaArm(Arm):
         """0x60C2 = ``sync_period`` as u8 value × 10^(i8 index) s, in the coarsest exact unit (28 ms: 28, -3)."""
         best = (255, 0)
         for exponent in range(0, -7, -1):
-            value = self.opts.sync_period * 10.0 ** -exponent
+            value = self.sync_period * 10.0 ** -exponent
             if value > 255.5:
                 break
             best = (round(value), exponent)
