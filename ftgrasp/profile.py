@@ -298,6 +298,7 @@ class CalibrateSettings(Section):
     cone: Angle = Field(0.34, description="largest tilt from the start (must fit inside limits.tilt_cone)")
     samples: int = Field(150, ge=1, description="readings averaged per pose (6 poses × 150 meet 1 % mass)")
     settle: Time = Field(0.5, description="wait after each move before sampling")
+    lift: Length = Field(0.03, description="back off along −Z of the tool first, so a tilted tool clears the part")
 
 
 class RecordSettings(Section):

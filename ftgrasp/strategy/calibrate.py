@@ -40,6 +40,8 @@ def calibrate(session: Session, output: Path | None = None) -> Calibration:
         raise ConfigError(f"calibrate.cone {math.degrees(c.cone):.1f} deg is wider than limits.tilt_cone "
                           f"{math.degrees(p.limits.tilt_cone):.1f} deg; narrow the cone or widen the limit")
     period = p.loop.period
+    if c.lift > 0:  # a 120 mm plate tilted 20° drops its edge 20 mm: clear the part before turning
+        _translate(session, (0.0, 0.0, -c.lift))
     R_tool0 = session.tool_cmd[:3, :3].copy()
     targets = generate_poses(c.poses, c.cone, base_R=R_tool0, g=p.gravity.g)
     settle = max(1, round(c.settle / period))
@@ -53,6 +55,8 @@ def calibrate(session: Session, output: Path | None = None) -> Calibration:
         orientations[i] = average.R_sensor
         readings[i] = average.mean()
     _move_to(session, R_tool0)
+    if c.lift > 0:
+        _translate(session, (0.0, 0.0, c.lift))
     fit = identify_payload(orientations, readings, p.gravity.g)
     file = save_payload(output, fit) if output is not None else None
     return Calibration(fit, orientations, readings, file)
@@ -75,6 +79,14 @@ class _Average:
     def mean(self) -> Array:
         out: Array = self.sum / max(self.count, 1)
         return out
+
+
+def _translate(session: Session, dp: tuple[float, float, float]) -> None:
+    """Move the tool by ``dp`` (m, tool frame) with a position move."""
+    move = PositionMove.from_settings(session.profile.motions.move, session.profile.loop.period, target_p=dp)
+    end = session.run(move)
+    if not end.ok:
+        raise StrategyFailure(f"calibration move did not arrive ({end.reason}); raise motions.move.max_ticks")
 
 
 def _move_to(session: Session, R_target: Array) -> None:
