@@ -110,6 +110,7 @@ class Session:
         state = self.arm.read()
         self.T6_start = state.flange.copy()
         self.tool_start = self.T6_start @ self.E
+        self._tool_start_inv = spatial.inverse(self.tool_start)
         self.tool_cmd = self.tool_start.copy()  # the commanded tool pose, updated every tick
         self.limits = SafetyLimits(p.limits, p.loop.period, self.tool_start)
         self.sim_time0 = self._stamp_now()
@@ -278,7 +279,7 @@ class Session:
                 grip: GripperState | None) -> None:
         assert self.recorder is not None
         self._t = self._stamp_now() - self.sim_time0
-        inv0 = spatial.inverse(self.tool_start)
+        inv0 = self._tool_start_inv
         self.recorder.tick(self._t, timing.index, timing.lateness, motion, seq, pose6(inv0 @ self.tool_cmd),
                            pose6(inv0 @ flange @ self.E), raw, w, grip.opening if grip is not None else None)
 
