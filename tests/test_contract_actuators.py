@@ -53,7 +53,7 @@ def device(name: str) -> Iterator[dict[str, Any]]:
     elif name.startswith(("sim-", "twin-")):
         yield {}
     else:
-        pytest.skip(f"no emulator known to the contract for {name}")
+        pytest.fail(f"{name} is registered but not under contract: add its emulator to device() here")
 
 
 MISSING: dict[str, tuple[dict[str, Any], str]] = {

@@ -50,7 +50,7 @@ def device(name: str) -> Iterator[tuple[dict[str, Any], float | None]]:
     elif name in ("sim-ft", "twin-ft"):
         yield {}, None
     else:
-        pytest.skip(f"no emulator known to the contract for {name}")
+        pytest.fail(f"{name} is registered but not under contract: add its emulator to device() here")
 
 
 MISSING: dict[str, tuple[dict[str, Any], str]] = {
