@@ -9,6 +9,8 @@ drivers:
   gripper: {driver: twin-gripper}
 loop:
   clock: sim
+filter:
+  kind: none       # the twin's sensor runs the LORD window filter itself, at its internal 83 Hz (thesis 6.5.1)
 motions:
   # The appendix's back_drive and rot_drive (0.0001 mm and rad per sample) were typed-in defaults; at 28 ms they
   # take minutes. The twin runs them at speeds that finish in seconds, still well inside the noise limits.
@@ -21,4 +23,4 @@ motions:
   approach:
     max_ticks: 20000
 twin:
-  scene: block     # the lug and pin scenes arrive with the rest of the twin
+  scene: block     # also: pin (Table 6.1's experiment); the lug scene arrives with the rest of the twin

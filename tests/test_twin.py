@@ -51,7 +51,9 @@ class Cell:
     def __init__(self, settings: dict[str, Any] | None = None, ft: dict[str, Any] | None = None,
                  arm: dict[str, Any] | None = None) -> None:
         self.context = DriverContext(settings=settings or {"twin": {"scene": "block"}})
-        self.ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options(**(ft or {})), self.context)
+        # The physics tests read PyBullet's reaction itself: the ideal sensor model, no testbed noise.
+        self.ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options(**{"model": "ideal", **(ft or {})}),
+                                        self.context)
         self.arm = TwinArm(TwinArm.Options(**(arm or {})), self.context)
         self.gripper = TwinGripper(None, self.context)
         for d in (self.ft, self.arm, self.gripper):

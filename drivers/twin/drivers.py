@@ -14,7 +14,9 @@ from numpy.typing import NDArray
 from pydantic import BaseModel
 
 from drivers.arm import puma560
-from drivers.twin.world import TwinArmOptions, TwinSensorOptions, TwinWorld, register_options, world_for
+from drivers.twin.gripper import PneumaticGripperModel, TwinGripperOptions
+from drivers.twin.sensor_model import TestbedSensorModel
+from drivers.twin.world import TIME_STEP, TwinArmOptions, TwinSensorOptions, TwinWorld, register_options, world_for
 from ftgrasp.hal import (
     Arm,
     ArmState,
@@ -23,13 +25,10 @@ from ftgrasp.hal import (
     Gripper,
     GripperCommand,
     GripperState,
-    NoOptions,
     WrenchSample,
 )
 
 Array = NDArray[np.float64]
-OPEN_WIDTH = 0.08  # m between the fingers when open (state only until the pneumatic model exists)
-CLOSED_WIDTH = 0.0
 
 
 class _TwinDriver:
@@ -80,14 +79,21 @@ class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
 
     def _on_configure(self) -> None:
         super()._on_configure()
+        o: TwinSensorOptions = self.options  # type: ignore[assignment]
         self.model: SensorModel = IdealSensorModel()
+        if o.model == "testbed":
+            twin = self.context.settings.get("twin", {}) or {}
+            seed = o.seed if o.seed is not None else twin.get("seed")
+            self.model = TestbedSensorModel(self.world, o.testbed, seed)
 
     def _read(self) -> WrenchSample:
         w = self.world
         return WrenchSample(self.model.sample(w.wrench, w.time), stamp=w.time, seq=w.seq)
 
     def identity(self) -> dict[str, Any]:
-        return {"driver": self.name, "model": "PyBullet twin: fixed-joint reaction, ideal sensor"}
+        testbed = isinstance(getattr(self, "model", None), TestbedSensorModel)
+        kind = "testbed LORD sensor model" if testbed else "ideal sensor"
+        return {"driver": self.name, "model": f"PyBullet twin: fixed-joint reaction, {kind}"}
 
 
 class TwinArm(_TwinDriver, Arm):
@@ -124,21 +130,37 @@ class TwinArm(_TwinDriver, Arm):
 
 
 class TwinGripper(_TwinDriver, Gripper):
-    """Two fingers that open or close in one tick (state only; the pneumatic model comes later)."""
+    """The pneumatic gripper: `gripper.PneumaticGripperModel` stepped with the physics (before every step), so
+    the fingers take the flow-limited stroke time, stop on a part, and report reed switches, opening and supply
+    pressure at world time. Geometry-free: the fingers do not collide with the scene (see `drivers.twin.gripper`)."""
 
-    Options: ClassVar[type[BaseModel]] = NoOptions
+    Options: ClassVar[type[BaseModel]] = TwinGripperOptions
 
     def _on_configure(self) -> None:
         super()._on_configure()
         self._commanded: GripperCommand | None = None
-        self._closed = False
+        self.model = PneumaticGripperModel(self.options)  # type: ignore[arg-type]
+        world = self.world
+        self._hook = lambda: self.model.step(TIME_STEP, world.time + TIME_STEP)
+        world.pre_step.append(self._hook)
+
+    def _on_close(self) -> None:
+        world = getattr(self, "world", None)
+        hook = getattr(self, "_hook", None)
+        if world is not None and hook in world.pre_step:
+            world.pre_step.remove(hook)
+        super()._on_close()
+
+    def lose_pressure(self) -> None:
+        """Inject a supply pressure loss now (the ``pressure_loss_at`` option injects one at a set time)."""
+        self.model.lose_pressure()
 
     def _read(self) -> GripperState:
-        closed = self._closed
-        return GripperState(CLOSED_WIDTH if closed else OPEN_WIDTH, open_switch=not closed, closed_switch=closed,
-                            pressure_ok=True, stamp=self.world.time, commanded=self._commanded)
+        m = self.model
+        return GripperState(m.opening, open_switch=m.open_switch, closed_switch=m.closed_switch,
+                            pressure_ok=m.supply_ok, stamp=self.world.time, commanded=self._commanded)
 
     def _write(self, command: GripperCommand) -> None:
         self._commanded = command
-        self._closed = command is GripperCommand.CLOSE
+        self.model.command(command)
 

@@ -1,4 +1,4 @@
-"""The twin's scenes: what the tool meets. ``block`` now; ``lug`` and ``pin`` are to come.
+"""The twin's scenes: what the tool meets. ``block`` and ``pin`` now; ``lug`` is to come.
 
 Every scene is placed where the controller believes its fixture is (its *nominal* pose, fixed by the tool's
 start pose) and then moved by the pose error of the profile's ``twin`` section: ``twin.error`` (dx, dy, dz in
@@ -12,6 +12,16 @@ PyBullet touches at four points, is four springs in parallel. `SceneOptions.stif
 flat face contact (the levelled tool on the block); each point gets a quarter. An edge or corner contact is
 correspondingly softer, as a real one is. Friction is the product of both bodies' coefficients in Bullet; the
 tool's is 1, so ``friction`` is the coefficient of the pair.
+
+``pin`` (thesis Table 6.1, Fig. 6-10): the flat plate tool meets an aluminium pin protruding from a block, its
+end tapered to a point contact. The pin is a 3 mm radius cylinder ending in a ball tip of ``pin_tip_radius``
+(1 mm): the end of the taper, the only part the plate can touch (its 3 mm rim lies 1 mm below the tip, so
+the plate would have to tilt by some 20° to reach it). One contact point, so ``pin_stiffness`` is the whole
+contact stiffness. The tip lies ``clearance`` below the plate's bottom face at the start, at
+``twin.pin_position`` (x, y in S at the start); the pose error moves the pin's nominal tip frame (base
+orientation, Z up) as it moves the block's top frame. The plate is 120 × 60 mm (`puma_urdf.PLATE_SIZE`), so
+a pin position must lie inside ±(60 − tip radius) mm in x and ±(30 − tip radius) mm in y of S to be met by
+the face rather than its edge.
 """
 
 from __future__ import annotations
@@ -46,6 +56,14 @@ class SceneOptions(BaseModel):
         2.0e5, description="flat-face contact stiffness: a steel block on a PUMA wrist and plate tool, 200 N/mm")
     damping: float = Field(2.0e3, ge=0.0, description="flat-face contact damping (N·s/m)")
     friction: Number = Field(0.4, description="friction coefficient of tool on fixture (dry steel)")
+    pin_radius: Length = Field(0.003, description="pin scene: radius of the pin's shank")
+    pin_tip_radius: Length = Field(0.001, description="pin scene: radius of the ball at the tapered tip")
+    pin_length: Length = Field(0.030, description="pin scene: how far the tip stands above the block")
+    pin_block_size: tuple[Length, Length, Length] = Field((0.080, 0.080, 0.050),
+                                                          description="pin scene: the block the pin stands in")
+    pin_stiffness: Stiffness = Field(
+        2.0e5, description="pin scene: stiffness of the point contact (pin, block and plate), 200 N/mm")
+    pin_damping: float = Field(2.0e3, ge=0.0, description="pin scene: contact damping (N·s/m)")
 
 
 class Scene(Protocol):
@@ -122,10 +140,81 @@ class BlockScene:
                 "contact_stiffness": self.options.stiffness}
 
 
+class PinScene:
+    """A tapered pin standing in a block, its tip ``clearance`` below the plate at ``pin_position`` (S, start).
+
+    The nominal tip frame: origin at the tip (S at the start · (x, y, clearance)), base orientation (Z up, the
+    pin's axis); the true one is it times the pose error. ``ground_truth`` gives ``pin_tip_base`` (true tip,
+    base frame), ``pin_tip_tool`` (the true tip in S at the start: x, y are where the plate meets it, z the
+    clearance it has to travel), ``pin_contact_tool`` (the top of the ball in S at the start: where a level
+    plate touches it, 0.1 mm from the tip's x, y at a 0.1 rad tilt), ``pin_axis`` and the error.
+    """
+
+    name = "pin"
+
+    def __init__(self, world: TwinWorld, error: dict[str, float], options: SceneOptions,
+                 position: tuple[float, float]) -> None:
+        p, cid = world.p, world.client
+        self.error = error
+        self.options = options
+        self.tool_start = world.tool_start.copy()
+        x, y = (float(v) for v in position)
+        tip = self.tool_start @ np.array([x, y, options.clearance, 1.0])
+        self.nominal_tip = spatial.transform(None, tip[:3])
+        self.tip = self.nominal_tip @ error_transform(error)
+        R = self.tip[:3, :3]
+        quat = _quaternion(R)
+        r_tip, r_pin, length = options.pin_tip_radius, options.pin_radius, options.pin_length
+        # The pin: its shank from the block's top up to the ball's centre, the ball on top (pin frame at the tip).
+        shank = length - r_tip
+        pin_shape = p.createCollisionShapeArray(
+            [p.GEOM_CYLINDER, p.GEOM_SPHERE], radii=[r_pin, r_tip], lengths=[shank, 0.0],
+            collisionFramePositions=[[0.0, 0.0, -r_tip - 0.5 * shank], [0.0, 0.0, -r_tip]], physicsClientId=cid)
+        pin_visual = p.createVisualShapeArray(
+            [p.GEOM_CYLINDER, p.GEOM_SPHERE], radii=[r_pin, r_tip], lengths=[shank, 0.0],
+            visualFramePositions=[[0.0, 0.0, -r_tip - 0.5 * shank], [0.0, 0.0, -r_tip]],
+            rgbaColors=[[0.8, 0.8, 0.85, 1.0], [0.8, 0.8, 0.85, 1.0]], physicsClientId=cid)
+        self.pin: int = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=pin_shape,
+                                          baseVisualShapeIndex=pin_visual, basePosition=self.tip[:3, 3].tolist(),
+                                          baseOrientation=quat, physicsClientId=cid)
+        p.changeDynamics(self.pin, -1, contactStiffness=options.pin_stiffness, contactDamping=options.pin_damping,
+                         lateralFriction=options.friction, physicsClientId=cid)
+        half = [0.5 * s for s in options.pin_block_size]
+        centre = self.tip @ np.array([0.0, 0.0, -length - half[2], 1.0])
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
+        visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.45, 0.5, 0.6, 1.0],
+                                     physicsClientId=cid)
+        self.body: int = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
+                                           baseVisualShapeIndex=visual, basePosition=centre[:3].tolist(),
+                                           baseOrientation=quat, physicsClientId=cid)
+        p.changeDynamics(self.body, -1, contactStiffness=options.stiffness / POINTS_PER_FACE,
+                         contactDamping=options.damping / POINTS_PER_FACE, lateralFriction=options.friction,
+                         physicsClientId=cid)
+
+    def ground_truth(self) -> dict[str, Any]:
+        tip_base = self.tip[:3, 3]
+        to_tool = spatial.inverse(self.tool_start)
+        tip_tool = (to_tool @ np.array([*tip_base, 1.0]))[:3]
+        # Where a level plate touches the ball: its top, which a tilted pin moves off the axis by r·sin(tilt).
+        r = self.options.pin_tip_radius
+        top = tip_base - r * self.tip[:3, 2] + r * np.array([0.0, 0.0, 1.0])
+        contact_tool = (to_tool @ np.array([*top, 1.0]))[:3]
+        return {"scene": self.name, "pin_tip_base": tip_base.tolist(), "pin_tip_tool": tip_tool.tolist(),
+                "pin_contact_tool": contact_tool.tolist(),
+                "pin_axis": self.tip[:3, 2].tolist(), "pin_pose": self.tip.tolist(),
+                "nominal_pin_pose": self.nominal_tip.tolist(), "pose_error": dict(self.error),
+                "contact_stiffness": self.options.pin_stiffness}
+
+
 def build_scene(world: TwinWorld, twin: dict[str, Any], options: SceneOptions) -> Scene:
     """The scene the ``twin`` settings name, built in ``world``. Raises `ConfigError` for one not built yet."""
     name = twin.get("scene", "block")
     if name == "block":
         return BlockScene(world, pose_error(twin), options)
-    raise ConfigError(f"twin scene {name!r} is not in the twin yet (only 'block' is); "
+    if name == "pin":
+        position = twin.get("pin_position", (0.0, 0.0)) or (0.0, 0.0)
+        if len(position) != 2:
+            raise ConfigError(f"twin.pin_position must be (x, y) in m, got {position!r}")
+        return PinScene(world, pose_error(twin), options, (float(position[0]), float(position[1])))
+    raise ConfigError(f"twin scene {name!r} is not in the twin yet (only 'block' and 'pin' are); "
                       "run with --set twin.scene=block")

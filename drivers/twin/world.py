@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from drivers.arm import puma560
 from drivers.twin import puma_urdf
 from drivers.twin.scenes import Scene, SceneOptions, build_scene
+from drivers.twin.sensor_model import ModelName, TestbedSensorOptions
 from ftgrasp import spatial
 from ftgrasp.errors import DriverError
 from ftgrasp.hal import DriverContext
@@ -86,12 +87,18 @@ class TwinArmOptions(BaseModel):
 class TwinSensorOptions(BaseModel):
     """Options of ``twin-ft``: the tool the sensor carries and the scene's physical parameters.
 
-    ``tool_com`` is in the sensor frame, as ``payload.com`` is. The sensor model is ideal for now (the true
-    wrench at each sample, 1 kHz physics, one sample per control period); rate, window filter, latency and
-    noise are to come as further options.
+    ``tool_com`` is in the sensor frame, as ``payload.com`` is. ``model`` is what the sensor reports:
+    ``testbed`` the LORD sensor of the testbed (`drivers.twin.sensor_model`: 104/83 Hz internal rate,
+    window filter, delivery latency, speed-dependent noise, 1 FTU counts; its parameters in ``testbed``),
+    ``ideal`` the true wrench at the end of each control period (the physics tests use it). ``seed`` seeds the
+    noise (else ``twin.seed``, else 0).
     """
 
     model_config = ConfigDict(extra="forbid")
+
+    model: ModelName = Field("testbed", description="sensor model: testbed (the LORD sensor) or ideal")
+    testbed: TestbedSensorOptions = Field(default_factory=TestbedSensorOptions)
+    seed: int | None = Field(None, description="noise seed of the testbed model (default: twin.seed, else 0)")
 
     tool_mass: Mass = Field(1.0, ge=0.0, description="mass below the gauges: plate, stem and the sensor's tool side")
     tool_com: tuple[Length, Length, Length] = Field((0.0, 0.0, 0.09), description="tool COM, sensor frame")
@@ -368,6 +375,12 @@ class TwinWorld:
         """World pose (4x4) of a link's URDF frame (e.g. `puma_urdf.FLANGE_LINK`, `puma_urdf.TOOL_LINK`)."""
         s = self.p.getLinkState(self.robot, link, computeForwardKinematics=True, physicsClientId=self.client)
         return _pose_of(s[4], s[5], self.p)
+
+    def tool_velocity(self) -> tuple[Array, Array]:
+        """The tool link frame's linear (m/s) and angular (rad/s) velocity, base frame."""
+        s = self.p.getLinkState(self.robot, puma_urdf.TOOL_LINK, computeLinkVelocity=1, computeForwardKinematics=True,
+                                physicsClientId=self.client)
+        return np.asarray(s[6], dtype=float), np.asarray(s[7], dtype=float)
 
     def tool_contact_force(self) -> Array:
         """Sum of the contact forces the scene exerts on the tool (N, base frame), normal and friction."""

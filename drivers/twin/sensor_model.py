@@ -1,0 +1,182 @@
+"""The twin's model of the testbed's LORD wrist sensor (thesis 6.1.1, 6.5.1): what the controller is handed.
+
+`TestbedSensorModel` runs on the world's 1 kHz physics steps (a `TwinWorld.post_step` hook):
+
+- **internal rate**: the sensor controller samples the true wrench (PyBullet's fixed-joint reaction) at
+  ``raw_rate`` (104 Hz), or ``filtered_rate`` (83 Hz) when its window filter is on (the filter's processing time);
+- **window filter** (``window_filter``, ``window`` = 4): the average of the last ``window`` internal samples,
+  computed at the internal rate — faster than the 28 ms control period, the point of thesis chapter 7;
+- **delivery**: once per control tick the controller gets the newest internal output at least ``latency`` old,
+  so the sample handed over is up to one internal period + ``latency`` stale;
+- **noise**: white force/torque noise per internal sample (``force_noise``, ``torque_noise``), plus the arm's
+  vibration: a narrow-band random process (resonance ``vibration_frequency``, damping ``vibration_damping``,
+  unit RMS) scaled by ``vibration_gain`` × the tool's speed. Its band lies near the window's first notch
+  (83 Hz / 4 ≈ 21 Hz multiples), which is why the window filter cut the spikes by far more than the √4 of white
+  noise (Figs. 6-3/6-4, 6-5 vs 6-6);
+- **start-of-motion spike** (Fig. 6-6): PyBullet's reaction already holds the payload's inertial force m·a (the
+  tool's COM, to 0.05 N, see `TwinWorld.read_reaction`), but with a 1 kg tool and the servos' smooth start that
+  is well under 1 FTU. What the testbed showed is the arm's own vibration excited by the acceleration: it is added
+  as −``start_mass`` · a (a the tool's acceleration, from its velocity at the internal samples), same sign as
+  the payload's reaction (opposite to the motion);
+- **quantisation** (``quantise``): the delivered force to 1 FTU (1.3901 N), torque to 1 LTU (8.828e-3 N·m);
+- **bias drift** (``bias_drift``): a random walk of the force offset, N/√s per axis (0: none; the thesis gives
+  no figure).
+
+Calibration (bench/twin_fidelity.py, 5 s free-space moves along the tool's Z, default profile): peak |δFz| with
+the filter 2-3 FTU at 3.6 mm/s and about 9 FTU at 18 mm/s; without it about 2-3 times that at 3.6 mm/s and
+about 45 FTU at 18 mm/s. Deterministic for a given ``seed``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from drivers.twin import puma_urdf
+from ftgrasp.quantities import Force, Frequency, Length, Mass, Number, Time, Torque
+
+if TYPE_CHECKING:
+    from drivers.twin.world import TwinWorld
+
+Array = NDArray[np.float64]
+FTU = 1.3901  # N: 5 ounce-force
+LTU = 8.828e-3  # N·m: FTU·in / 4
+_BLOCK = 4096  # random numbers drawn per block (per axis)
+
+
+class TestbedSensorOptions(BaseModel):
+    """The testbed model's parameters (``drivers.ft.options.testbed``); see the module doc."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    raw_rate: Frequency = Field(104.0, gt=0.0, description="sensor controller rate, window filter off")
+    filtered_rate: Frequency = Field(83.0, gt=0.0, description="sensor controller rate, window filter on")
+    window_filter: bool = Field(True, description="the LORD window smoothing, run at the internal rate")
+    window: int = Field(4, ge=1, description="window size (internal samples)")
+    latency: Time = Field(0.002, ge=0.0, description="fixed delivery latency (serial transfer; assumed)")
+    force_noise: Force = Field(0.45, ge=0.0, description="white force noise per internal sample (std, per axis)")
+    torque_noise: Torque = Field(0.004, ge=0.0, description="white torque noise per internal sample (std)")
+    vibration_gain: Number = Field(1100.0, ge=0.0, description="vibration force RMS per tool speed (N per m/s)")
+    vibration_lever: Length = Field(0.1, ge=0.0, description="vibration torque = force vibration × this")
+    vibration_frequency: Frequency = Field(40.0, gt=0.0, description="centre of the arm vibration's band")
+    vibration_damping: Number = Field(0.08, gt=0.0, lt=1.0, description="damping ratio of that band")
+    start_mass: Mass = Field(8.0, ge=0.0, description="arm reaction to acceleration seen at the wrist (kg)")
+    quantise: bool = Field(True, description="deliver whole FTU and LTU counts")
+    bias_drift: Number = Field(0.0, ge=0.0, description="force bias random walk (N/√s per axis)")
+
+    @property
+    def rate(self) -> float:
+        return self.filtered_rate if self.window_filter else self.raw_rate
+
+
+class TestbedSensorModel:
+    """The LORD sensor of the testbed on the twin: see the module doc. Registers itself on ``world.post_step``."""
+
+    __test__ = False  # not a pytest class
+
+    def __init__(self, world: TwinWorld, options: TestbedSensorOptions, seed: int | None = None) -> None:
+        self.world = world
+        self.options = options
+        self.rng = np.random.default_rng(0 if seed is None else int(seed))
+        self.period = 1.0 / options.rate
+        self._window: deque[Array] = deque(maxlen=options.window if options.window_filter else 1)
+        self._outputs: deque[tuple[float, Array]] = deque(maxlen=64)
+        # The vibration: AR(2) at the physics step with poles r·e^{±jωdt}, normalised to unit RMS.
+        from drivers.twin.world import TIME_STEP
+
+        self.dt = TIME_STEP
+        w = 2.0 * math.pi * options.vibration_frequency * TIME_STEP
+        r = math.exp(-options.vibration_damping * 2.0 * math.pi * options.vibration_frequency * TIME_STEP)
+        self._a1 = 2.0 * r * math.cos(w)
+        self._a2 = -r * r
+        a1, a2 = self._a1, self._a2
+        var = (1.0 - a2) / ((1.0 + a2) * ((1.0 - a2) ** 2 - a1**2))
+        self._e = 1.0 / math.sqrt(var)
+        self._x1 = np.zeros(6)
+        self._x2 = np.zeros(6)
+        self._vib_noise = np.empty((0, 6))
+        self._vib_i = 0
+        self._drift = np.zeros(3)
+        self._speed = 0.0
+        self._velocity: Array | None = None
+        self._velocity_time = world.time
+        self._accel = np.zeros(3)
+        self.samples = 0  # internal samples taken
+        self.delivered_time = world.time  # internal time of the output last delivered
+        self._next = world.time
+        self._sample(world.time)  # a first output, so that a read before any step has something
+        world.post_step.append(self._after_step)
+
+    # --- the 1 kHz hook ---------------------------------------------------------------------------------
+    def _vibration_step(self) -> Array:
+        if self._vib_i >= len(self._vib_noise):
+            self._vib_noise = self.rng.standard_normal((_BLOCK, 6))
+            self._vib_i = 0
+        e = self._vib_noise[self._vib_i]
+        self._vib_i += 1
+        x: Array = self._a1 * self._x1 + self._a2 * self._x2 + self._e * e
+        self._x2 = self._x1
+        self._x1 = x
+        return x
+
+    def _after_step(self) -> None:
+        self._vibration_step()
+        t = self.world.time
+        if t + 1e-9 >= self._next:
+            self._sample(t)
+
+    def _sample(self, t: float) -> None:
+        o, w = self.options, self.world
+        self._next += self.period
+        while self._next <= t + 1e-9:  # (never more than one sample per step at these rates)
+            self._next += self.period
+        lin, _ = w.tool_velocity()
+        if self._velocity is not None and t > self._velocity_time:
+            self._accel = (lin - self._velocity) / (t - self._velocity_time)
+        self._velocity, self._velocity_time = lin, t
+        self._speed = float(np.linalg.norm(lin))
+        R = (w.link_pose(puma_urdf.FLANGE_LINK) @ w.flange_to_sensor)[:3, :3]
+        true = w.read_reaction()
+        x = true.copy()
+        noise = self.rng.standard_normal(6)
+        x[:3] += o.force_noise * noise[:3]
+        x[3:] += o.torque_noise * noise[3:]
+        vib = o.vibration_gain * self._speed * self._x1
+        x[:3] += vib[:3]
+        x[3:] += o.vibration_lever * vib[3:]
+        x[:3] -= o.start_mass * (R.T @ self._accel)
+        if o.bias_drift > 0.0:
+            self._drift += o.bias_drift * math.sqrt(self.period) * self.rng.standard_normal(3)
+            x[:3] += self._drift
+        self._window.append(x)
+        y = np.mean(np.asarray(self._window), axis=0)
+        if o.quantise:
+            y[:3] = np.round(y[:3] / FTU) * FTU
+            y[3:] = np.round(y[3:] / LTU) * LTU
+        self._outputs.append((t, y))
+        self.samples += 1
+
+    # --- delivery (SensorModel protocol) ----------------------------------------------------------------
+    @property
+    def speed(self) -> float:
+        """The tool speed (m/s) at the latest internal sample."""
+        return self._speed
+
+    def sample(self, wrench: Array, time: float) -> Array:
+        """The newest internal output at least ``latency`` old at ``time`` (``wrench``, the truth now, unused)."""
+        limit = time - self.options.latency + 1e-9
+        chosen = self._outputs[0]
+        for item in reversed(self._outputs):
+            if item[0] <= limit:
+                chosen = item
+                break
+        self.delivered_time = chosen[0]
+        return chosen[1].copy()
+
+
+ModelName = Literal["ideal", "testbed"]

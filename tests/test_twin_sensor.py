@@ -1,0 +1,142 @@
+"""The twin's testbed sensor model (drivers.twin.sensor_model): internal rate, window filter delay, delivery
+staleness, quantisation, noise at rest and with speed, determinism."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+
+from drivers.twin.drivers import TwinArm, TwinForceTorqueSensor, TwinGripper
+from drivers.twin.sensor_model import FTU, LTU, TestbedSensorModel
+from ftgrasp import spatial
+from ftgrasp.hal import DriverContext
+
+PERIOD = 0.028
+
+
+class Cell:
+    def __init__(self, testbed: dict[str, Any] | None = None, seed: int | None = 1) -> None:
+        self.context = DriverContext(settings={"twin": {"scene": "block"}})
+        opts = {"model": "testbed", "testbed": testbed or {}, "seed": seed}
+        self.ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options(**opts), self.context)
+        self.arm = TwinArm(TwinArm.Options(), self.context)
+        self.gripper = TwinGripper(None, self.context)
+        for d in (self.ft, self.arm, self.gripper):
+            d.configure()
+            d.activate()
+        self.world = self.ft.world
+        self.model = self.ft.model
+        assert isinstance(self.model, TestbedSensorModel)
+        self.tool = self.arm.tool_pose()
+
+    def tick(self) -> np.ndarray:
+        self.world.advance(PERIOD)
+        return self.ft.read().wrench.copy()
+
+    def move_up(self, speed: float, seconds: float) -> list[np.ndarray]:
+        out = []
+        T = self.tool.copy()
+        for _ in range(round(seconds / PERIOD)):
+            T = T @ spatial.transform(None, (0.0, 0.0, -speed * PERIOD))
+            self.arm.write(T @ spatial.inverse(self.world.E))
+            out.append(self.tick())
+        return out
+
+    def close(self) -> None:
+        for d in (self.ft, self.arm, self.gripper):
+            d.close()
+
+
+@pytest.mark.parametrize(("window_filter", "rate"), [(False, 104), (True, 83)])
+def test_internal_rate(window_filter: bool, rate: int) -> None:
+    c = Cell({"window_filter": window_filter})
+    try:
+        n0 = c.model.samples
+        for _ in range(round(1.0 / PERIOD)):
+            c.tick()
+        elapsed = round(1.0 / PERIOD) * PERIOD
+        assert abs((c.model.samples - n0) / elapsed - rate) <= 2
+    finally:
+        c.close()
+
+
+def test_window_filter_step_reaches_90_percent_after_4_internal_samples() -> None:
+    c = Cell({"force_noise": 0.0, "torque_noise": 0.0, "quantise": False, "start_mass": 0.0})
+    try:
+        m = c.model
+        base = m._outputs[-1][1][2]
+        n0 = m.samples
+        step = 100.0  # a step of the true wrench: 100 N more along the sensor Z, held
+        real = c.world.read_reaction
+        c.world.read_reaction = lambda: real() + np.array([0.0, 0.0, step, 0.0, 0.0, 0.0])  # type: ignore[method-assign]
+        c.tick()
+        c.tick()
+        levels = [(y[2] - base) / step for t, y in list(m._outputs)[-(m.samples - n0):]]
+        first = next(i for i, v in enumerate(levels) if v >= 0.9) + 1
+        assert first == 4, levels
+    finally:
+        c.close()
+
+
+def test_delivered_sample_is_at_most_one_internal_period_plus_latency_old() -> None:
+    c = Cell({"latency": 0.005})
+    try:
+        worst = 0.0
+        for _ in range(60):
+            c.tick()
+            worst = max(worst, c.world.time - c.model.delivered_time)
+        assert worst <= 1.0 / 83.0 + 0.005 + 1e-6
+        assert worst >= 0.005
+    finally:
+        c.close()
+
+
+def test_quantisation_to_whole_ftu_and_ltu() -> None:
+    c = Cell({"quantise": True})
+    try:
+        for _ in range(10):
+            w = c.tick()
+            assert np.allclose(w[:3] / FTU, np.round(w[:3] / FTU), atol=1e-9)
+            assert np.allclose(w[3:] / LTU, np.round(w[3:] / LTU), atol=1e-9)
+    finally:
+        c.close()
+
+
+def test_noise_at_rest_within_3_ftu_filtered() -> None:
+    c = Cell()
+    try:
+        w = np.array([c.tick() for _ in range(150)])
+        dev = np.abs(w[:, :3] - w[:, :3].mean(axis=0)).max()
+        assert dev <= 3 * FTU
+    finally:
+        c.close()
+
+
+def test_noise_grows_with_speed() -> None:
+    peaks = []
+    for speed in (0.0036, 0.018):
+        c = Cell()
+        try:
+            bias = np.mean([c.tick() for _ in range(4)], axis=0)
+            w = np.array(c.move_up(speed, 3.0))
+            peaks.append(float(np.abs(w[:, 2] - bias[2]).max()))
+        finally:
+            c.close()
+    assert peaks[0] <= 3 * FTU
+    assert peaks[1] > 2 * peaks[0], peaks
+
+
+def test_deterministic_with_a_seed() -> None:
+    runs = []
+    for seed in (7, 7, 8):
+        c = Cell(seed=seed)
+        try:
+            runs.append(np.array(c.move_up(0.018, 0.5)))
+        finally:
+            c.close()
+    assert np.array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])
