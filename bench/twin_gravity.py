@@ -24,7 +24,7 @@ from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.calibrate import calibrate
 
 CELL = ["drivers.ft.options.scene.clearance=150 mm", "limits.tilt_cone=45 deg", "calibrate.cone=30 deg",
-        "bias.samples=40", "filter.kind=none", "motions.move.angular_speed=20 deg/s"]
+        "bias.samples=150", "filter.kind=none", "motions.move.angular_speed=20 deg/s"]
 
 
 def residuals(profile_overrides: list[str], orientations: list[np.ndarray], out: str) -> np.ndarray:
@@ -38,7 +38,7 @@ def residuals(profile_overrides: list[str], orientations: list[np.ndarray], out:
             s.run(PositionMove.from_settings(profile.motions.move, profile.loop.period, (0, 0, 0), tuple(r)))
             s.run(Hold(20))
             acc: list[np.ndarray] = []
-            s.run(Hold(20), on_sample=lambda w, f, acc=acc: acc.append(s.pipeline.tool[:3].copy()))
+            s.run(Hold(100), on_sample=lambda w, f, acc=acc: acc.append(s.pipeline.tool[:3].copy()))
             forces.append(np.linalg.norm(np.mean(acc[1:], axis=0)))
     return np.array(forces)
 
@@ -47,7 +47,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=50)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--quantise", choices=["on", "off"], default="off",
+                    help="the testbed sensor's 1 FTU counts (1.39 N: 14 %% of this 1 kg tool's weight)")
     a = ap.parse_args()
+    CELL.append(f"drivers.ft.options.testbed.quantise={'true' if a.quantise == 'on' else 'false'}")
     rng = np.random.default_rng(a.seed)
     orientations = []
     for _ in range(a.poses):
@@ -61,7 +64,7 @@ def main() -> None:
         weight = fit.mass * 9.80665
         comp = residuals([*CELL, f"payload.file={payload_file}"], orientations, out)
         nocomp = residuals([*CELL, "gravity.compensate=false"], orientations, out)
-    print(json.dumps({"poses": a.poses, "mass_kg": round(fit.mass, 4),
+    print(json.dumps({"poses": a.poses, "quantise_1_ftu": a.quantise == "on", "mass_kg": round(fit.mass, 4),
                       "com_mm": [round(v * 1e3, 2) for v in fit.com],
                       "residual_pct_of_weight_max_comp": round(float(comp.max() / weight * 100), 3),
                       "residual_pct_of_weight_mean_comp": round(float(comp.mean() / weight * 100), 3),
