@@ -29,6 +29,7 @@ class RoleReport:
     identity: dict[str, Any] = field(default_factory=dict)
     measured: dict[str, Any] = field(default_factory=dict)
     problem: str | None = None
+    exit_code: int = 0  # of the error behind ``problem``: 2 for a profile/driver-name problem, 1 for a device
 
 
 def measure_sensor(ft: ForceTorqueSensor, seconds: float, context: DriverContext) -> dict[str, Any]:
@@ -74,7 +75,7 @@ def check_profile(profile: Profile, seconds: float = 2.0, min_rate_hz: float = 1
             built.append((role, settings.driver, registry.build(role, settings.driver, settings.options, context,
                                                                  where=f"{profile.name}: drivers.{role}.options")))
         except FtgraspError as exc:
-            reports.append(RoleReport(role, settings.driver, False, problem=str(exc)))
+            reports.append(RoleReport(role, settings.driver, False, problem=str(exc), exit_code=exc.exit_code))
     try:
         for _, _, driver in built:
             with contextlib.suppress(DriverError):
@@ -101,6 +102,7 @@ def _check_one(role: str, name: str, driver: Driver, context: DriverContext, sec
             report.measured = measure_sensor(driver, seconds, context)
             if report.measured["rate_hz"] < min_rate_hz:
                 report.ok = False
+                report.exit_code = 1
                 report.problem = (f"no new samples ({report.measured['rate_hz']} Hz over {seconds:g} s): "
                                   "the sensor is not streaming; check its link and power")
         elif isinstance(driver, Arm):
@@ -116,4 +118,5 @@ def _check_one(role: str, name: str, driver: Driver, context: DriverContext, sec
     except FtgraspError as exc:
         report.ok = False
         report.problem = str(exc)
+        report.exit_code = exc.exit_code
     return report

@@ -134,7 +134,8 @@ def profile_check(file: str, overrides: tuple[str, ...]) -> None:
 
 @cli.command("check")
 @profile_options
-@click.option("--seconds", type=float, default=2.0, show_default=True, help="how long to measure the F/T sensor")
+@click.option("--seconds", type=click.FloatRange(min=0.05, max=3600), default=2.0, show_default=True,
+              help="how long to measure the F/T sensor")
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object")
 def check_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float, as_json: bool) -> None:
     """Open each configured driver (moving nothing): identity, F/T sample rate and noise, arm and gripper state."""
@@ -156,13 +157,16 @@ def check_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float, as_
             if r.problem:
                 click.echo(f"    problem: {r.problem}")
     if not ok:
-        bad = next(r for r in reports if not r.ok)
-        raise FtgraspClickError(DriverError(f"check failed for {bad.role} ({bad.driver}): {bad.problem}"))
+        bad = max((r for r in reports if not r.ok), key=lambda r: r.exit_code)
+        error = DriverError(f"check failed for {bad.role} ({bad.driver}): {bad.problem}")
+        error.exit_code = max(1, bad.exit_code)
+        raise FtgraspClickError(error)
 
 
 @cli.command("monitor")
 @profile_options
-@click.option("--seconds", type=float, default=None, help="stop after this long (default: until q or Ctrl-C)")
+@click.option("--seconds", type=click.FloatRange(min=0.05), default=None,
+              help="stop after this long (default: until q or Ctrl-C)")
 def monitor_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float | None) -> None:
     """Live wrench display of the F/T sensor (keys: b bias, u unbias, q quit). Nothing moves."""
     from rich.console import Console
@@ -204,8 +208,10 @@ def run_options(func: F) -> F:
 
 def _finish(summary: dict[str, Any], as_json: bool, lines: list[str]) -> None:
     """Print the outcome and exit: 0 on success, 1 on a failed step or a fault."""
+    from ftgrasp.record import finite
+
     if as_json:
-        click.echo(json.dumps(summary, default=str))
+        click.echo(json.dumps(finite(summary), default=str, allow_nan=False))
     else:
         for line in lines:
             click.echo(line)
@@ -272,9 +278,10 @@ def calibrate_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None
     from ftgrasp.errors import SafetyFault
     from ftgrasp.record import write_json
     from ftgrasp.session import Session
-    from ftgrasp.strategy.calibrate import Calibration, calibrate
+    from ftgrasp.strategy.calibrate import Calibration, calibrate, check_output
 
     profile = _load(profile_name, overrides)
+    check_output(Path(output))
     session = Session(profile, "calibrate", out=out)
     result: Calibration | None = None
     with contextlib.suppress(SafetyFault), session:
@@ -302,7 +309,11 @@ def main(argv: list[str] | None = None) -> None:
     warnings.showwarning = _show_warning
     logging.basicConfig(format="ftgrasp: %(levelname)s: %(message)s", level=logging.WARNING)
     logging.captureWarnings(False)
-    cli.main(args=argv, prog_name="ftgrasp")
+    try:
+        cli.main(args=argv, prog_name="ftgrasp", standalone_mode=True)
+    except KeyboardInterrupt:  # outside any session (a session turns Ctrl-C into a recorded fault)
+        click.echo("ftgrasp: interrupted", err=True)
+        raise SystemExit(1) from None
 
 
 if __name__ == "__main__":

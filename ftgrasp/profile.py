@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import copy
 import difflib
+import math
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ftgrasp.errors import ProfileError
 from ftgrasp.quantities import (
@@ -57,8 +58,10 @@ class LoopSettings(Section):
     clock: Literal["auto", "sim", "wall"] = Field(
         "auto", description="sim when a driver simulates its device, else wall")
     realtime: bool = Field(False, description="ask for SCHED_FIFO and freeze the GC (wall clock)")
-    spin: Time = Field(0.0005, description="the last part of each wait is spent spinning, not sleeping")
+    spin: Time | None = Field(None, description="the last part of each wait is spent spinning, not sleeping;"
+                                                " default 0.1·period within 0.5–2.5 ms")
     stale_ticks: int = Field(4, ge=1, description="F/T sequence number may stand still this many ticks")
+    stale_time: Time = Field(0.05, description="... and at least this long (a 100 Hz sensor at a 2 ms period)")
     max_sample_age: Time = Field(0.15, description="an F/T sample older than this is stale")
 
     @field_validator("period")
@@ -68,10 +71,17 @@ class LoopSettings(Section):
             raise ValueError("period must be at least 1 ms")
         return v
 
+    @model_validator(mode="after")
+    def _spin_within_period(self) -> LoopSettings:
+        if self.spin is not None and self.spin > self.period:
+            raise ValueError(f"loop.spin ({self.spin * 1e3:g} ms) must not exceed loop.period "
+                             f"({self.period * 1e3:g} ms)")
+        return self
+
     @field_validator("spin", "max_sample_age")
     @classmethod
-    def _non_negative(cls, v: float) -> float:
-        if v < 0:
+    def _non_negative(cls, v: float | None) -> float | None:
+        if v is not None and v < 0:
             raise ValueError("must not be negative")
         return v
 
@@ -156,7 +166,7 @@ class KalmanSettings(Section):
 class FilterSettings(Section):
     kind: Literal["none", "window", "lowpass", "kalman"] = "window"
     window: int = Field(4, ge=1, description="samples averaged by the window filter (LORD: 4)")
-    cutoff: Frequency = Field(5.0, description="first-order low-pass cutoff")
+    cutoff: Frequency = Field(5.0, gt=0, description="first-order low-pass cutoff")
     kalman: KalmanSettings = Field(default_factory=KalmanSettings)
 
 
@@ -183,15 +193,15 @@ class WorkspaceSettings(Section):
 
 
 class LimitSettings(Section):
-    max_force: Force = Field(400.0, description="force ceiling, independent of any threshold")
-    max_torque: Torque = Field(30.0, description="torque ceiling about the tool frame")
-    max_speed: Speed = Field(0.05, description="largest setpoint translation per second")
-    max_angular_speed: AngularSpeed = Field(0.35, description="largest setpoint rotation per second")
+    max_force: Force = Field(400.0, gt=0, description="force ceiling, independent of any threshold")
+    max_torque: Torque = Field(30.0, gt=0, description="torque ceiling about the tool frame")
+    max_speed: Speed = Field(0.05, gt=0, description="largest setpoint translation per second")
+    max_angular_speed: AngularSpeed = Field(0.35, gt=0, description="largest setpoint rotation per second")
     workspace: WorkspaceSettings = Field(default_factory=WorkspaceSettings)
-    tilt_cone: Angle = Field(0.35, description="largest tilt of the tool Z axis from the start")
+    tilt_cone: Angle = Field(0.35, gt=0, description="largest tilt of the tool Z axis from the start")
     max_payload: Mass = Field(2.27, description="the PUMA's payload in motion: 5 lb with gripper and ORU")
-    sensor_force_range: Force = Field(1000.0, description="a raw force component beyond this is out of range")
-    sensor_torque_range: Torque = Field(100.0, description="a raw torque component beyond this is out of range")
+    sensor_force_range: Force = Field(1000.0, gt=0, description="a raw force component beyond this is out of range")
+    sensor_torque_range: Torque = Field(100.0, gt=0, description="a raw torque component beyond this is out of range")
 
 
 # --- motions -------------------------------------------------------------------------------------------
@@ -202,11 +212,18 @@ class Bounded(Section):
 class ApproachSettings(Bounded):
     """Translational position accommodation (thesis 4.2; appendix FOR_DRIVE_MODE)."""
 
+    @field_validator("direction")
+    @classmethod
+    def _direction(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if sum(c * c for c in v) < 1e-12:
+            raise ValueError("the approach direction must not be zero, e.g. [0, 0, 1] (tool Z)")
+        return v
+
     direction: Vec3 = (0.0, 0.0, 1.0)
-    speed: Speed = Field(0.0036, description="ΔP per period = speed × period (appendix for_drive 0.1 mm)")
-    force_threshold: Force = Field(69.5, description="FOR_THRESHOLD, 50 FTU")
-    max_distance: Length = 0.3
-    position_tolerance: Length = 1e-5
+    speed: Speed = Field(0.0036, gt=0, description="ΔP per period = speed × period (appendix for_drive 0.1 mm)")
+    force_threshold: Force = Field(69.5, gt=0, description="FOR_THRESHOLD, 50 FTU")
+    max_distance: Length = Field(0.3, gt=0)
+    position_tolerance: Length = Field(1e-5, gt=0)
     stall_fraction: Number = Field(
         0.01, description="contact is also declared at (1 − this)·threshold: the law slows to zero exactly at the"
                           " threshold, so without overshoot it would only approach it")
@@ -215,17 +232,17 @@ class ApproachSettings(Bounded):
 class BackdriveSettings(Bounded):
     """Relieve contact forces by backing along the approach direction (thesis 4.4)."""
 
-    speed: Speed = Field(0.0036, description="back_drive per period = speed × period")
-    force_threshold: Force = Field(-11.12, description="BACK_THRESHOLD, −8 FTU: stop when δF relieves to this")
-    max_distance: Length = 0.01
+    speed: Speed = Field(0.0036, gt=0, description="back_drive per period = speed × period")
+    force_threshold: Force = Field(-11.12, le=0, description="BACK_THRESHOLD, −8 FTU: stop when δF relieves to this")
+    max_distance: Length = Field(0.01, gt=0)
 
 
 class LevelSettings(Bounded):
     """Rotational position accommodation about the contact point (thesis 4.3, 5.3.2)."""
 
-    angular_speed: AngularSpeed = Field(0.0175, description="ΔR per period = angular speed × period")
-    torque_threshold: Torque = Field(1.766, description="ROT_THRESHOLD, 200 torque units")
-    max_angle: Angle = 0.35
+    angular_speed: AngularSpeed = Field(0.0175, gt=0, description="ΔR per period = angular speed × period")
+    torque_threshold: Torque = Field(1.766, gt=0, description="ROT_THRESHOLD, 200 torque units")
+    max_angle: Angle = Field(0.35, gt=0)
     min_force: Force = Field(5.0, description="contact force below which no contact point is identified")
     samples: int = Field(40, ge=1, description="static samples averaged for contact identification")
 
@@ -236,16 +253,16 @@ class ForceFeedbackSettings(Bounded):
     force_gain: tuple[ForceGain, ForceGain, ForceGain] = (2e-5, 2e-5, 2e-5)
     torque_gain: tuple[TorqueGain, TorqueGain, TorqueGain] = (2e-3, 2e-3, 2e-3)
     select: tuple[bool, bool, bool, bool, bool, bool] = (True, True, True, True, True, True)
-    settle_force: Force = 2.0
-    settle_torque: Torque = 0.05
+    settle_force: Force = Field(2.0, gt=0)
+    settle_torque: Torque = Field(0.05, gt=0)
     settle_ticks: int = Field(10, ge=1)
 
 
 class MoveSettings(Bounded):
     """Position moves: interpolated setpoint streams through the same loop and limits."""
 
-    speed: Speed = 0.02
-    angular_speed: AngularSpeed = 0.2
+    speed: Speed = Field(0.02, gt=0)
+    angular_speed: AngularSpeed = Field(0.2, gt=0)
     acceleration: float = Field(0.1, gt=0, description="m/s² (and rad/s² for rotations)")
     shape: Literal["trapezoid", "minimum_jerk"] = "minimum_jerk"
 
@@ -295,7 +312,8 @@ class CalibrateSettings(Section):
     """`ftgrasp calibrate`: payload identification from static readings in several orientations."""
 
     poses: int = Field(6, ge=3, description="orientations, the start included")
-    cone: Angle = Field(0.34, description="largest tilt from the start (must fit inside limits.tilt_cone)")
+    cone: Angle = Field(0.34, gt=0, le=math.pi / 2,
+                        description="largest tilt from the start (must fit inside limits.tilt_cone)")
     samples: int = Field(150, ge=1, description="readings averaged per pose (6 poses × 150 meet 1 % mass)")
     settle: Time = Field(0.5, description="wait after each move before sampling")
     lift: Length = Field(0.03, description="back off along −Z of the tool first, so a tilted tool clears the part")
@@ -336,6 +354,10 @@ def _read_yaml(path: Path) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ProfileError(f"{path}: no such profile file") from None
+    except IsADirectoryError:
+        raise ProfileError(f"{path}: is a folder, not a profile file") from None
+    except UnicodeDecodeError:
+        raise ProfileError(f"{path}: not UTF-8 text; a profile is a YAML file") from None
     except OSError as exc:
         raise ProfileError(f"{path}: cannot read the profile ({exc.strerror})") from exc
     try:
@@ -402,6 +424,11 @@ def _load_layers(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
         cycle = " → ".join(p.name for p in (*chain, path))
         raise ProfileError(f"{chain[-1]}: extends: forms a cycle ({cycle})")
     data = _read_yaml(path)
+    payload = data.get("payload")
+    if isinstance(payload, dict) and isinstance(payload.get("file"), str) and payload["file"].strip():
+        # A payload file is relative to the profile that names it, not to whichever profile extends it.
+        file = Path(payload["file"]).expanduser()
+        payload["file"] = str(file if file.is_absolute() else (path.parent / file))
     parent = data.pop("extends", None)
     if parent is None:
         return data

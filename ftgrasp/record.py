@@ -87,7 +87,8 @@ class Recorder:
 
     def event(self, kind: str, t: float, **data: Any) -> None:
         """An event (motion start/end, fault, warning) with its evidence; flushed at once."""
-        self._events.write(json.dumps({"t": t, "kind": kind, **data}, default=_jsonable) + "\n")
+        self._events.write(json.dumps(finite({"t": t, "kind": kind, **data}), default=_jsonable,
+                                      allow_nan=False) + "\n")
         self._events.flush()
 
     def close(self, summary: dict[str, Any] | None = None) -> None:
@@ -107,9 +108,24 @@ class Recorder:
         self.close()
 
 
+def finite(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None, so the JSON written is standard JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return finite(value.tolist())
+    if isinstance(value, np.generic):
+        return finite(value.item())
+    return value
+
+
 def write_json(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+    tmp.write_text(json.dumps(finite(data), indent=2, default=_jsonable, allow_nan=False) + "\n")
     tmp.replace(path)
 
 

@@ -78,6 +78,7 @@ class Session:
         self._stale = 0
         self._t = 0.0
         self._sim_in_real_time: Any = None
+        self._stale_limit = profile.loop.stale_ticks
 
     # --- opening and closing ------------------------------------------------------------------------------
     def open(self) -> Session:
@@ -104,18 +105,23 @@ class Session:
                 d.activate()
             self.folder = new_session_dir(self.out, self.command)
             self.recorder = Recorder(self.folder, p.dump(units=True))
-        except BaseException:
+            state = self.arm.read()
+            self.T6_start = state.flange.copy()
+            self.tool_start = self.T6_start @ self.E
+            self._tool_start_inv = spatial.inverse(self.tool_start)
+            self.tool_cmd = self.tool_start.copy()  # the commanded tool pose, updated every tick
+            self.limits = SafetyLimits(p.limits, p.loop.period, self.tool_start)
+            self.sim_time0 = self._stamp_now()
+            self.recorder.event("open", 0.0, drivers={r: d.name for r, d in built.items()},
+                                clock=type(self.clock).__name__, period=p.loop.period)
+            # period ticks of the sensor's own stand-still allowed: stale_ticks, and at least stale_time
+            self._stale_limit = max(p.loop.stale_ticks, math.ceil(p.loop.stale_time / p.loop.period - 1e-9))
+        except BaseException as exc:
             self._close_drivers()
+            if self.recorder is not None:
+                self._record_fault(exc)
+                self.recorder.close(self.summary())
             raise
-        state = self.arm.read()
-        self.T6_start = state.flange.copy()
-        self.tool_start = self.T6_start @ self.E
-        self._tool_start_inv = spatial.inverse(self.tool_start)
-        self.tool_cmd = self.tool_start.copy()  # the commanded tool pose, updated every tick
-        self.limits = SafetyLimits(p.limits, p.loop.period, self.tool_start)
-        self.sim_time0 = self._stamp_now()
-        self.recorder.event("open", 0.0, drivers={r: d.name for r, d in built.items()},
-                            clock=type(self.clock).__name__, period=p.loop.period)
         return self
 
     def _make_clock(self) -> Clock:
@@ -125,7 +131,7 @@ class Session:
             raise ConfigError("loop.clock is 'sim' but no driver simulates its device; use loop.clock: wall")
         if lp.clock == "sim" or (lp.clock == "auto" and sim is not None):
             return SimClock(lp.period, sim)
-        return WallClock(lp.period, spin=lp.spin, realtime=lp.realtime)
+        return WallClock(lp.period, spin=lp.spin, realtime=lp.realtime, freeze_gc=lp.realtime)
 
     def _ft_now(self) -> float:
         """Now, on the F/T driver's time base (simulated time for a simulated sensor)."""
@@ -152,7 +158,14 @@ class Session:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
         if exc is not None and self.fault is None:
-            self._record_fault(exc)
+            if isinstance(exc, FtgraspError):  # our own error (a refused setting, a failed fit): as it is
+                self._record_fault(exc)
+            else:
+                # Ctrl-C or an internal error between motions (the bias mean, a strategy's own code) is a
+                # fault like one inside a motion: recorded, drivers closed, reported in one line.
+                fault = self._fault(exc)
+                self.close()
+                raise fault from exc
         self.close()
 
     # --- running ------------------------------------------------------------------------------------------
@@ -263,7 +276,7 @@ class Session:
                               {"wrench": w.tolist(), "seq": seq, "status": status})
         if seq == self._last_seq:
             self._stale += 1
-            if self._stale >= lp.stale_ticks:
+            if self._stale >= self._stale_limit:
                 raise SafetyFault(f"the F/T sensor stopped: sequence number {seq} has not advanced for "
                                   f"{self._stale} ticks; check its link", {"seq": seq, "ticks": self._stale})
         else:

@@ -31,14 +31,15 @@ def approach(session: Session, relieve: bool = True) -> list[StepResult]:
     """Bias, approach until contact, and (``relieve``) back off until the contact force has relieved."""
     m = session.profile.motions
     period = session.profile.loop.period
+    # Every motion is built before the first one runs: a parameter a law refuses must not stop the sequence
+    # half-way, with the tool pressing on the part.
+    forward = TranslationalAccommodation.from_settings(m.approach, period, stall_fraction=m.approach.stall_fraction)
+    back = Backdrive.from_settings(m.backdrive, period, direction=m.approach.direction, reference_wrench=np.zeros(6))
     session.take_bias()
-    contact = session.run(TranslationalAccommodation.from_settings(m.approach, period,
-                                                                   stall_fraction=m.approach.stall_fraction))
+    contact = session.run(forward)
     results = [StepResult("approach", contact.ok, contact.reason, dict(contact.data))]
     if not contact.ok or not relieve:
         return results
-    reference = np.zeros(6)
-    relief = session.run(Backdrive.from_settings(m.backdrive, period, direction=m.approach.direction,
-                                                 reference_wrench=reference))
+    relief = session.run(back)
     results.append(StepResult("relieve", relief.ok, relief.reason, dict(relief.data)))
     return results

@@ -9,6 +9,7 @@ safety limits as any other motion; the arm returns to the start pose at the end.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,12 +33,20 @@ class Calibration:
     file: Path | None
 
 
+def check_output(output: Path) -> None:
+    """Refuse, before anything moves, a payload file that could not be written."""
+    parent = output.expanduser().resolve().parent
+    unwritable = parent.is_dir() and not os.access(parent, os.W_OK)
+    if output.is_dir() or (parent.exists() and not parent.is_dir()) or unwritable:
+        raise ConfigError(f"cannot write the payload file {output}: choose another -o")
+
+
 def calibrate(session: Session, output: Path | None = None) -> Calibration:
     """Run the calibration on an open session; writes the payload file to ``output`` when given."""
     p = session.profile
     c = p.calibrate
-    if c.cone > p.limits.tilt_cone:
-        raise ConfigError(f"calibrate.cone {math.degrees(c.cone):.1f} deg is wider than limits.tilt_cone "
+    if c.cone >= p.limits.tilt_cone * (1 - 1e-6):
+        raise ConfigError(f"calibrate.cone {math.degrees(c.cone):.1f} deg is as wide as or wider than limits.tilt_cone "
                           f"{math.degrees(p.limits.tilt_cone):.1f} deg; narrow the cone or widen the limit")
     period = p.loop.period
     if c.lift > 0:  # a 120 mm plate tilted 20° drops its edge 20 mm: clear the part before turning
@@ -58,7 +67,13 @@ def calibrate(session: Session, output: Path | None = None) -> Calibration:
     if c.lift > 0:
         _translate(session, (0.0, 0.0, c.lift))
     fit = identify_payload(orientations, readings, p.gravity.g)
-    file = save_payload(output, fit) if output is not None else None
+    file = None
+    if output is not None:
+        try:
+            file = save_payload(output, fit)
+        except OSError as exc:
+            raise ConfigError(f"cannot write the payload file {output}: {exc.strerror}; the fit was mass "
+                              f"{fit.mass:.4f} kg, centre of mass {[round(v * 1e3, 2) for v in fit.com]} mm") from exc
     return Calibration(fit, orientations, readings, file)
 
 
