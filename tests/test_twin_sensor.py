@@ -75,7 +75,7 @@ def test_window_filter_step_reaches_90_percent_after_4_internal_samples() -> Non
         c.world.read_reaction = lambda: real() + np.array([0.0, 0.0, step, 0.0, 0.0, 0.0])  # type: ignore[method-assign]
         c.tick()
         c.tick()
-        levels = [(y[2] - base) / step for t, y in list(m._outputs)[-(m.samples - n0):]]
+        levels = [(y[2] - base) / step for t, y, _ in list(m._outputs)[-(m.samples - n0):]]
         first = next(i for i, v in enumerate(levels) if v >= 0.9) + 1
         assert first == 4, levels
     finally:

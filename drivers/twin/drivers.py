@@ -88,7 +88,12 @@ class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
 
     def _read(self) -> WrenchSample:
         w = self.world
-        return WrenchSample(self.model.sample(w.wrench, w.time), stamp=w.time, seq=w.seq)
+        wrench = self.model.sample(w.wrench, w.time)
+        if isinstance(self.model, TestbedSensorModel):
+            # The sensor's own counter and the time its sample was taken: repeats and staleness show, as on a
+            # real 83 Hz sensor read every 28 ms.
+            return WrenchSample(wrench, stamp=self.model.delivered_time, seq=self.model.delivered_seq)
+        return WrenchSample(wrench, stamp=w.time, seq=w.seq)
 
     def identity(self) -> dict[str, Any]:
         testbed = isinstance(getattr(self, "model", None), TestbedSensorModel)

@@ -85,7 +85,7 @@ class TestbedSensorModel:
         self.rng = np.random.default_rng(0 if seed is None else int(seed))
         self.period = 1.0 / options.rate
         self._window: deque[Array] = deque(maxlen=options.window if options.window_filter else 1)
-        self._outputs: deque[tuple[float, Array]] = deque(maxlen=64)
+        self._outputs: deque[tuple[float, Array, int]] = deque(maxlen=64)
         # The vibration: AR(2) at the physics step with poles r·e^{±jωdt}, normalised to unit RMS.
         from drivers.twin.world import TIME_STEP
 
@@ -108,6 +108,7 @@ class TestbedSensorModel:
         self._accel = np.zeros(3)
         self.samples = 0  # internal samples taken
         self.delivered_time = world.time  # internal time of the output last delivered
+        self.delivered_seq = 0  # its internal sample number: a sensor's own sequence counter
         self._next = world.time
         self._sample(world.time)  # a first output, so that a read before any step has something
         world.post_step.append(self._after_step)
@@ -158,8 +159,8 @@ class TestbedSensorModel:
         if o.quantise:
             y[:3] = np.round(y[:3] / FTU) * FTU
             y[3:] = np.round(y[3:] / LTU) * LTU
-        self._outputs.append((t, y))
         self.samples += 1
+        self._outputs.append((t, y, self.samples))
 
     # --- delivery (SensorModel protocol) ----------------------------------------------------------------
     @property
@@ -176,6 +177,7 @@ class TestbedSensorModel:
                 chosen = item
                 break
         self.delivered_time = chosen[0]
+        self.delivered_seq = chosen[2]
         return chosen[1].copy()
 
 
