@@ -6,11 +6,11 @@ from typing import Any, ClassVar
 
 from pydantic import BaseModel
 
-from drivers.sim.world import SimArmOptions, SimCellOptions, SimWorld, register_options, world_for
+from drivers.sim.world import SimArmOptions, SimCellOptions, SimWorld, world_for
+from drivers.simulated import SimulatedCellDriver
 from ftgrasp.hal import (
     Arm,
     ArmState,
-    DriverContext,
     ForceTorqueSensor,
     Gripper,
     GripperCommand,
@@ -23,16 +23,9 @@ OPEN_WIDTH = 0.08
 CLOSED_WIDTH = 0.0
 
 
-class _SimDriver:
-    simulated: ClassVar[bool] = True
+class _SimDriver(SimulatedCellDriver):
+    cell: ClassVar[str] = "sim"
     world: SimWorld
-    context: DriverContext
-    role: ClassVar[str]
-
-    def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
-                 name: str | None = None) -> None:
-        super().__init__(options, context, name)  # type: ignore[call-arg]
-        register_options(self.context, self.role, self.options)  # type: ignore[attr-defined]
 
     def _attach(self) -> None:
         self.world = world_for(self.context)

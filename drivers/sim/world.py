@@ -137,11 +137,6 @@ def _frame(d: dict[str, Any]) -> Array:
     return spatial.transform(spatial.rpy(*rpy), np.asarray(xyz, dtype=float))
 
 
-def register_options(context: DriverContext, role: str, options: BaseModel) -> None:
-    """Each driver leaves its options for the world, which is built when the first driver is configured."""
-    context.shared[f"sim.options.{role}"] = options
-
-
 def world_for(context: DriverContext) -> SimWorld:
     """The session's one world, created by the first driver configured."""
     def make() -> SimWorld:

@@ -14,13 +14,13 @@ from numpy.typing import NDArray
 from pydantic import BaseModel
 
 from drivers.arm import puma560
+from drivers.simulated import SimulatedCellDriver
 from drivers.twin.gripper import PneumaticGripperModel, TwinGripperOptions
 from drivers.twin.sensor_model import TestbedSensorModel
-from drivers.twin.world import TIME_STEP, TwinArmOptions, TwinSensorOptions, TwinWorld, register_options, world_for
+from drivers.twin.world import TIME_STEP, TwinArmOptions, TwinSensorOptions, TwinWorld, world_for
 from ftgrasp.hal import (
     Arm,
     ArmState,
-    DriverContext,
     ForceTorqueSensor,
     Gripper,
     GripperCommand,
@@ -31,16 +31,9 @@ from ftgrasp.hal import (
 Array = NDArray[np.float64]
 
 
-class _TwinDriver:
-    simulated: ClassVar[bool] = True
+class _TwinDriver(SimulatedCellDriver):
+    cell: ClassVar[str] = "twin"
     world: TwinWorld
-    context: DriverContext
-    role: ClassVar[str]
-
-    def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
-                 name: str | None = None) -> None:
-        super().__init__(options, context, name)  # type: ignore[call-arg]
-        register_options(self.context, self.role, self.options)  # type: ignore[attr-defined]
 
     def _attach(self) -> None:
         self.world = world_for(self.context)
@@ -79,7 +72,7 @@ class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
 
     def _on_configure(self) -> None:
         super()._on_configure()
-        o: TwinSensorOptions = self.options  # type: ignore[assignment]
+        o: TwinSensorOptions = self.options
         self.model: SensorModel = IdealSensorModel()
         if o.model == "testbed":
             twin = self.context.settings.get("twin", {}) or {}
@@ -144,7 +137,7 @@ class TwinGripper(_TwinDriver, Gripper):
     def _on_configure(self) -> None:
         super()._on_configure()
         self._commanded: GripperCommand | None = None
-        self.model = PneumaticGripperModel(self.options)  # type: ignore[arg-type]
+        self.model = PneumaticGripperModel(self.options)
         world = self.world
         self._hook = lambda: self.model.step(TIME_STEP, world.time + TIME_STEP)
         world.pre_step.append(self._hook)

@@ -442,11 +442,6 @@ class TwinWorld:
             raise DriverError("twin: the PyBullet world is closed")
 
 
-def register_options(context: DriverContext, role: str, options: BaseModel) -> None:
-    """Each driver leaves its options for the world, which is built when the first driver is configured."""
-    context.shared[f"twin.options.{role}"] = options
-
-
 def world_for(context: DriverContext) -> TwinWorld:
     """The session's one world, created by the first driver configured (a closed one is rebuilt)."""
     world = context.shared.get("twin.world")
