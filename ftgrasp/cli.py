@@ -73,7 +73,7 @@ class FtgraspGroup(click.Group):
 @click.group(cls=FtgraspGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="ftgrasp")
 def cli() -> None:
-    """Force-accommodation grasp controller: approach, level, grasp and release with a wrist F/T sensor."""
+    """Force-accommodation grasp controller with a wrist F/T sensor (thesis: Greiner, MIT; JPL Telerobot Testbed)."""
 
 
 @cli.command("drivers")
