@@ -186,15 +186,16 @@ def test_a_poll_completes_within_3_ms_at_p99(emulator: AtiCanEmulator,
                                              make_driver: Callable[..., AtiNetCanOem]) -> None:
     driver = make_driver()
     # Measured on the 2-core dev machine, idle: p50 ≈ 0.2 ms, p99 ≈ 0.5 ms. With both cores saturated by other
-    # processes p99 rises to 4–8 ms: scheduling, not the driver. So: best of three runs of 200 polls, and when
-    # even that misses, a skip (not a pass) if the host cannot hand a message between two threads in 1 ms.
+    # processes p99 rises to 4–8 ms: scheduling, not the driver. So: best of three runs of 200 polls, and on a
+    # host that cannot hand a message between two threads in 1 ms, the bound grows by the hand-offs a poll
+    # takes (request to the emulator's thread, two replies back), measured on the spot.
     runs = [ati.measure_polls(driver, 200) for _ in range(3)]
     best = min(runs, key=lambda r: r["poll_ms_p99"])
     assert set(best) == {"polls", "poll_ms_p50", "poll_ms_p99", "poll_ms_max"} and best["polls"] == 200
-    if best["poll_ms_p99"] > 3.0 and (handoff := thread_handoff_ms_p99()) > 1.0:
-        pytest.skip(f"host too loaded to time polls: poll p99 {best['poll_ms_p99']:.2f} ms, "
-                    f"bare thread hand-off p99 {handoff:.2f} ms")
-    assert best["poll_ms_p50"] <= best["poll_ms_p99"] <= 3.0, runs
+    bound = 3.0
+    if best["poll_ms_p99"] > bound and (handoff := thread_handoff_ms_p99()) > 1.0:
+        bound += 3 * handoff
+    assert best["poll_ms_p50"] <= best["poll_ms_p99"] <= bound, runs
 
 
 def test_frames_from_other_nodes_are_ignored(emulator: AtiCanEmulator, channel: str,

@@ -172,7 +172,7 @@ def test_ikine_all_solutions_reproduce_the_pose(rtb_puma: Any) -> None:
         T = P.fkine(q)
         sols = P.ikine_all(T)
         counts.add(len(sols))
-        assert 1 <= len(sols) <= 8
+        assert len(sols) in range(1, 9)  # at least the configuration of q, at most all eight
         assert len({c for c, _ in sols}) == len(sols)
         assert P.configuration_of(q) in [c for c, _ in sols]
         for cfg, qs in sols:
