@@ -261,6 +261,37 @@ def approach_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None,
     _finish(summary, as_json, lines)
 
 
+@cli.command("level")
+@run_options
+def level_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None, as_json: bool) -> None:
+    """Approach, identify the contact point, relieve, and rotate about it until the finger bottoms are flush."""
+    from ftgrasp.errors import SafetyFault
+    from ftgrasp.record import write_json
+    from ftgrasp.session import Session
+    from ftgrasp.strategy.level import level, residual_tilt_deg
+
+    profile = _load(profile_name, overrides)
+    session = Session(profile, "level", out=out)
+    steps = []
+    tilt = None
+    with contextlib.suppress(SafetyFault), session:
+        steps = level(session)
+        tilt = residual_tilt_deg(session)
+    summary = session.summary()
+    summary["steps"] = [s.as_dict() for s in steps]
+    summary["residual_tilt_deg"] = tilt
+    summary["ok"] = bool(steps) and steps[-1].step == "level" and all(s.ok for s in steps) and not summary["fault"]
+    if session.folder is not None:
+        write_json(session.folder / "summary.json", summary)
+    lines = [f"{s.step}: {'ok' if s.ok else 'FAILED'} ({s.reason})"
+             + (f", contact point {s.evidence['point_mm'][:2]} mm ± {s.evidence['std_mm']:.2f}"
+                if s.step == "identify" and s.ok and "point_mm" in s.evidence and s.reason == "point contact" else "")
+             for s in steps]
+    if tilt is not None:
+        lines.append(f"residual tilt against the true fixture: {tilt:.3f} deg")
+    _finish(summary, as_json, lines)
+
+
 def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
                   file: Any = None, line: str | None = None) -> None:
     """Warnings (e.g. SCHED_FIFO refused) as one line for people, not a source location."""
