@@ -285,7 +285,7 @@ def level_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None, as
         write_json(session.folder / "summary.json", summary)
     lines = [f"{s.step}: {'ok' if s.ok else 'FAILED'} ({s.reason})"
              + (f", contact point {s.evidence['point_mm'][:2]} mm ± {s.evidence['std_mm']:.2f}"
-                if s.step == "identify" and s.ok and "point_mm" in s.evidence and s.reason == "point contact" else "")
+                if s.step == "identify" and s.ok and "point_mm" in s.evidence and "flush" not in s.reason else "")
              for s in steps]
     if tilt is not None:
         lines.append(f"residual tilt against the true fixture: {tilt:.3f} deg")

@@ -35,18 +35,24 @@ def level(session: Session) -> list[StepResult]:
                                 min_force=m.level.min_force)
     evidence = {"point_mm": [round(float(v) * 1e3, 3) for v in estimate.point], "std_mm": estimate.std_mm,
                 "samples": estimate.n_samples}
+    reason = "point contact"
     if not estimate.ok:
-        # A plane contact cannot give a point (thesis 5.3.1) — but if it leaves no torque about X or Y beyond the
-        # levelling threshold, the fingers already lie flush: that is the goal, not a failure.
+        # A line or plane contact cannot give a point (thesis 5.3.1); what it gives is its centre of pressure,
+        # and a couple about the normal (friction twisting the edge). If no torque about X or Y is left beyond
+        # the levelling threshold, the fingers already lie flush. If there is, the contact is a line (an edge of
+        # the plate): turning about the normal to its centre of pressure turns about that edge, which levels it.
         torque = np.mean(np.array(samples[2:]), axis=0)[3:5]
-        flush = bool(np.all(np.abs(torque) < m.level.torque_threshold)) and "couple" in (estimate.reason or "")
         evidence["torque_xy_Nm"] = [round(float(v), 4) for v in torque]
-        results.append(StepResult("identify", flush, "plane contact: already flush" if flush else estimate.reason,
-                                  evidence))
-        if flush:
+        twisted = (estimate.reason or "").startswith("couple")
+        if twisted and bool(np.all(np.abs(torque) < m.level.torque_threshold)):
+            results.append(StepResult("identify", True, "plane contact: already flush", evidence))
             results.append(StepResult("level", True, "already flush", {"torque_xy_Nm": evidence["torque_xy_Nm"]}))
-        return results
-    results.append(StepResult("identify", True, "point contact", evidence))
+            return results
+        if not twisted:
+            results.append(StepResult("identify", False, estimate.reason or "no contact point", evidence))
+            return results
+        reason = "line contact: turning about its centre of pressure"
+    results.append(StepResult("identify", True, reason, evidence))
     if math.hypot(float(estimate.point[0]), float(estimate.point[1])) < 1e-3:
         results.append(StepResult("level", True, "already level", {"note": "contact at the tool centre"}))
         return results
