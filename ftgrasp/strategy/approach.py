@@ -11,6 +11,7 @@ import numpy as np
 
 from ftgrasp.control.backdrive import Backdrive
 from ftgrasp.control.translational import TranslationalAccommodation
+from ftgrasp.profile import Profile
 from ftgrasp.session import Session
 
 
@@ -27,14 +28,18 @@ class StepResult:
         return {"step": self.step, "ok": self.ok, "reason": self.reason, "evidence": self.evidence}
 
 
-def approach(session: Session, relieve: bool = True) -> list[StepResult]:
-    """Bias, approach until contact, and (``relieve``) back off until the contact force has relieved."""
-    m = session.profile.motions
-    period = session.profile.loop.period
-    # Every motion is built before the first one runs: a parameter a law refuses must not stop the sequence
-    # half-way, with the tool pressing on the part.
+def approach_motions(profile: Profile) -> tuple[TranslationalAccommodation, Backdrive]:
+    """The approach and the backdrive of ``profile``, built together before either runs: a parameter a law
+    refuses must not stop a sequence half-way, with the tool pressing on the part."""
+    m, period = profile.motions, profile.loop.period
     forward = TranslationalAccommodation.from_settings(m.approach, period, stall_fraction=m.approach.stall_fraction)
     back = Backdrive.from_settings(m.backdrive, period, direction=m.approach.direction, reference_wrench=np.zeros(6))
+    return forward, back
+
+
+def approach(session: Session, relieve: bool = True) -> list[StepResult]:
+    """Bias, approach until contact, and (``relieve``) back off until the contact force has relieved."""
+    forward, back = approach_motions(session.profile)
     session.take_bias()
     contact = session.run(forward)
     results = [StepResult("approach", contact.ok, contact.reason, dict(contact.data))]

@@ -8,20 +8,17 @@ import math
 
 import numpy as np
 
-from ftgrasp.control.backdrive import Backdrive
 from ftgrasp.control.rotational import RotationalAccommodation
-from ftgrasp.control.translational import TranslationalAccommodation
 from ftgrasp.sensing.contact import estimate_contact, surface_from_settings
 from ftgrasp.session import Hold, Session
-from ftgrasp.strategy.approach import StepResult
+from ftgrasp.strategy.approach import StepResult, approach_motions
 
 
 def level(session: Session) -> list[StepResult]:
     """Bias, approach to contact, identify the contact point, relieve, and rotate about the point until level."""
     p = session.profile
     m, period = p.motions, p.loop.period
-    forward = TranslationalAccommodation.from_settings(m.approach, period, stall_fraction=m.approach.stall_fraction)
-    back = Backdrive.from_settings(m.backdrive, period, direction=m.approach.direction, reference_wrench=np.zeros(6))
+    forward, back = approach_motions(p)
     session.take_bias()
     contact = session.run(forward)
     results = [StepResult("approach", contact.ok, contact.reason, dict(contact.data))]
