@@ -292,6 +292,28 @@ def level_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None, as
     _finish(summary, as_json, lines)
 
 
+@cli.command("plot")
+@click.argument("session", type=click.Path(path_type=str), metavar="SESSION")
+@click.option("--json", "as_json", is_flag=True, help='print one JSON object {"figures": [paths]}')
+def plot_cmd(session: str, as_json: bool) -> None:
+    """Write PNG figures of a session folder into it: force, torques, tilt (if anything rotated), path.
+
+    SESSION is a folder a run printed as `session: ...`. A missing folder or one without ticks.csv exits 2.
+    """
+    from pathlib import Path
+
+    from ftgrasp.plot import write_figures
+
+    # write_figures checks that SESSION exists and is a folder (not click.Path(exists=True, file_okay=False),
+    # whose usage error spans several lines): a ConfigError becomes one `ftgrasp: error:` line, exit 2.
+    figures = write_figures(Path(session))
+    if as_json:
+        click.echo(json.dumps({"figures": [str(f) for f in figures]}))
+    else:
+        for f in figures:
+            click.echo(str(f))
+
+
 def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
                   file: Any = None, line: str | None = None) -> None:
     """Warnings (e.g. SCHED_FIFO refused) as one line for people, not a source location."""
