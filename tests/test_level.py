@@ -9,7 +9,11 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
+from drivers.twin.puma_urdf import PLATE_SIZE
 from ftgrasp.cli import cli
+
+# The plate's corner in S (mm): half its length in x, half its width in y (160 × 60 mm: 80, 30).
+HALF_X, HALF_Y = 500.0 * PLATE_SIZE[0], 500.0 * PLATE_SIZE[1]
 
 
 def _level(tmp_path: Path, rx: float, ry: float) -> dict:
@@ -19,14 +23,14 @@ def _level(tmp_path: Path, rx: float, ry: float) -> dict:
     return json.loads(result.output)
 
 
-@pytest.mark.parametrize(("rx", "ry", "corner"), [(3.0, 2.0, (-60.0, -30.0)), (-8.9, -5.0, (60.0, 30.0))])
+@pytest.mark.parametrize(("rx", "ry", "corner"), [(3.0, 2.0, (-HALF_X, -HALF_Y)), (-8.9, -5.0, (HALF_X, HALF_Y))])
 def test_a_tilted_block_is_levelled_about_the_corner_that_touched(tmp_path: Path, rx: float, ry: float,
                                                                    corner: tuple[float, float]) -> None:
     data = _level(tmp_path, rx, ry)
     steps = {s["step"]: s for s in data["steps"]}
     assert [s["step"] for s in data["steps"]] == ["approach", "identify", "relieve", "level"]
     point = steps["identify"]["evidence"]["point_mm"]
-    # The plate (120 × 60 mm) first touches at a corner; the estimate lands within 2 mm of it.
+    # The plate (`PLATE_SIZE`) first touches at a corner; the estimate lands within 2 mm of it.
     assert abs(point[0] - corner[0]) < 2.0 and abs(point[1] - corner[1]) < 2.0, point
     assert data["residual_tilt_deg"] <= 0.2  # from up to 80 % of Table 3.1's rotation bounds
     assert steps["level"]["reason"] == "level"

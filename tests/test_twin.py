@@ -186,7 +186,7 @@ def test_static_readings_are_the_tools_weight_and_com_torque_in_every_orientatio
     com = np.asarray(TOOL_COM)
     for name, tilt in ORIENTATIONS.items():
         target = cell.start_tool.copy()
-        target[2, 3] += 0.08  # clear of the block 20 mm below when the 120 mm plate tilts
+        target[2, 3] += 0.08  # clear of the block 20 mm below when the 160 mm plate tilts (its end drops 40 mm)
         target[:3, :3] = DOWN @ tilt
         cell.move_tool(target)
         sample = cell.ft.read()

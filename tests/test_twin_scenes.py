@@ -2,9 +2,8 @@
 identification against the pin's true position) and the gripper's pneumatics (force p·A, flow-limited speed,
 reed switches, a part between the fingers, pressure loss).
 
-The pin points. The thesis's A, B, C are (0, 0), (30, 0), (60, 0) mm; the twin's plate is 120 × 60 mm
-(`puma_urdf.PLATE_SIZE`), so x = 60 mm is the plate's very edge and the 1 mm ball tip would sit half off it.
-C is taken at (55, 0) mm, the farthest along x a pin is met by the face with margin.
+The pin points. The thesis's A, B, C are (0, 0), (30, 0), (60, 0) mm; the twin's plate is 160 × 60 mm
+(`puma_urdf.PLATE_SIZE`), so C at x = 60 mm lies 20 mm inside the plate's edge.
 """
 
 from __future__ import annotations
@@ -30,7 +29,7 @@ from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.approach import approach
 from ftgrasp.units import ureg
 
-POINTS = {"A": (0.0, 0.0), "B": (0.030, 0.0), "C": (0.055, 0.0)}
+POINTS = {"A": (0.0, 0.0), "B": (0.030, 0.0), "C": (0.060, 0.0)}
 TOLERANCE = 0.001  # m: "within about 1 mm" (the thesis's mean errors are 0.6-0.9 mm)
 # The twin's sensor is noise-free, so the estimator is given the noise of the thesis's sensor's quantisation
 # (1 FTU, 1 LTU; σ = q/√12): otherwise its movement check judges 1e-5 N·m residuals against zero noise.
@@ -86,7 +85,7 @@ def test_contact_identification_on_the_pin_recovers_its_position(tmp_path: Path,
     """Seeded pose error (seed 2: the pin 2.2 mm off in x, 1.8 mm in y of S, tilted 0.08 rad). The estimate
     over static samples is within 1 mm with either sensor model; the single reading at the contact tick is
     within 1 mm with the ideal sensor and within 3 mm radially with the testbed model (the thesis's worst is
-    2.46 mm; the twin gives 2.1-2.7 mm), whose filter lag and speed-dependent vibration bias the reading taken
+    2.46 mm; the twin gives 0.6-2.9 mm), whose filter lag and speed-dependent vibration bias the reading taken
     while still moving."""
     x, y = POINTS[point]
     evidence, samples, truth = identify(tmp_path, f"twin.pin_position=[{x * 1e3} mm, {y * 1e3} mm]", "twin.seed=2",
@@ -97,7 +96,7 @@ def test_contact_identification_on_the_pin_recovers_its_position(tmp_path: Path,
     if sensor == "ideal":
         assert np.all(np.abs(single) < TOLERANCE), (point, single)
     else:
-        assert np.linalg.norm(single) < 0.003, (point, single)  # thesis worst radial 2.46 mm; twin C 2.7
+        assert np.linalg.norm(single) < 0.003, (point, single)  # thesis worst radial 2.46 mm; twin B 2.9
     estimate = estimate_contact(samples, noise=NOISE if sensor == "ideal" else None)
     assert estimate.ok, estimate
     assert np.all(np.abs(estimate.point[:2] - true_xy) < TOLERANCE), (point, estimate.point, true_xy)

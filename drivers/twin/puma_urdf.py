@@ -62,7 +62,7 @@ ARMATURE = tuple(jm * g * g for jm, g in zip((2e-4, 2e-4, 2e-4, 3.3e-5, 3.3e-5, 
 JOINT_DAMPING = 0.5
 
 #: Tool plate size (m): 120 × 60 × 10 mm, its bottom face the tool frame S.
-PLATE_SIZE = (0.120, 0.060, 0.010)
+PLATE_SIZE = (0.160, 0.060, 0.010)
 STEM_WIDTH = 0.040
 SENSOR_RADIUS = 0.040
 SENSOR_HEIGHT = 0.030

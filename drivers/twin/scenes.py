@@ -19,9 +19,9 @@ end tapered to a point contact. The pin is a 3 mm radius cylinder ending in a ba
 the plate would have to tilt by some 20° to reach it). One contact point, so ``pin_stiffness`` is the whole
 contact stiffness. The tip lies ``clearance`` below the plate's bottom face at the start, at
 ``twin.pin_position`` (x, y in S at the start); the pose error moves the pin's nominal tip frame (base
-orientation, Z up) as it moves the block's top frame. The plate is 120 × 60 mm (`puma_urdf.PLATE_SIZE`), so
-a pin position must lie inside ±(60 − tip radius) mm in x and ±(30 − tip radius) mm in y of S to be met by
-the face rather than its edge.
+orientation, Z up) as it moves the block's top frame. The plate is 160 × 60 mm (`puma_urdf.PLATE_SIZE`), so
+a pin position must lie inside ±(80 − tip radius) mm in x and ±(30 − tip radius) mm in y of S to be met by
+the face rather than its edge; Table 6.1's farthest point, C at (60, 0) mm, has 20 mm to spare.
 """
 
 from __future__ import annotations
