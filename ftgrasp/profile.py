@@ -258,6 +258,28 @@ class ForceFeedbackSettings(Bounded):
     settle_ticks: int = Field(10, ge=1)
 
 
+class GraspSettings(Bounded):
+    """Inward finger motion (thesis 5.4; `ftgrasp.control.grasp.FingerClose`): direct force feedback while the
+    gripper closes, Z tracking the fingers on the grooves' 45° flanks.
+
+    Gains per tick. A pneumatic jaw on a 45° flank pushes with its whole force whatever the offset, so the arm
+    sees a force that does not shrink as it aligns until its own compliance (about 30 N/mm on the twin's PUMA)
+    takes it up; the gains keep K·F_jaw within a fraction of a millimetre per tick, where the servo's lag cannot
+    overshoot the seat: 5e-6 m/N moves 0.4 mm per tick under a 78 N jaw and gives a loop gain K·k_arm = 0.15."""
+
+    force_gain: tuple[ForceGain, ForceGain, ForceGain] = (5e-6, 5e-6, 5e-6)
+    torque_gain: tuple[TorqueGain, TorqueGain, TorqueGain] = (5e-5, 5e-5, 5e-5)
+    select: tuple[bool, bool, bool, bool, bool, bool] = (True, True, True, True, True, True)
+    follow: Number = Field(1.0, ge=0, description="Z tracking: Z moves this × each finger's X travel on a flank")
+    engage_force: Force = Field(5.0, ge=0, description="a Z residual beyond this means a wedge rides a flank")
+    settle_force: Force = Field(15.0, gt=0, description="closed once the residual force is within this")
+    settle_torque: Torque = Field(0.5, gt=0, description="and the residual torque within this")
+    settle_ticks: int = Field(10, ge=1, description="for this many ticks, with the fingers stopped")
+    stopped_speed: Speed = Field(7e-4, gt=0, description="the fingers have stopped below this opening rate")
+    max_speed: Speed = Field(0.01, gt=0, description="largest setpoint translation per second while closing")
+    max_angular_speed: AngularSpeed = Field(0.1, gt=0, description="largest setpoint rotation per second")
+
+
 class MoveSettings(Bounded):
     """Position moves: interpolated setpoint streams through the same loop and limits."""
 
@@ -272,13 +294,8 @@ class MotionSettings(Section):
     backdrive: BackdriveSettings = Field(default_factory=BackdriveSettings)
     level: LevelSettings = Field(default_factory=LevelSettings)
     force_feedback: ForceFeedbackSettings = Field(default_factory=ForceFeedbackSettings)
+    grasp: GraspSettings = Field(default_factory=GraspSettings)
     move: MoveSettings = Field(default_factory=MoveSettings)
-
-
-class StrategySettings(Section):
-    approach_height: Length = Field(0.05, description="approach point above the lug frame (thesis 5.2)")
-    opening_window: tuple[Length, Length] = Field(
-        (0.0, 1.0), description="finger opening a seated lug gives; outside it the grasp failed (3.3)")
 
 
 # --- the twin ------------------------------------------------------------------------------------------
@@ -296,6 +313,24 @@ class PoseErrorSettings(Section):
 def _table_3_1() -> PoseErrorSettings:
     # Thesis Table 3.1: the largest single-axis error the finger/lug design tolerates.
     return PoseErrorSettings(dx=0.0094, dy=0.0086, dz=0.00635, rx=0.19373, ry=0.10996, rz=0.15010)
+
+
+class StrategySettings(Section):
+    """The grasp's steps and checks (thesis chapter 5, 3.3).
+
+    ``tolerances`` are the finger/lug design's single-axis error bounds (Table 3.1) in the lug frame: a contact
+    further than ``dz`` from where the lug should be, a levelling turn beyond ``rx``/``ry``, or a seated pose
+    beyond any bound fails the grasp, because beyond them the design guarantees no grasp and the wrench of a
+    failed grasp can look like a good one's (3.3). ``opening_window`` is the finger opening a seated lug gives."""
+
+    approach_height: Length = Field(0.05, description="approach point above the lug frame (thesis 5.2)")
+    opening_window: tuple[Length, Length] = Field(
+        (0.0, 1.0), description="finger opening a seated lug gives; outside it the grasp failed (3.3)")
+    tolerances: PoseErrorSettings = Field(default_factory=_table_3_1,
+                                          description="Table 3.1: beyond these the grasp is reported failed")
+    seat_offset: Length = Field(0.0, description="seated finger bottoms above the lug top (the grooves set it)")
+    gripper_timeout: Time = Field(5.0, gt=0, description="longest wait for the fingers to open or close")
+    back_off: Length = Field(0.02, ge=0, description="release: back off along −Z of the tool before departing")
 
 
 class TwinSettings(Section):

@@ -45,6 +45,13 @@ motions:
 
 strategy:
   approach_height: 5 cm        # the approach point is 5 cm above the lug frame (5.2)
+  tolerances:                  # Table 3.1: beyond any of these the grasp is reported failed (3.3)
+    dx: 0.37 in
+    dy: 0.34 in
+    dz: 0.25 in
+    rx: 11.1 deg
+    ry: 6.3 deg
+    rz: 8.6 deg
 
 twin:
   error_bounds:                # Table 3.1: single-axis tolerances of the finger/lug design

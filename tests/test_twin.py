@@ -445,9 +445,11 @@ def test_cli_approach_on_the_twin_block(tmp_path: Path) -> None:
     assert data["ground_truth"]["top_pose"][2][3] == pytest.approx(0.28)
 
 
-def test_a_scene_not_built_yet_is_a_configuration_error(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match=r"twin\.scene=block"):
-        Session(load_profile("twin", ["twin.scene=lug"]), "approach", out=tmp_path).open()
+def test_an_unknown_scene_is_a_configuration_error_naming_the_choices(tmp_path: Path) -> None:
+    profile = load_profile("twin")
+    profile.twin.scene = "moon"  # type: ignore[assignment]  # the schema refuses it; the world must too
+    with pytest.raises(ConfigError, match=r"choose lug, pin or block"):
+        Session(profile, "approach", out=tmp_path).open()
 
 
 # --- lifetime and isolation --------------------------------------------------------------------------------------

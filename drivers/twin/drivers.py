@@ -130,7 +130,8 @@ class TwinArm(_TwinDriver, Arm):
 class TwinGripper(_TwinDriver, Gripper):
     """The pneumatic gripper: `gripper.PneumaticGripperModel` stepped with the physics (before every step), so
     the fingers take the flow-limited stroke time, stop on a part, and report reed switches, opening and supply
-    pressure at world time. Geometry-free: the fingers do not collide with the scene (see `drivers.twin.gripper`)."""
+    pressure at world time. In the lug scene the fingers are bodies that the model drives (`drivers.twin.lug`);
+    elsewhere they have no geometry (see `drivers.twin.gripper`)."""
 
     Options: ClassVar[type[BaseModel]] = TwinGripperOptions
 
@@ -139,7 +140,19 @@ class TwinGripper(_TwinDriver, Gripper):
         self._commanded: GripperCommand | None = None
         self.model = PneumaticGripperModel(self.options)
         world = self.world
-        self._hook = lambda: self.model.step(TIME_STEP, world.time + TIME_STEP)
+        fingers = world.fingers
+        if fingers is None:
+            self._hook = lambda: self.model.step(TIME_STEP, world.time + TIME_STEP)
+        else:
+            def drive() -> None:
+                right, left = world.finger_half_gaps()
+                rate, force = self.model.drive(TIME_STEP, world.time + TIME_STEP,
+                                               fingers.opening(0.5 * (right + left)))
+                # One cylinder drives both jaws through the rack: half the rate and half the force each.
+                world.drive_fingers(0.5 * rate, 0.5 * force)
+
+            self.model.opening = fingers.opening(fingers.q_open)
+            self._hook = drive
         world.pre_step.append(self._hook)
 
     def _on_close(self) -> None:

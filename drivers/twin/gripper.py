@@ -1,8 +1,10 @@
 """The twin's pneumatic gripper: a pure model of two fingers on a double-acting cylinder, stepped at 1 kHz.
 
-Geometry-free for now: the fingers have no collision shapes in the PyBullet world (that needs prismatic joints
-on the tool, i.e. a change to `puma_urdf`), so they neither touch the scene nor load the wrist sensor. What is
-modelled is what the controller sees of a pneumatic gripper (protocols "Pneumatic gripper"):
+In the ``block`` and ``pin`` scenes the fingers are this model alone: they have no bodies, so they neither touch
+the scene nor load the wrist sensor (``part_width`` stands in for a part). In the ``lug`` scene they are the
+two prismatic links of `drivers.twin.lug` and `drive` gives the world their speed and force; the opening is
+measured. What is modelled either way is what the controller sees of a pneumatic gripper (protocols "Pneumatic
+gripper"):
 
 - a single-solenoid 5/2 valve with spring return: it follows the command; before the first command it is in
   its ``rest`` state (closed by default: a gripper holding a part must not drop it), and the fingers start
@@ -102,6 +104,23 @@ class PneumaticGripperModel:
         """The supply pressure is lost: pressure_ok false at once, the fingers stop, the force decays."""
         self.supply_ok = False
         self.speed = 0.0
+
+    def drive(self, dt: float, time: float, opening: float) -> tuple[float, float]:
+        """Physical fingers (the lug scene): valve, supply and flow as in `step`, the ``opening`` measured by the
+        world. Returns the opening rate the flow allows (m/s, + opening) and the cylinder's force (N): the world
+        drives the fingers at that rate within that force, so a finger on the lug stops and presses with it."""
+        o = self.options
+        self.time = time
+        self.opening = opening
+        if self.supply_ok and o.pressure_loss_at is not None and time >= o.pressure_loss_at:
+            self.lose_pressure()
+        decay = math.exp(-dt / o.flow_lag) if o.flow_lag > 0 else 0.0
+        if not self.supply_ok:
+            self.cylinder_pressure *= decay
+            return 0.0, self.force
+        target = (1.0 if self.valve is GripperCommand.OPEN else -1.0) * self.v_max
+        self.speed = target + (self.speed - target) * decay
+        return self.speed, self.force
 
     def step(self, dt: float, time: float) -> None:
         o = self.options

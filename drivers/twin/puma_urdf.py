@@ -30,12 +30,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from drivers.arm import puma560
 from ftgrasp import spatial
+
+if TYPE_CHECKING:
+    from drivers.twin.lug import FingerGeometry
 
 Array = NDArray[np.float64]
 
@@ -78,6 +82,9 @@ FLANGE_LINK = 6
 FT_JOINT = 7
 SENSOR_LINK = 7
 TOOL_LINK = 8
+#: With fingers (the lug scene): the two prismatic finger links, on S's +X and −X sides.
+FINGER_LINKS = (9, 10)
+PALM_SIZE = (0.100, 0.070, 0.015)
 
 
 @dataclass(frozen=True)
@@ -95,6 +102,40 @@ class ToolBody:
         a, b, c = PLATE_SIZE[0], PLATE_SIZE[1], length
         return cls(mass, com, (mass * (b * b + c * c) / 12.0, mass * (a * a + c * c) / 12.0,
                                mass * (a * a + b * b) / 12.0))
+
+
+def fingers_top(fingers: FingerGeometry) -> float:
+    """How far above S (m) the fingers reach: the palm sits there."""
+    return max(-(c[2] - h[2]) for c, h, _, _ in fingers.boxes)
+
+
+def _finger_centroid(fingers: FingerGeometry) -> Array:
+    """A finger's centre of mass in its own frame: the volume-weighted centre of its boxes."""
+    vols = np.array([8.0 * h[0] * h[1] * h[2] for _, h, _, _ in fingers.boxes[:2]])  # plate and foot
+    centres = np.array([c for c, _, _, _ in fingers.boxes[:2]])
+    out: Array = (vols[:, None] * centres).sum(axis=0) / vols.sum()
+    return out
+
+
+def _finger_inertia(fingers: FingerGeometry) -> tuple[float, float, float]:
+    """A finger's principal inertias: its bounding box as a solid of its mass."""
+    lo = np.min([np.asarray(c) - np.asarray(h) for c, h, _, _ in fingers.boxes[:2]], axis=0)
+    hi = np.max([np.asarray(c) + np.asarray(h) for c, h, _, _ in fingers.boxes[:2]], axis=0)
+    a, b, c = (hi - lo).tolist()
+    m = fingers.mass
+    return (m * (b * b + c * c) / 12.0, m * (a * a + c * c) / 12.0, m * (a * a + b * b) / 12.0)
+
+
+def _palm(mass: float, com_S: Array, fingers: FingerGeometry) -> tuple[float, Array, Array]:
+    """The palm's mass and COM (S) that make palm + open fingers weigh ``mass`` at ``com_S``; the finger COM."""
+    palm_mass = mass - 2.0 * fingers.mass
+    if palm_mass <= 0.05 * mass:
+        raise ValueError(f"twin: the tool's {mass:g} kg cannot carry two {fingers.mass:g} kg fingers")
+    finger_com = _finger_centroid(fingers)
+    # The two open fingers: mirror images about S's Z axis, so their joint COM is on it at the finger's z.
+    fingers_com = np.array([0.0, 0.0, finger_com[2]])
+    palm_com: Array = (mass * np.asarray(com_S) - 2.0 * fingers.mass * fingers_com) / palm_mass
+    return palm_mass, palm_com, finger_com
 
 
 def dh_constant(i: int) -> Array:
@@ -164,11 +205,15 @@ def _joint(name: str, kind: str, parent: str, child: str, T: Array, limit: tuple
     return out + "</joint>"
 
 
-def puma_urdf(flange_to_sensor: Array, flange_to_tool: Array, tool: ToolBody) -> str:
+def puma_urdf(flange_to_sensor: Array, flange_to_tool: Array, tool: ToolBody,
+              fingers: FingerGeometry | None = None) -> str:
     """The URDF text of the arm, sensor and tool (see the module doc for the frames).
 
     ``flange_to_sensor`` and ``flange_to_tool`` (4x4, m) place the sensor frame and the tool frame S in the
-    flange frame; ``tool`` is the body below the gauges (mass, COM and inertia in the sensor frame).
+    flange frame; ``tool`` is the body below the gauges (mass, COM and inertia in the sensor frame). With
+    ``fingers`` (`drivers.twin.lug.FingerGeometry`) the tool is a palm
+    with two prismatic fingers instead of the plate; ``tool``'s mass and COM are then the whole gripper's, the
+    fingers open, and the palm carries the rest.
     """
     grey, orange, dark = "0.75 0.75 0.78 1", "0.9 0.55 0.15 1", "0.25 0.25 0.28 1"
     parts = ['<?xml version="1.0"?><robot name="puma560_twin">',
@@ -203,16 +248,38 @@ def puma_urdf(flange_to_sensor: Array, flange_to_tool: Array, tool: ToolBody) ->
     sensor_to_tool = spatial.inverse(flange_to_sensor) @ flange_to_tool  # S in the sensor frame
     S_from_sensor = spatial.inverse(sensor_to_tool)  # maps sensor-frame points into S
     com_S = S_from_sensor @ np.array([*tool.com, 1.0])
-    tool_body = _inertial(tool.mass, spatial.transform(S_from_sensor[:3, :3], com_S[:3]), tool.inertia)
-    plate = spatial.transform(None, (0.0, 0.0, -0.5 * PLATE_SIZE[2]))
-    sx, sy, sz = PLATE_SIZE
-    tool_body += _shape(f'<box size="{sx!r} {sy!r} {sz!r}"/>', plate, grey, True)
+    if fingers is None:
+        tool_body = _inertial(tool.mass, spatial.transform(S_from_sensor[:3, :3], com_S[:3]), tool.inertia)
+        plate = spatial.transform(None, (0.0, 0.0, -0.5 * PLATE_SIZE[2]))
+        sx, sy, sz = PLATE_SIZE
+        tool_body += _shape(f'<box size="{sx!r} {sy!r} {sz!r}"/>', plate, grey, True)
+        bottom = -PLATE_SIZE[2]
+    else:
+        palm_mass, palm_com, finger_com = _palm(tool.mass, com_S[:3], fingers)
+        tool_body = _inertial(palm_mass, spatial.transform(S_from_sensor[:3, :3], palm_com), tool.inertia)
+        px, py, pz = PALM_SIZE
+        bottom = -fingers_top(fingers)
+        palm = spatial.transform(None, (0.0, 0.0, bottom - 0.5 * pz))
+        tool_body += _shape(f'<box size="{px!r} {py!r} {pz!r}"/>', palm, dark, False)
+        bottom -= pz
     top = (S_from_sensor @ np.array([0.0, 0.0, SENSOR_HEIGHT, 1.0]))[:3]
-    stem_length = float(-PLATE_SIZE[2] - top[2])
+    stem_length = float(bottom - top[2])
     if stem_length > 1e-3:
         stem = spatial.transform(None, (top[0], top[1], top[2] + 0.5 * stem_length))
         tool_body += _shape(f'<box size="{STEM_WIDTH!r} {STEM_WIDTH!r} {stem_length!r}"/>', stem, grey, False)
     parts.append(_link("tool", tool_body))
     parts.append(_joint("tool_joint", "fixed", "sensor", "tool", sensor_to_tool))
+    if fingers is not None:
+        body = _inertial(fingers.mass, spatial.transform(None, finger_com), _finger_inertia(fingers))
+        for centre, half, (rx, ry, rz), collide in fingers.boxes:
+            size = " ".join(repr(2.0 * float(v)) for v in half)
+            R = spatial.rot_z(rz) @ spatial.rot_y(ry) @ spatial.rot_x(rx)
+            body += _shape(f'<box size="{size}"/>', spatial.transform(R, centre), grey, collide)
+        for name, yaw in (("finger_r", 0.0), ("finger_l", math.pi)):
+            parts.append(_link(name, body))
+            parts.append(f'<joint name="{name}_joint" type="prismatic"><parent link="tool"/><child link="{name}"/>'
+                         f'{_origin(spatial.transform(spatial.rot_z(yaw), (0.0, 0.0, 0.0)))}<axis xyz="1 0 0"/>'
+                         f'<limit lower="{fingers.q_closed!r}" upper="{fingers.q_open!r}" effort="1000" '
+                         f'velocity="1"/><dynamics damping="0" friction="0"/></joint>')
     parts.append("</robot>")
     return "\n".join(parts)

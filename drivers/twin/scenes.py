@@ -1,4 +1,4 @@
-"""The twin's scenes: what the tool meets. ``block`` and ``pin`` now; ``lug`` is to come.
+"""The twin's scenes: what the tool meets: ``lug`` (`drivers.twin.lug`, with the fingers), ``pin`` and ``block``.
 
 Every scene is placed where the controller believes its fixture is (its *nominal* pose, fixed by the tool's
 start pose) and then moved by the pose error of the profile's ``twin`` section: ``twin.error`` (dx, dy, dz in
@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from ftgrasp import spatial
+from drivers.twin.lug import LugOptions, LugScene
 from ftgrasp.errors import ConfigError
 from ftgrasp.quantities import Length, Number, Stiffness
 
@@ -64,6 +65,7 @@ class SceneOptions(BaseModel):
     pin_stiffness: Stiffness = Field(
         2.0e5, description="pin scene: stiffness of the point contact (pin, block and plate), 200 N/mm")
     pin_damping: float = Field(2.0e3, ge=0.0, description="pin scene: contact damping (N·s/m)")
+    lug: LugOptions = Field(default_factory=LugOptions, description="lug scene: the lug's and fingers' dimensions")
 
 
 class Scene(Protocol):
@@ -216,5 +218,6 @@ def build_scene(world: TwinWorld, twin: dict[str, Any], options: SceneOptions) -
         if len(position) != 2:
             raise ConfigError(f"twin.pin_position must be (x, y) in m, got {position!r}")
         return PinScene(world, pose_error(twin), options, (float(position[0]), float(position[1])))
-    raise ConfigError(f"twin scene {name!r} is not in the twin yet (only 'block' and 'pin' are); "
-                      "run with --set twin.scene=block")
+    if name == "lug":
+        return LugScene(world, pose_error(twin), options)
+    raise ConfigError(f"twin scene {name!r} is unknown: choose lug, pin or block (--set twin.scene=lug)")

@@ -32,6 +32,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from drivers.arm import puma560
 from drivers.twin import puma_urdf
+from drivers.twin.gripper import TwinGripperOptions
+from drivers.twin.lug import COLLISION_MARGIN, FingerGeometry, finger_geometry
 from drivers.twin.scenes import Scene, SceneOptions, build_scene
 from drivers.twin.sensor_model import ModelName, TestbedSensorOptions
 from ftgrasp import spatial
@@ -203,9 +205,11 @@ class ArmServo:
     def _tune(self, q: list[float]) -> None:
         """Gains and gravity feed-forward for the pose ``q`` (rad), from M(q) and g(q)."""
         p, cid, robot = self.world.p, self.world.client, self.world.robot
-        zero = [0.0] * 6
-        M = np.asarray(p.calculateMassMatrix(robot, q, physicsClientId=cid), dtype=float)
-        g = np.asarray(p.calculateInverseDynamics(robot, q, zero, zero, physicsClientId=cid), dtype=float)
+        if self.world.fingers is not None:  # the fingers are two more degrees of freedom, held where they are
+            q = list(q) + list(self.world.finger_half_gaps())
+        zero = [0.0] * len(q)
+        M = np.asarray(p.calculateMassMatrix(robot, q, physicsClientId=cid), dtype=float)[:6, :6]
+        g = np.asarray(p.calculateInverseDynamics(robot, q, zero, zero, physicsClientId=cid), dtype=float)[:6]
         diag = np.diag(M)
         omega = np.minimum(self.omega * np.sqrt(1.0 + np.asarray(puma_urdf.ARMATURE) / diag), self.OMEGA_MAX)
         self._kp = [float(v) for v in (omega * TIME_STEP) ** 2]
@@ -274,7 +278,18 @@ class TwinWorld:
         p, cid = self.p, self.client
         p.setGravity(0.0, 0.0, GRAVITY, physicsClientId=cid)
         p.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, physicsClientId=cid)
-        text = puma_urdf.puma_urdf(self.flange_to_sensor, self.E, self.tool_body)
+        twin = context.settings.get("twin", {}) or {}
+        self.fingers: FingerGeometry | None = None
+        if twin.get("scene", "block") == "lug":
+            gripper = context.shared.get("twin.options.gripper", TwinGripperOptions())
+            try:
+                self.fingers = finger_geometry(self.sensor_options.scene.lug, float(gripper.stroke))
+            except ValueError as exc:
+                raise DriverError(str(exc)) from exc
+        try:
+            text = puma_urdf.puma_urdf(self.flange_to_sensor, self.E, self.tool_body, self.fingers)
+        except ValueError as exc:
+            raise DriverError(str(exc)) from exc
         fd, path = tempfile.mkstemp(suffix=".urdf", prefix="puma560_twin_")
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as f:
@@ -288,6 +303,8 @@ class TwinWorld:
             # PyBullet's default link damping (0.04) would drain momentum the real arm keeps.
             p.changeDynamics(self.robot, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
         p.changeDynamics(self.robot, puma_urdf.TOOL_LINK, lateralFriction=1.0, physicsClientId=cid)
+        if self.fingers is not None:
+            self._fit_fingers()
         p.enableJointForceTorqueSensor(self.robot, puma_urdf.FT_JOINT, True, physicsClientId=cid)
         self.tool_start = spatial.transform(spatial.rot_x(math.pi), np.asarray(self.arm_options.start_xyz))
         self.flange_start = self.tool_start @ spatial.inverse(self.E)
@@ -301,12 +318,64 @@ class TwinWorld:
             p.resetJointState(self.robot, j, float(q), 0.0, physicsClientId=cid)
         self.servo = ArmServo(self, self.arm_options, self.q_start)
         self._settle()
-        twin = context.settings.get("twin", {}) or {}
         self.scene: Scene = build_scene(self, twin, self.sensor_options.scene)
         self.wrench = self.read_reaction()
         if context.gui:
             p.resetDebugVisualizerCamera(cameraDistance=1.6, cameraYaw=60.0, cameraPitch=-25.0,
                                          cameraTargetPosition=self.tool_start[:3, 3].tolist(), physicsClientId=cid)
+
+    def _fit_fingers(self) -> None:
+        """Fingers open and held there until the gripper driver drives them (`drive_fingers`)."""
+        p, cid, f = self.p, self.client, self.fingers
+        assert f is not None
+        for link in puma_urdf.FINGER_LINKS:
+            p.resetJointState(self.robot, link, f.q_open, 0.0, physicsClientId=cid)
+            p.changeDynamics(self.robot, link, lateralFriction=1.0, linearDamping=0.0, angularDamping=0.0,
+                             collisionMargin=COLLISION_MARGIN, physicsClientId=cid)
+            # Held by the pressurised cylinder until the gripper driver drives them.
+            p.setJointMotorControl2(self.robot, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=50.0,
+                                    physicsClientId=cid)
+
+    def finger_half_gaps(self) -> tuple[float, float]:
+        """Each finger's measured half gap (m): its inner face's distance from S's Z axis."""
+        states = self.p.getJointStates(self.robot, puma_urdf.FINGER_LINKS, physicsClientId=self.client)
+        return float(states[0][0]), float(states[1][0])
+
+    #: The rack that synchronises the jaws: a stiff spring-damper on their difference (N/m, N·s/m).
+    RACK_STIFFNESS = float(os.environ.get("RACK", "1e5"))
+    RACK_DAMPING = 60.0
+    #: End-of-stroke cushion (1/s): near an end stop a jaw's speed is at most this times the distance left.
+    CUSHION = 50.0
+
+    def drive_fingers(self, velocity: float, force: float) -> None:
+        """The cylinder drives the jaws: each at ``velocity`` (m/s of half gap, + opening) within ``force`` (N).
+
+        Each jaw's motor is a velocity constraint within ``force``: a jaw on the lug stops and presses with it.
+        The jaws of a parallel gripper are synchronised by a rack and pinion, so one that is held back holds the
+        other and the cylinder's whole force goes into the one that is held. PyBullet's gear constraint would do
+        that, but its forces show up in the wrist sensor's joint reaction although they are internal to the tool
+        (measured: 0.3 N holding, 10 N on an end stop), so the rack is a stiff spring-damper between the jaws'
+        positions, applied as equal and opposite joint forces (internal, so the sensor sees only what the jaws
+        exert on the lug). End-of-stroke cushions slow a jaw near its stop.
+        """
+        f = self.fingers
+        assert f is not None
+        p, cid, robot = self.p, self.client, self.robot
+        states = p.getJointStates(robot, puma_urdf.FINGER_LINKS, physicsClientId=cid)
+        (qr, vr), (ql, vl) = (states[0][0], states[0][1]), (states[1][0], states[1][1])
+        targets = []
+        for q in (qr, ql):
+            v = velocity
+            if v > 0.0:
+                v = min(v, self.CUSHION * max(0.0, f.q_open - q))
+            elif v < 0.0:
+                v = max(v, -self.CUSHION * max(0.0, q - f.q_closed))
+            targets.append(v)
+        p.setJointMotorControlArray(robot, list(puma_urdf.FINGER_LINKS), p.VELOCITY_CONTROL, targetVelocities=targets,
+                                    forces=[force, force], physicsClientId=cid)
+        rack = -self.RACK_STIFFNESS * (qr - ql) - self.RACK_DAMPING * (vr - vl)
+        p.setJointMotorControlArray(robot, list(puma_urdf.FINGER_LINKS), p.TORQUE_CONTROL, forces=[rack, -rack],
+                                    physicsClientId=cid)
 
     def _settle(self) -> None:
         """Let the servos take up the arm's weight before time 0 (the integral term needs about a second)."""

@@ -1,0 +1,263 @@
+"""The ``lug`` scene: the modified grapple lug of thesis chapter 3 and the fingers that mate with it.
+
+Frames. The lug frame L has its origin at the centre of the lug's flat top (surface C), Z out of the lug (towards
+the approaching gripper), X across the two grooved faces (the axis the fingers close along) and Y along the
+grooves. At the seat the tool frame S (between the finger bottoms, Z towards the lug) is S = L · Trans(0, 0,
+``seat_gap``) · Rx(π): S's X is L's X, its Y and Z are L's −Y and −Z.
+
+The three features (thesis 3.1, Fig. 3-3):
+
+- **A**, V-grooves along Y on both X faces of the lug, centred ``groove_depth_z`` below the top, 45° flanks,
+  mouth ± ``groove_half_height``; on each finger a 45° wedge of half-height ``groove_half_height − fit`` with its
+  apex truncated to ± ``tip``. As the fingers close a wedge that meets a flank is pushed along Z by as much as the
+  finger travels in X (45°), which is the Z motion thesis 5.4 asks the arm to track.
+- **B**, a triangular cutout at y = 0 in each grooved face, from the top down to the groove's upper edge, 45°,
+  mouth ± ``notch_half_width``; on each finger a vertical triangular ridge of half-width ``notch_half_width −
+  fit``, apex truncated to ± ``tip``. A ridge meeting a notch flank is pushed along Y; the two ridges, a lug width
+  apart, turn the tool about Z.
+- **C**, the flat top of the lug and a flat foot at the top of each finger, their bottoms in S's XY plane: the
+  approach lands the feet on the top and levelling makes them flush (thesis 5.3). At the seat the feet float
+  ``seat_gap`` above the top, so the grooves, not the feet, set the seated height.
+
+With the wedge and ridge ``fit`` smaller than groove and notch, both sets of flanks touch at once when the finger
+faces are ``fit`` (0.15 mm) from the lug's faces: the seated opening is the lug width + 2·fit.
+
+Dimensions. Table 3.1's tolerances follow from a few lengths: a wedge tip (± ``tip``) enters its groove mouth
+only if |dz| < h − tip (h the groove half-height) — case III; rotated about X the groove line leaves the wedge at
+its ends, |(w_f/2)·sin rx| < h − tip (w_f the finger width) — case IV; rotated about Y the grooves, half a lug
+width a from the centre, move by ±a·sin ry — case V; the ridge tip enters its notch mouth only if |dy| < n − tip
+(n the notch half-width) — case II, and about Z the notches move by ±a·tan rz — case VI; open, the ridge tips
+clear the lug's faces by the X tolerance — case I. The defaults, h = 6.35 mm, n = 9.5 mm, a = 57 mm (a lug 114
+mm wide), w_f = 66 mm, tip 0.5 mm and an open half-gap putting the ridge tips 9.4 mm outside the faces, give
+5.85 mm, 10.2°, 5.9°, 9.0 mm, 9.0° and 9.4 mm by that geometry; `bench/twin_tolerance.py` measures them in the
+physics, beside Table 3.1's 6.35 mm, 11.1°, 6.3°, 8.6 mm, 8.6° and 9.4 mm.
+
+The lug is made of static convex pieces (boxes and 45° prisms), since PyBullet collides convex shapes; the
+fingers are two prismatic links of the arm's model (`puma_urdf`), so their contacts load the wrist sensor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from ftgrasp import spatial
+from ftgrasp.quantities import Length, Mass
+
+if TYPE_CHECKING:
+    from drivers.twin.scenes import SceneOptions
+    from drivers.twin.world import TwinWorld
+
+Array = NDArray[np.float64]
+#: Collision margin of the lug's pieces and the fingers (m): see `LugScene`.
+COLLISION_MARGIN = 2e-5
+
+
+class LugOptions(BaseModel):
+    """Dimensions of the lug and its fingers (``drivers.ft.options.scene.lug``); see the module doc."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    half_width: Length = Field(0.057, gt=0, description="a: half the lug's width between the grooved faces (X)")
+    half_depth: Length = Field(0.045, gt=0, description="half the lug's depth along the grooves (Y)")
+    height: Length = Field(0.050, gt=0, description="the lug's height above the ORU")
+    groove_depth_z: Length = Field(0.025, gt=0, description="groove centre below the lug top")
+    groove_half_height: Length = Field(0.00635, gt=0, description="h: half the V-groove's mouth (Z)")
+    notch_half_width: Length = Field(0.0095, gt=0, description="n: half the triangular cutout's mouth (Y)")
+    fit: Length = Field(0.00015, ge=0, description="wedge and ridge this much smaller than groove and notch")
+    tip: Length = Field(0.0005, gt=0, description="half-height of the truncated apex of wedges and ridges")
+    finger_width: Length = Field(0.066, gt=0, description="w_f: the fingers' width along Y")
+    finger_thickness: Length = Field(0.010, gt=0, description="the finger plate's thickness (X)")
+    finger_length: Length = Field(0.036, gt=0, description="how far a finger reaches below its foot's bottom")
+    foot_length: Length = Field(0.030, gt=0, description="how far a foot reaches inward over the lug top")
+    foot_thickness: Length = Field(0.008, gt=0, description="the feet's thickness")
+    finger_mass: Mass = Field(0.12, gt=0, description="mass of each finger (part of the tool's mass)")
+    seat_gap: Length = Field(0.0005, ge=0, description="feet above the lug top when seated")
+    x_clearance: Length = Field(0.0094, gt=0, description="open: ridge tips outside the lug faces (case I)")
+    approach_height: Length = Field(0.050, gt=0, description="lug top below S at the start (thesis 5.2: 5 cm)")
+    colliding_feet: bool = Field(True, description="feet collide (off only to measure A/B capture alone)")
+
+
+@dataclass(frozen=True)
+class FingerGeometry:
+    """The fingers as `puma_urdf` builds them: joint range (half the face-to-face gap, m) and the collision
+    pieces of one finger in its own frame F (origin on its inner face at S's y = 0, z = 0; x outward, z as S)."""
+
+    q_closed: float
+    q_open: float
+    q_seat: float
+    mass: float
+    #: (centre, half extents, rotation about the finger's (x, y, z) axes in rad, colliding) of each box
+    boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float], bool], ...]
+
+    def opening(self, q: float) -> float:
+        """The gripper's opening readout (m, 0 closed to stroke open) for a half gap q."""
+        return 2.0 * (q - self.q_closed)
+
+    def half_gap(self, opening: float) -> float:
+        return self.q_closed + 0.5 * opening
+
+
+def finger_geometry(o: LugOptions, stroke: float) -> FingerGeometry:
+    """One finger's shape and the joint range that gives the gripper's ``stroke`` (m of opening)."""
+    a, h, n, fit, tip = o.half_width, o.groove_half_height, o.notch_half_width, o.fit, o.tip
+    wedge_h, ridge_w = h + fit, n + fit  # fit outward: the flanks coincide with the faces fit apart
+    q_seat = a + fit
+    q_open = a + ridge_w + o.x_clearance
+    q_closed = q_open - 0.5 * stroke
+    if q_closed <= o.foot_length + 1e-3:
+        raise ValueError(f"lug fingers: a {stroke * 1e3:.1f} mm stroke closes the feet ({o.foot_length * 1e3:.1f} mm) "
+                         "into each other; shorten the stroke or the feet")
+    if q_closed >= q_seat:
+        raise ValueError(f"lug fingers: a {stroke * 1e3:.1f} mm stroke does not close to the lug's width")
+    zw = o.seat_gap + o.groove_depth_z  # wedge centre in F (= S) z
+    half_y = 0.5 * o.finger_width
+    t = o.finger_thickness
+    top = -o.foot_thickness - 0.022  # the plate reaches up past the foot to the palm
+    flat = (0.0, 0.0, 0.0)
+    plate = ((0.5 * t, 0.0, 0.5 * (top + o.finger_length)), (0.5 * t, half_y, 0.5 * (o.finger_length - top)), flat,
+             True)
+    foot = ((-0.5 * o.foot_length, 0.0, -0.5 * o.foot_thickness),
+            (0.5 * o.foot_length, half_y, 0.5 * o.foot_thickness), flat, o.colliding_feet)
+    # Wedge and ridge are square boxes turned 45° about their long axis, centred on the inner face: the half that
+    # stands out of the plate is a 45° prism of the given half-height (the other half lies inside the plate).
+    # Boxes, not convex meshes: Bullet keeps a box's collision margin inside it but pads a hull by its margin
+    # (1 mm on a URDF mesh, more than the fit).
+    s_w = wedge_h / math.sqrt(2.0)
+    wedge = ((0.0, 0.0, zw), (s_w, half_y, s_w), (0.0, math.pi / 4.0, 0.0), True)
+    s_r = ridge_w / math.sqrt(2.0)
+    z0 = o.seat_gap + 0.001
+    z1 = o.seat_gap + o.groove_depth_z - h - 0.001
+    ridge = ((0.0, 0.0, 0.5 * (z0 + z1)), (s_r, s_r, 0.5 * (z1 - z0)), (0.0, 0.0, math.pi / 4.0), True)
+    if max(wedge_h, ridge_w) >= t:
+        raise ValueError(f"lug fingers: wedge and ridge ({max(wedge_h, ridge_w) * 1e3:.2f} mm) must be shallower "
+                         f"than the finger plate ({t * 1e3:.1f} mm)")
+    return FingerGeometry(q_closed, q_open, q_seat, o.finger_mass, (plate, foot, wedge, ridge))
+
+
+def prism_faces(n_points: int) -> list[tuple[int, int, int]]:
+    """Triangles (0-based, both windings: the viewer then shows them from either side) of a prism whose vertices
+    are a convex polygon's points in cyclic order, each at two levels (vertex 2i and 2i + 1)."""
+    tris: list[tuple[int, int, int]] = []
+    for i in range(n_points):
+        j = (i + 1) % n_points
+        tris += [(2 * i, 2 * j, 2 * j + 1), (2 * i, 2 * j + 1, 2 * i + 1)]
+    for k in range(1, n_points - 1):
+        tris += [(0, 2 * k, 2 * k + 2), (1, 2 * k + 1, 2 * k + 3)]
+    return tris + [(a, c, b) for a, b, c in tris]
+
+
+def lug_pieces(o: LugOptions) -> tuple[list[tuple[Array, Array]], list[Array]]:
+    """The lug as convex pieces in L: boxes (centre, half extents) and prisms (vertex arrays)."""
+    a, b, H = o.half_width, o.half_depth, o.height
+    h, n, zc = o.groove_half_height, o.notch_half_width, -o.groove_depth_z
+    inner = a - max(h, n)
+    z_low, z_high = zc - h, zc + h  # the groove's mouth
+    boxes: list[tuple[Array, Array]] = [(np.array([0.0, 0.0, -0.5 * H]), np.array([inner, b, 0.5 * H]))]
+    prisms: list[Array] = []
+    for s in (1.0, -1.0):
+        def box(x0: float, x1: float, y0: float, y1: float, z0: float, z1: float) -> None:
+            xs = sorted((s * x0, s * x1))
+            boxes.append((np.array([0.5 * (xs[0] + xs[1]), 0.5 * (y0 + y1), 0.5 * (z0 + z1)]),
+                          np.array([0.5 * (xs[1] - xs[0]), 0.5 * (y1 - y0), 0.5 * (z1 - z0)])))
+
+        def prism(points: list[tuple[float, float, float]]) -> None:
+            prisms.append(np.array([(s * x, y, z) for x, y, z in points]))
+
+        box(inner, a, -b, b, -H, z_low)  # below the groove
+        box(inner, a - h, -b, b, z_low, z_high)  # behind the groove
+        for z_edge in (z_low, z_high):  # the groove's two flanks: material x ≤ a − h + |z − zc|
+            tri = [(a - h, zc), (a, z_edge), (a - h, z_edge)]
+            prism([(x, y, z) for x, z in tri for y in (-b, b)])
+        for y0, y1 in ((n, b), (-b, -n)):  # beside the notch, up to the top
+            box(inner, a, y0, y1, z_high, 0.0)
+        for y_edge in (n, -n):  # the notch's two flanks: material x ≤ a − n + |y|
+            tri = [(a - n, 0.0), (a, y_edge), (a - n, y_edge)]
+            prism([(x, y, z) for x, y in tri for z in (z_high, 0.0)])
+        if a - n > inner:  # behind the notch (when the groove is deeper than the notch)
+            box(inner, a - n, -n, n, z_high, 0.0)
+    return boxes, prisms
+
+
+def seat_transform(o: LugOptions) -> Array:
+    """S at the seat relative to L: Trans(0, 0, seat_gap) · Rx(π)."""
+    T: Array = spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, o.seat_gap))
+    return T
+
+
+class LugScene:
+    """The lug, ``approach_height`` below S at the start (the approach point is 5 cm above the lug frame).
+
+    The nominal lug frame is S at the start · Trans(0, 0, approach_height) · Rx(π); the true one is it times
+    the pose error. ``ground_truth`` gives ``lug_pose`` (4x4, base), ``top_normal``, the ideal seated S
+    (``seat_pose``), the seated opening the geometry gives and, from the world's measured tool pose, the seat
+    error (``seat_error_mm``, ``seat_error_deg``: the tool's pose against ``seat_pose``).
+    """
+
+    name = "lug"
+
+    def __init__(self, world: TwinWorld, error: dict[str, float], options: SceneOptions) -> None:
+        from drivers.twin.scenes import POINTS_PER_FACE, _quaternion, error_transform
+
+        p, cid = world.p, world.client
+        o = options.lug
+        self.world = world
+        self.options = options
+        self.lug = o
+        self.error = error
+        self.nominal = world.tool_start @ spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, o.approach_height))
+        self.pose = self.nominal @ error_transform(error)
+        self.seat = self.pose @ seat_transform(o)
+        quat = _quaternion(self.pose[:3, :3])
+        boxes, prisms = lug_pieces(o)
+        self.bodies: list[int] = []
+        colour = [0.55, 0.58, 0.66, 1.0]
+        for centre, half in boxes:
+            shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=cid)
+            visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=colour, physicsClientId=cid)
+            self._add(shape, visual, centre, quat)
+        for vertices in prisms:
+            centre = vertices.mean(axis=0)
+            local = (vertices - centre).tolist()
+            shape = p.createCollisionShape(p.GEOM_MESH, vertices=local, physicsClientId=cid)
+            visual = p.createVisualShape(p.GEOM_MESH, vertices=local, indices=[i for t in prism_faces(len(local) // 2) for i in t],
+                                         rgbaColor=colour, physicsClientId=cid)
+            self._add(shape, visual, centre, quat)
+        for body in self.bodies:
+            # Bullet pads a convex hull by its collision margin (1 mm here), which would fill the 0.15 mm fit
+            # and jam wedges and ridges millimetres short of the seat; boxes keep their margin inside.
+            p.changeDynamics(body, -1, collisionMargin=COLLISION_MARGIN, physicsClientId=cid)
+            p.changeDynamics(body, -1, contactStiffness=options.stiffness / POINTS_PER_FACE,
+                             contactDamping=options.damping / POINTS_PER_FACE, lateralFriction=options.friction,
+                             physicsClientId=cid)
+
+    def _add(self, shape: int, visual: int, centre: Array, quat: list[float]) -> None:
+        p, cid = self.world.p, self.world.client
+        position = (self.pose @ np.array([*centre, 1.0]))[:3]
+        self.bodies.append(p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
+                                             baseVisualShapeIndex=visual, basePosition=position.tolist(),
+                                             baseOrientation=quat, physicsClientId=cid))
+
+    def ground_truth(self) -> dict[str, Any]:
+        truth: dict[str, Any] = {
+            "scene": self.name, "lug_pose": self.pose.tolist(), "nominal_lug_pose": self.nominal.tolist(),
+            "top_normal": self.pose[:3, 2].tolist(), "seat_pose": self.seat.tolist(),
+            "pose_error": dict(self.error), "contact_stiffness": self.options.stiffness,
+        }
+        fingers = getattr(self.world, "fingers", None)
+        if fingers is not None:
+            truth["seated_opening"] = fingers.opening(fingers.q_seat)
+        return truth
+
+    def seat_error(self, tool_pose: Array) -> tuple[float, float]:
+        """How far the tool frame ``tool_pose`` (base) is from the ideal seat: (mm, deg)."""
+        rel = spatial.inverse(self.seat) @ tool_pose
+        position_mm = float(np.linalg.norm(rel[:3, 3])) * 1e3
+        angle = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(rel[:3, :3])) - 1.0) / 2.0))))
+        return position_mm, angle
+

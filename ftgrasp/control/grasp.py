@@ -1,0 +1,126 @@
+"""Inward finger motion (thesis 5.4): the gripper closes while direct force feedback lets the arm follow.
+
+The strategy commands the gripper closed and runs this motion. Each tick, on the selected axes,
+
+    dp = K_f ⊙ (f − f_ref) + dz_follow,      dr = K_t ⊙ (t − t_ref),
+
+clipped to ``max_step`` (m) and ``max_turn`` (rad) per tick, so a hard contact is given way to at the arm's
+safe speed instead of faulting on the setpoint limit. As the fingers close, the V-grooves (A) and the
+triangular cutouts (B) turn the closing force into forces along Y and Z and torques about the three axes; the
+law moves the arm along them, which aligns the fingers with the lug.
+
+Z tracking (5.4: "the amount which we want to move in the Z direction is the same as the amount we moved by
+the fingers in the X direction"): while a wedge rides a 45° groove flank — the Z residual beyond
+``engage_force`` while the fingers are still closing (faster than ``stopped``) — the setpoint also moves along
+that force by as much as each finger moved this tick (half the change of the gripper's opening), so the arm keeps pace with the fingers instead of lagging until the
+force has built up. ``follow`` scales it (1 for 45° flanks, 0 off).
+
+Ends ``Finished("closed")`` once the fingers have stopped (the opening changed by less than ``stopped`` m per
+tick for ``settle_ticks`` ticks) and the residual wrench averaged over those ticks is within ``settle_force`` /
+``settle_torque`` on the selected axes; ``Finished("budget")`` otherwise. The average, not each tick: a jaw
+pressed by a constant-force cylinder into a 45° flank is a relay (its force does not shrink with the offset),
+so a clamped lug chatters by a few newtons about the seat on top of the sensor's noise, and a tick-by-tick test
+would never pass. A motion on a gripper without an opening readout
+cannot tell that the fingers stopped, so it is refused.
+
+Sign: the wrench is the one on the tool; a positive gain gives way to it (see `force_feedback`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ftgrasp.control.backdrive import _wrench6
+from ftgrasp.control.base import Array, Finished, Motion, Step, Tick
+from ftgrasp.control.force_feedback import _non_negative, _vec3
+from ftgrasp.control.translational import _positive
+
+__all__ = ["FingerClose"]
+
+
+class FingerClose(Motion):
+    """Direct force feedback while the fingers close, until they have stopped on the lug and the wrench settled."""
+
+    name = "inward finger motion"
+    goal = "closed"
+
+    def __init__(self, force_gain: ArrayLike, torque_gain: ArrayLike, select: Sequence[bool], *, settle_force: float,
+                 settle_torque: float, settle_ticks: int, stopped: float, engage_force: float, follow: float,
+                 max_step: float, max_turn: float, max_ticks: int, reference_wrench: ArrayLike | None = None,
+                 frame: Array | None = None) -> None:
+        super().__init__(max_ticks, frame)
+        sel = tuple(bool(s) for s in select)
+        if len(sel) != 6:
+            raise ValueError(f"select must have 6 flags (fx, fy, fz, tx, ty, tz), got {len(sel)}")
+        self.select = sel
+        gains = (*_vec3(force_gain, "force_gain"), *_vec3(torque_gain, "torque_gain"))
+        if any(g < 0 for g in gains):
+            raise ValueError(f"gains must be ≥ 0 (a negative gain pushes harder into the contact), got {gains}")
+        self._g = tuple(g if s else 0.0 for g, s in zip(gains, sel, strict=True))
+        tols = (_non_negative(settle_force, "settle_force"),) * 3 + (_non_negative(settle_torque, "settle_torque"),) * 3
+        self._tol = tuple(t if s else math.inf for t, s in zip(tols, sel, strict=True))
+        if int(settle_ticks) < 1:
+            raise ValueError(f"settle_ticks must be at least 1, got {settle_ticks!r}")
+        self.settle_ticks = int(settle_ticks)
+        self.stopped = _positive(stopped, "stopped")
+        self.engage_force = _non_negative(engage_force, "engage_force")
+        self.follow = _non_negative(follow, "follow")
+        self.max_step = _positive(max_step, "max_step")
+        self.max_turn = _positive(max_turn, "max_turn")
+        self._ref = _wrench6(reference_wrench, "reference_wrench")
+        self._last_opening: float | None = None
+        self._window: list[list[float]] = []
+        self.still = 0
+        self.followed = 0.0  # m of Z tracking so far
+        self._dp: Array = np.zeros(3)
+        self._dr: Array = np.zeros(3)
+        self._out = Step(self._dp, self._dr)
+
+    def _step(self, tick: Tick) -> Step | Finished:
+        opening = tick.gripper_opening
+        if opening is None or not math.isfinite(opening):
+            return Finished("no opening", False, {"note": "the gripper reports no finger opening"})
+        moved = 0.0 if self._last_opening is None else self._last_opening - opening  # + closing
+        self._last_opening = opening
+        w = tick.wrench.tolist()
+        e = [a - b for a, b in zip(w, self._ref, strict=True)]
+        window = self._window
+        window.append(e)
+        if len(window) > self.settle_ticks:
+            window.pop(0)
+        if tick.index > 0 and abs(moved) < self.stopped:
+            self.still += 1
+            if self.still >= self.settle_ticks:
+                mean = [sum(col) / len(window) for col in zip(*window, strict=True)]
+                if all(abs(v) <= t for v, t in zip(mean, self._tol, strict=True)):
+                    return Finished(self.goal, True, {"opening": opening, "residual": mean, "wrench": w,
+                                                      "p": tick.p.tolist(), "r": tick.r.tolist(),
+                                                      "z_followed": self.followed, "ticks": tick.index})
+        else:
+            self.still = 0
+        g = self._g
+        dp = [g[0] * e[0], g[1] * e[1], g[2] * e[2]]
+        if self.follow > 0.0 and moved > self.stopped and self.select[2] and abs(e[2]) > self.engage_force:
+            dz = math.copysign(self.follow * 0.5 * moved, e[2])
+            dp[2] += dz
+            self.followed += dz
+        dr = [g[3] * e[3], g[4] * e[4], g[5] * e[5]]
+        n = math.sqrt(dp[0] ** 2 + dp[1] ** 2 + dp[2] ** 2)
+        if n > self.max_step:
+            dp = [v * self.max_step / n for v in dp]
+        n = math.sqrt(dr[0] ** 2 + dr[1] ** 2 + dr[2] ** 2)
+        if n > self.max_turn:
+            dr = [v * self.max_turn / n for v in dr]
+        self._dp[:] = dp
+        self._dr[:] = dr
+        return self._out
+
+    def evidence(self, tick: Tick) -> dict[str, Any]:
+        w = tick.wrench.tolist()
+        return {**super().evidence(tick), "opening": tick.gripper_opening,
+                "residual": [a - b for a, b in zip(w, self._ref, strict=True)], "z_followed": self.followed}
