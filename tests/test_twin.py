@@ -447,7 +447,7 @@ def test_cli_approach_on_the_twin_block(tmp_path: Path) -> None:
 
 def test_an_unknown_scene_is_a_configuration_error_naming_the_choices(tmp_path: Path) -> None:
     profile = load_profile("twin")
-    profile.twin.scene = "moon"  # type: ignore[assignment]  # the schema refuses it; the world must too
+    object.__setattr__(profile.twin, "scene", "moon")  # the schema refuses it; the world must too
     with pytest.raises(ConfigError, match=r"choose lug, pin or block"):
         Session(profile, "approach", out=tmp_path).open()
 
