@@ -18,6 +18,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -50,6 +51,22 @@ def pose6(T_rel: Array) -> Array:
     return np.concatenate([T_rel[:3, 3], spatial.log_so3(T_rel[:3, :3])])
 
 
+@dataclass(frozen=True)
+class TickInfo:
+    """What `Session.observers` are given after every recorded tick (the same values as the ticks.csv row).
+
+    ``motion``: the running motion's name; ``t``: s since the session opened, as recorded; ``tick``: index within
+    the motion; ``wrench``: the processed wrench in the motion frame (a copy; N, N·m); ``lateness_ms``: the
+    tick's lateness, ms; ``opening``: the gripper's finger opening, m (None without a gripper)."""
+
+    motion: str
+    t: float
+    tick: int
+    wrench: Array
+    lateness_ms: float
+    opening: float | None
+
+
 class Session:
     """One run of the controller on one cell. Use as a context manager (``with Session(...) as s:``)."""
 
@@ -79,6 +96,8 @@ class Session:
         self._t = 0.0
         self._sim_in_real_time: Any = None
         self._stale_limit = profile.loop.stale_ticks
+        #: Called with a `TickInfo` after every recorded tick (e.g. a live view); one that raises is removed.
+        self.observers: list[Callable[[TickInfo], None]] = []
 
     # --- opening and closing ------------------------------------------------------------------------------
     def open(self) -> Session:
@@ -295,6 +314,19 @@ class Session:
         inv0 = self._tool_start_inv
         self.recorder.tick(self._t, timing.index, timing.lateness, motion, seq, pose6(inv0 @ self.tool_cmd),
                            pose6(inv0 @ flange @ self.E), raw, w, grip.opening if grip is not None else None)
+        if self.observers:
+            self._notify(TickInfo(motion, self._t, timing.index, w.copy(), timing.lateness * 1e3,
+                                  grip.opening if grip is not None else None))
+
+    def _notify(self, info: TickInfo) -> None:
+        """Give ``info`` to every observer; one that raises is removed and the error recorded as an event."""
+        for observer in tuple(self.observers):
+            try:
+                observer(info)
+            except Exception as exc:
+                with contextlib.suppress(ValueError):
+                    self.observers.remove(observer)
+                self._event("observer error", error=str(exc))
 
     def _event(self, kind: str, **data: Any) -> None:
         if self.recorder is not None:
