@@ -17,7 +17,7 @@ import click
 import yaml
 
 from ftgrasp import __version__
-from ftgrasp.errors import DriverError, FtgraspError, ProfileError
+from ftgrasp.errors import ConfigError, DriverError, FtgraspError, ProfileError
 from ftgrasp.profile import DEFAULT_PROFILE, Profile, load_profile
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -198,12 +198,152 @@ def emulate_cmd(device: str, args: tuple[str, ...]) -> None:
         raise SystemExit(code)
 
 
+_SCENE_AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
+
+
 def run_options(func: F) -> F:
-    """Options of every command that moves the arm."""
+    """Options of every command that moves the arm: records, JSON, the twin's window and scene."""
+    func = click.option("--gui", is_flag=True, help="twin: open the PyBullet window to watch")(func)
+    func = click.option("--seed", type=int, default=None,
+                        help="twin: draw the pose error per axis within ± twin.error_fraction × Table 3.1")(func)
+    for axis in reversed(_SCENE_AXES):
+        letter = axis[1].upper()
+        what = f"position error along {letter}" if axis[0] == "d" else f"rotation error about {letter}"
+        example = "3mm" if axis[0] == "d" else "2deg"
+        func = click.option(f"--{axis}", axis, default=None, metavar="QTY",
+                            help=f"twin: the fixture's {what}, with a unit (e.g. {example})")(func)
+    func = click.option("--scene", type=click.Choice(["lug", "pin", "block"]), default=None,
+                        help="twin: the scene [profile twin.scene]")(func)
     func = click.option("--json", "as_json", is_flag=True, help="print one JSON object with the results")(func)
     func = click.option("--out", type=click.Path(file_okay=False), default=None,
                         help="folder for session records [profile record.out, default sessions/]")(func)
     return profile_options(func)
+
+
+def _scene_overrides(kw: dict[str, Any]) -> list[str]:
+    """The twin's scene options as profile overrides; a pose error needs its unit."""
+    out = []
+    if kw.get("scene"):
+        out.append(f"twin.scene={kw['scene']}")
+    for axis in _SCENE_AXES:
+        value = kw.get(axis)
+        if value is None:
+            continue
+        text = str(value).strip()
+        if not any(c.isalpha() for c in text):
+            unit = "mm" if axis[0] == "d" else "deg"
+            raise ConfigError(f"--{axis} {text}: give a unit, e.g. --{axis} {text}{unit}")
+        out.append(f"twin.error.{axis}={text}")
+    if kw.get("seed") is not None:
+        out.append(f"twin.seed={kw['seed']}")
+    return out
+
+
+def _run_profile(kw: dict[str, Any], extra: list[str] | None = None) -> Profile:
+    scene = _scene_overrides(kw)
+    profile = _load(kw["profile_name"], (*kw["overrides"], *scene, *(extra or [])))
+    twin = profile.drivers.ft.driver.startswith("twin-")
+    if (scene or kw.get("gui")) and not twin:
+        given = "--gui" if kw.get("gui") else "the scene options"
+        raise ConfigError(f"{given} drive the PyBullet twin, and profile {profile.name!r} uses "
+                          f"{profile.drivers.ft.driver}; use --profile twin")
+    return profile
+
+
+def _steps_lines(steps: list[Any]) -> list[str]:
+    lines = []
+    for s in steps:
+        ev = s.evidence
+        extra = ""
+        if s.step == "approach" and "distance" in ev:
+            extra = f", travelled {ev['distance'] * 1e3:.2f} mm"
+            if "delta_force" in ev:
+                extra += f", force along the approach {ev['delta_force']:.1f} N"
+        elif s.step == "identify" and s.ok and "point_mm" in ev and "flush" not in s.reason:
+            extra = f", contact point {ev['point_mm'][:2]} mm ± {ev.get('std_mm', 0.0):.2f}"
+        elif s.step in ("inward finger motion", "open", "close") and ev.get("opening") is not None:
+            extra = f", opening {ev['opening'] * 1e3:.2f} mm"
+        elif s.step == "verify" and ev.get("opening_mm") is not None:
+            extra = f", opening {ev['opening_mm']:.2f} mm"
+        lines.append(f"{s.step}: {'ok' if s.ok else 'FAILED'} ({s.reason}{extra})")
+    return lines
+
+
+def _identified(steps: list[Any]) -> list[float] | None:
+    for s in steps:
+        if s.step == "identify" and "point_mm" in s.evidence:
+            return list(s.evidence["point_mm"])
+    return None
+
+
+def _run(command: str, kw: dict[str, Any], body: Callable[[Any], list[Any]],
+         extra_overrides: list[str] | None = None, goal: str | None = None) -> None:
+    """Open a session, run ``body(session)`` (a strategy returning StepResults) under the live view, then write
+    the summary and figures and exit 0 (every step ok, ending with ``goal``), 1 (a failed step or a fault)."""
+    from ftgrasp.errors import SafetyFault
+    from ftgrasp.record import write_json
+    from ftgrasp.session import Session
+    from ftgrasp.strategy.grasp import seat_error
+    from ftgrasp.strategy.level import residual_tilt_deg
+
+    profile = _run_profile(kw, extra_overrides)
+    session = Session(profile, command, out=kw["out"], gui=kw["gui"])
+    view = _live_view(profile, command, kw["as_json"])
+    steps: list[Any] = []
+    measured: dict[str, Any] = {}
+    with contextlib.suppress(SafetyFault), session:
+        if view is not None:
+            session.observers.append(view.observe)
+        with view if view is not None else contextlib.nullcontext():
+            steps = body(session)
+        measured["residual_tilt_deg"] = residual_tilt_deg(session)
+        measured["seat_error"] = seat_error(session)
+    summary = session.summary()
+    summary["steps"] = [s.as_dict() for s in steps]
+    ok = bool(steps) and all(s.ok for s in steps) and summary["fault"] is None
+    summary["ok"] = ok and (goal is None or steps[-1].step == goal)
+    summary["contact_point_mm"] = _identified(steps)
+    truth = summary.get("ground_truth") or {}
+    if "pin_contact_tool" in truth:
+        summary["true_contact_point_mm"] = [round(v * 1e3, 3) for v in truth["pin_contact_tool"]]
+    summary.update(measured)
+    lines = _steps_lines(steps)
+    if measured.get("residual_tilt_deg") is not None:
+        lines.append(f"residual tilt against the true fixture: {measured['residual_tilt_deg']:.3f} deg")
+    if measured.get("seat_error") is not None and steps and steps[-1].step == "verify":
+        se = measured["seat_error"]
+        lines.append(f"seated against the true lug: {se['position_mm']:.3f} mm, {se['rotation_deg']:.3f} deg")
+    loop = summary.get("loop") or {}
+    if loop:
+        lines.append(f"loop: {loop['ticks']} ticks at {loop['period_ms']:g} ms, {loop['overruns']} overruns, "
+                     f"lateness p99 {loop['lateness_ms_p99']:.3f} ms")
+    if session.folder is not None:
+        if profile.record.figures:
+            summary["figures"] = _figures(session.folder, lines)
+        write_json(session.folder / "summary.json", summary)
+    _finish(summary, kw["as_json"], lines)
+
+
+def _live_view(profile: Profile, command: str, as_json: bool) -> Any:
+    """The rich live view on a terminal (None when printing JSON or when the view is not available)."""
+    if as_json:
+        return None
+    try:
+        from ftgrasp.liveview import LiveView
+    except ImportError:  # pragma: no cover - the view ships with the package
+        return None
+    return LiveView(profile, command)
+
+
+def _figures(folder: Any, lines: list[str]) -> list[str]:
+    """Write the session's figures; a figure that cannot be drawn is a warning line, not a failed run."""
+    try:
+        from ftgrasp.plot import write_figures
+
+        return [str(p) for p in write_figures(folder)]
+    except Exception as exc:
+        lines.append(f"figures: not written ({exc}); try `ftgrasp plot {folder}`")
+        return []
 
 
 def _finish(summary: dict[str, Any], as_json: bool, lines: list[str]) -> None:
@@ -228,68 +368,55 @@ def _finish(summary: dict[str, Any], as_json: bool, lines: list[str]) -> None:
 
 @cli.command("approach")
 @run_options
-def approach_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None, as_json: bool) -> None:
+def approach_cmd(**kw: Any) -> None:
     """Bias, approach along the tool Z axis until contact (translational accommodation), then relieve."""
-    from ftgrasp.errors import SafetyFault
-    from ftgrasp.record import write_json
-    from ftgrasp.session import Session
     from ftgrasp.strategy.approach import approach
+    from ftgrasp.strategy.grasp import open_for_approach
 
-    profile = _load(profile_name, overrides)
-    session = Session(profile, "approach", out=out)
-    steps = []
-    with contextlib.suppress(SafetyFault), session:
-        steps = approach(session)
-    summary = session.summary()
-    summary["steps"] = [s.as_dict() for s in steps]
-    summary["ok"] = bool(steps) and all(s.ok for s in steps) and summary["fault"] is None
-    if session.folder is not None:
-        write_json(session.folder / "summary.json", summary)
-    lines = []
-    for s in steps:
-        ev = s.evidence
-        extra = ""
-        if "distance" in ev:
-            extra = f", travelled {ev['distance'] * 1e3:.2f} mm"
-        if "delta_force" in ev:
-            extra += f", force along the approach {ev['delta_force']:.1f} N"
-        lines.append(f"{s.step}: {'ok' if s.ok else 'FAILED'} ({s.reason}{extra})")
-    loop = summary.get("loop") or {}
-    if loop:
-        lines.append(f"loop: {loop['ticks']} ticks at {loop['period_ms']:g} ms, {loop['overruns']} overruns, "
-                     f"lateness p99 {loop['lateness_ms_p99']:.3f} ms")
-    _finish(summary, as_json, lines)
+    def body(session: Any) -> list[Any]:
+        return open_for_approach(session) + approach(session)
+
+    _run("approach", kw, body)
 
 
 @cli.command("level")
 @run_options
-def level_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None, as_json: bool) -> None:
+def level_cmd(**kw: Any) -> None:
     """Approach, identify the contact point, relieve, and rotate about it until the finger bottoms are flush."""
-    from ftgrasp.errors import SafetyFault
-    from ftgrasp.record import write_json
-    from ftgrasp.session import Session
-    from ftgrasp.strategy.level import level, residual_tilt_deg
+    from ftgrasp.strategy.grasp import open_for_approach
+    from ftgrasp.strategy.level import level
 
-    profile = _load(profile_name, overrides)
-    session = Session(profile, "level", out=out)
-    steps = []
-    tilt = None
-    with contextlib.suppress(SafetyFault), session:
-        steps = level(session)
-        tilt = residual_tilt_deg(session)
-    summary = session.summary()
-    summary["steps"] = [s.as_dict() for s in steps]
-    summary["residual_tilt_deg"] = tilt
-    summary["ok"] = bool(steps) and steps[-1].step == "level" and all(s.ok for s in steps) and not summary["fault"]
-    if session.folder is not None:
-        write_json(session.folder / "summary.json", summary)
-    lines = [f"{s.step}: {'ok' if s.ok else 'FAILED'} ({s.reason})"
-             + (f", contact point {s.evidence['point_mm'][:2]} mm ± {s.evidence['std_mm']:.2f}"
-                if s.step == "identify" and s.ok and "point_mm" in s.evidence and "flush" not in s.reason else "")
-             for s in steps]
-    if tilt is not None:
-        lines.append(f"residual tilt against the true fixture: {tilt:.3f} deg")
-    _finish(summary, as_json, lines)
+    def body(session: Any) -> list[Any]:
+        return open_for_approach(session) + level(session)
+
+    _run("level", kw, body, goal="level")
+
+
+@cli.command("grasp")
+@run_options
+def grasp_cmd(**kw: Any) -> None:
+    """The grasp from the approach point: open, approach, level, check, close with force feedback, center,
+    verify (finger opening, settled wrench, plausible pose). Exit 0 only when the lug is seated."""
+    from ftgrasp.strategy.grasp import grasp
+
+    _run("grasp", kw, grasp, goal="verify")
+
+
+@cli.command("release")
+@run_options
+def release_cmd(**kw: Any) -> None:
+    """Open the fingers, back off along −Z of the tool and depart to the approach point above the lug.
+
+    On the twin the arm starts seated on the lug with the fingers closed (twin.start=seated)."""
+    from ftgrasp.strategy.grasp import release
+
+    profile = _load(kw["profile_name"], kw["overrides"])
+    extra = []
+    if profile.drivers.ft.driver.startswith("twin-"):
+        extra = ["twin.start=seated", "drivers.gripper.options.rest=closed"]
+        if (kw.get("scene") or profile.twin.scene) != "lug":
+            raise ConfigError("release on the twin needs the lug scene (--scene lug)")
+    _run("release", kw, release, extra_overrides=extra, goal="depart")
 
 
 @cli.command("plot")
@@ -324,7 +451,7 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
 @run_options
 @click.option("--output", "-o", type=click.Path(dir_okay=False), default="payload.yaml", show_default=True,
               help="payload file to write (use it with `payload: {file: ...}` in a profile)")
-def calibrate_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None, as_json: bool, output: str) -> None:
+def calibrate_cmd(output: str, **kw: Any) -> None:
     """Identify the payload (mass, centre of mass, sensor offsets) by turning the tool through several poses."""
     from pathlib import Path
 
@@ -333,9 +460,10 @@ def calibrate_cmd(profile_name: str, overrides: tuple[str, ...], out: str | None
     from ftgrasp.session import Session
     from ftgrasp.strategy.calibrate import Calibration, calibrate, check_output
 
-    profile = _load(profile_name, overrides)
+    profile = _run_profile(kw)
+    as_json = kw["as_json"]
     check_output(Path(output))
-    session = Session(profile, "calibrate", out=out)
+    session = Session(profile, "calibrate", out=kw["out"], gui=kw["gui"])
     result: Calibration | None = None
     with contextlib.suppress(SafetyFault), session:
         result = calibrate(session, Path(output))

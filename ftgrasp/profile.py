@@ -341,6 +341,8 @@ class TwinSettings(Section):
     error_fraction: Number = Field(0.5, description="a seeded error is uniform within ± this × error_bounds")
     seed: int | None = Field(None, description="draw the pose error at random (overrides `error`)")
     pin_position: tuple[Length, Length] = (0.0, 0.0)
+    start: Literal["approach", "seated"] = Field(
+        "approach", description="where the arm starts: the approach point, or (lug) seated with the fingers closed")
 
 
 class CalibrateSettings(Section):

@@ -151,7 +151,7 @@ class TwinGripper(_TwinDriver, Gripper):
                 # One cylinder drives both jaws through the rack: half the rate and half the force each.
                 world.drive_fingers(0.5 * rate, 0.5 * force)
 
-            self.model.opening = fingers.opening(fingers.q_open)
+            self.model.opening = fingers.opening(0.5 * sum(world.finger_half_gaps()))
             self._hook = drive
         world.pre_step.append(self._hook)
 

@@ -8,29 +8,31 @@ grooves. At the seat the tool frame S (between the finger bottoms, Z towards the
 The three features (thesis 3.1, Fig. 3-3):
 
 - **A**, V-grooves along Y on both X faces of the lug, centred ``groove_depth_z`` below the top, 45° flanks,
-  mouth ± ``groove_half_height``; on each finger a 45° wedge of half-height ``groove_half_height − fit`` with its
-  apex truncated to ± ``tip``. As the fingers close a wedge that meets a flank is pushed along Z by as much as the
-  finger travels in X (45°), which is the Z motion thesis 5.4 asks the arm to track.
+  mouth ± ``groove_half_height``; on each finger a 45° wedge of half-height ``groove_half_height + fit``. As the
+  fingers close a wedge that meets a flank is pushed along Z by as much as the finger travels in X (45°), which
+  is the Z motion thesis 5.4 asks the arm to track.
 - **B**, a triangular cutout at y = 0 in each grooved face, from the top down to the groove's upper edge, 45°,
-  mouth ± ``notch_half_width``; on each finger a vertical triangular ridge of half-width ``notch_half_width −
-  fit``, apex truncated to ± ``tip``. A ridge meeting a notch flank is pushed along Y; the two ridges, a lug width
-  apart, turn the tool about Z.
+  mouth ± ``notch_half_width``; on each finger a vertical 45° ridge of half-width ``notch_half_width + fit``. A
+  ridge meeting a notch flank is pushed along Y; the two ridges, a lug width apart, turn the tool about Z.
 - **C**, the flat top of the lug and a flat foot at the top of each finger, their bottoms in S's XY plane: the
   approach lands the feet on the top and levelling makes them flush (thesis 5.3). At the seat the feet float
   ``seat_gap`` above the top, so the grooves, not the feet, set the seated height.
 
-With the wedge and ridge ``fit`` smaller than groove and notch, both sets of flanks touch at once when the finger
-faces are ``fit`` (0.15 mm) from the lug's faces: the seated opening is the lug width + 2·fit.
+With wedge and ridge ``fit`` larger than groove and notch, their flanks lie on the lug's when the finger faces
+are ``fit`` (0.15 mm) from the lug's faces, so both sets of flanks seat at once and the seated opening is the
+lug width + 2·fit.
 
-Dimensions. Table 3.1's tolerances follow from a few lengths: a wedge tip (± ``tip``) enters its groove mouth
-only if |dz| < h − tip (h the groove half-height) — case III; rotated about X the groove line leaves the wedge at
-its ends, |(w_f/2)·sin rx| < h − tip (w_f the finger width) — case IV; rotated about Y the grooves, half a lug
-width a from the centre, move by ±a·sin ry — case V; the ridge tip enters its notch mouth only if |dy| < n − tip
-(n the notch half-width) — case II, and about Z the notches move by ±a·tan rz — case VI; open, the ridge tips
-clear the lug's faces by the X tolerance — case I. The defaults, h = 6.35 mm, n = 9.5 mm, a = 57 mm (a lug 114
-mm wide), w_f = 66 mm, tip 0.5 mm and an open half-gap putting the ridge tips 9.4 mm outside the faces, give
-5.85 mm, 10.2°, 5.9°, 9.0 mm, 9.0° and 9.4 mm by that geometry; `bench/twin_tolerance.py` measures them in the
-physics, beside Table 3.1's 6.35 mm, 11.1°, 6.3°, 8.6 mm, 8.6° and 9.4 mm.
+Dimensions. Table 3.1's tolerances follow from a few lengths: a wedge's apex enters its groove's mouth only if
+|dz| < h (h the groove half-height) — case III; rotated about X the groove line leaves the wedge at its ends,
+|(w_f/2)·sin rx| < h (w_f the finger width) — case IV; rotated about Y the grooves, half a lug width a from the
+centre, move by ±a·sin ry — case V; a ridge's apex enters its notch only if |dy| < n (n the notch half-width) —
+case II, and about Z the notches move by ±a·tan rz — case VI; open, the ridges clear the lug's faces by the X
+tolerance — case I. The defaults, h = 6.35 mm, n = 9.5 mm, a = 57 mm (a lug 114 mm wide), w_f = 66 mm and an
+open half gap putting the ridges 9.4 mm outside the faces, give 6.35 mm, 11.1°, 6.4°, 9.5 mm, 9.5° and 9.4 mm by
+that geometry; `bench/twin_tolerance.py` measures them in the physics, beside Table 3.1's 6.35 mm, 11.1°, 6.3°,
+8.6 mm, 8.6° and 9.4 mm. The notch is 10 % wider than the thesis's 8.6 mm so that errors of half the bounds on
+Y and Z together (8.6 mm at a notch) still seat: Table 3.1's values are single-axis upper bounds, and
+combinations tolerate less (3.3).
 
 The lug is made of static convex pieces (boxes and 45° prisms), since PyBullet collides convex shapes; the
 fingers are two prismatic links of the arm's model (`puma_urdf`), so their contacts load the wrist sensor.
@@ -69,8 +71,7 @@ class LugOptions(BaseModel):
     groove_depth_z: Length = Field(0.025, gt=0, description="groove centre below the lug top")
     groove_half_height: Length = Field(0.00635, gt=0, description="h: half the V-groove's mouth (Z)")
     notch_half_width: Length = Field(0.0095, gt=0, description="n: half the triangular cutout's mouth (Y)")
-    fit: Length = Field(0.00015, ge=0, description="wedge and ridge this much smaller than groove and notch")
-    tip: Length = Field(0.0005, gt=0, description="half-height of the truncated apex of wedges and ridges")
+    fit: Length = Field(0.00015, ge=0, description="wedge and ridge this much larger than groove and notch")
     finger_width: Length = Field(0.066, gt=0, description="w_f: the fingers' width along Y")
     finger_thickness: Length = Field(0.010, gt=0, description="the finger plate's thickness (X)")
     finger_length: Length = Field(0.036, gt=0, description="how far a finger reaches below its foot's bottom")
@@ -78,7 +79,7 @@ class LugOptions(BaseModel):
     foot_thickness: Length = Field(0.008, gt=0, description="the feet's thickness")
     finger_mass: Mass = Field(0.12, gt=0, description="mass of each finger (part of the tool's mass)")
     seat_gap: Length = Field(0.0005, ge=0, description="feet above the lug top when seated")
-    x_clearance: Length = Field(0.0094, gt=0, description="open: ridge tips outside the lug faces (case I)")
+    x_clearance: Length = Field(0.0094, gt=0, description="open: the ridges this far outside the lug faces (case I)")
     approach_height: Length = Field(0.050, gt=0, description="lug top below S at the start (thesis 5.2: 5 cm)")
     colliding_feet: bool = Field(True, description="feet collide (off only to measure A/B capture alone)")
 
@@ -105,7 +106,7 @@ class FingerGeometry:
 
 def finger_geometry(o: LugOptions, stroke: float) -> FingerGeometry:
     """One finger's shape and the joint range that gives the gripper's ``stroke`` (m of opening)."""
-    a, h, n, fit, tip = o.half_width, o.groove_half_height, o.notch_half_width, o.fit, o.tip
+    a, h, n, fit = o.half_width, o.groove_half_height, o.notch_half_width, o.fit
     wedge_h, ridge_w = h + fit, n + fit  # fit outward: the flanks coincide with the faces fit apart
     q_seat = a + fit
     q_open = a + ridge_w + o.x_clearance
@@ -161,12 +162,12 @@ def lug_pieces(o: LugOptions) -> tuple[list[tuple[Array, Array]], list[Array]]:
     boxes: list[tuple[Array, Array]] = [(np.array([0.0, 0.0, -0.5 * H]), np.array([inner, b, 0.5 * H]))]
     prisms: list[Array] = []
     for s in (1.0, -1.0):
-        def box(x0: float, x1: float, y0: float, y1: float, z0: float, z1: float) -> None:
+        def box(x0: float, x1: float, y0: float, y1: float, z0: float, z1: float, s: float = s) -> None:
             xs = sorted((s * x0, s * x1))
             boxes.append((np.array([0.5 * (xs[0] + xs[1]), 0.5 * (y0 + y1), 0.5 * (z0 + z1)]),
                           np.array([0.5 * (xs[1] - xs[0]), 0.5 * (y1 - y0), 0.5 * (z1 - z0)])))
 
-        def prism(points: list[tuple[float, float, float]]) -> None:
+        def prism(points: list[tuple[float, float, float]], s: float = s) -> None:
             prisms.append(np.array([(s * x, y, z) for x, y, z in points]))
 
         box(inner, a, -b, b, -H, z_low)  # below the groove
@@ -225,8 +226,9 @@ class LugScene:
             centre = vertices.mean(axis=0)
             local = (vertices - centre).tolist()
             shape = p.createCollisionShape(p.GEOM_MESH, vertices=local, physicsClientId=cid)
-            visual = p.createVisualShape(p.GEOM_MESH, vertices=local, indices=[i for t in prism_faces(len(local) // 2) for i in t],
-                                         rgbaColor=colour, physicsClientId=cid)
+            faces = [i for t in prism_faces(len(local) // 2) for i in t]
+            visual = p.createVisualShape(p.GEOM_MESH, vertices=local, indices=faces, rgbaColor=colour,
+                                         physicsClientId=cid)
             self._add(shape, visual, centre, quat)
         for body in self.bodies:
             # Bullet pads a convex hull by its collision margin (1 mm here), which would fill the 0.15 mm fit

@@ -33,8 +33,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from ftgrasp import spatial
 from drivers.twin.lug import LugOptions, LugScene
+from ftgrasp import spatial
 from ftgrasp.errors import ConfigError
 from ftgrasp.quantities import Length, Number, Stiffness
 

@@ -37,7 +37,7 @@ from drivers.twin.lug import COLLISION_MARGIN, FingerGeometry, finger_geometry
 from drivers.twin.scenes import Scene, SceneOptions, build_scene
 from drivers.twin.sensor_model import ModelName, TestbedSensorOptions
 from ftgrasp import spatial
-from ftgrasp.errors import DriverError
+from ftgrasp.errors import ConfigError, DriverError
 from ftgrasp.hal import DriverContext
 from ftgrasp.quantities import Frequency, Length, Mass, Number
 
@@ -319,6 +319,8 @@ class TwinWorld:
         self.servo = ArmServo(self, self.arm_options, self.q_start)
         self._settle()
         self.scene: Scene = build_scene(self, twin, self.sensor_options.scene)
+        if twin.get("start", "approach") == "seated":
+            self._start_seated()
         self.wrench = self.read_reaction()
         if context.gui:
             p.resetDebugVisualizerCamera(cameraDistance=1.6, cameraYaw=60.0, cameraPitch=-25.0,
@@ -376,6 +378,25 @@ class TwinWorld:
         rack = -self.RACK_STIFFNESS * (qr - ql) - self.RACK_DAMPING * (vr - vl)
         p.setJointMotorControlArray(robot, list(puma_urdf.FINGER_LINKS), p.TORQUE_CONTROL, forces=[rack, -rack],
                                     physicsClientId=cid)
+
+    def _start_seated(self) -> None:
+        """Start with the fingers closed on the lug at its true seat (``twin.start: seated``, for a release)."""
+        seat = getattr(self.scene, "seat", None)
+        if seat is None or self.fingers is None:
+            raise ConfigError("twin.start=seated needs the lug scene (--set twin.scene=lug)")
+        try:
+            q = puma560.ikine(seat @ spatial.inverse(self.E), self.arm_options.configuration, self.q_start)
+        except puma560.KinematicsError as exc:
+            raise DriverError(f"twin: the lug's seat is out of reach: {exc}") from exc
+        p, cid = self.p, self.client
+        for j, v in zip(puma_urdf.ARM_JOINTS, q, strict=True):
+            p.resetJointState(self.robot, j, float(v), 0.0, physicsClientId=cid)
+        for link in puma_urdf.FINGER_LINKS:
+            p.resetJointState(self.robot, link, self.fingers.q_seat, 0.0, physicsClientId=cid)
+        self.pre_step.remove(self.servo._before_step)
+        self.q_start = q
+        self.servo = ArmServo(self, self.arm_options, q)
+        self._settle()
 
     def _settle(self) -> None:
         """Let the servos take up the arm's weight before time 0 (the integral term needs about a second)."""

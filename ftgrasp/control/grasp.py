@@ -12,8 +12,9 @@ law moves the arm along them, which aligns the fingers with the lug.
 Z tracking (5.4: "the amount which we want to move in the Z direction is the same as the amount we moved by
 the fingers in the X direction"): while a wedge rides a 45° groove flank — the Z residual beyond
 ``engage_force`` while the fingers are still closing (faster than ``stopped``) — the setpoint also moves along
-that force by as much as each finger moved this tick (half the change of the gripper's opening), so the arm keeps pace with the fingers instead of lagging until the
-force has built up. ``follow`` scales it (1 for 45° flanks, 0 off).
+that force by as much as each finger moved this tick (half the change of the gripper's opening), so the arm
+keeps pace with the fingers instead of lagging until the force has built up. ``follow`` scales it (1 for 45°
+flanks, 0 off).
 
 Ends ``Finished("closed")`` once the fingers have stopped (the opening changed by less than ``stopped`` m per
 tick for ``settle_ticks`` ticks) and the residual wrench averaged over those ticks is within ``settle_force`` /

@@ -110,6 +110,13 @@ def wait_gripper(session: Session, command: GripperCommand, step: str) -> StepRe
                                                "timeout_s": p.strategy.gripper_timeout})
 
 
+def open_for_approach(session: Session) -> list[StepResult]:
+    """The fingers open before an approach, when there is a gripper (they must straddle the lug)."""
+    if session.gripper is None:
+        return []
+    return [wait_gripper(session, GripperCommand.OPEN, "open")]
+
+
 def check_contact(session: Session, steps: list[StepResult]) -> StepResult:
     """After approach and levelling: the contact lay within the Z tolerance and the turn within X and Y's."""
     s = session.profile.strategy
@@ -157,7 +164,8 @@ def center(session: Session) -> StepResult:
     end = session.run(_finger_motion(session, follow=False, settle=ff, name="center"))
     evidence = {k: v for k, v in end.data.items() if k in ("residual", "ticks")}
     if not end.ok:
-        return StepResult("center", False, "the residual wrench did not settle", {**evidence, "max_ticks": ff.max_ticks})
+        return StepResult("center", False, "the residual wrench did not settle",
+                          {**evidence, "max_ticks": ff.max_ticks})
     return StepResult("center", True, "settled", evidence)
 
 
@@ -189,21 +197,24 @@ def verify(session: Session, centred: StepResult) -> StepResult:
 
 def grasp(session: Session) -> list[StepResult]:
     """Open, approach, level, check, close, center, verify; stops at the first failed step."""
-    steps = [wait_gripper(session, GripperCommand.OPEN, "open")]
-    if not steps[-1].ok:
+    opened = wait_gripper(session, GripperCommand.OPEN, "open")
+    steps = [opened]
+    if not opened.ok:
         return steps
     steps += level(session)
     if not all(s.ok for s in steps):
         return steps
-    steps.append(check_contact(session, steps))
-    if not steps[-1].ok:
+    checked = check_contact(session, steps)
+    steps.append(checked)
+    if not checked.ok:
         return steps
-    steps.append(inward(session))
-    if not steps[-1].ok:
-        steps.append(verify(session, steps[-1]))
+    closed = inward(session)
+    steps.append(closed)
+    if not closed.ok:
+        steps.append(verify(session, closed))
         return steps
-    steps.append(center(session))
-    steps.append(verify(session, steps[-1]))
+    centred = center(session)
+    steps += [centred, verify(session, centred)]
     return steps
 
 
