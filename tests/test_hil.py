@@ -43,7 +43,8 @@ def test_approach_over_the_wire_to_contact_and_stop(tmp_path: Path) -> None:
         height = cell.probe_height(0.0)
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output)
-    contact, relieve = summary["steps"]
+    opened, contact, relieve = summary["steps"]  # the fingers open before an approach
+    assert opened["step"] == "open" and opened["ok"]
     assert contact["reason"] == "contact" and relieve["reason"] == "relieved"
     # 2 mm to the plane plus 50 FTU on 20 N/mm (3.5 mm), then backed off until the force is under 8 FTU (0.56 mm).
     assert 5.3e-3 <= contact["evidence"]["distance"] <= 5.7e-3

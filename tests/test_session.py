@@ -133,7 +133,8 @@ def test_cli_approach_json_and_exit_codes(tmp_path: Path) -> None:
     ok = runner.invoke(cli, ["approach", "--profile", "sim", "--out", str(tmp_path), "--json"])
     assert ok.exit_code == 0, ok.output
     data = json.loads(ok.output)
-    assert data["ok"] is True and data["steps"][0]["reason"] == "contact"
+    assert data["ok"] is True and [s["step"] for s in data["steps"]] == ["open", "approach", "relieve"]
+    assert data["steps"][1]["reason"] == "contact"
     bad = runner.invoke(cli, ["approach", "--profile", "sim", "--out", str(tmp_path),
                               "--set", "limits.max_force=30 N"])
     assert bad.exit_code == 1

@@ -441,7 +441,7 @@ def test_cli_approach_on_the_twin_block(tmp_path: Path) -> None:
                                       "--out", str(tmp_path), "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
-    assert data["ok"] is True and data["steps"][0]["reason"] == "contact"
+    assert data["ok"] is True and data["steps"][1]["reason"] == "contact"  # after the fingers opened
     assert data["ground_truth"]["top_pose"][2][3] == pytest.approx(0.28)
 
 

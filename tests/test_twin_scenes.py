@@ -110,7 +110,7 @@ def test_cli_approach_meets_the_pin_and_its_wrench_locates_it(tmp_path: Path) ->
                                       "--set", "twin.pin_position=[30 mm, 0 mm]", "--out", str(tmp_path), "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
-    contact = data["steps"][0]
+    contact = data["steps"][1]  # after the fingers opened
     assert data["ok"] is True and contact["reason"] == "contact"
     assert 0.020 <= contact["evidence"]["distance"] <= 0.0215
     p = planar_contact(contact["evidence"]["wrench"])

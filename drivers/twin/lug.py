@@ -133,7 +133,12 @@ def finger_geometry(o: LugOptions, stroke: float) -> FingerGeometry:
     wedge = ((0.0, 0.0, zw), (s_w, half_y, s_w), (0.0, math.pi / 4.0, 0.0), True)
     s_r = ridge_w / math.sqrt(2.0)
     z0 = o.seat_gap + 0.001
-    z1 = o.seat_gap + o.groove_depth_z - h - 0.001
+    # The ridge stops a groove's half-height short of the notch's floor, so a lug up to h nearer than believed
+    # still takes it (case III's other sign) instead of standing it on the floor.
+    z1 = o.seat_gap + o.groove_depth_z - 2.0 * h - 0.0005
+    if z1 - z0 < 0.003:
+        raise ValueError(f"lug fingers: the notch ({(o.groove_depth_z - h) * 1e3:.1f} mm deep) leaves no room for a "
+                         "ridge; lower the groove (groove_depth_z)")
     ridge = ((0.0, 0.0, 0.5 * (z0 + z1)), (s_r, s_r, 0.5 * (z1 - z0)), (0.0, 0.0, math.pi / 4.0), True)
     if max(wedge_h, ridge_w) >= t:
         raise ValueError(f"lug fingers: wedge and ridge ({max(wedge_h, ridge_w) * 1e3:.2f} mm) must be shallower "
