@@ -23,8 +23,8 @@ from ftgrasp.profile import load_profile
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.calibrate import calibrate
 
-CELL = ["drivers.ft.options.scene.clearance=150 mm", "limits.tilt_cone=45 deg", "calibrate.cone=30 deg",
-        "bias.samples=150", "filter.kind=none", "motions.move.angular_speed=20 deg/s"]
+CELL = ["twin.scene=block", "drivers.ft.options.scene.clearance=150 mm", "limits.tilt_cone=45 deg",
+        "calibrate.cone=30 deg", "bias.samples=150", "filter.kind=none", "motions.move.angular_speed=20 deg/s"]
 
 
 def residuals(profile_overrides: list[str], orientations: list[np.ndarray], out: str) -> np.ndarray:

@@ -262,6 +262,9 @@ class TwinWorld:
         self._users: set[int] = set()
         self._last_truth: dict[str, Any] = {}
         p = self.p
+        if context.gui and os.name == "posix" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ConfigError("twin: --gui needs a display (DISPLAY is not set); run without --gui, or under a "
+                              "desktop session or xvfb-run")
         mode = p.GUI if context.gui else p.DIRECT
         self.client: int = p.connect(mode)
         if self.client < 0:
@@ -343,41 +346,48 @@ class TwinWorld:
         states = self.p.getJointStates(self.robot, puma_urdf.FINGER_LINKS, physicsClientId=self.client)
         return float(states[0][0]), float(states[1][0])
 
-    #: The rack that synchronises the jaws: a stiff spring-damper on their difference (N/m, N·s/m).
-    RACK_STIFFNESS = float(os.environ.get("RACK", "1e5"))
-    RACK_DAMPING = 60.0
+    #: The rack that synchronises the jaws: each jaw's speed is corrected by this (1/s) times its lead on the other.
+    SYNC_GAIN = 200.0
+    #: The jaw motors may push up to this many times the cylinder's force: the rack's strength, not the drive's.
+    RACK_STRENGTH = 10.0
     #: End-of-stroke cushion (1/s): near an end stop a jaw's speed is at most this times the distance left.
     CUSHION = 50.0
 
     def drive_fingers(self, velocity: float, force: float) -> None:
-        """The cylinder drives the jaws: each at ``velocity`` (m/s of half gap, + opening) within ``force`` (N).
+        """The cylinder drives the jaws at up to ``velocity`` (m/s of half gap, + opening) and stalls at ``force``
+        (N per jaw).
 
-        Each jaw's motor is a velocity constraint within ``force``: a jaw on the lug stops and presses with it.
-        The jaws of a parallel gripper are synchronised by a rack and pinion, so one that is held back holds the
-        other and the cylinder's whole force goes into the one that is held. PyBullet's gear constraint would do
-        that, but its forces show up in the wrist sensor's joint reaction although they are internal to the tool
-        (measured: 0.3 N holding, 10 N on an end stop), so the rack is a stiff spring-damper between the jaws'
-        positions, applied as equal and opposite joint forces (internal, so the sensor sees only what the jaws
-        exert on the lug). End-of-stroke cushions slow a jaw near its stop.
+        A pneumatic cylinder behind a flow restrictor slows as its load grows and stalls at p·A: the common speed
+        is ``velocity`` · (1 − push / ``force``), push being what the jaw motors pushed with in the last step
+        along the drive (a jaw on the lug stops and presses with the cylinder's force; a larger load drives it
+        back). The jaws of a parallel gripper are synchronised by a rack and pinion, so one that is held back holds
+        the other: each jaw's speed is corrected by ``SYNC_GAIN`` times its lead on the other, and the motors may
+        push up to ``RACK_STRENGTH`` × ``force`` to keep them together. All of it is done with the jaws' velocity
+        motors: PyBullet's gear constraint and TORQUE_CONTROL joint forces both leak into the wrist sensor's joint
+        reaction although they are internal to the tool (measured: 0.3 N holding and 10 N on an end stop with the
+        gear; the whole applied force with TORQUE_CONTROL, bullet3 #2966's kin), the motors' constraint forces do
+        not. End-of-stroke cushions slow a jaw near its stop.
         """
         f = self.fingers
         assert f is not None
         p, cid, robot = self.p, self.client, self.robot
-        states = p.getJointStates(robot, puma_urdf.FINGER_LINKS, physicsClientId=cid)
-        (qr, vr), (ql, vl) = (states[0][0], states[0][1]), (states[1][0], states[1][1])
+        (qr, _, _, fr), (ql, _, _, fl) = p.getJointStates(robot, puma_urdf.FINGER_LINKS, physicsClientId=cid)
+        common = velocity
+        if force > 1e-6 and velocity != 0.0:
+            direction = 1.0 if velocity > 0.0 else -1.0
+            push = direction * 0.5 * (fr + fl)
+            common = velocity * max(-1.0, 1.0 - push / force)
         targets = []
-        for q in (qr, ql):
-            v = velocity
+        for q, other in ((qr, ql), (ql, qr)):
+            v = common - self.SYNC_GAIN * (q - other)
             if v > 0.0:
                 v = min(v, self.CUSHION * max(0.0, f.q_open - q))
             elif v < 0.0:
                 v = max(v, -self.CUSHION * max(0.0, q - f.q_closed))
             targets.append(v)
+        limit = self.RACK_STRENGTH * force
         p.setJointMotorControlArray(robot, list(puma_urdf.FINGER_LINKS), p.VELOCITY_CONTROL, targetVelocities=targets,
-                                    forces=[force, force], physicsClientId=cid)
-        rack = -self.RACK_STIFFNESS * (qr - ql) - self.RACK_DAMPING * (vr - vl)
-        p.setJointMotorControlArray(robot, list(puma_urdf.FINGER_LINKS), p.TORQUE_CONTROL, forces=[rack, -rack],
-                                    physicsClientId=cid)
+                                    forces=[limit, limit], physicsClientId=cid)
 
     def _start_seated(self) -> None:
         """Start with the fingers closed on the lug at its true seat (``twin.start: seated``, for a release)."""

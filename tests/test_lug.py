@@ -1,0 +1,170 @@
+"""The twin's lug scene and the grasp on it: geometry, what the sensor feels, the steps and their failures."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from drivers.twin import puma_urdf
+from drivers.twin.lug import LugOptions, finger_geometry, lug_pieces
+from ftgrasp.cli import cli
+from ftgrasp.hal import GripperCommand
+from ftgrasp.profile import load_profile
+from ftgrasp.session import Hold, Session
+from ftgrasp.strategy.grasp import grasp, release, seat_error
+
+IDEAL = ["drivers.ft.options.model=ideal"]
+
+
+def test_the_fingers_seat_with_the_fit_on_each_side_and_open_clear_of_the_lug() -> None:
+    o = LugOptions()
+    f = finger_geometry(o, 0.080)
+    assert f.q_seat == pytest.approx(o.half_width + o.fit)
+    assert f.opening(f.q_open) == pytest.approx(0.080)
+    # Open, the ridges (the deepest feature) stand x_clearance outside the lug's faces: case I's tolerance.
+    ridge = o.notch_half_width + o.fit
+    assert f.q_open - ridge - o.half_width == pytest.approx(o.x_clearance)
+    # The twin profile's window holds the seated opening and excludes a wedge or ridge resting on a face.
+    lo, hi = load_profile("twin").strategy.opening_window
+    assert lo < f.opening(f.q_seat) < hi
+    for on_face in (o.half_width + o.groove_half_height + o.fit, o.half_width + ridge):
+        assert f.opening(on_face) > hi + 0.005
+
+
+def test_the_lug_pieces_fill_its_outline() -> None:
+    o = LugOptions()
+    boxes, prisms = lug_pieces(o)
+    lo = np.min([c - h for c, h in boxes] + [p.min(axis=0) for p in prisms], axis=0)
+    hi = np.max([c + h for c, h in boxes] + [p.max(axis=0) for p in prisms], axis=0)
+    assert lo == pytest.approx([-o.half_width, -o.half_depth, -o.height])
+    assert hi == pytest.approx([o.half_width, o.half_depth, 0.0])
+    volume = sum(8 * float(np.prod(h)) for _, h in boxes)
+    # Each prism is a right triangle of legs (h or n) extruded: two grooves and two notches per face.
+    a, b, h, n = o.half_width, o.half_depth, o.groove_half_height, o.notch_half_width
+    notch_height = o.groove_depth_z - h
+    volume += 2 * (2 * (0.5 * h * h) * 2 * b + 2 * (0.5 * n * n) * notch_height)
+    cut = 2 * (h * h * 2 * b + n * n * notch_height)  # what the grooves and notches take out
+    assert volume == pytest.approx(2 * a * 2 * b * o.height - cut, rel=1e-9)
+
+
+def test_the_sensor_feels_the_gripper_weight_and_not_its_internal_forces(tmp_path: Path) -> None:
+    with Session(load_profile("twin", IDEAL), "t", out=tmp_path) as s:
+        world = s.context.simulation
+        s.run(Hold(10))
+        assert world.wrench[:3] == pytest.approx([0.0, 0.0, 9.80665], abs=0.098)  # 1 % of the weight
+        s.gripper_command(GripperCommand.CLOSE)
+        s.run(Hold(10))  # the fingers are closing: the rack and motors are internal forces
+        assert np.linalg.norm(world.wrench[:3] - [0.0, 0.0, 9.80665]) < 0.1
+
+
+def _contact_wrench(world: object) -> np.ndarray:
+    """What the lug exerts on the tool and fingers, in the sensor frame about its origin (N, N·m)."""
+    p, cid, robot = world.p, world.client, world.robot  # type: ignore[attr-defined]
+    T = world.link_pose(puma_urdf.SENSOR_LINK)  # type: ignore[attr-defined]
+    R, o = T[:3, :3], T[:3, 3]
+    f, t = np.zeros(3), np.zeros(3)
+    for link in (puma_urdf.TOOL_LINK, *puma_urdf.FINGER_LINKS):
+        for c in p.getContactPoints(bodyA=robot, linkIndexA=link, physicsClientId=cid):
+            force = c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
+            f += force
+            t += np.cross(np.asarray(c[5]) - o, force)
+    return np.concatenate([R.T @ f, R.T @ t])
+
+
+def test_a_clamped_lug_reads_as_the_contact_forces_on_the_fingers(tmp_path: Path) -> None:
+    """The clamp's reading is the lug's push on tool and fingers: the rack and the cylinder do not leak."""
+    profile = load_profile("twin", [*IDEAL, "twin.error.dy=2 mm", "twin.start=seated",
+                                    "drivers.gripper.options.rest=closed"])
+    with Session(profile, "t", out=tmp_path) as s:
+        world = s.context.simulation
+        s.run(Hold(30))
+        contact = _contact_wrench(world)
+        R = world.link_pose(puma_urdf.SENSOR_LINK)[:3, :3]
+        weight = R.T @ np.array([0.0, 0.0, -9.80665]) * world.tool_body.mass
+        com = np.asarray(world.tool_body.com)
+        assert np.linalg.norm(contact[:3]) > 5.0  # the lug does push (2 mm off its seat)
+        # What the tool exerts on the sensor: its weight plus what the lug exerts on it, nothing else.
+        scale = np.linalg.norm(contact[:3])
+        assert world.wrench[:3] == pytest.approx(weight + contact[:3], abs=0.02 * scale + 0.2)
+        assert world.wrench[3:] == pytest.approx(np.cross(com, weight) + contact[3:], abs=0.05)
+
+
+def test_grasp_from_zero_error_on_the_command_line(tmp_path: Path) -> None:
+    result = CliRunner().invoke(cli, ["grasp", "--out", str(tmp_path), "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    assert data["ok"] is True
+    assert [s["step"] for s in data["steps"]][-3:] == ["inward finger motion", "center", "verify"]
+    assert data["seat_error"]["position_mm"] < 0.5 and data["seat_error"]["rotation_deg"] < 0.5
+    assert data["loop"]["ticks"] > 0 and data["loop"]["overruns"] == 0
+    folder = Path(data["folder"])
+    assert {Path(f).name for f in data["figures"]} >= {"force.png", "path.png"}
+    assert json.loads((folder / "summary.json").read_text())["ok"] is True
+
+
+@pytest.mark.parametrize(("error", "seated_dy_mm"), [("twin.error.dy=4 mm", -4.0), ("twin.error.rz=4 deg", 0.0)])
+def test_the_grasp_takes_up_a_y_or_z_turn_error_and_seats_within_half_a_millimetre(
+        tmp_path: Path, error: str, seated_dy_mm: float) -> None:
+    with Session(load_profile("twin", [error]), "grasp", out=tmp_path) as s:
+        steps = grasp(s)
+        seat = seat_error(s)
+    assert [x.ok for x in steps] == [True] * len(steps) and steps[-1].step == "verify", steps[-1]
+    assert seat is not None and seat["position_mm"] < 0.5 and seat["rotation_deg"] < 0.5
+    change = steps[-1].evidence["pose_change"]
+    assert change["dy_mm"] == pytest.approx(seated_dy_mm, abs=0.3)  # S's Y is the lug's −Y
+
+
+def test_a_ridge_beside_its_notch_is_a_failed_grasp_not_a_seated_one(tmp_path: Path) -> None:
+    """1.5 × Table 3.1's Y bound: the ridges land on the faces, the fingers stop 19 mm too wide."""
+    with Session(load_profile("twin", ["twin.error.dy=12.9 mm"]), "grasp", out=tmp_path) as s:
+        steps = grasp(s)
+    last = steps[-1]
+    assert last.step == "verify" and not last.ok
+    assert "wider than a seated lug gives" in last.reason
+    assert last.evidence["opening_mm"] > 55.0
+
+
+def test_a_lug_beyond_the_z_tolerance_fails_the_contact_check(tmp_path: Path) -> None:
+    with Session(load_profile("twin", ["twin.error.dz=-9.5 mm"]), "grasp", out=tmp_path) as s:
+        steps = grasp(s)
+    last = steps[-1]
+    assert last.step == "check contact" and not last.ok
+    assert "dz" in last.reason and "6.35 mm" in last.reason
+    assert last.evidence["dz_mm"] == pytest.approx(9.5, abs=0.6)
+
+
+def test_release_opens_backs_off_and_departs_to_the_approach_point(tmp_path: Path) -> None:
+    profile = load_profile("twin", ["twin.start=seated", "drivers.gripper.options.rest=closed"])
+    with Session(profile, "release", out=tmp_path) as s:
+        start = s.tool_start.copy()
+        assert s.gripper is not None and not s.gripper.read().open_switch
+        steps = release(s)
+        end = s.arm.read().flange @ s.E
+        opened = s.gripper.read().open_switch
+    assert [x.step for x in steps] == ["open", "back off", "depart"] and all(x.ok for x in steps)
+    assert opened
+    lift = (np.linalg.inv(start) @ end)[:3, 3]
+    st = profile.strategy
+    assert -lift[2] == pytest.approx(st.approach_height - st.seat_offset, abs=0.5e-3)
+    assert math.hypot(lift[0], lift[1]) < 0.5e-3
+
+
+def test_gui_without_a_display_is_a_one_line_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    result = CliRunner().invoke(cli, ["approach", "--gui", "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "needs a display" in result.output and "Traceback" not in result.output
+
+
+def test_scene_options_need_units_and_the_twin(tmp_path: Path) -> None:
+    runner = CliRunner()
+    bare = runner.invoke(cli, ["grasp", "--dx", "3", "--out", str(tmp_path)])
+    assert bare.exit_code == 2 and "give a unit, e.g. --dx 3mm" in bare.output
+    real = runner.invoke(cli, ["grasp", "--profile", "lab-example", "--dy", "2mm", "--out", str(tmp_path)])
+    assert real.exit_code == 2 and "drive the PyBullet twin" in real.output
