@@ -324,6 +324,21 @@ def test_rotation_torque_along_oblique_axis_stops_both_at_threshold() -> None:
     assert np.all(np.abs(ws[first][3:5]) < T_THR)
 
 
+def test_rotation_stall_ends_a_remaining_axis_with_a_tiny_component() -> None:
+    # A contact point almost on the X axis: u ≈ (0.001, 1). Once Y has stopped, X alone turns at ΔR·0.001.
+    u = np.array([1e-3, 1.0, 0.0]) / math.hypot(1e-3, 1.0)
+
+    def w(i: int, p: Arr, r: Arr) -> Arr:
+        return wrench(t=(0.0, -T_THR if i >= 3 else 0.0, 0.0))
+
+    fin, steps, _ = run(level(axis=u, stall_fraction=0.05), w)
+    assert fin.reason == "level" and fin.data["by"] == "stall" and fin.data["stopped"] == {"x": 3, "y": 3}
+    assert len(steps) == 3
+    # without a stall fraction (the thesis) X crawls on until the budget
+    fin, steps, _ = run(level(axis=u, max_ticks=50), w)
+    assert fin.reason == "budget" and abs(steps[-1].dr[0] - DR * u[0]) < 1e-15 and steps[-1].dr[1] == 0.0
+
+
 def test_rotation_max_angle_and_budget() -> None:
     fin, steps, _ = run(level(increment=0.01, max_angle=0.045), zero_wrench)
     assert fin.reason == "max angle" and not fin.ok and len(steps) == 5
