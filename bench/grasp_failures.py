@@ -29,7 +29,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from grasp_success import run_trials  # noqa: E402
+from grasp_success import run_trials
 
 BOUNDS = {"dx": 0.0094, "dy": 0.0086, "dz": 0.00635, "rx": math.radians(11.1), "ry": math.radians(6.3),
           "rz": math.radians(8.6)}

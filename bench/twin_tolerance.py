@@ -28,6 +28,8 @@ import math
 import tempfile
 from typing import Any
 
+import numpy as np
+
 from ftgrasp.control.move import PositionMove
 from ftgrasp.errors import FtgraspError
 from ftgrasp.hal import GripperCommand
@@ -40,6 +42,8 @@ CASES = (("I", "dx", 0.0094, "mm"), ("II", "dy", 0.0086, "mm"), ("III", "dz", 0.
          ("IV", "rx", math.radians(11.1), "deg"), ("V", "ry", math.radians(6.3), "deg"),
          ("VI", "rz", math.radians(8.6), "deg"))
 SEATED_MM, SEATED_DEG = 0.5, 0.5
+#: A force this large (N) while the open fingers go down to the pre-grasp pose means they came down on the lug.
+LANDED = 20.0
 
 
 def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
@@ -58,9 +62,17 @@ def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
             session.take_bias()
             down = PositionMove.from_settings(profile.motions.move, profile.loop.period,
                                               (0.0, 0.0, s.approach_height - s.seat_offset))
-            end = session.run(down)
+            bias = session.pipeline.bias.copy()
+            peak = [0.0]
+
+            def watch(raw: Any, flange: Any) -> None:
+                peak[0] = max(peak[0], float(np.linalg.norm(raw[:3] - bias[:3])))
+
+            end = session.run(down, on_sample=watch)
             if not end.ok:
                 return {**result, "ok": False, "why": f"pre-grasp move: {end.reason}"}
+            if peak[0] > LANDED:  # a wedge or ridge came down on the lug: the fingers cannot get there
+                return {**result, "ok": False, "why": f"fingers landed on the lug ({peak[0]:.0f} N)"}
             closed = inward(session)
             centred = center(session) if closed.ok else closed
             seat = seat_error(session)

@@ -28,10 +28,11 @@ motions:
     max_ticks: 20000
   # Inward finger motion and center (5.4): the jaws press the lug's 45° flanks with a constant pneumatic force,
   # a stiff clamp (about 7e5 N/m in the twin) seen through a sensor two ticks late, so the gains stay small:
-  # K·k·lag < 0.5. 3e-7 m/N per tick moves 0.03 mm a tick under 100 N.
+  # K·k·lag < 0.5. 3e-7 m/N per tick moves 0.03 mm a tick under 100 N; 1e-4 rad/(N·m) against the clamp's
+  # 4500 N·m/rad about Y is a loop gain of 0.45, fast enough to turn a lug tilted 5° into its seat as it closes.
   grasp:
     force_gain: [3e-7 m/N, 3e-7 m/N, 3e-7 m/N]
-    torque_gain: [5e-5 rad/(N*m), 5e-5 rad/(N*m), 5e-5 rad/(N*m)]
+    torque_gain: [1e-4 rad/(N*m), 1e-4 rad/(N*m), 1e-4 rad/(N*m)]
     max_ticks: 1000
   force_feedback:              # the center step: the residual averaged over settle_ticks
     settle_force: 8 N
@@ -40,8 +41,8 @@ motions:
     max_ticks: 500
 strategy:
   # The twin's lug (drivers.twin.lug): 114 mm between the grooved faces, 0.15 mm fit each side, so a seated lug
-  # leaves the fingers 42.2 mm open on the gripper's readout; a wedge or ridge on a face leaves 54.9 or 61.2 mm.
-  opening_window: [40.7 mm, 43.7 mm]
+  # leaves the fingers 43.2 mm open on the gripper's readout; a wedge or ridge on a face leaves 55.9 or 61.2 mm.
+  opening_window: [41.7 mm, 44.7 mm]
   seat_offset: 0.5 mm          # seated, the finger bottoms float this far above the lug top
 twin:
   scene: lug       # also: pin (Table 6.1's experiment), block (levelling, 6.5.4)

@@ -27,11 +27,11 @@ Dimensions. Table 3.1's tolerances follow from a few lengths: a wedge's apex ent
 |(w_f/2)·sin rx| < h (w_f the finger width) — case IV; rotated about Y the grooves, half a lug width a from the
 centre, move by ±a·sin ry — case V; a ridge's apex enters its notch only if |dy| < n (n the notch half-width) —
 case II, and about Z the notches move by ±a·tan rz — case VI; open, the ridges clear the lug's faces by the X
-tolerance — case I. The defaults, h = 6.35 mm, n = 9.5 mm, a = 57 mm (a lug 114 mm wide), w_f = 66 mm and an
-open half gap putting the ridges 9.4 mm outside the faces, give 6.35 mm, 11.1°, 6.4°, 9.5 mm, 9.5° and 9.4 mm by
+tolerance — case I. The defaults, h = 6.35 mm, n = 9.0 mm, a = 57 mm (a lug 114 mm wide), w_f = 66 mm and an
+open half gap putting the ridges 9.4 mm outside the faces, give 6.35 mm, 11.1°, 6.4°, 9.0 mm, 9.0° and 9.4 mm by
 that geometry; `bench/twin_tolerance.py` measures them in the physics, beside Table 3.1's 6.35 mm, 11.1°, 6.3°,
-8.6 mm, 8.6° and 9.4 mm. The notch is 10 % wider than the thesis's 8.6 mm so that errors of half the bounds on
-Y and Z together (8.6 mm at a notch) still seat: Table 3.1's values are single-axis upper bounds, and
+8.6 mm, 8.6° and 9.4 mm. The notch is 0.4 mm wider than the thesis's 8.6 mm so that errors of half the bounds on
+Y and about Z together (8.6 mm at a notch) still seat: Table 3.1's values are single-axis upper bounds, and
 combinations tolerate less (3.3).
 
 The lug is made of static convex pieces (boxes and 45° prisms), since PyBullet collides convex shapes; the
@@ -56,6 +56,8 @@ if TYPE_CHECKING:
     from drivers.twin.world import TwinWorld
 
 Array = NDArray[np.float64]
+#: How far the finger plate's inner face stands back from the base of its wedge and ridge (m).
+RELIEF = 0.0005
 #: Collision margin of the lug's pieces and the fingers (m): see `LugScene`.
 COLLISION_MARGIN = 2e-5
 
@@ -70,11 +72,10 @@ class LugOptions(BaseModel):
     height: Length = Field(0.050, gt=0, description="the lug's height above the ORU")
     groove_depth_z: Length = Field(0.025, gt=0, description="groove centre below the lug top")
     groove_half_height: Length = Field(0.00635, gt=0, description="h: half the V-groove's mouth (Z)")
-    notch_half_width: Length = Field(0.0095, gt=0, description="n: half the triangular cutout's mouth (Y)")
+    notch_half_width: Length = Field(0.009, gt=0, description="n: half the triangular cutout's mouth (Y)")
     fit: Length = Field(0.00015, ge=0, description="wedge and ridge this much larger than groove and notch")
     finger_width: Length = Field(0.066, gt=0, description="w_f: the fingers' width along Y")
     finger_thickness: Length = Field(0.010, gt=0, description="the finger plate's thickness (X)")
-    finger_length: Length = Field(0.036, gt=0, description="how far a finger reaches below its foot's bottom")
     foot_length: Length = Field(0.030, gt=0, description="how far a foot reaches inward over the lug top")
     foot_thickness: Length = Field(0.008, gt=0, description="the feet's thickness")
     finger_mass: Mass = Field(0.12, gt=0, description="mass of each finger (part of the tool's mass)")
@@ -121,8 +122,12 @@ def finger_geometry(o: LugOptions, stroke: float) -> FingerGeometry:
     t = o.finger_thickness
     top = -o.foot_thickness - 0.022  # the plate reaches up past the foot to the palm
     flat = (0.0, 0.0, 0.0)
-    plate = ((0.5 * t, 0.0, 0.5 * (top + o.finger_length)), (0.5 * t, half_y, 0.5 * (o.finger_length - top)), flat,
-             True)
+    # The plate's inner face stands ``RELIEF`` back from the flanks' base and ends at the wedge's lower edge: only
+    # the flanks of wedge and ridge (and the foot) touch the lug, so a lug tilted about Y meets a wedge, not the
+    # plate's lower edge.
+    bottom = zw + wedge_h
+    plate = ((0.5 * (t + RELIEF), 0.0, 0.5 * (top + bottom)), (0.5 * (t - RELIEF), half_y, 0.5 * (bottom - top)),
+             flat, True)
     foot = ((-0.5 * o.foot_length, 0.0, -0.5 * o.foot_thickness),
             (0.5 * o.foot_length, half_y, 0.5 * o.foot_thickness), flat, o.colliding_feet)
     # Wedge and ridge are square boxes turned 45° about their long axis, centred on the inner face: the half that
