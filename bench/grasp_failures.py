@@ -63,7 +63,8 @@ def main() -> None:
             "reported_seated": sum(r["ok"] for r in rs),
             "detected": sum(not r["ok"] for r in rs),
             "physically_seated": sum(r["seated"] for r in rs),
-            "caught_by": dict(Counter(f"{r['failed_step']}: {r['reason']}"[:90] for r in rs if not r["ok"])),
+            "caught_by": dict(Counter((f"{r['failed_step']}: {r['reason']}" if r["failed_step"] else
+                                       f"fault: {r['fault']}")[:90] for r in rs if not r["ok"])),
         }
     total = len(results)
     false_success = sum(r["ok"] for r in results)

@@ -13,6 +13,7 @@ from click.testing import CliRunner
 from drivers.twin import puma_urdf
 from drivers.twin.lug import LugOptions, finger_geometry, lug_pieces
 from ftgrasp.cli import cli
+from ftgrasp.control.move import PositionMove
 from ftgrasp.hal import GripperCommand
 from ftgrasp.profile import load_profile
 from ftgrasp.session import Hold, Session
@@ -78,20 +79,22 @@ def _contact_wrench(world: object) -> np.ndarray:
 
 def test_a_clamped_lug_reads_as_the_contact_forces_on_the_fingers(tmp_path: Path) -> None:
     """The clamp's reading is the lug's push on tool and fingers: the rack and the cylinder do not leak."""
-    profile = load_profile("twin", [*IDEAL, "twin.error.dy=2 mm", "twin.start=seated",
-                                    "drivers.gripper.options.rest=closed"])
+    profile = load_profile("twin", [*IDEAL, "twin.start=seated", "drivers.gripper.options.rest=closed"])
     with Session(profile, "t", out=tmp_path) as s:
         world = s.context.simulation
+        # Push the clamped lug 0.3 mm sideways and down: the arm's servos load it through the fingers.
+        s.run(PositionMove.from_settings(profile.motions.move, profile.loop.period, (0.0, 3e-4, 3e-4)))
         s.run(Hold(30))
         contact = _contact_wrench(world)
         R = world.link_pose(puma_urdf.SENSOR_LINK)[:3, :3]
         weight = R.T @ np.array([0.0, 0.0, -9.80665]) * world.tool_body.mass
         com = np.asarray(world.tool_body.com)
-        assert np.linalg.norm(contact[:3]) > 5.0  # the lug does push (2 mm off its seat)
-        # What the tool exerts on the sensor: its weight plus what the lug exerts on it, nothing else.
+        assert np.linalg.norm(contact[:3]) > 5.0  # the lug does push back
+        # What the tool exerts on the sensor: its weight plus what the lug exerts on it, nothing else (torques to
+        # 2 % of the contact force times the 0.16 m from the sensor to the finger bottoms).
         scale = np.linalg.norm(contact[:3])
         assert world.wrench[:3] == pytest.approx(weight + contact[:3], abs=0.02 * scale + 0.2)
-        assert world.wrench[3:] == pytest.approx(np.cross(com, weight) + contact[3:], abs=0.05)
+        assert world.wrench[3:] == pytest.approx(np.cross(com, weight) + contact[3:], abs=0.02 * scale * 0.16 + 0.05)
 
 
 def test_grasp_from_zero_error_on_the_command_line(tmp_path: Path) -> None:
