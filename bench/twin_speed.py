@@ -5,7 +5,7 @@ moves slowly (a 10 mm, 0.1 Hz circle in the horizontal plane plus a 5 mm vertica
 F/T sensor and the arm and writes a flange setpoint through the drivers, as a session does. The time inside
 ``stepSimulation`` is measured separately, so the report says what dominates. Prints one JSON object:
 
-    python bench/twin_speed.py [--seconds 20] [--period 0.028]
+    python bench/twin_speed.py [--seconds 20] [--period 0.028] [--scene lug|pin|block]
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from drivers.twin.drivers import TwinArm, TwinForceTorqueSensor, TwinGripper
 from ftgrasp.hal import DriverContext
 
 
-def run(seconds: float, period: float) -> dict[str, Any]:
-    context = DriverContext(settings={"twin": {"scene": "block"}})
+def run(seconds: float, period: float, scene: str = "lug") -> dict[str, Any]:
+    context = DriverContext(settings={"twin": {"scene": scene}})
     ft, arm, gripper = TwinForceTorqueSensor(None, context), TwinArm(None, context), TwinGripper(None, context)
     t_build = time.perf_counter()
     for d in (ft, arm, gripper):
@@ -83,8 +83,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--period", type=float, default=0.028)
+    parser.add_argument("--scene", choices=("lug", "pin", "block"), default="lug",
+                        help="the scene in the world (the lug has the fingers as bodies)")
     args = parser.parse_args()
-    print(json.dumps(run(args.seconds, args.period)))
+    print(json.dumps({"scene": args.scene, **run(args.seconds, args.period, args.scene)}))
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ motions:
   # 4500 N·m/rad about Y is a loop gain of 0.45, fast enough to turn a lug tilted 5° into its seat as it closes.
   grasp:
     force_gain: [3e-7 m/N, 3e-7 m/N, 3e-7 m/N]
-    torque_gain: [1e-4 rad/(N*m), 1e-4 rad/(N*m), 1e-4 rad/(N*m)]
+    torque_gain: [1e-4 rad/(N*m), 2e-4 rad/(N*m), 3e-5 rad/(N*m)]
     max_ticks: 1000
   force_feedback:              # the center step: the residual averaged over settle_ticks
     settle_force: 8 N

@@ -127,6 +127,10 @@ class TwinArm(_TwinDriver, Arm):
         return T
 
 
+def _halved(drive: tuple[float, float]) -> tuple[float, float]:
+    return 0.5 * drive[0], 0.5 * drive[1]
+
+
 class TwinGripper(_TwinDriver, Gripper):
     """The pneumatic gripper: `gripper.PneumaticGripperModel` stepped with the physics (before every step), so
     the fingers take the flow-limited stroke time, stop on a part, and report reed switches, opening and supply
@@ -144,12 +148,11 @@ class TwinGripper(_TwinDriver, Gripper):
         if fingers is None:
             self._hook = lambda: self.model.step(TIME_STEP, world.time + TIME_STEP)
         else:
+            model = self.model
+
             def drive() -> None:
-                right, left = world.finger_half_gaps()
-                rate, force = self.model.drive(TIME_STEP, world.time + TIME_STEP,
-                                               fingers.opening(0.5 * (right + left)))
                 # One cylinder drives both jaws through the rack: half the rate and half the force each.
-                world.drive_fingers(0.5 * rate, 0.5 * force)
+                world.drive_fingers(lambda opening: _halved(model.drive(TIME_STEP, world.time + TIME_STEP, opening)))
 
             self.model.opening = fingers.opening(0.5 * sum(world.finger_half_gaps()))
             self._hook = drive

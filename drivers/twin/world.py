@@ -353,9 +353,9 @@ class TwinWorld:
     #: End-of-stroke cushion (1/s): near an end stop a jaw's speed is at most this times the distance left.
     CUSHION = 50.0
 
-    def drive_fingers(self, velocity: float, force: float) -> None:
-        """The cylinder drives the jaws at up to ``velocity`` (m/s of half gap, + opening) and stalls at ``force``
-        (N per jaw).
+    def drive_fingers(self, cylinder: Callable[[float], tuple[float, float]]) -> None:
+        """The cylinder drives the jaws: ``cylinder(opening)`` gives, for the measured opening (m), the speed
+        ``velocity`` (m/s of half gap, + opening) the flow allows and the force ``force`` (N per jaw) it stalls at.
 
         A pneumatic cylinder behind a flow restrictor slows as its load grows and stalls at p·A: the common speed
         is ``velocity`` · (1 − push / ``force``), push being what the jaw motors pushed with in the last step
@@ -372,6 +372,7 @@ class TwinWorld:
         assert f is not None
         p, cid, robot = self.p, self.client, self.robot
         (qr, _, _, fr), (ql, _, _, fl) = p.getJointStates(robot, puma_urdf.FINGER_LINKS, physicsClientId=cid)
+        velocity, force = cylinder(f.opening(0.5 * (qr + ql)))
         common = velocity
         if force > 1e-6 and velocity != 0.0:
             direction = 1.0 if velocity > 0.0 else -1.0
