@@ -1,0 +1,83 @@
+"""The inward-finger-motion law (`ftgrasp.control.grasp.FingerClose`) on scripted ticks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ftgrasp.control.base import Finished, Step, Tick
+from ftgrasp.control.grasp import FingerClose
+
+
+def law(**kw: float) -> FingerClose:
+    args = {"settle_force": 10.0, "settle_torque": 0.3, "settle_ticks": 5, "stopped": 2e-5, "engage_force": 5.0,
+            "follow": 1.0, "max_step": 3e-4, "max_turn": 3e-3, "max_ticks": 200}
+    args.update(kw)
+    return FingerClose((1e-6, 1e-6, 1e-6), (1e-4, 1e-4, 1e-4), (True,) * 6, reference_wrench=np.zeros(6),
+                       **args)  # type: ignore[arg-type]
+
+
+def tick(i: int, wrench: list[float], opening: float | None) -> Tick:
+    return Tick(i, 0.028, np.asarray(wrench, dtype=float), np.zeros(3), np.zeros(3), opening)
+
+
+def test_gives_way_along_the_force_and_clips_to_the_safe_step() -> None:
+    m = law()
+    out = m.step(tick(0, [0, 50.0, 0, 0, 0, 0.2], 0.06))
+    assert isinstance(out, Step)
+    assert out.dp.tolist() == pytest.approx([0.0, 5e-5, 0.0])
+    assert out.dr.tolist() == pytest.approx([0.0, 0.0, 2e-5])
+    out = m.step(tick(1, [1000.0, 0, 0, 0, 0, 0], 0.06))  # 1 mm asked for: clipped to 0.3 mm
+    assert isinstance(out, Step) and np.linalg.norm(out.dp) == pytest.approx(3e-4)
+
+
+def test_z_tracks_the_fingers_only_while_they_close_on_a_flank() -> None:
+    m = law()
+    m.step(tick(0, [0, 0, -40.0, 0, 0, 0], 0.060))
+    out = m.step(tick(1, [0, 0, -40.0, 0, 0, 0], 0.059))  # the opening closed 1 mm: each finger 0.5 mm
+    assert isinstance(out, Step)
+    assert out.dp[2] == pytest.approx(-3e-4)  # 0.04 mm of feedback + 0.5 mm of tracking, clipped to 0.3 mm
+    assert m.followed == pytest.approx(-0.5e-3)
+    before = m.followed
+    m.step(tick(2, [0, 0, -40.0, 0, 0, 0], 0.059))  # stopped: no tracking
+    m.step(tick(3, [0, 0, -2.0, 0, 0, 0], 0.058))   # closing, but no flank force: no tracking
+    assert m.followed == before
+
+
+def test_closed_once_the_fingers_stop_and_the_mean_residual_settles() -> None:
+    m = law()
+    # A chattering clamp: ±12 N about zero, each tick beyond the 10 N tolerance, the mean within it.
+    wrenches = [[0, 12.0 * (-1) ** i, 0, 0, 0, 0] for i in range(20)]
+    ends = []
+    for i, w in enumerate(wrenches):
+        out = m.step(tick(i, w, 0.0432))
+        if isinstance(out, Finished):
+            ends.append((i, out))
+            break
+    assert ends and ends[0][1].reason == "closed" and ends[0][1].ok
+    assert ends[0][0] == 5  # settle_ticks still ticks after the first
+    assert abs(ends[0][1].data["residual"][1]) <= 10.0
+
+
+def test_moving_fingers_or_a_standing_force_do_not_count_as_closed() -> None:
+    m = law(max_ticks=30)
+    out: Step | Finished = Step(np.zeros(3), np.zeros(3))
+    for i in range(30):
+        out = m.step(tick(i, [0, 0, 0, 0, 0, 0], 0.06 - 1e-3 * i))  # still closing
+        assert isinstance(out, Step)
+    assert isinstance(m.step(tick(30, [0] * 6, 0.03)), Finished)  # the budget
+    m = law(max_ticks=30)
+    for i in range(30):
+        out = m.step(tick(i, [0, 30.0, 0, 0, 0, 0], 0.0432))  # stopped, but pressed 30 N aside
+        assert isinstance(out, Step)
+
+
+def test_a_gripper_without_an_opening_readout_is_refused() -> None:
+    out = law().step(tick(0, [0] * 6, None))
+    assert isinstance(out, Finished) and not out.ok and out.reason == "no opening"
+
+
+def test_negative_gains_are_refused() -> None:
+    with pytest.raises(ValueError, match="negative gain"):
+        FingerClose((-1e-6, 0, 0), (0, 0, 0), (True,) * 6, settle_force=1, settle_torque=1, settle_ticks=1,
+                    stopped=1e-5, engage_force=0, follow=0, max_step=1e-3, max_turn=1e-3, max_ticks=10)
