@@ -104,7 +104,9 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="extra profile overrides")
     a = ap.parse_args()
     nofilter = ["drivers.ft.options.testbed.window_filter=false"]
-    overshoot = guarded_overshoot(0.0036, 50.0, [f"drivers.ft.options.scene.stiffness={a.stiffness}", *a.set])
+    # The overshoot is what is measured: the force ceiling (400 N) is raised out of its way.
+    overshoot = guarded_overshoot(0.0036, 50.0, [f"drivers.ft.options.scene.stiffness={a.stiffness}",
+                                                 "limits.max_force=2000 N", *a.set])
     result = {
         "noise_ftu_3_6": free_space_noise(0.0036, a.seconds, a.set),
         "noise_ftu_18": free_space_noise(0.018, a.seconds, a.set),
