@@ -171,3 +171,13 @@ def test_scene_options_need_units_and_the_twin(tmp_path: Path) -> None:
     assert bare.exit_code == 2 and "give a unit, e.g. --dx 3mm" in bare.output
     real = runner.invoke(cli, ["grasp", "--profile", "lab-example", "--dy", "2mm", "--out", str(tmp_path)])
     assert real.exit_code == 2 and "drive the PyBullet twin" in real.output
+
+
+def test_a_pressure_loss_while_closing_fails_the_grasp(tmp_path: Path) -> None:
+    """The supply goes at 16 s of the twin's time, while the fingers close on the lug (they close from about 15 s)."""
+    profile = load_profile("twin", ["drivers.gripper.options.pressure_loss_at=16 s"])
+    with Session(profile, "grasp", out=tmp_path) as s:
+        steps = grasp(s)
+    failed = [x for x in steps if not x.ok]
+    assert failed and failed[0].step == "inward finger motion"
+    assert "supply pressure lost" in failed[0].reason

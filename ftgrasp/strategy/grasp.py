@@ -117,6 +117,13 @@ def open_for_approach(session: Session) -> list[StepResult]:
     return [wait_gripper(session, GripperCommand.OPEN, "open")]
 
 
+def _pressure_lost(session: Session) -> str | None:
+    """The reason to fail when the gripper's supply pressure is gone (the fingers no longer hold)."""
+    if session.gripper is not None and not session.gripper.read().pressure_ok:
+        return "supply pressure lost: the fingers do not hold the lug"
+    return None
+
+
 def check_contact(session: Session, steps: list[StepResult]) -> StepResult:
     """After approach and levelling: the contact lay within the Z tolerance and the turn within X and Y's."""
     s = session.profile.strategy
@@ -151,6 +158,9 @@ def inward(session: Session) -> StepResult:
     session.gripper_command(GripperCommand.CLOSE)
     end = session.run(motion)
     evidence = {k: v for k, v in end.data.items() if k in ("opening", "residual", "z_followed", "ticks", "note")}
+    lost = _pressure_lost(session)
+    if lost is not None:
+        return StepResult("inward finger motion", False, lost, evidence)
     if end.reason == "budget":
         return StepResult("inward finger motion", False, "the fingers did not come to rest on the lug",
                           {**evidence, "max_ticks": g.max_ticks})
@@ -180,6 +190,9 @@ def verify(session: Session, centred: StepResult) -> StepResult:
                                 "opening_window_mm": [round(v * 1e3, 3) for v in s.opening_window],
                                 "pose_change": _evidence_change(change)}
     lo, hi = s.opening_window
+    lost = _pressure_lost(session)
+    if lost is not None:
+        return StepResult("verify", False, lost, evidence)
     if opening is None:
         return StepResult("verify", False, "the gripper reports no opening: the finger positions cannot be checked",
                           evidence)
