@@ -127,6 +127,10 @@ class TwinArm(_TwinDriver, Arm):
         return T
 
 
+#: A gripper whose jaws are at rest is looked at every this many physics steps (8 ms), not every step.
+REST_STEPS = 7
+
+
 def _halved(drive: tuple[float, float]) -> tuple[float, float]:
     return 0.5 * drive[0], 0.5 * drive[1]
 
@@ -142,6 +146,8 @@ class TwinGripper(_TwinDriver, Gripper):
     def _on_configure(self) -> None:
         super()._on_configure()
         self._commanded: GripperCommand | None = None
+        self._woken = False
+        self._resting = False
         self.model = PneumaticGripperModel(self.options)
         world = self.world
         fingers = world.fingers
@@ -149,10 +155,20 @@ class TwinGripper(_TwinDriver, Gripper):
             self._hook = lambda: self.model.step(TIME_STEP, world.time + TIME_STEP)
         else:
             model = self.model
+            rest = [0]  # physics steps left before a jaw at rest is looked at again
 
             def drive() -> None:
-                # One cylinder drives both jaws through the rack: half the rate and half the force each.
-                world.drive_fingers(lambda opening: _halved(model.drive(TIME_STEP, world.time + TIME_STEP, opening)))
+                if rest[0] > 0 and not self._woken:
+                    rest[0] -= 1
+                    return
+                self._woken = False
+                # One cylinder drives both jaws through the rack: half the rate and half the force each. Jaws
+                # at rest (held open or stalled on the lug) keep their motor settings; they are looked at again
+                # every REST_STEPS steps, or at once when the valve is switched.
+                dt = TIME_STEP * (1 + REST_STEPS) if rest[0] == 0 and self._resting else TIME_STEP
+                held = world.drive_fingers(lambda opening: _halved(model.drive(dt, world.time + TIME_STEP, opening)))
+                self._resting = held
+                rest[0] = REST_STEPS if held else 0
 
             self.model.opening = fingers.opening(0.5 * sum(world.finger_half_gaps()))
             self._hook = drive
@@ -177,4 +193,5 @@ class TwinGripper(_TwinDriver, Gripper):
     def _write(self, command: GripperCommand) -> None:
         self._commanded = command
         self.model.command(command)
+        self._woken = True
 

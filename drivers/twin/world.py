@@ -353,7 +353,7 @@ class TwinWorld:
     #: End-of-stroke cushion (1/s): near an end stop a jaw's speed is at most this times the distance left.
     CUSHION = 50.0
 
-    def drive_fingers(self, cylinder: Callable[[float], tuple[float, float]]) -> None:
+    def drive_fingers(self, cylinder: Callable[[float], tuple[float, float]]) -> bool:
         """The cylinder drives the jaws: ``cylinder(opening)`` gives, for the measured opening (m), the speed
         ``velocity`` (m/s of half gap, + opening) the flow allows and the force ``force`` (N per jaw) it stalls at.
 
@@ -366,12 +366,12 @@ class TwinWorld:
         motors: PyBullet's gear constraint and TORQUE_CONTROL joint forces both leak into the wrist sensor's joint
         reaction although they are internal to the tool (measured: 0.3 N holding and 10 N on an end stop with the
         gear; the whole applied force with TORQUE_CONTROL, bullet3 #2966's kin), the motors' constraint forces do
-        not. End-of-stroke cushions slow a jaw near its stop.
+        not. End-of-stroke cushions slow a jaw near its stop. Returns whether the jaws are at rest and held.
         """
         f = self.fingers
         assert f is not None
         p, cid, robot = self.p, self.client, self.robot
-        (qr, _, _, fr), (ql, _, _, fl) = p.getJointStates(robot, puma_urdf.FINGER_LINKS, physicsClientId=cid)
+        (qr, vr, _, fr), (ql, vl, _, fl) = p.getJointStates(robot, puma_urdf.FINGER_LINKS, physicsClientId=cid)
         velocity, force = cylinder(f.opening(0.5 * (qr + ql)))
         common = velocity
         if force > 1e-6 and velocity != 0.0:
@@ -389,6 +389,8 @@ class TwinWorld:
         limit = self.RACK_STRENGTH * force
         p.setJointMotorControlArray(robot, list(puma_urdf.FINGER_LINKS), p.VELOCITY_CONTROL, targetVelocities=targets,
                                     forces=[limit, limit], physicsClientId=cid)
+        # At rest: held still (on an end stop, or stalled on a part) by the motors as they are now set.
+        return bool(targets[0] == 0.0 and targets[1] == 0.0 and abs(vr) < 1e-4 and abs(vl) < 1e-4)
 
     def _start_seated(self) -> None:
         """Start with the fingers closed on the lug at its true seat (``twin.start: seated``, for a release)."""
