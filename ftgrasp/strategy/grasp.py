@@ -2,9 +2,11 @@
 
 `grasp` runs the whole sequence from the approach point: the fingers open, approach and level (`level`), then
 
-- **check contact** (3.3: "the position of the fingers must be checked after the approach motion"): the
-  approach met the lug within ``strategy.tolerances.dz`` of where it should be (``strategy.approach_height``
-  below the start), and levelling turned the tool by no more than ``rx``/``ry``;
+- **check height** (3.3: "the position of the fingers must be checked after the approach motion"), right after
+  the approach, before anything turns: the approach met the lug within ``strategy.tolerances.dz`` of where it
+  should be (``strategy.approach_height`` below the start);
+- **check contact**, after levelling: still within ``dz``, and levelling turned the tool by no more than
+  ``rx``/``ry``;
 - **inward finger motion**: the gripper closes while `FingerClose` (direct force feedback, Z tracking the
   fingers) lets the arm follow the V-grooves and the triangular cutouts;
 - **center**: with the fingers closed, direct force feedback on every axis until the residual wrench has
@@ -124,17 +126,26 @@ def _pressure_lost(session: Session) -> str | None:
     return None
 
 
-def check_contact(session: Session, steps: list[StepResult]) -> StepResult:
-    """After approach and levelling: the contact lay within the Z tolerance and the turn within X and Y's."""
+def _check(session: Session, step: str, axes: tuple[str, ...]) -> StepResult:
     s = session.profile.strategy
     tol = s.tolerances.model_dump()
     change = pose_change(session)
-    beyond = _beyond(change, tol, ("dz", "rx", "ry"))
+    beyond = _beyond(change, tol, axes)
     evidence = _evidence_change(change)
     if beyond:
-        return StepResult("check contact", False,
-                          "the lug is not where it should be: " + _describe(change, tol, beyond), evidence)
-    return StepResult("check contact", True, "within the design's tolerances", evidence)
+        return StepResult(step, False, "the lug is not where it should be: " + _describe(change, tol, beyond),
+                          evidence)
+    return StepResult(step, True, "within the design's tolerances", evidence)
+
+
+def check_height(session: Session) -> StepResult:
+    """Right after the approach (3.3): the contact lay within the Z tolerance of where the lug should be."""
+    return _check(session, "check height", ("dz",))
+
+
+def check_contact(session: Session, steps: list[StepResult]) -> StepResult:
+    """After levelling: the contact within the Z tolerance and the turn within X's and Y's."""
+    return _check(session, "check contact", ("dz", "rx", "ry"))
 
 
 def _finger_motion(session: Session, *, follow: bool, settle: Any, name: str) -> FingerClose:
@@ -214,7 +225,7 @@ def grasp(session: Session) -> list[StepResult]:
     steps = [opened]
     if not opened.ok:
         return steps
-    steps += level(session)
+    steps += level(session, after_contact=check_height)
     if not all(s.ok for s in steps):
         return steps
     checked = check_contact(session, steps)

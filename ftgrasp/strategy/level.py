@@ -47,6 +47,7 @@ millimetres at these forces) and when each axis reaches its threshold.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -86,10 +87,13 @@ def flush_motion(session: Session) -> FlushAccommodation:
         max_force=ap.force_threshold, direction=ap.direction, frame=frame)
 
 
-def level(session: Session) -> list[StepResult]:
+def level(session: Session, after_contact: Callable[[Session], StepResult | None] | None = None) -> list[StepResult]:
     """Bias, approach to contact, identify the contact point, relieve, rotate about the point until the far side
     is down, and settle the face flush. Steps: approach, identify, relieve, turn (when the contact is a point
-    or a line off the centre), level."""
+    or a line off the centre), level.
+
+    ``after_contact(session)``, when given, runs right after the approach has met the part: a failed result it
+    returns ends the sequence there, before anything turns (the grasp checks where the contact was, 3.3)."""
     p = session.profile
     m, period = p.motions, p.loop.period
     forward, back = approach_motions(p)
@@ -97,6 +101,12 @@ def level(session: Session) -> list[StepResult]:
     session.take_bias()
     contact = session.run(forward)
     results = [StepResult("approach", contact.ok, contact.reason, dict(contact.data))]
+    if contact.ok and after_contact is not None:
+        checked = after_contact(session)
+        if checked is not None:
+            results.append(checked)
+            if not checked.ok:
+                return results
     if not contact.ok:
         return results
 
