@@ -18,8 +18,9 @@ Below the flange: the F/T sensor's fixed joint ``ft_joint`` (flange → ``sensor
 ``tool.flange_to_sensor``) and the tool's fixed joint (sensor → ``tool`` link, whose frame is the tool frame S
 at E = ``tool.flange_to_tool``). The sensor feels everything below its fixed joint: the sensor link is
 massless (its tool-side plate is counted in the tool) and the tool carries ``tool_mass`` at ``tool_com``. The
-tool is a flat plate 120 × 60 × 10 mm whose bottom face is S, on a 40 mm square stem up to the sensor: the
-plate is the only collision shape below the wrist (the pneumatic fingers come later).
+tool is a flat plate 160 × 60 × 10 mm whose bottom face is S, on a 40 mm square stem up to the sensor, or (the
+lug scene) a palm with two prismatic fingers (``finger_r``, ``finger_l``: `drivers.twin.lug`) whose feet's
+bottoms are S; the fingers and the plate are the only collision shapes below the wrist.
 
 Collision shapes are capsules along each link's DH segment (column, upper arm, elbow offset, forearm) and a
 sphere at the wrist, all at least 0.1 m from the tool plate. Joint limits are `puma560.JOINT_LIMITS`; joint
@@ -65,7 +66,7 @@ ARMATURE = tuple(jm * g * g for jm, g in zip((2e-4, 2e-4, 2e-4, 3.3e-5, 3.3e-5, 
 #: Viscous joint damping (N·m·s/rad), small: the servo, not friction, dominates the motion.
 JOINT_DAMPING = 0.5
 
-#: Tool plate size (m): 120 × 60 × 10 mm, its bottom face the tool frame S.
+#: Tool plate size (m): 160 × 60 × 10 mm, its bottom face the tool frame S.
 PLATE_SIZE = (0.160, 0.060, 0.010)
 STEM_WIDTH = 0.040
 SENSOR_RADIUS = 0.040
