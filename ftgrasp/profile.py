@@ -329,6 +329,9 @@ class StrategySettings(Section):
     tolerances: PoseErrorSettings = Field(default_factory=_table_3_1,
                                           description="Table 3.1: beyond these the grasp is reported failed")
     seat_offset: Length = Field(0.0, description="seated finger bottoms above the lug top (the grooves set it)")
+    contact_reach: tuple[Length, Length] = Field(
+        (0.057, 0.033), description="how far along X and Y from S's axis the finger bottoms meet the lug top: a "
+                                    "lug tilted within rx, ry is met up to this far out, higher or lower")
     gripper_timeout: Time = Field(5.0, gt=0, description="longest wait for the fingers to open or close")
     back_off: Length = Field(0.02, ge=0, description="release: back off along −Z of the tool before departing")
 

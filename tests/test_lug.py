@@ -132,14 +132,22 @@ def test_a_ridge_beside_its_notch_is_a_failed_grasp_not_a_seated_one(tmp_path: P
     assert last.evidence["opening_mm"] > 55.0
 
 
-def test_a_lug_beyond_the_z_tolerance_fails_the_height_check_before_anything_turns(tmp_path: Path) -> None:
+def test_a_lug_beyond_the_z_tolerance_fails_the_contact_check(tmp_path: Path) -> None:
     with Session(load_profile("twin", ["twin.error.dz=-9.5 mm"]), "grasp", out=tmp_path) as s:
         steps = grasp(s)
     last = steps[-1]
-    assert [x.step for x in steps] == ["open", "approach", "check height"] and not last.ok
+    assert last.step == "check contact" and not last.ok
     assert "dz" in last.reason and "6.35 mm" in last.reason
-    # 9.5 mm beyond, plus the seat offset (the contact is on the top, the seat 0.5 mm above it), plus overshoot
+    # 9.5 mm beyond, plus the seat offset (the contact is on the top, the seat 0.5 mm above it)
     assert last.evidence["dz_mm"] == pytest.approx(10.0, abs=0.5)
+
+
+def test_a_finger_landed_on_the_lug_top_fails_before_anything_turns(tmp_path: Path) -> None:
+    """1.5 × Table 3.1's X bound: a wedge comes down on the lug's top, 26 mm higher than the feet would."""
+    with Session(load_profile("twin", ["twin.error.dx=14.1 mm"]), "grasp", out=tmp_path) as s:
+        steps = grasp(s)
+    assert [x.step for x in steps] == ["open", "approach", "check height"] and not steps[-1].ok
+    assert steps[-1].evidence["dz_mm"] < -20.0
 
 
 def test_release_opens_backs_off_and_departs_to_the_approach_point(tmp_path: Path) -> None:

@@ -4,7 +4,9 @@
 
 - **check height** (3.3: "the position of the fingers must be checked after the approach motion"), right after
   the approach, before anything turns: the approach met the lug within ``strategy.tolerances.dz`` of where it
-  should be (``strategy.approach_height`` below the start);
+  should be (``strategy.approach_height`` below the start), plus what a lug tilted within ``rx``/``ry`` adds
+  out at ``strategy.contact_reach`` (12.6 mm with the defaults): a finger landed on the lug's top instead of
+  beside it is caught before levelling would turn the tool towards it;
 - **check contact**, after levelling: still within ``dz``, and levelling turned the tool by no more than
   ``rx``/``ry``;
 - **inward finger motion**: the gripper closes while `FingerClose` (direct force feedback, Z tracking the
@@ -126,9 +128,9 @@ def _pressure_lost(session: Session) -> str | None:
     return None
 
 
-def _check(session: Session, step: str, axes: tuple[str, ...]) -> StepResult:
+def _check(session: Session, step: str, axes: tuple[str, ...], tol: dict[str, float] | None = None) -> StepResult:
     s = session.profile.strategy
-    tol = s.tolerances.model_dump()
+    tol = s.tolerances.model_dump() if tol is None else tol
     change = pose_change(session)
     beyond = _beyond(change, tol, axes)
     evidence = _evidence_change(change)
@@ -139,8 +141,14 @@ def _check(session: Session, step: str, axes: tuple[str, ...]) -> StepResult:
 
 
 def check_height(session: Session) -> StepResult:
-    """Right after the approach (3.3): the contact lay within the Z tolerance of where the lug should be."""
-    return _check(session, "check height", ("dz",))
+    """Right after the approach (3.3): the contact lay within the Z tolerance of where the lug should be, widened
+    by what a lug tilted within the X and Y tolerances adds where the fingers may meet it (``contact_reach``);
+    the exact check follows levelling."""
+    s = session.profile.strategy
+    tol = s.tolerances.model_dump()
+    rx, ry = s.contact_reach
+    tol["dz"] += rx * math.sin(tol["ry"]) + ry * math.sin(tol["rx"])
+    return _check(session, "check height", ("dz",), tol)
 
 
 def check_contact(session: Session, steps: list[StepResult]) -> StepResult:
