@@ -230,11 +230,18 @@ def _scene_overrides(kw: dict[str, Any]) -> list[str]:
         if value is None:
             continue
         text = str(value).strip()
-        if not any(c.isalpha() for c in text):
+        try:
+            float(text)
+        except ValueError:
+            pass
+        else:
             unit = "mm" if axis[0] == "d" else "deg"
             raise ConfigError(f"--{axis} {text}: give a unit, e.g. --{axis} {text}{unit}")
         out.append(f"twin.error.{axis}={text}")
     if kw.get("seed") is not None:
+        given = [f"--{a}" for a in _SCENE_AXES if kw.get(a) is not None]
+        if given:
+            raise ConfigError(f"--seed draws the whole pose error; drop {' '.join(given)} or --seed")
         out.append(f"twin.seed={kw['seed']}")
     return out
 
@@ -312,7 +319,7 @@ def _run(command: str, kw: dict[str, Any], body: Callable[[Any], list[Any]],
         lines.append(f"residual tilt against the true fixture: {measured['residual_tilt_deg']:.3f} deg")
     if measured.get("seat_error") is not None and steps and steps[-1].step == "verify":
         se = measured["seat_error"]
-        lines.append(f"seated against the true lug: {se['position_mm']:.3f} mm, {se['rotation_deg']:.3f} deg")
+        lines.append(f"tool against the true seat: {se['position_mm']:.3f} mm, {se['rotation_deg']:.3f} deg")
     loop = summary.get("loop") or {}
     if loop:
         lines.append(f"loop: {loop['ticks']} ticks at {loop['period_ms']:g} ms, {loop['overruns']} overruns, "

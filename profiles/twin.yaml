@@ -28,8 +28,10 @@ motions:
     max_ticks: 20000
   # Inward finger motion and center (5.4): the jaws press the lug's 45° flanks with a constant pneumatic force,
   # a stiff clamp (about 7e5 N/m in the twin) seen through a sensor two ticks late, so the gains stay small:
-  # K·k·lag < 0.5. 3e-7 m/N per tick moves 0.03 mm a tick under 100 N; 1e-4 rad/(N·m) against the clamp's
-  # 4500 N·m/rad about Y is a loop gain of 0.45, fast enough to turn a lug tilted 5° into its seat as it closes.
+  # K·k·lag < 0.5. 3e-7 m/N per tick moves 0.03 mm a tick under 100 N. About Y, 2e-4 rad/(N·m) against the
+  # clamp's rigid-body estimate of 4500 N·m/rad would be a loop gain of 0.9; the arm's wrist compliance in series
+  # makes it less, no chatter shows in the twin, and it turns a lug tilted 5° into its seat as the jaws close.
+  # About Z the faces (A) align the lug anyway; a faster gain there captures far beyond the notch.
   grasp:
     force_gain: [3e-7 m/N, 3e-7 m/N, 3e-7 m/N]
     torque_gain: [1e-4 rad/(N*m), 2e-4 rad/(N*m), 3e-5 rad/(N*m)]

@@ -146,8 +146,9 @@ def test_a_finger_landed_on_the_lug_top_fails_before_anything_turns(tmp_path: Pa
     """1.5 × Table 3.1's X bound: a wedge comes down on the lug's top, 26 mm higher than the feet would."""
     with Session(load_profile("twin", ["twin.error.dx=14.1 mm"]), "grasp", out=tmp_path) as s:
         steps = grasp(s)
-    assert [x.step for x in steps] == ["open", "approach", "check height"] and not steps[-1].ok
-    assert steps[-1].evidence["dz_mm"] < -20.0
+    assert [x.step for x in steps] == ["open", "approach", "check height", "relieve"]
+    assert not steps[2].ok and steps[2].evidence["dz_mm"] < -20.0
+    assert steps[3].ok  # backed off: the tool is not left pressing on the lug
 
 
 def test_release_opens_backs_off_and_departs_to_the_approach_point(tmp_path: Path) -> None:

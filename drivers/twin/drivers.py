@@ -127,7 +127,7 @@ class TwinArm(_TwinDriver, Arm):
         return T
 
 
-#: A gripper whose jaws are at rest is looked at every this many physics steps (8 ms), not every step.
+#: Jaws at rest on an end stop are left alone for this many physics steps and looked at on the next (every 8 ms).
 REST_STEPS = 7
 
 
@@ -163,8 +163,8 @@ class TwinGripper(_TwinDriver, Gripper):
                     return
                 self._woken = False
                 # One cylinder drives both jaws through the rack: half the rate and half the force each. Jaws
-                # at rest (held open or stalled on the lug) keep their motor settings; they are looked at again
-                # every REST_STEPS steps, or at once when the valve is switched.
+                # at rest on an end stop keep their motor settings; they are looked at again every
+                # REST_STEPS + 1 steps, or at once when the valve is switched.
                 dt = TIME_STEP * (1 + REST_STEPS) if rest[0] == 0 and self._resting else TIME_STEP
                 held = world.drive_fingers(lambda opening: _halved(model.drive(dt, world.time + TIME_STEP, opening)))
                 self._resting = held

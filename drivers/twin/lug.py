@@ -181,7 +181,8 @@ def lug_pieces(o: LugOptions) -> tuple[list[tuple[Array, Array]], list[Array]]:
             prisms.append(np.array([(s * x, y, z) for x, y, z in points]))
 
         box(inner, a, -b, b, -H, z_low)  # below the groove
-        box(inner, a - h, -b, b, z_low, z_high)  # behind the groove
+        if a - h > inner:  # behind the groove (when the notch is deeper than the groove)
+            box(inner, a - h, -b, b, z_low, z_high)
         for z_edge in (z_low, z_high):  # the groove's two flanks: material x ≤ a − h + |z − zc|
             tri = [(a - h, zc), (a, z_edge), (a - h, z_edge)]
             prism([(x, y, z) for x, z in tri for y in (-b, b)])

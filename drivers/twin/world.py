@@ -283,8 +283,10 @@ class TwinWorld:
         p.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, physicsClientId=cid)
         twin = context.settings.get("twin", {}) or {}
         self.fingers: FingerGeometry | None = None
+        self._gripper_rest = "closed"
         if twin.get("scene", "block") == "lug":
             gripper = context.shared.get("twin.options.gripper", TwinGripperOptions())
+            self._gripper_rest = gripper.rest
             try:
                 self.fingers = finger_geometry(self.sensor_options.scene.lug, float(gripper.stroke))
             except ValueError as exc:
@@ -330,11 +332,13 @@ class TwinWorld:
                                          cameraTargetPosition=self.tool_start[:3, 3].tolist(), physicsClientId=cid)
 
     def _fit_fingers(self) -> None:
-        """Fingers open and held there until the gripper driver drives them (`drive_fingers`)."""
+        """Fingers where the valve's rest state puts them (open or closed), held there until the gripper driver
+        drives them (`drive_fingers`)."""
         p, cid, f = self.p, self.client, self.fingers
         assert f is not None
+        start = f.q_open if self._gripper_rest == "open" else f.q_closed  # where the spring-return valve holds them
         for link in puma_urdf.FINGER_LINKS:
-            p.resetJointState(self.robot, link, f.q_open, 0.0, physicsClientId=cid)
+            p.resetJointState(self.robot, link, start, 0.0, physicsClientId=cid)
             p.changeDynamics(self.robot, link, lateralFriction=1.0, linearDamping=0.0, angularDamping=0.0,
                              collisionMargin=COLLISION_MARGIN, physicsClientId=cid)
             # Held by the pressurised cylinder until the gripper driver drives them.

@@ -5,8 +5,9 @@
 - **check height** (3.3: "the position of the fingers must be checked after the approach motion"), right after
   the approach, before anything turns: the approach met the lug within ``strategy.tolerances.dz`` of where it
   should be (``strategy.approach_height`` below the start), plus what a lug tilted within ``rx``/``ry`` adds
-  out at ``strategy.contact_reach`` (12.6 mm with the defaults): a finger landed on the lug's top instead of
-  beside it is caught before levelling would turn the tool towards it;
+  out at ``strategy.contact_reach`` (12.6 mm with the defaults): a finger landed on the lug's top far from
+  where the feet should meet it (a wedge or the plate, 26 mm early) is caught before levelling turns the tool;
+  a ridge landed on the top (12 mm early) is within that allowance and is caught by the next check;
 - **check contact**, after levelling: still within ``dz``, and levelling turned the tool by no more than
   ``rx``/``ry``;
 - **inward finger motion**: the gripper closes while `FingerClose` (direct force feedback, Z tracking the
@@ -72,9 +73,10 @@ def _describe(change: dict[str, float], tolerances: dict[str, float], axes: list
     return ", ".join(parts)
 
 
-def _evidence_change(change: dict[str, float]) -> dict[str, float]:
+def _evidence_change(change: dict[str, float]) -> dict[str, Any]:
     return {**{f"{a}_mm": round(change[a] * 1e3, 3) for a in AXES[:3]},
-            **{f"{a}_deg": round(math.degrees(change[a]), 3) for a in AXES[3:]}}
+            **{f"{a}_deg": round(math.degrees(change[a]), 3) for a in AXES[3:]},
+            "frame": "tool frame S at the approach point (X the lug's X; Y and Z the lug's −Y and −Z)"}
 
 
 def wait_gripper(session: Session, command: GripperCommand, step: str) -> StepResult:
@@ -94,7 +96,8 @@ def wait_gripper(session: Session, command: GripperCommand, step: str) -> StepRe
         ticks += chunk
         g = session.gripper.read()
         if not g.pressure_ok:
-            return StepResult(step, False, "supply pressure lost", {"opening": g.opening, "after_s": ticks * period})
+            return StepResult(step, False, "supply pressure lost", {"opening": g.opening,
+                                                                    "after_s": round(ticks * period, 3)})
         if command is GripperCommand.OPEN and g.open_switch:
             return StepResult(step, True, "open", {"opening": g.opening, "after_s": round(ticks * period, 3)})
         if command is GripperCommand.CLOSE:
@@ -216,9 +219,11 @@ def verify(session: Session, centred: StepResult) -> StepResult:
         return StepResult("verify", False, "the gripper reports no opening: the finger positions cannot be checked",
                           evidence)
     if not lo <= opening <= hi:
+        why = ("a wedge or ridge is not in its groove" if opening > hi else
+               "the fingers closed past the seat: the lug is not between them")
         where = "wider" if opening > hi else "narrower"
         return StepResult("verify", False, f"finger opening {opening * 1e3:.2f} mm is {where} than a seated lug "
-                          f"gives ({lo * 1e3:.2f}–{hi * 1e3:.2f} mm): a wedge or ridge is not in its groove", evidence)
+                          f"gives ({lo * 1e3:.2f}–{hi * 1e3:.2f} mm): {why}", evidence)
     if not centred.ok:
         return StepResult("verify", False, "the wrench did not settle", evidence)
     beyond = _beyond(change, tol, AXES)
@@ -227,8 +232,32 @@ def verify(session: Session, centred: StepResult) -> StepResult:
     return StepResult("verify", True, "seated", evidence)
 
 
+def _ready(session: Session) -> StepResult | None:
+    """A failed "prepare" step when the grasp cannot be done here, before anything moves."""
+    if session.gripper is None:
+        return StepResult("prepare", False, "no gripper", {"note": "this profile has no drivers.gripper"})
+    if session.gripper.read().opening is None:
+        return StepResult("prepare", False, "the gripper reports no finger opening: the grasp needs it to follow "
+                          "the fingers as they close and to verify the seat (3.3); use a gripper with an opening "
+                          "readout", {"driver": session.gripper.name})
+    scene = getattr(session.context.simulation, "scene", None)
+    lug = getattr(scene, "lug", None)
+    s = session.profile.strategy
+    if lug is not None:
+        for ours, theirs, key in ((s.approach_height, lug.approach_height, "approach_height"),
+                                  (s.seat_offset, lug.seat_gap, "seat_gap")):
+            if abs(ours - theirs) > 1e-6:
+                return StepResult("prepare", False, f"the strategy and the twin's lug disagree: strategy "
+                                  f"{ours * 1e3:.2f} mm against drivers.ft.options.scene.lug.{key} "
+                                  f"{theirs * 1e3:.2f} mm; set both", {})
+    return None
+
+
 def grasp(session: Session) -> list[StepResult]:
     """Open, approach, level, check, close, center, verify; stops at the first failed step."""
+    refused = _ready(session)
+    if refused is not None:
+        return [refused]
     opened = wait_gripper(session, GripperCommand.OPEN, "open")
     steps = [opened]
     if not opened.ok:

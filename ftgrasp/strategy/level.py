@@ -105,7 +105,9 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
         checked = after_contact(session)
         if checked is not None:
             results.append(checked)
-            if not checked.ok:
+            if not checked.ok:  # back off first: the tool must not be left pressing on the part
+                relief = session.run(back)
+                results.append(StepResult("relieve", relief.ok, relief.reason, dict(relief.data)))
                 return results
     if not contact.ok:
         return results
