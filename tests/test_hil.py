@@ -7,6 +7,7 @@ import itertools
 import json
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 from drivers.emulators.cell import EmulatedCell
@@ -51,3 +52,17 @@ def test_approach_over_the_wire_to_contact_and_stop(tmp_path: Path) -> None:
     assert -0.6e-3 <= height <= 0.0
     assert summary["loop"]["period_ms"] == 28.0
     assert summary["loop"]["ticks"] > 100
+
+
+def test_grasp_is_refused_before_anything_moves_without_an_opening_readout(tmp_path: Path) -> None:
+    """The lab's valve gripper has reed switches but no opening: the grasp cannot follow or verify the fingers."""
+    channel = f"hil-{next(_channel)}"
+    with EmulatedCell({"interface": "virtual", "channel": channel}, surface_below=0.002) as cell:
+        before = cell.probe_height(0.0)
+        result = CliRunner().invoke(cli, ["grasp", "--profile", "lab-emulated", "--out", str(tmp_path), "--json",
+                                          "--set", "loop.realtime=false", *_on_virtual(channel)])
+        after = cell.probe_height(0.0)
+    assert result.exit_code == 1, result.output
+    steps = json.loads(result.output)["steps"]
+    assert [s["step"] for s in steps] == ["prepare"] and "no finger opening" in steps[0]["reason"]
+    assert after == pytest.approx(before, abs=1e-5)  # nothing moved (an approach would travel millimetres)

@@ -191,3 +191,11 @@ def test_a_pressure_loss_while_closing_fails_the_grasp(tmp_path: Path) -> None:
     failed = [x for x in steps if not x.ok]
     assert failed and failed[0].step == "inward finger motion"
     assert "supply pressure lost" in failed[0].reason
+
+
+def test_a_bare_exponent_is_refused_and_seed_excludes_explicit_errors(tmp_path: Path) -> None:
+    runner = CliRunner()
+    bare = runner.invoke(cli, ["grasp", "--rx", "2e0", "--out", str(tmp_path)])
+    assert bare.exit_code == 2 and "give a unit" in bare.output
+    both = runner.invoke(cli, ["grasp", "--seed", "3", "--dy", "2mm", "--out", str(tmp_path)])
+    assert both.exit_code == 2 and "--seed draws the whole pose error; drop --dy" in both.output
