@@ -268,12 +268,22 @@ def _steps_lines(steps: list[Any]) -> list[str]:
                 extra += f", force along the approach {ev['delta_force']:.1f} N"
         elif s.step == "identify" and s.ok and "point_mm" in ev and "flush" not in s.reason:
             extra = f", contact point {ev['point_mm'][:2]} mm ± {ev.get('std_mm', 0.0):.2f}"
+            if "true_point_mm" in ev:
+                extra += f" (true {ev['true_point_mm'][:2]} mm)"
         elif s.step in ("inward finger motion", "open", "close") and ev.get("opening") is not None:
             extra = f", opening {ev['opening'] * 1e3:.2f} mm"
         elif s.step == "verify" and ev.get("opening_mm") is not None:
             extra = f", opening {ev['opening_mm']:.2f} mm"
         lines.append(f"{s.step}: {'ok' if s.ok else 'FAILED'} ({s.reason}{extra})")
     return lines
+
+
+def _true_contact(steps: list[Any]) -> list[float] | None:
+    """On the twin: the centre of the real contact while the contact point was identified (tool frame, mm)."""
+    for s in steps:
+        if s.step == "identify" and "true_point_mm" in s.evidence:
+            return list(s.evidence["true_point_mm"])
+    return None
 
 
 def _identified(steps: list[Any]) -> list[float] | None:
@@ -311,6 +321,7 @@ def _run(command: str, kw: dict[str, Any], body: Callable[[Any], list[Any]],
     summary["ok"] = ok and (goal is None or steps[-1].step == goal)
     summary["contact_point_mm"] = _identified(steps)
     truth = summary.get("ground_truth") or {}
+    summary["true_contact_point_mm"] = _true_contact(steps)
     if "pin_contact_tool" in truth:
         summary["true_contact_point_mm"] = [round(v * 1e3, 3) for v in truth["pin_contact_tool"]]
     summary.update(measured)

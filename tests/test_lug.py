@@ -199,3 +199,14 @@ def test_a_bare_exponent_is_refused_and_seed_excludes_explicit_errors(tmp_path: 
     assert bare.exit_code == 2 and "give a unit" in bare.output
     both = runner.invoke(cli, ["grasp", "--seed", "3", "--dy", "2mm", "--out", str(tmp_path)])
     assert both.exit_code == 2 and "--seed draws the whole pose error; drop --dy" in both.output
+
+
+def test_level_reports_the_identified_and_the_true_contact_point(tmp_path: Path) -> None:
+    result = CliRunner().invoke(cli, ["level", "--scene", "block", "--rx", "3deg", "--ry", "2deg", "--json",
+                                      "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    found, true = np.array(data["contact_point_mm"][:2]), np.array(data["true_contact_point_mm"][:2])
+    assert np.linalg.norm(true - [-80.0, -30.0]) < 0.5  # the plate's corner that the tilted block meets
+    assert np.linalg.norm(found - true) < 1.5
+    assert data["residual_tilt_deg"] < 0.2

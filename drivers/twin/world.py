@@ -498,6 +498,21 @@ class TwinWorld:
             total += c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
         return total
 
+    def contact_centre(self) -> Array | None:
+        """Where the scene really touches the tool: the normal-force-weighted centre of the contact points on the
+        tool and fingers, in the tool frame S (m); None without contact."""
+        links = (puma_urdf.TOOL_LINK, *puma_urdf.FINGER_LINKS) if self.fingers is not None else (puma_urdf.TOOL_LINK,)
+        weighted, total = np.zeros(3), 0.0
+        for link in links:
+            for c in self.p.getContactPoints(bodyA=self.robot, linkIndexA=link, physicsClientId=self.client):
+                weighted += c[9] * np.asarray(c[5])
+                total += c[9]
+        if total <= 1e-9:
+            return None
+        S = self.link_pose(puma_urdf.TOOL_LINK)
+        out: Array = (spatial.inverse(S) @ np.array([*(weighted / total), 1.0]))[:3]
+        return out
+
     def ground_truth(self) -> dict[str, Any]:
         """What really happened (base frame, SI): tool and flange poses, joints, contact force, the scene's truth.
 

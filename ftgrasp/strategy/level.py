@@ -120,6 +120,11 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     torque = np.mean(held, axis=0)[3:5]
     evidence = {"point_mm": [round(float(v) * 1e3, 3) for v in estimate.point], "std_mm": estimate.std_mm,
                 "samples": estimate.n_samples, "torque_xy_Nm": [round(float(v), 4) for v in torque]}
+    true_centre = getattr(session.context.simulation, "contact_centre", None)
+    if callable(true_centre):  # a simulated cell knows where it really touches: for the record, never for control
+        centre = true_centre()
+        if centre is not None:
+            evidence["true_point_mm"] = [round(float(v) * 1e3, 3) for v in centre]
     line = (estimate.reason or "").startswith(_LINE)
     if not estimate.ok and not (line and bool(np.all(np.isfinite(estimate.point)))):
         results.append(StepResult("identify", False, estimate.reason or "no contact point", evidence))
