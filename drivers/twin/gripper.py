@@ -105,37 +105,35 @@ class PneumaticGripperModel:
         self.supply_ok = False
         self.speed = 0.0
 
+    def _flow(self, dt: float, time: float) -> bool:
+        """Supply, valve and flow over ``dt``: a pressure loss due by ``time``, the cylinder's pressure decaying
+        without supply, else the speed following ± v_max with the flow lag. Returns whether there is supply."""
+        o = self.options
+        self.time = time
+        if self.supply_ok and o.pressure_loss_at is not None and time >= o.pressure_loss_at:
+            self.lose_pressure()
+        decay = math.exp(-dt / o.flow_lag) if o.flow_lag > 0 else 0.0
+        if not self.supply_ok:
+            self.cylinder_pressure *= decay
+            return False
+        target = (1.0 if self.valve is GripperCommand.OPEN else -1.0) * self.v_max
+        self.speed = target + (self.speed - target) * decay
+        return True
+
     def drive(self, dt: float, time: float, opening: float) -> tuple[float, float]:
         """Physical fingers (the lug scene): valve, supply and flow as in `step`, the ``opening`` measured by the
         world. Returns the opening rate the flow allows (m/s, + opening) and the cylinder's force (N): the world
         drives the fingers at that rate within that force, so a finger on the lug stops and presses with it."""
-        o = self.options
-        self.time = time
         self.opening = opening
-        if self.supply_ok and o.pressure_loss_at is not None and time >= o.pressure_loss_at:
-            self.lose_pressure()
-        decay = math.exp(-dt / o.flow_lag) if o.flow_lag > 0 else 0.0
-        if not self.supply_ok:
-            self.cylinder_pressure *= decay
+        if not self._flow(dt, time):
             return 0.0, self.force
-        target = (1.0 if self.valve is GripperCommand.OPEN else -1.0) * self.v_max
-        self.speed = target + (self.speed - target) * decay
         return self.speed, self.force
 
     def step(self, dt: float, time: float) -> None:
-        o = self.options
-        self.time = time
-        if self.supply_ok and o.pressure_loss_at is not None and time >= o.pressure_loss_at:
-            self.lose_pressure()
-        decay = math.exp(-dt / o.flow_lag) if o.flow_lag > 0 else 0.0
-        if not self.supply_ok:
-            self.cylinder_pressure *= decay
+        if not self._flow(dt, time):
             return
-        direction = 1.0 if self.valve is GripperCommand.OPEN else -1.0
-        target = direction * self.v_max
-        self.speed = target + (self.speed - target) * decay
         opening = self.opening + self.speed * dt
-        low, high = self.lower_stop, o.stroke
+        low, high = self.lower_stop, self.options.stroke
         if opening <= low:
             opening, self.speed = low, 0.0
         elif opening >= high:

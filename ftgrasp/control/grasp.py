@@ -30,6 +30,7 @@ Sign: the wrench is the one on the tool; a positive gain gives way to it (see `f
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -75,7 +76,7 @@ class FingerClose(Motion):
         self.max_turn = _positive(max_turn, "max_turn")
         self._ref = _wrench6(reference_wrench, "reference_wrench")
         self._last_opening: float | None = None
-        self._window: list[list[float]] = []
+        self._window: deque[list[float]] = deque(maxlen=self.settle_ticks)
         self.still = 0
         self.followed = 0.0  # m of Z tracking so far
         self._dp: Array = np.zeros(3)
@@ -92,8 +93,6 @@ class FingerClose(Motion):
         e = [a - b for a, b in zip(w, self._ref, strict=True)]
         window = self._window
         window.append(e)
-        if len(window) > self.settle_ticks:
-            window.pop(0)
         if tick.index > 0 and abs(moved) < self.stopped:
             self.still += 1
             if self.still >= self.settle_ticks:

@@ -154,7 +154,7 @@ def check_height(session: Session) -> StepResult:
     return _check(session, "check height", ("dz",), tol)
 
 
-def check_contact(session: Session, steps: list[StepResult]) -> StepResult:
+def check_contact(session: Session) -> StepResult:
     """After levelling: the contact within the Z tolerance and the turn within X's and Y's."""
     return _check(session, "check contact", ("dz", "rx", "ry"))
 
@@ -265,7 +265,7 @@ def grasp(session: Session) -> list[StepResult]:
     steps += level(session, after_contact=check_height)
     if not all(s.ok for s in steps):
         return steps
-    checked = check_contact(session, steps)
+    checked = check_contact(session)
     steps.append(checked)
     if not checked.ok:
         return steps
