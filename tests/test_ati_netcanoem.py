@@ -200,7 +200,9 @@ def test_a_poll_completes_within_3_ms_at_p99(emulator: AtiCanEmulator,
 
 def test_frames_from_other_nodes_are_ignored(emulator: AtiCanEmulator, channel: str,
                                              make_driver: Callable[..., AtiNetCanOem]) -> None:
-    driver = make_driver()
+    # A filtering test, not a timing one: the flood of foreign frames competes for the GIL with the emulators'
+    # threads, so the polls get a generous timeout here (the poll-time bound has its own test).
+    driver = make_driver(timeout_s=1.0)
     other_load = np.array([-100.0, 100.0, -100.0, 5.0, -5.0, 5.0])
     stop = threading.Event()
 
@@ -217,7 +219,7 @@ def test_frames_from_other_nodes_are_ignored(emulator: AtiCanEmulator, channel: 
     # A second sensor at 0x0B answers its own host's polls on the same bus while ours are answered.
     with AtiCanEmulator({"interface": "virtual", "channel": channel}, base_id=0x0B,
                         source=ConstantWrench(other_load)):
-        other = make_driver(base_id=0x0B)
+        other = make_driver(base_id=0x0B, timeout_s=1.0)
         thread = threading.Thread(target=chatter)
         thread.start()
         try:
