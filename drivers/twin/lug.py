@@ -34,13 +34,16 @@ that geometry; `bench/twin_tolerance.py` measures them in the physics, beside Ta
 Y and about Z together (8.6 mm at a notch) still seat: Table 3.1's values are single-axis upper bounds, and
 combinations tolerate less (3.3).
 
-The lug is made of static convex pieces (boxes and 45° prisms), since PyBullet collides convex shapes; the
+The lug is one static body, a compound of convex pieces (boxes and 45° prisms), since PyBullet collides convex
+shapes; the
 fingers are two prismatic links of the arm's model (`puma_urdf`), so their contacts load the wrist sensor.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -49,6 +52,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from ftgrasp import spatial
+from ftgrasp.errors import DriverError
 from ftgrasp.quantities import Length, Mass
 
 if TYPE_CHECKING:
@@ -60,6 +64,8 @@ Array = NDArray[np.float64]
 RELIEF = 0.0005
 #: Collision margin of the lug's pieces and the fingers (m): see `LugScene`.
 COLLISION_MARGIN = 2e-5
+#: The most children PyBullet's shape arrays hold (its MAX_COMPOUND_COLLISION_SHAPES).
+COMPOUND_LIMIT = 16
 
 
 class LugOptions(BaseModel):
@@ -227,34 +233,57 @@ class LugScene:
         self.seat = self.pose @ seat_transform(o)
         quat = _quaternion(self.pose[:3, :3])
         boxes, prisms = lug_pieces(o)
-        self.bodies: list[int] = []
         colour = [0.55, 0.58, 0.66, 1.0]
-        for centre, half in boxes:
-            shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=cid)
-            visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=colour, physicsClientId=cid)
-            self._add(shape, visual, centre, quat)
-        for vertices in prisms:
-            centre = vertices.mean(axis=0)
-            local = (vertices - centre).tolist()
-            shape = p.createCollisionShape(p.GEOM_MESH, vertices=local, physicsClientId=cid)
-            faces = [i for t in prism_faces(len(local) // 2) for i in t]
-            visual = p.createVisualShape(p.GEOM_MESH, vertices=local, indices=faces, rgbaColor=colour,
-                                         physicsClientId=cid)
-            self._add(shape, visual, centre, quat)
+        # Static bodies whose collision shapes are compounds of the pieces: 17 separate static bodies cost PyBullet
+        # about 5 µs a step (it visits each as a multibody), two compounds almost nothing. PyBullet's shape arrays
+        # hold at most `COMPOUND_LIMIT` children (more are dropped, or crash a visual array), and they take convex
+        # hulls only from files, so the prisms are written as OBJ files for the moment it takes to load them.
+        pieces: list[tuple[int, list[float], list[float], str]] = []  # (type, half extents, centre in L, file)
+        self.bodies: list[int] = []
+        with tempfile.TemporaryDirectory(prefix="ftgrasp_lug_") as folder:
+            for centre, half in boxes:
+                pieces.append((p.GEOM_BOX, half.tolist(), centre.tolist(), ""))
+            for k, vertices in enumerate(prisms):
+                centre = vertices.mean(axis=0)
+                local = vertices - centre
+                path = os.path.join(folder, f"prism{k}.obj")
+                with open(path, "w", encoding="utf-8") as f:
+                    f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in local)
+                    f.writelines(f"f {i + 1} {j + 1} {m + 1}\n" for i, j, m in prism_faces(len(local) // 2))
+                pieces.append((p.GEOM_MESH, [0.0, 0.0, 0.0], centre.tolist(), path))
+            for first in range(0, len(pieces), COMPOUND_LIMIT):
+                self.bodies.append(self._compound(pieces[first:first + COMPOUND_LIMIT], colour, quat))
         for body in self.bodies:
-            # Bullet pads a convex hull by its collision margin (1 mm here), which would fill the 0.15 mm fit
-            # and jam wedges and ridges millimetres short of the seat; boxes keep their margin inside.
+            # Bullet pads a convex hull by its collision margin (1 mm here), which would fill the 0.15 mm fit and
+            # jam wedges and ridges millimetres short of the seat; boxes keep their margin inside. Set on a
+            # compound, the margin reaches every child (measured: a hull's distance to a probe grows by 0.98 mm).
             p.changeDynamics(body, -1, collisionMargin=COLLISION_MARGIN, physicsClientId=cid)
             p.changeDynamics(body, -1, contactStiffness=options.stiffness / POINTS_PER_FACE,
                              contactDamping=options.damping / POINTS_PER_FACE, lateralFriction=options.friction,
                              physicsClientId=cid)
 
-    def _add(self, shape: int, visual: int, centre: Array, quat: list[float]) -> None:
+    def _compound(self, pieces: list[tuple[int, list[float], list[float], str]], colour: list[float],
+                  quat: list[float]) -> int:
+        """One static body at the lug frame made of ``pieces`` (at most `COMPOUND_LIMIT`)."""
         p, cid = self.world.p, self.world.client
-        position = (self.pose @ np.array([*centre, 1.0]))[:3]
-        self.bodies.append(p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
-                                             baseVisualShapeIndex=visual, basePosition=position.tolist(),
-                                             baseOrientation=quat, physicsClientId=cid))
+        types = [piece[0] for piece in pieces]
+        halves = [piece[1] for piece in pieces]
+        positions = [piece[2] for piece in pieces]
+        files = [piece[3] for piece in pieces]
+        ones = [[1.0, 1.0, 1.0]] * len(pieces)
+        shape = p.createCollisionShapeArray(types, halfExtents=halves, fileNames=files, meshScales=ones,
+                                            collisionFramePositions=positions, physicsClientId=cid)
+        visual = p.createVisualShapeArray(types, halfExtents=halves, fileNames=files, meshScales=ones,
+                                          visualFramePositions=positions, rgbaColors=[colour] * len(pieces),
+                                          physicsClientId=cid)
+        if shape < 0 or visual < 0:
+            raise DriverError("twin: PyBullet could not build the lug's shape")
+        body: int = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, baseVisualShapeIndex=visual,
+                                      basePosition=self.pose[:3, 3].tolist(), baseOrientation=quat,
+                                      physicsClientId=cid)
+        if len(p.getCollisionShapeData(body, -1, physicsClientId=cid)) != len(pieces):
+            raise DriverError("twin: PyBullet dropped pieces of the lug's shape")
+        return body
 
     def ground_truth(self) -> dict[str, Any]:
         truth: dict[str, Any] = {

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from drivers.twin import puma_urdf
+from ftgrasp import spatial
 from ftgrasp.quantities import Force, Frequency, Length, Mass, Number, Time, Torque
 
 if TYPE_CHECKING:
@@ -97,68 +97,102 @@ class TestbedSensorModel:
         a1, a2 = self._a1, self._a2
         var = (1.0 - a2) / ((1.0 + a2) * ((1.0 - a2) ** 2 - a1**2))
         self._e = 1.0 / math.sqrt(var)
-        self._x1 = np.zeros(6)
-        self._x2 = np.zeros(6)
+        self._quantum = np.array([FTU] * 3 + [LTU] * 3)
+        self._quantum_inverse = 1.0 / self._quantum
+        # The vibration's state (x[n], x[n − 1]) per axis, as a 2x6 array, at physics step ``_vib_step``. It is
+        # brought up to date only when a sample needs it (`_vibration_catch_up`): k steps of the recursion at
+        # once, from the same unit-normal draws in the same order, so the process is the one a per-step update
+        # gives (to rounding) at a fraction of the cost.
+        self._state = np.zeros((2, 6))
+        self._vib_step = world.steps
         self._vib_noise = np.empty((0, 6))
         self._vib_i = 0
+        self._powers: list[tuple[Array, Array]] = [(np.eye(2), np.zeros((2, 0)))]  # (A^k, gains of k draws)
         self._drift = np.zeros(3)
         self._speed = 0.0
         self._velocity: Array | None = None
         self._velocity_time = world.time
         self._accel = np.zeros(3)
+        # The sensor frame's orientation relative to the tool link's (constant): one link query per sample.
+        self._R_tool_sensor = (spatial.inverse(world.E) @ world.flange_to_sensor)[:3, :3]
+        self._window_sum = np.zeros(6)
         self.samples = 0  # internal samples taken
         self.delivered_time = world.time  # internal time of the output last delivered
         self.delivered_seq = 0  # its internal sample number: a sensor's own sequence counter
         self._next = world.time
+        self._next_step = world.steps  # the physics step of the next internal sample
         self._sample(world.time)  # a first output, so that a read before any step has something
         world.post_step.append(self._after_step)
 
-    # --- the 1 kHz hook ---------------------------------------------------------------------------------
-    def _vibration_step(self) -> Array:
-        if self._vib_i >= len(self._vib_noise):
-            self._vib_noise = self.rng.standard_normal((_BLOCK, 6))
-            self._vib_i = 0
-        e = self._vib_noise[self._vib_i]
-        self._vib_i += 1
-        x: Array = self._a1 * self._x1 + self._a2 * self._x2 + self._e * e
-        self._x2 = self._x1
-        self._x1 = x
+    # --- the vibration process --------------------------------------------------------------------------
+    def _propagator(self, k: int) -> tuple[Array, Array]:
+        """(A^k, G_k): k steps of s[n+1] = A·s[n] + b·w[n+1] give s[n+k] = A^k·s[n] + G_k·(w[n+1] … w[n+k])."""
+        A = np.array([[self._a1, self._a2], [1.0, 0.0]])
+        b = np.array([[self._e], [0.0]])
+        while len(self._powers) <= k:
+            Ak, G = self._powers[-1]
+            self._powers.append((A @ Ak, np.hstack([A @ G, b])))
+        return self._powers[k]
+
+    def _draws(self, k: int) -> Array:
+        """The next k unit-normal rows of the vibration's noise, drawn in blocks of `_BLOCK`."""
+        parts = []
+        while k > 0:
+            if self._vib_i >= len(self._vib_noise):
+                self._vib_noise = self.rng.standard_normal((_BLOCK, 6))
+                self._vib_i = 0
+            take = min(k, len(self._vib_noise) - self._vib_i)
+            parts.append(self._vib_noise[self._vib_i:self._vib_i + take])
+            self._vib_i += take
+            k -= take
+        return parts[0] if len(parts) == 1 else np.vstack(parts)
+
+    def _vibration_catch_up(self) -> Array:
+        """The vibration (unit RMS, 6 axes) at the world's current step."""
+        k = self.world.steps - self._vib_step
+        if k > 0:
+            Ak, G = self._propagator(k)
+            self._state = Ak @ self._state + G @ self._draws(k)
+            self._vib_step += k
+        x: Array = self._state[0]
         return x
 
+    # --- the 1 kHz hook ---------------------------------------------------------------------------------
     def _after_step(self) -> None:
-        self._vibration_step()
-        t = self.world.time
-        if t + 1e-9 >= self._next:
-            self._sample(t)
+        if self.world.steps >= self._next_step:
+            self._sample(self.world.time)
 
     def _sample(self, t: float) -> None:
         o, w = self.options, self.world
         self._next += self.period
         while self._next <= t + 1e-9:  # (never more than one sample per step at these rates)
             self._next += self.period
-        lin, _ = w.tool_velocity()
+        self._next_step = math.ceil(self._next / self.dt - 1e-6)
+        vibration = self._vibration_catch_up()
+        R_tool, lin = w.tool_rotation_and_velocity()
         if self._velocity is not None and t > self._velocity_time:
             self._accel = (lin - self._velocity) / (t - self._velocity_time)
         self._velocity, self._velocity_time = lin, t
-        self._speed = float(np.linalg.norm(lin))
-        R = (w.link_pose(puma_urdf.FLANGE_LINK) @ w.flange_to_sensor)[:3, :3]
-        true = w.read_reaction()
-        x = true.copy()
+        self._speed = math.sqrt(float(lin @ lin))
+        R = R_tool @ self._R_tool_sensor
+        x = w.read_reaction()
         noise = self.rng.standard_normal(6)
-        x[:3] += o.force_noise * noise[:3]
-        x[3:] += o.torque_noise * noise[3:]
-        vib = o.vibration_gain * self._speed * self._x1
-        x[:3] += vib[:3]
-        x[3:] += o.vibration_lever * vib[3:]
-        x[:3] -= o.start_mass * (R.T @ self._accel)
+        vib = o.vibration_gain * self._speed * vibration
+        x[:3] += o.force_noise * noise[:3] + vib[:3] - o.start_mass * (R.T @ self._accel)
+        x[3:] += o.torque_noise * noise[3:] + o.vibration_lever * vib[3:]
         if o.bias_drift > 0.0:
             self._drift += o.bias_drift * math.sqrt(self.period) * self.rng.standard_normal(3)
             x[:3] += self._drift
-        self._window.append(x)
-        y = np.mean(np.asarray(self._window), axis=0)
+        window = self._window
+        if len(window) == window.maxlen:
+            self._window_sum -= window[0]
+        window.append(x)
+        self._window_sum += x
+        y = self._window_sum / len(window)
         if o.quantise:
-            y[:3] = np.round(y[:3] / FTU) * FTU
-            y[3:] = np.round(y[3:] / LTU) * LTU
+            y *= self._quantum_inverse
+            np.round(y, out=y)
+            y *= self._quantum
         self.samples += 1
         self._outputs.append((t, y, self.samples))
 

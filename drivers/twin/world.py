@@ -341,9 +341,38 @@ class TwinWorld:
             p.resetJointState(self.robot, link, start, 0.0, physicsClientId=cid)
             p.changeDynamics(self.robot, link, lateralFriction=1.0, linearDamping=0.0, angularDamping=0.0,
                              collisionMargin=COLLISION_MARGIN, physicsClientId=cid)
-            # Held by the pressurised cylinder until the gripper driver drives them.
-            p.setJointMotorControl2(self.robot, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=50.0,
+        # Pressed on their stop by the pressurised cylinder until the gripper driver drives them.
+        self._fingers_locked: float | None = None
+        self._lock_fingers(start)
+
+    def _lock_fingers(self, stop: float) -> None:
+        """Hold both jaws on the end stop ``stop`` (half gap, m) by their joint limits, motors off.
+
+        A jaw the cylinder presses on its stop sits there whatever the arm does, as if the stop were rigid, and
+        so does a joint whose limits are both the stop. The limit rows are in PyBullet's solver anyway and the
+        motors' two rows cost about 3 µs a step, a tenth of a physics step: jaws spend most of a session on a
+        stop. The locked joints' constraint forces stay inside the tool, as the motors' do.
+        """
+        p, cid = self.p, self.client
+        for link in puma_urdf.FINGER_LINKS:
+            p.setJointMotorControl2(self.robot, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0,
                                     physicsClientId=cid)
+            p.changeDynamics(self.robot, link, jointLowerLimit=stop, jointUpperLimit=stop, physicsClientId=cid)
+        self._fingers_locked = stop
+
+    def _unlock_fingers(self) -> None:
+        """The jaws' joint range back to the whole stroke, for the motors to drive them."""
+        f = self.fingers
+        assert f is not None
+        for link in puma_urdf.FINGER_LINKS:
+            self.p.changeDynamics(self.robot, link, jointLowerLimit=f.q_closed, jointUpperLimit=f.q_open,
+                                  physicsClientId=self.client)
+        self._fingers_locked = None
+
+    @property
+    def fingers_locked(self) -> bool:
+        """Whether the jaws are held on an end stop by their joint limits (`_lock_fingers`)."""
+        return self.fingers is not None and self._fingers_locked is not None
 
     def finger_half_gaps(self) -> tuple[float, float]:
         """Each finger's measured half gap (m): its inner face's distance from S's Z axis."""
@@ -356,6 +385,8 @@ class TwinWorld:
     RACK_STRENGTH = 10.0
     #: End-of-stroke cushion (1/s): near an end stop a jaw's speed is at most this times the distance left.
     CUSHION = 50.0
+    #: A jaw at rest within this of an end stop (m) is on it (`_lock_fingers`).
+    STOP_BAND = 1e-6
 
     def drive_fingers(self, cylinder: Callable[[float], tuple[float, float]]) -> bool:
         """The cylinder drives the jaws: ``cylinder(opening)`` gives, for the measured opening (m), the speed
@@ -377,6 +408,11 @@ class TwinWorld:
         p, cid, robot = self.p, self.client, self.robot
         (qr, vr, _, fr), (ql, vl, _, fl) = p.getJointStates(robot, puma_urdf.FINGER_LINKS, physicsClientId=cid)
         velocity, force = cylinder(f.opening(0.5 * (qr + ql)))
+        if self._fingers_locked is not None:
+            toward = 1.0 if self._fingers_locked == f.q_open else -1.0
+            if force > 1e-6 and velocity * toward > 0.0:
+                return True  # still pressed on its stop
+            self._unlock_fingers()
         common = velocity
         if force > 1e-6 and velocity != 0.0:
             direction = 1.0 if velocity > 0.0 else -1.0
@@ -394,7 +430,12 @@ class TwinWorld:
         p.setJointMotorControlArray(robot, list(puma_urdf.FINGER_LINKS), p.VELOCITY_CONTROL, targetVelocities=targets,
                                     forces=[limit, limit], physicsClientId=cid)
         # At rest: held still (on an end stop, or stalled on a part) by the motors as they are now set.
-        return bool(targets[0] == 0.0 and targets[1] == 0.0 and abs(vr) < 1e-4 and abs(vl) < 1e-4)
+        held = bool(targets[0] == 0.0 and targets[1] == 0.0 and abs(vr) < 1e-4 and abs(vl) < 1e-4)
+        if held and force > 1e-6:
+            for stop, toward in ((f.q_open, 1.0), (f.q_closed, -1.0)):
+                if velocity * toward > 0.0 and min(toward * (qr - stop), toward * (ql - stop)) > -self.STOP_BAND:
+                    self._lock_fingers(stop)  # both jaws pressed on this stop
+        return held
 
     def _start_seated(self) -> None:
         """Start with the fingers closed on the lug at its true seat (``twin.start: seated``, for a release)."""
@@ -408,8 +449,12 @@ class TwinWorld:
         p, cid = self.p, self.client
         for j, v in zip(puma_urdf.ARM_JOINTS, q, strict=True):
             p.resetJointState(self.robot, j, float(v), 0.0, physicsClientId=cid)
+        self._unlock_fingers()
         for link in puma_urdf.FINGER_LINKS:
             p.resetJointState(self.robot, link, self.fingers.q_seat, 0.0, physicsClientId=cid)
+            # Held where they are until the gripper driver presses them on the lug.
+            p.setJointMotorControl2(self.robot, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=50.0,
+                                    physicsClientId=cid)
         self.pre_step.remove(self.servo._before_step)
         self.q_start = q
         self.servo = ArmServo(self, self.arm_options, q)
@@ -427,6 +472,11 @@ class TwinWorld:
     def time(self) -> float:
         """Physics time (s) since the world was built."""
         return self._steps * TIME_STEP
+
+    @property
+    def steps(self) -> int:
+        """Physics steps since the world was built."""
+        return self._steps
 
     def advance(self, dt: float) -> None:
         """Run the physics for ``dt`` seconds: round(dt / 1 ms) steps, the rest carried to the next call."""
@@ -488,6 +538,13 @@ class TwinWorld:
         s = self.p.getLinkState(self.robot, puma_urdf.TOOL_LINK, computeLinkVelocity=1, computeForwardKinematics=True,
                                 physicsClientId=self.client)
         return np.asarray(s[6], dtype=float), np.asarray(s[7], dtype=float)
+
+    def tool_rotation_and_velocity(self) -> tuple[Array, Array]:
+        """The tool link frame's rotation (3x3) and linear velocity (m/s), base frame, from one link query."""
+        s = self.p.getLinkState(self.robot, puma_urdf.TOOL_LINK, computeLinkVelocity=1, computeForwardKinematics=True,
+                                physicsClientId=self.client)
+        R = np.reshape(self.p.getMatrixFromQuaternion(s[5]), (3, 3))
+        return R, np.asarray(s[6], dtype=float)
 
     def tool_contact_force(self) -> Array:
         """Sum of the contact forces the scene exerts on the tool (N, base frame), normal and friction."""
