@@ -3,9 +3,14 @@
 A 20 s scenario at 28 ms control ticks with 1 kHz physics: the arm holds still for the first half, then the tool
 moves slowly (a 10 mm, 0.1 Hz circle in the horizontal plane plus a 5 mm vertical sway). Every tick reads the
 F/T sensor and the arm and writes a flange setpoint through the drivers, as a session does. The time inside
-``stepSimulation`` is measured separately, so the report says what dominates. Prints one JSON object:
+``stepSimulation`` is measured separately, so the report says what dominates. The gripper rests, as it does
+through a session's approach and levelling (its jaws on the open or closed stop).
 
-    python bench/twin_speed.py [--seconds 20] [--period 0.028] [--scene lug|pin|block]
+The scenario runs ``--repeat`` times, each in a fresh world, and the figures are those of the median run (this
+machine is shared: one run can be slowed by another process); ``runs`` lists every run's factor. Prints one JSON
+object:
+
+    python bench/twin_speed.py [--seconds 20] [--period 0.028] [--scene lug|pin|block] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -76,6 +81,7 @@ def run(seconds: float, period: float, scene: str = "lug") -> dict[str, Any]:
         "fraction_in_stepSimulation": round(inside[0] / wall, 3),
         "build_seconds": round(build, 3),
         "final_tracking_error_mm": round(tracking * 1e3, 3),
+        "jaws_locked_on_a_stop": bool(getattr(world, "fingers_locked", False)),
     }
 
 
@@ -85,8 +91,14 @@ def main() -> None:
     parser.add_argument("--period", type=float, default=0.028)
     parser.add_argument("--scene", choices=("lug", "pin", "block"), default="lug",
                         help="the scene in the world (the lug has the fingers as bodies)")
+    parser.add_argument("--repeat", type=int, default=3, help="runs, each in a fresh world (the median is shown)")
     args = parser.parse_args()
-    print(json.dumps({"scene": args.scene, **run(args.seconds, args.period, args.scene)}))
+    if args.repeat < 1:
+        parser.error("--repeat must be at least 1")
+    runs = sorted((run(args.seconds, args.period, args.scene) for _ in range(args.repeat)),
+                  key=lambda r: r["realtime_factor"])
+    median = runs[len(runs) // 2]
+    print(json.dumps({"scene": args.scene, **median, "runs": [r["realtime_factor"] for r in runs]}))
 
 
 if __name__ == "__main__":

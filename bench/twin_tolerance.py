@@ -2,13 +2,21 @@
 
 Table 3.1 gives, for each axis alone, the largest error of the lug's pose for which the grasp is still
 mechanically feasible when the fingers close from the nominal pre-grasp pose (3.3: "Assuming the fingers are
-brought within the tolerances ..., a grasp is mechanically feasible"). Measured here the same way, per case and
-sign: the arm takes the fingers (open) to where a seated lug would have them if the lug were where the
-controller believes (``strategy.approach_height − seat_offset`` below the approach point), the lug really being
-displaced by e on that one axis; the fingers close with the grasp's direct force feedback (inward finger motion,
-then center), and the trial counts as captured when the tool ends within 0.5 mm and 0.5° of the true seat with
-the finger opening in ``strategy.opening_window``. The tolerance is the largest e that is captured, found by
-bisection between 0 (captured) and 2 × Table 3.1's value; the reported value is the smaller of the two signs.
+brought within the tolerances ..., a grasp is mechanically feasible"). They "were computed through geometrical
+analysis of the lug and fingers. If these tolerances are met, compliant control strategies will be applied to
+eliminate the remaining position and orientation errors." Measured here in the physics, per case and sign: the
+arm takes the fingers (open) to where a seated lug would have them if the lug were where the controller believes
+(``strategy.approach_height − seat_offset`` below the approach point), the lug really being displaced by e on
+that one axis, and the fingers close with the grasp's direct force feedback on the axes of thesis 5.4 (X, Y, Z
+and about Z; about X and Y the levelling of the real sequence has already aligned them). A trial is within the
+tolerance when the features engaged as the fingers came to rest (`features_engaged`, from the twin's ground
+truth): every wedge's apex reached its lug face between the V-groove's mouth edges at both ends, and every
+ridge's between the notch's. Then the center step (all six axes) removes the remaining error, and each trial
+also reports whether the tool ended seated, within 0.5 mm and 0.5° of the true seat with the opening in
+``strategy.opening_window``: the full law can seat beyond the features' reach (a lug turned about Y, whose
+wedges rest on its faces, is turned in by the center step's torque feedback). The tolerance is the largest e
+that engages, found by bisection between 0 (engaged) and 2 × Table 3.1's value; the reported value is the
+smaller of the two signs, with ``seated`` saying whether that trial also seated.
 
 The feet's flat bottoms (feature C) are taken out of the collision for these runs: a lug displaced towards the
 fingers, or turned about X or Y, would otherwise start inside them — the approach and levelling of the real
@@ -30,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from drivers.twin import puma_urdf
+from ftgrasp import spatial
 from ftgrasp.control.move import PositionMove
 from ftgrasp.errors import FtgraspError
 from ftgrasp.hal import GripperCommand
@@ -42,8 +52,41 @@ CASES = (("I", "dx", 0.0094, "mm"), ("II", "dy", 0.0086, "mm"), ("III", "dz", 0.
          ("IV", "rx", math.radians(11.1), "deg"), ("V", "ry", math.radians(6.3), "deg"),
          ("VI", "rz", math.radians(8.6), "deg"))
 SEATED_MM, SEATED_DEG = 0.5, 0.5
+#: The axes the arm gives way on while the fingers close (thesis 5.4: Y, Z and about Z, X by the fingers'
+#: travel; "the alignment about both the X and Y axis [has] already been performed").
+THESIS_5_4 = "[true, true, true, false, false, true]"
 #: A force this large (N) while the open fingers go down to the pre-grasp pose means they came down on the lug.
 LANDED = 20.0
+#: A wedge or ridge whose apex is within this (m) of the lug's face line has reached it.
+REACHED = 0.0005
+
+
+def features_engaged(world: Any) -> dict[str, Any]:
+    """Whether every wedge's apex is in its groove's mouth and every ridge's in its notch's, at both ends.
+
+    From the twin's ground truth: the apex lines in each finger's frame (`drivers.twin.lug.finger_geometry`)
+    taken into the true lug frame L. A wedge's apex at (x, z) is in the V-groove's mouth when it has reached the
+    face (|x| < a + `REACHED`) between the mouth's edges, |z − zc| < h; a ridge's at (x, y) in the notch's when
+    |y| < n. Inside a mouth the flanks, larger by the fit, hold the apex where the clamp has pushed it. ``margin_mm``
+    is the smallest slack: negative when a feature missed (−1000 when one has not reached its face).
+    """
+    o = world.scene.lug
+    L_inv = spatial.inverse(world.scene.pose)
+    a, h, n, zc = o.half_width, o.groove_half_height, o.notch_half_width, -o.groove_depth_z
+    zw = o.seat_gap + o.groove_depth_z  # the wedge's line in S's z
+    z0, z1 = o.seat_gap + 0.001, o.seat_gap + o.groove_depth_z - 2.0 * h - 0.0005  # the ridge's ends
+    wedge, ridge = h + o.fit, n + o.fit
+    slack = []
+    for link in puma_urdf.FINGER_LINKS:
+        T = L_inv @ world.link_pose(link)
+        for y in (-0.5 * o.finger_width, 0.5 * o.finger_width):
+            x_l, _, z_l = (T @ np.array([-wedge, y, zw, 1.0]))[:3]
+            slack.append(h - abs(z_l - zc) if abs(x_l) < a + REACHED else -1.0)
+        for z in (z0, z1):
+            x_l, y_l, _ = (T @ np.array([-ridge, 0.0, z, 1.0]))[:3]
+            slack.append(n - abs(y_l) if abs(x_l) < a + REACHED else -1.0)
+    margin = min(slack)
+    return {"engaged": bool(margin > 0.0), "margin_mm": round(margin * 1e3, 3)}
 
 
 def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
@@ -51,6 +94,7 @@ def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
     unit = "m" if axis[0] == "d" else "rad"
     profile = load_profile("twin", [f"twin.error.{axis}={error!r} {unit}",
                                     "drivers.ft.options.scene.lug.colliding_feet=false",
+                                    f"motions.grasp.select={THESIS_5_4}",
                                     f"drivers.ft.options.seed={seed}"])
     s = profile.strategy
     result: dict[str, Any] = {"error": error}
@@ -74,6 +118,7 @@ def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
             if peak[0] > LANDED:  # a wedge or ridge came down on the lug: the fingers cannot get there
                 return {**result, "ok": False, "why": f"fingers landed on the lug ({peak[0]:.0f} N)"}
             closed = inward(session)
+            engagement = features_engaged(session.context.simulation)
             centred = center(session) if closed.ok else closed
             seat = seat_error(session)
             g = session.gripper.read() if session.gripper is not None else None
@@ -82,10 +127,13 @@ def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
     assert seat is not None
     opening = g.opening if g is not None else None
     lo, hi = s.opening_window
-    in_window = opening is not None and lo <= opening <= hi
-    ok = seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG and in_window
-    return {**result, "ok": bool(ok), "seat": seat, "opening_mm": None if opening is None else opening * 1e3,
-            "closed": closed.reason, "center": centred.reason}
+    engaged = closed.ok and engagement["engaged"]
+    seated = (seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG and opening is not None
+              and lo <= opening <= hi)
+    return {**result, "ok": bool(engaged), "seated": bool(seated), "seat": seat,
+            "engagement_margin_mm": engagement["margin_mm"],
+            "opening_mm": None if opening is None else opening * 1e3, "closed": closed.reason,
+            "center": centred.reason}
 
 
 def tolerance(axis: str, bound: float, sign: float, steps: int, seed: int, out: str) -> dict[str, Any]:
@@ -93,17 +141,18 @@ def tolerance(axis: str, bound: float, sign: float, steps: int, seed: int, out: 
     lo, hi = 0.0, 2.0 * bound
     first = captured(axis, sign * hi, seed, out)
     if first["ok"]:
-        return {"tolerance": hi, "note": "captured at twice the thesis's value", "trials": [first]}
+        return {"tolerance": hi, "note": "engaged at twice the thesis's value", "trials": [first], "at": first}
     trials = [first]
+    at: dict[str, Any] | None = None
     for _ in range(steps):
         mid = 0.5 * (lo + hi)
         t = captured(axis, sign * mid, seed, out)
         trials.append(t)
         if t["ok"]:
-            lo = mid
+            lo, at = mid, t
         else:
             hi = mid
-    return {"tolerance": lo, "resolution": hi - lo, "trials": trials}
+    return {"tolerance": lo, "resolution": hi - lo, "trials": trials, "at": at}
 
 
 def main() -> None:
@@ -124,12 +173,17 @@ def main() -> None:
             for sign in (1.0, -1.0):
                 r = tolerance(axis, bound, sign, args.steps, args.seed, folder)
                 sides["+" if sign > 0 else "-"] = r
-            measured = min(r["tolerance"] for r in sides.values())
+            weaker = min(sides.values(), key=lambda r: r["tolerance"])
+            measured = weaker["tolerance"]
+            at = weaker["at"]
             entry: dict[str, Any] = {
                 "axis": axis, "unit": unit, "measured": round(measured * scale, 3),
                 "thesis": round(bound * scale, 3), "ratio": round(measured / bound, 3),
                 "plus": round(sides["+"]["tolerance"] * scale, 3), "minus": round(sides["-"]["tolerance"] * scale, 3),
                 "resolution": round(max(r.get("resolution", 0.0) for r in sides.values()) * scale, 3),
+                "seated": None if at is None else at["seated"],
+                "seat_mm": None if at is None or "seat" not in at else round(at["seat"]["position_mm"], 3),
+                "seat_deg": None if at is None or "seat" not in at else round(at["seat"]["rotation_deg"], 3),
             }
             if args.verbose:
                 entry["trials"] = {k: v["trials"] for k, v in sides.items()}

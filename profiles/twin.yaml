@@ -43,8 +43,8 @@ motions:
     max_ticks: 500
 strategy:
   # The twin's lug (drivers.twin.lug): 114 mm between the grooved faces, 0.15 mm fit each side, so a seated lug
-  # leaves the fingers 43.2 mm open on the gripper's readout; a wedge or ridge on a face leaves 55.9 or 61.2 mm.
-  opening_window: [41.7 mm, 44.7 mm]
+  # leaves the fingers 48.5 mm open on the gripper's readout; one wedge on a face leaves 54.9 mm, one ridge 57.7.
+  opening_window: [47.0 mm, 50.0 mm]
   seat_offset: 0.5 mm          # seated, the finger bottoms float this far above the lug top
 twin:
   scene: lug       # also: pin (Table 6.1's experiment), block (levelling, 6.5.4)

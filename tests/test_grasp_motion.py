@@ -44,6 +44,19 @@ def test_z_tracks_the_fingers_only_while_they_close_on_a_flank() -> None:
     assert m.followed == before
 
 
+def test_z_does_not_track_a_finger_pressed_sideways_into_its_groove() -> None:
+    """One jaw clamped on a lug off to one side: the closing is the arm's travel over to it, the Z force the
+    wedge's seat in its groove. Following it would lift the far wedge over its groove."""
+    m = law()
+    m.step(tick(0, [-150.0, 0, -40.0, 0, 0, 0], 0.060))
+    out = m.step(tick(1, [-150.0, 0, -40.0, 0, 0, 0], 0.059))
+    assert isinstance(out, Step)
+    assert m.followed == 0.0
+    assert out.dp[2] == pytest.approx(-4e-5)  # the feedback alone
+    out = m.step(tick(2, [-30.0, 0, -40.0, 0, 0, 0], 0.058))  # the Z force dominates: a wedge on a flank
+    assert m.followed == pytest.approx(-0.5e-3)
+
+
 def test_closed_once_the_fingers_stop_and_the_mean_residual_settles() -> None:
     m = law()
     # A chattering clamp: ±12 N about zero, each tick beyond the 10 N tolerance, the mean within it.

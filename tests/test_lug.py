@@ -27,9 +27,13 @@ def test_the_fingers_seat_with_the_fit_on_each_side_and_open_clear_of_the_lug() 
     f = finger_geometry(o, 0.080)
     assert f.q_seat == pytest.approx(o.half_width + o.fit)
     assert f.opening(f.q_open) == pytest.approx(0.080)
-    # Open, the ridges (the deepest feature) stand x_clearance outside the lug's faces: case I's tolerance.
-    ridge = o.notch_half_width + o.fit
-    assert f.q_open - ridge - o.half_width == pytest.approx(o.x_clearance)
+    # Open, the wedges stand x_clearance outside the lug's faces: case I's tolerance (a lug nearer to a finger
+    # takes its wedge on its top). The deeper ridge then stands less far out, but comes down into its notch.
+    wedge, ridge = o.groove_half_height + o.fit, o.notch_half_width + o.fit
+    assert f.q_open - wedge - o.half_width == pytest.approx(o.x_clearance)
+    # At case I's limit the ridge's apex is inside the face line, in the notch, which holds it to half its width.
+    inside = o.x_clearance - (f.q_open - ridge - o.half_width)
+    assert 0.0 < inside < 0.5 * o.notch_half_width
     # The twin profile's window holds the seated opening and excludes a wedge or ridge resting on a face.
     lo, hi = load_profile("twin").strategy.opening_window
     assert lo < f.opening(f.q_seat) < hi
@@ -210,3 +214,36 @@ def test_level_reports_the_identified_and_the_true_contact_point(tmp_path: Path)
     assert np.linalg.norm(true - [-80.0, -30.0]) < 0.5  # the plate's corner that the tilted block meets
     assert np.linalg.norm(found - true) < 1.5
     assert data["residual_tilt_deg"] < 0.2
+
+
+def test_jaws_on_an_end_stop_are_held_there_and_let_go_when_driven(tmp_path: Path) -> None:
+    """Jaws pressed on a stop are held by their joint limits (motors off); the valve or a pressure loss frees them."""
+    with Session(load_profile("twin", IDEAL), "t", out=tmp_path) as s:
+        world = s.context.simulation
+        f = world.fingers
+        assert world.fingers_locked
+        # The arm swings the open gripper 20 mm sideways at 50 mm/s (the speed limit), 1 m/s², and back: the jaws
+        # stay on the open stop.
+        gaps: list[tuple[float, float]] = []
+        y0 = world.link_pose(puma_urdf.TOOL_LINK)[1, 3]
+        moved = []
+        for dy in (0.02, -0.02):
+            s.run(PositionMove((0.0, dy, 0.0), (0.0, 0.0, 0.0), 0.045, 1.0, 1.0, 0.028),
+                  on_sample=lambda *_: (gaps.append(world.finger_half_gaps()),
+                                        moved.append(abs(world.link_pose(puma_urdf.TOOL_LINK)[1, 3] - y0))))
+        assert max(moved) > 0.018
+        assert np.abs(np.array(gaps) - f.q_open).max() < 1e-6
+        assert world.fingers_locked
+        s.gripper_command(GripperCommand.CLOSE)
+        s.run(Hold(5))
+        assert not world.fingers_locked
+        gaps = world.finger_half_gaps()
+        assert f.q_closed + 1e-3 < gaps[0] < f.q_open - 1e-3  # moving
+        s.run(Hold(round(2.6 / 0.028)))  # the 2 s stroke and the flow lag
+        assert world.fingers_locked  # on the closed stop, over the lug's top
+        assert world.finger_half_gaps() == pytest.approx((f.q_closed, f.q_closed), abs=1e-6)
+        assert s.gripper.read().closed_switch
+        s.gripper.lose_pressure()
+        s.run(Hold(1))
+        assert not world.fingers_locked  # the cylinder no longer presses them on the stop
+        assert world.wrench[:3] == pytest.approx([0.0, 0.0, 9.80665], abs=0.098)

@@ -140,3 +140,42 @@ def test_deterministic_with_a_seed() -> None:
             c.close()
     assert np.array_equal(runs[0], runs[1])
     assert not np.array_equal(runs[0], runs[2])
+
+
+def test_the_vibration_caught_up_at_a_sample_is_the_per_step_recursion() -> None:
+    """k steps at once (at the internal samples) give what k single steps of the AR(2) recursion give."""
+    c = Cell()
+    try:
+        m = c.model
+        rng = np.random.default_rng(3)
+        for k in (1, 9, 12, 13, 40):
+            state = rng.standard_normal((2, 6))
+            draws = rng.standard_normal((k, 6))
+            x1, x2 = state[0].copy(), state[1].copy()
+            for w in draws:
+                x1, x2 = m._a1 * x1 + m._a2 * x2 + m._e * w, x1
+            Ak, G = m._propagator(k)
+            out = Ak @ state + G @ draws
+            assert np.abs(out[0] - x1).max() < 1e-12
+            assert np.abs(out[1] - x2).max() < 1e-12
+    finally:
+        c.close()
+
+
+def test_the_vibration_has_unit_rms_and_its_band_at_the_set_frequency() -> None:
+    c = Cell()
+    try:
+        m = c.model
+        n = 40_000
+        xs = []
+        for _ in range(n):
+            c.world._steps += 1  # the model's clock, without the physics
+            xs.append(m._vibration_catch_up()[0])
+        x = np.array(xs)
+        assert np.sqrt(np.mean(x**2)) == pytest.approx(1.0, rel=0.1)
+        spectrum = np.abs(np.fft.rfft(x)) ** 2
+        freqs = np.fft.rfftfreq(n, d=0.001)
+        smooth = np.convolve(spectrum, np.ones(200) / 200, mode="same")
+        assert freqs[np.argmax(smooth)] == pytest.approx(m.options.vibration_frequency, abs=4.0)
+    finally:
+        c.close()

@@ -26,9 +26,9 @@ Dimensions. Table 3.1's tolerances follow from a few lengths: a wedge's apex ent
 |dz| < h (h the groove half-height) — case III; rotated about X the groove line leaves the wedge at its ends,
 |(w_f/2)·sin rx| < h (w_f the finger width) — case IV; rotated about Y the grooves, half a lug width a from the
 centre, move by ±a·sin ry — case V; a ridge's apex enters its notch only if |dy| < n (n the notch half-width) —
-case II, and about Z the notches move by ±a·tan rz — case VI; open, the ridges clear the lug's faces by the X
+case II, and about Z the notches move by ±a·tan rz — case VI; open, the wedges clear the lug's faces by the X
 tolerance — case I. The defaults, h = 6.35 mm, n = 9.0 mm, a = 57 mm (a lug 114 mm wide), w_f = 66 mm and an
-open half gap putting the ridges 9.4 mm outside the faces, give 6.35 mm, 11.1°, 6.4°, 9.0 mm, 9.0° and 9.4 mm by
+open half gap putting the wedges 9.4 mm outside the faces, give 6.35 mm, 11.1°, 6.4°, 9.0 mm, 9.0° and 9.4 mm by
 that geometry; `bench/twin_tolerance.py` measures them in the physics, beside Table 3.1's 6.35 mm, 11.1°, 6.3°,
 8.6 mm, 8.6° and 9.4 mm. The notch is 0.4 mm wider than the thesis's 8.6 mm so that errors of half the bounds on
 Y and about Z together (8.6 mm at a notch) still seat: Table 3.1's values are single-axis upper bounds, and
@@ -86,7 +86,7 @@ class LugOptions(BaseModel):
     foot_thickness: Length = Field(0.008, gt=0, description="the feet's thickness")
     finger_mass: Mass = Field(0.12, gt=0, description="mass of each finger (part of the tool's mass)")
     seat_gap: Length = Field(0.0005, ge=0, description="feet above the lug top when seated")
-    x_clearance: Length = Field(0.0094, gt=0, description="open: the ridges this far outside the lug faces (case I)")
+    x_clearance: Length = Field(0.0094, gt=0, description="open: the wedges this far outside the lug faces (case I)")
     approach_height: Length = Field(0.050, gt=0, description="lug top below S at the start (thesis 5.2: 5 cm)")
     colliding_feet: bool = Field(True, description="feet collide (off only to measure A/B capture alone)")
 
@@ -116,7 +116,10 @@ def finger_geometry(o: LugOptions, stroke: float) -> FingerGeometry:
     a, h, n, fit = o.half_width, o.groove_half_height, o.notch_half_width, o.fit
     wedge_h, ridge_w = h + fit, n + fit  # fit outward: the flanks coincide with the faces fit apart
     q_seat = a + fit
-    q_open = a + ridge_w + o.x_clearance
+    # Open, the wedges stand x_clearance outside the faces: a lug nearer than that to a finger takes its wedge
+    # on its top. The ridge stands out further but comes down into its notch (open at the top), which holds
+    # it up to 4.5 mm inside the face line: it is not what sets case I.
+    q_open = a + wedge_h + o.x_clearance
     q_closed = q_open - 0.5 * stroke
     if q_closed <= o.foot_length + 1e-3:
         raise ValueError(f"lug fingers: a {stroke * 1e3:.1f} mm stroke closes the feet ({o.foot_length * 1e3:.1f} mm) "

@@ -11,10 +11,13 @@ law moves the arm along them, which aligns the fingers with the lug.
 
 Z tracking (5.4: "the amount which we want to move in the Z direction is the same as the amount we moved by
 the fingers in the X direction"): while a wedge rides a 45° groove flank — the Z residual beyond
-``engage_force`` while the fingers are still closing (faster than ``stopped``) — the setpoint also moves along
-that force by as much as each finger moved this tick (half the change of the gripper's opening), so the arm
-keeps pace with the fingers instead of lagging until the force has built up. ``follow`` scales it (1 for 45°
-flanks, 0 off).
+``engage_force`` and at least the lateral (X, Y) residual while the fingers are still closing (faster than
+``stopped``) — the setpoint also moves along that force by as much as each finger moved this tick (half the
+change of the gripper's opening), so the arm keeps pace with the fingers instead of lagging until the force has
+built up. ``follow`` scales it (1 for 45° flanks, 0 off). Wedges riding flanks push along Z, and sideways only
+as much; a lug off to one side, one jaw pressed into its groove, pushes mostly sideways while the opening
+shrinks by the arm's own travel over to it: following that lifted the far wedge over its groove (the twin
+then missed lugs 7 mm off in X).
 
 Ends ``Finished("closed")`` once the fingers have stopped (the opening changed by less than ``stopped`` m per
 tick for ``settle_ticks`` ticks) and the residual wrench averaged over those ticks is within ``settle_force`` /
@@ -105,7 +108,8 @@ class FingerClose(Motion):
             self.still = 0
         g = self._g
         dp = [g[0] * e[0], g[1] * e[1], g[2] * e[2]]
-        if self.follow > 0.0 and moved > self.stopped and self.select[2] and abs(e[2]) > self.engage_force:
+        if (self.follow > 0.0 and moved > self.stopped and self.select[2] and abs(e[2]) > self.engage_force
+                and abs(e[2]) >= math.hypot(e[0], e[1])):
             dz = math.copysign(self.follow * 0.5 * moved, e[2])
             dp[2] += dz
             self.followed += dz

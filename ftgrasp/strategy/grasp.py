@@ -160,9 +160,10 @@ def check_contact(session: Session) -> StepResult:
 
 
 def _finger_motion(session: Session, *, follow: bool, settle: Any, name: str) -> FingerClose:
+    """The grasp's law with the grasp's gains, on ``settle``'s axes (``select``) and to its tolerances."""
     p = session.profile
     g, period = p.motions.grasp, p.loop.period
-    motion = FingerClose(g.force_gain, g.torque_gain, g.select, settle_force=settle.settle_force,
+    motion = FingerClose(g.force_gain, g.torque_gain, settle.select, settle_force=settle.settle_force,
                          settle_torque=settle.settle_torque, settle_ticks=settle.settle_ticks,
                          stopped=g.stopped_speed * period, engage_force=g.engage_force,
                          follow=g.follow if follow else 0.0,
