@@ -401,7 +401,9 @@ class TwinWorld:
         motors: PyBullet's gear constraint and TORQUE_CONTROL joint forces both leak into the wrist sensor's joint
         reaction although they are internal to the tool (measured: 0.3 N holding and 10 N on an end stop with the
         gear; the whole applied force with TORQUE_CONTROL, bullet3 #2966's kin), the motors' constraint forces do
-        not. End-of-stroke cushions slow a jaw near its stop. Returns whether the jaws are at rest and held.
+        not. End-of-stroke cushions slow a jaw near its stop. Jaws at rest on a stop the cylinder presses them
+        on are held there by their joint limits, motors off (`_lock_fingers`), until it stops pressing them on it
+        (the valve switched, the supply lost). Returns whether the jaws are at rest and held.
         """
         f = self.fingers
         assert f is not None
