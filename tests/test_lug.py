@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from drivers.twin import puma_urdf
-from drivers.twin.lug import LugOptions, finger_geometry, lug_pieces
+from drivers.twin.lug import COLLISION_MARGIN, LugOptions, finger_geometry, lug_pieces
 from ftgrasp.cli import cli
 from ftgrasp.control.move import PositionMove
 from ftgrasp.hal import GripperCommand
@@ -247,3 +247,23 @@ def test_jaws_on_an_end_stop_are_held_there_and_let_go_when_driven(tmp_path: Pat
         s.run(Hold(1))
         assert not world.fingers_locked  # the cylinder no longer presses them on the stop
         assert world.wrench[:3] == pytest.approx([0.0, 0.0, 9.80665], abs=0.098)
+
+
+def test_the_lug_is_all_its_pieces_and_its_flanks_are_not_padded(tmp_path: Path) -> None:
+    """The compound bodies hold every piece, and a groove flank is where the geometry puts it, not 1 mm out."""
+    with Session(load_profile("twin", IDEAL), "t", out=tmp_path) as s:
+        world = s.context.simulation
+        p, cid = world.p, world.client
+        boxes, prisms = lug_pieces(world.scene.lug)
+        held = sum(len(p.getCollisionShapeData(b, -1, physicsClientId=cid)) for b in world.scene.bodies)
+        assert held == len(boxes) + len(prisms)
+        o = world.scene.lug
+        a, h, zc = o.half_width, o.groove_half_height, -o.groove_depth_z
+        on_flank = np.array([a - 0.5 * h, 0.0, zc + 0.5 * h])  # the +X groove's upper flank, in L
+        normal = np.array([1.0, 0.0, -1.0]) / math.sqrt(2.0)
+        probe_at = world.scene.pose @ np.array([*(on_flank + 0.002 * normal), 1.0])
+        probe = p.createMultiBody(0.0, p.createCollisionShape(p.GEOM_SPHERE, radius=0.0005, physicsClientId=cid),
+                                  basePosition=probe_at[:3].tolist(), physicsClientId=cid)
+        gaps = [c[8] for b in world.scene.bodies
+                for c in p.getClosestPoints(b, probe, 0.01, physicsClientId=cid)]
+        assert min(gaps) == pytest.approx(0.0015 - COLLISION_MARGIN, abs=1e-5)  # sphere radius 0.5 mm

@@ -34,7 +34,7 @@ that geometry; `bench/twin_tolerance.py` measures them in the physics, beside Ta
 Y and about Z together (8.6 mm at a notch) still seat: Table 3.1's values are single-axis upper bounds, and
 combinations tolerate less (3.3).
 
-The lug is one static body, a compound of convex pieces (boxes and 45° prisms), since PyBullet collides convex
+The lug is two static bodies, compounds of convex pieces (boxes and 45° prisms), since PyBullet collides convex
 shapes; the
 fingers are two prismatic links of the arm's model (`puma_urdf`), so their contacts load the wrist sensor.
 """
@@ -248,7 +248,7 @@ class LugScene:
                 pieces.append((p.GEOM_BOX, half.tolist(), centre.tolist(), ""))
             for k, vertices in enumerate(prisms):
                 centre = vertices.mean(axis=0)
-                local = vertices - centre
+                local = (vertices - centre).tolist()  # plain floats: a numpy scalar's repr is not a number
                 path = os.path.join(folder, f"prism{k}.obj")
                 with open(path, "w", encoding="utf-8") as f:
                     f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in local)
