@@ -17,7 +17,7 @@ change of the gripper's opening), so the arm keeps pace with the fingers instead
 built up. ``follow`` scales it (1 for 45° flanks, 0 off). Wedges riding flanks push along Z, and sideways only
 as much; a lug off to one side, one jaw pressed into its groove, pushes mostly sideways while the opening
 shrinks by the arm's own travel over to it: following that lifted the far wedge over its groove (the twin
-then missed lugs 7 mm off in X).
+missed lugs 6 and 9 mm off in X).
 
 Ends ``Finished("closed")`` once the fingers have stopped (the opening changed by less than ``stopped`` m per
 tick for ``settle_ticks`` ticks) and the residual wrench averaged over those ticks is within ``settle_force`` /
