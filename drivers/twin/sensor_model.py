@@ -107,6 +107,8 @@ class TestbedSensorModel:
         self._vib_step = world.steps
         self._vib_noise = np.empty((0, 6))
         self._vib_i = 0
+        self._A = np.array([[self._a1, self._a2], [1.0, 0.0]])  # s[n+1] = A·s[n] + b·w[n+1]
+        self._b = np.array([[self._e], [0.0]])
         self._powers: list[tuple[Array, Array]] = [(np.eye(2), np.zeros((2, 0)))]  # (A^k, gains of k draws)
         self._drift = np.zeros(3)
         self._speed = 0.0
@@ -127,8 +129,7 @@ class TestbedSensorModel:
     # --- the vibration process --------------------------------------------------------------------------
     def _propagator(self, k: int) -> tuple[Array, Array]:
         """(A^k, G_k): k steps of s[n+1] = A·s[n] + b·w[n+1] give s[n+k] = A^k·s[n] + G_k·(w[n+1] … w[n+k])."""
-        A = np.array([[self._a1, self._a2], [1.0, 0.0]])
-        b = np.array([[self._e], [0.0]])
+        A, b = self._A, self._b
         while len(self._powers) <= k:
             Ak, G = self._powers[-1]
             self._powers.append((A @ Ak, np.hstack([A @ G, b])))
