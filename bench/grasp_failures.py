@@ -50,7 +50,8 @@ def main() -> None:
         for k in range(args.trials):
             sign = 1.0 if k % 2 == 0 else -1.0
             value = sign * args.factor * BOUNDS[axis]
-            overrides.append([f"twin.error.{axis}={value!r} {unit}", f"drivers.ft.options.seed={args.seed + k}"])
+            overrides.append([f"drivers.ft.options.scene.error.{axis}={value!r} {unit}",
+                              f"drivers.ft.options.seed={args.seed + k}"])
     t0 = time.perf_counter()
     results = run_trials(overrides, args.jobs)
     per_axis: dict[str, Any] = {}

@@ -1,7 +1,7 @@
 """The whole grasp on the twin's lug from random pose errors within ± 50 % of every Table 3.1 bound at once.
 
-Trial k draws the lug's pose error with ``twin.seed = seed + k`` (uniform per axis within ± ``error_fraction`` ×
-``error_bounds``, the twin profile's 0.5 × Table 3.1) and runs `ftgrasp.strategy.grasp.grasp` with the default
+Trial k draws the lug's pose error with ``drivers.ft.options.scene.seed = seed + k`` (uniform per axis within
+± ``error_fraction`` × ``error_bounds``, the twin profile's 0.5 × Table 3.1) and runs `ftgrasp.strategy.grasp.grasp` with the default
 twin profile (28 ms, the testbed's parameters, the LORD sensor model). A success is a grasp the controller
 reports seated; each success's seat is measured against the twin's true lug.
 
@@ -24,8 +24,9 @@ from typing import Any
 
 from ftgrasp.errors import FtgraspError
 from ftgrasp.profile import load_profile
+from ftgrasp.report import ground_truth, seat_error
 from ftgrasp.session import Session
-from ftgrasp.strategy.grasp import grasp, seat_error
+from ftgrasp.strategy.grasp import grasp
 
 SEATED_MM, SEATED_DEG = 0.5, 0.5
 
@@ -40,7 +41,7 @@ def trial(overrides: list[str], out: str) -> dict[str, Any]:
     error: dict[str, float] = {}
     try:
         with Session(profile, "grasp", out=out) as session:
-            truth = session.context.simulation.ground_truth()
+            truth = ground_truth(session) or {}
             error = truth.get("pose_error", {})
             steps = grasp(session)
             seat = seat_error(session)
@@ -66,11 +67,12 @@ def run_trials(overrides: list[list[str]], jobs: int) -> list[dict[str, Any]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=50)
-    ap.add_argument("--seed", type=int, default=1, help="trial k uses twin.seed = seed + k")
+    ap.add_argument("--seed", type=int, default=1, help="trial k uses drivers.ft.options.scene.seed = seed + k")
     ap.add_argument("--fraction", type=float, default=0.5, help="errors within ± this × Table 3.1")
     ap.add_argument("--jobs", type=int, default=2, help="trials run in this many processes")
     args = ap.parse_args()
-    overrides = [[f"twin.seed={args.seed + k}", f"twin.error_fraction={args.fraction}",
+    overrides = [[f"drivers.ft.options.scene.seed={args.seed + k}",
+                  f"drivers.ft.options.scene.error_fraction={args.fraction}",
                   f"drivers.ft.options.seed={args.seed + k}"] for k in range(args.trials)]
     t0 = time.perf_counter()
     results = run_trials(overrides, args.jobs)

@@ -33,9 +33,10 @@ import numpy as np
 from ftgrasp import spatial
 from ftgrasp.profile import load_profile
 from ftgrasp.record import read_session
+from ftgrasp.report import residual_tilt_deg
 from ftgrasp.sensing.gravity import Payload, gravity_wrench
 from ftgrasp.session import Session
-from ftgrasp.strategy.level import level, residual_tilt_deg
+from ftgrasp.strategy.level import level
 
 #: the twin's default tool (drivers.twin.world.TwinSensorOptions) as calibrate finds it on the twin
 TOOL = {"mass": 1.0, "com": (0.0, 0.0, 0.090)}
@@ -71,7 +72,8 @@ def _sensor_R(s: Session, log: Any, k: int) -> np.ndarray:
 def trial(rx: float, ry: float, compensate: bool, out: str, tool: dict[str, Any] = TOOL,
           twin_tool: bool = False) -> dict[str, Any]:
     """One levelling run: residual tilt (deg), pivot drift and shift (m), all steps ok."""
-    overrides = ["twin.scene=block", f"twin.error.rx={rx} deg", f"twin.error.ry={ry} deg"]
+    overrides = ["drivers.ft.options.scene.name=block", f"drivers.ft.options.scene.error.rx={rx} deg",
+                 f"drivers.ft.options.scene.error.ry={ry} deg"]
     overrides += _tool_overrides(tool, compensate, twin_tool)
     profile = load_profile("twin", overrides)
     with Session(profile, "level", out=out) as s:

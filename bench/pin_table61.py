@@ -1,8 +1,8 @@
 """Thesis Table 6.1 on the twin: the flat plate lowered onto the tapered pin at A, B, C = (0, 0), (30, 0),
 (60, 0) mm of S until 50 FTU, the contact point identified from the wrench, against the pin's true position.
 
-Each trial (``twin.scene=pin``, the default ``twin`` profile: the testbed sensor model with its noise, window
-filter and 1 FTU / 1 LTU quantisation) approaches the pin (`approach`, no relief), then holds still for
+Each trial (``drivers.ft.options.scene.name=pin``, the default ``twin`` profile: the testbed sensor model with its
+noise, window filter and 1 FTU / 1 LTU quantisation) approaches the pin (`approach`, no relief), then holds still for
 ``motions.level.samples`` (40) control ticks and keeps the processed wrench (S) of each, as
 `ftgrasp.strategy.level.level` does. Two identifications:
 
@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from ftgrasp.profile import load_profile
+from ftgrasp.report import ground_truth
 from ftgrasp.sensing.contact import estimate_contact, planar_contact, surface_from_settings
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.approach import approach
@@ -56,8 +57,9 @@ def trial(x: float, y: float, seed: int, offset: float, tilt: float, out: str) -
     rng = np.random.default_rng(seed)
     error = {"dx": rng.uniform(-offset, offset), "dy": rng.uniform(-offset, offset),
              "dz": rng.uniform(-offset, offset), "rx": rng.uniform(-tilt, tilt), "ry": rng.uniform(-tilt, tilt)}
-    overrides = ["twin.scene=pin", f"twin.pin_position=[{x!r}, {y!r}]", f"drivers.ft.options.seed={seed}"]
-    overrides += [f"twin.error.{k}={v!r}" for k, v in error.items()]
+    overrides = ["drivers.ft.options.scene.name=pin", f"drivers.ft.options.scene.pin_position=[{x!r}, {y!r}]",
+                 f"drivers.ft.options.seed={seed}"]
+    overrides += [f"drivers.ft.options.scene.error.{k}={v!r}" for k, v in error.items()]
     profile = load_profile("twin", overrides)
     level = profile.motions.level
     with Session(profile, "approach", out=out) as s:
@@ -66,7 +68,7 @@ def trial(x: float, y: float, seed: int, offset: float, tilt: float, out: str) -
             raise RuntimeError(f"no contact with the pin at ({x}, {y}) m, seed {seed}: {steps[0]}")
         samples: list[np.ndarray] = []
         s.run(Hold(level.samples), on_sample=lambda w, f: samples.append(s.pipeline.tool.copy()))
-        truth = s.context.simulation.ground_truth()  # type: ignore[union-attr]
+        truth = ground_truth(s) or {}
     static = np.array(samples[SKIP:])
     true_xy = np.array(truth["pin_contact_tool"][:2])
     estimate = estimate_contact(static, surface_from_settings(profile.tool.surface), min_force=level.min_force)

@@ -49,7 +49,7 @@ class Drive(Motion):
 
 
 def _profile(extra: list[str]) -> Any:
-    return load_profile("twin", ["twin.scene=block", *extra])
+    return load_profile("twin", ["drivers.ft.options.scene.name=block", *extra])
 
 
 def free_space_noise(speed: float, seconds: float, extra: list[str]) -> float:

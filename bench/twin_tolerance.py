@@ -44,8 +44,9 @@ from ftgrasp.control.move import PositionMove
 from ftgrasp.errors import FtgraspError
 from ftgrasp.hal import GripperCommand
 from ftgrasp.profile import load_profile
+from ftgrasp.report import seat_error
 from ftgrasp.session import Session
-from ftgrasp.strategy.grasp import center, inward, seat_error, wait_gripper
+from ftgrasp.strategy.grasp import center, inward, wait_gripper
 
 #: Table 3.1 (SI): case, axis, value, unit for printing
 CASES = (("I", "dx", 0.0094, "mm"), ("II", "dy", 0.0086, "mm"), ("III", "dz", 0.00635, "mm"),
@@ -92,7 +93,7 @@ def features_engaged(world: Any) -> dict[str, Any]:
 def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
     """One trial: the lug displaced by ``error`` on ``axis`` (m or rad); did the closing fingers seat it?"""
     unit = "m" if axis[0] == "d" else "rad"
-    profile = load_profile("twin", [f"twin.error.{axis}={error!r} {unit}",
+    profile = load_profile("twin", [f"drivers.ft.options.scene.error.{axis}={error!r} {unit}",
                                     "drivers.ft.options.scene.lug.colliding_feet=false",
                                     f"motions.grasp.select={THESIS_5_4}",
                                     f"drivers.ft.options.seed={seed}"])

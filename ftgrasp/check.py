@@ -64,18 +64,14 @@ def measure_sensor(ft: ForceTorqueSensor, seconds: float, context: DriverContext
 
 def check_profile(profile: Profile, seconds: float = 2.0, min_rate_hz: float = 1.0) -> list[RoleReport]:
     """Open each configured driver in turn and report; never raises for a device problem (it is reported)."""
-    context = registry.driver_context(profile)
     reports: list[RoleReport] = []
-    built: list[tuple[str, str, Driver]] = []
-    for role in ("ft", "arm", "gripper"):
-        settings = getattr(profile.drivers, role)
-        if settings is None:
-            continue
-        try:
-            built.append((role, settings.driver, registry.build(role, settings.driver, settings.options, context,
-                                                                 where=f"{profile.name}: drivers.{role}.options")))
-        except FtgraspError as exc:
-            reports.append(RoleReport(role, settings.driver, False, problem=str(exc), exit_code=exc.exit_code))
+    cell = registry.build_cell(profile, keep_going=True)
+    context = cell.context
+    built: list[tuple[str, str, Driver]] = [(role, getattr(profile.drivers, role).driver, driver)
+                                            for role, driver in cell.drivers.items()]
+    for role, exc in cell.errors.items():
+        reports.append(RoleReport(role, getattr(profile.drivers, role).driver, False, problem=str(exc),
+                                  exit_code=exc.exit_code))
     try:
         for _, _, driver in built:
             with contextlib.suppress(DriverError):

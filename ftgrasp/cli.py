@@ -112,7 +112,7 @@ def profile_show(name: str, overrides: tuple[str, ...], si: bool) -> None:
 @click.option("--set", "overrides", multiple=True, metavar="KEY.PATH=VALUE", help="override one value")
 def profile_check(file: str, overrides: tuple[str, ...]) -> None:
     """Validate a profile, including each driver's name and options, without opening any device."""
-    from ftgrasp.registry import driver_class, validate_options
+    from ftgrasp.registry import driver_class, require_consistent, validate_options
 
     profile = _load(file, overrides)
     lines = []
@@ -127,6 +127,7 @@ def profile_check(file: str, overrides: tuple[str, ...]) -> None:
             raise ProfileError(f"{file}: drivers.{role}.driver: {exc}") from None
         validate_options(cls, settings.options, where)
         lines.append(f"  {role:<8} {settings.driver}")
+    require_consistent(profile, file)
     click.echo(f"{file}: ok ({profile.name}, period {profile.loop.period * 1e3:g} ms)")
     for line in lines:
         click.echo(line)
@@ -202,29 +203,30 @@ _SCENE_AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
 
 
 def run_options(func: F) -> F:
-    """Options of every command that moves the arm: records, JSON, the twin's window and scene."""
-    func = click.option("--gui", is_flag=True, help="twin: open the PyBullet window to watch")(func)
+    """Options of every command that moves the arm: records, JSON, and what a simulated cell stages."""
+    func = click.option("--gui", is_flag=True, help="simulated cell: open its window to watch")(func)
     func = click.option("--seed", type=int, default=None,
-                        help="twin: draw the pose error per axis within ± twin.error_fraction × Table 3.1")(func)
+                        help="simulated cell: draw the fixture's pose error at random (the twin: per axis within "
+                             "± error_fraction × Table 3.1)")(func)
     for axis in reversed(_SCENE_AXES):
         letter = axis[1].upper()
         what = f"position error along {letter}" if axis[0] == "d" else f"rotation error about {letter}"
         example = "3mm" if axis[0] == "d" else "2deg"
         func = click.option(f"--{axis}", axis, default=None, metavar="QTY",
-                            help=f"twin: the fixture's {what}, with a unit (e.g. {example})")(func)
-    func = click.option("--scene", type=click.Choice(["lug", "pin", "block"]), default=None,
-                        help="twin: the scene [profile twin.scene]")(func)
+                            help=f"simulated cell: the fixture's {what}, with a unit (e.g. {example})")(func)
+    func = click.option("--scene", default=None, metavar="NAME",
+                        help="simulated cell: the scene to stage (the twin: lug, pin, block)")(func)
     func = click.option("--json", "as_json", is_flag=True, help="print one JSON object with the results")(func)
     func = click.option("--out", type=click.Path(file_okay=False), default=None,
                         help="folder for session records [profile record.out, default sessions/]")(func)
     return profile_options(func)
 
 
-def _scene_overrides(kw: dict[str, Any]) -> list[str]:
-    """The twin's scene options as profile overrides; a pose error needs its unit."""
-    out = []
-    if kw.get("scene"):
-        out.append(f"twin.scene={kw['scene']}")
+def _scenario(kw: dict[str, Any], seated: bool = False) -> Any:
+    """The `ftgrasp.hal.Scenario` the command line asks for; a pose error needs its unit."""
+    from ftgrasp.hal import Scenario
+
+    error: dict[str, str] = {}
     for axis in _SCENE_AXES:
         value = kw.get(axis)
         if value is None:
@@ -237,104 +239,69 @@ def _scene_overrides(kw: dict[str, Any]) -> list[str]:
         else:
             unit = "mm" if axis[0] == "d" else "deg"
             raise ConfigError(f"--{axis} {text}: give a unit, e.g. --{axis} {text}{unit}")
-        out.append(f"twin.error.{axis}={text}")
-    if kw.get("seed") is not None:
-        given = [f"--{a}" for a in _SCENE_AXES if kw.get(a) is not None]
-        if given:
-            raise ConfigError(f"--seed draws the whole pose error; drop {' '.join(given)} or --seed")
-        out.append(f"twin.seed={kw['seed']}")
-    return out
+        error[axis] = text
+    if kw.get("seed") is not None and error:
+        given = " ".join(f"--{a}" for a in error)
+        raise ConfigError(f"--seed draws the whole pose error; drop {given} or --seed")
+    return Scenario(scene=kw.get("scene") or None, error=error, seed=kw.get("seed"), seated=seated)
 
 
-def _run_profile(kw: dict[str, Any], extra: list[str] | None = None) -> Profile:
-    scene = _scene_overrides(kw)
-    profile = _load(kw["profile_name"], (*kw["overrides"], *scene, *(extra or [])))
-    twin = profile.drivers.ft.driver.startswith("twin-")
-    if (scene or kw.get("gui")) and not twin:
-        given = "--gui" if kw.get("gui") else "the scene options"
-        raise ConfigError(f"{given} drive the PyBullet twin, and profile {profile.name!r} uses "
-                          f"{profile.drivers.ft.driver}; use --profile twin")
-    return profile
+def _run_profile(kw: dict[str, Any], seated: bool = False) -> Profile:
+    """The profile with the command line's overrides and, on a simulated cell, the scenario its drivers stage.
+
+    The scene options and ``--gui`` are offered by drivers that declare them (`Driver.scenario_overrides`,
+    `Driver.has_gui`); a profile of real devices refuses them. ``seated`` (release) is staged where a driver
+    can stage it, and on a real cell the arm starts where it is."""
+    from ftgrasp.registry import driver_class
+
+    profile = _load(kw["profile_name"], kw["overrides"])
+    scenario = _scenario(kw, seated)
+    classes = []
+    for role in ("ft", "arm", "gripper"):
+        settings = getattr(profile.drivers, role)
+        if settings is not None:
+            try:
+                classes.append(driver_class(settings.driver, role))
+            except FtgraspError as exc:
+                raise ProfileError(f"{profile.name}: drivers.{role}.driver: {exc}") from None
+    names = ", ".join(getattr(profile.drivers, r).driver for r in ("ft", "arm", "gripper")
+                      if getattr(profile.drivers, r) is not None)
+    if kw.get("gui") and not any(cls.has_gui for cls in classes):
+        raise ConfigError(f"--gui opens a simulated cell's window, and profile {profile.name!r} drives {names}, "
+                          "which have none; use --profile twin")
+    if not scenario:
+        return profile
+    staged = [cls.scenario_overrides(scenario) for cls in classes]
+    if all(o is None for o in staged):
+        if scenario.scene is None and not scenario.error and scenario.seed is None:
+            return profile  # only the seated start: a real cell starts where the arm is
+        raise ConfigError(f"the scene options stage a simulated cell, and profile {profile.name!r} drives {names}, "
+                          "which stage none; use --profile twin")
+    extra = [line for o in staged if o for line in o]
+    return _load(kw["profile_name"], (*kw["overrides"], *extra))
 
 
-def _steps_lines(steps: list[Any]) -> list[str]:
-    lines = []
-    for s in steps:
-        ev = s.evidence
-        extra = ""
-        if s.step == "approach" and "distance" in ev:
-            extra = f", travelled {ev['distance'] * 1e3:.2f} mm"
-            if "delta_force" in ev:
-                extra += f", force along the approach {ev['delta_force']:.1f} N"
-        elif s.step == "identify" and s.ok and "point_mm" in ev and "flush" not in s.reason:
-            extra = f", contact point {ev['point_mm'][:2]} mm ± {ev.get('std_mm', 0.0):.2f}"
-            if "true_point_mm" in ev:
-                extra += f" (true {ev['true_point_mm'][:2]} mm)"
-        elif s.step in ("inward finger motion", "open", "close") and ev.get("opening") is not None:
-            extra = f", opening {ev['opening'] * 1e3:.2f} mm"
-        elif s.step == "verify" and ev.get("opening_mm") is not None:
-            extra = f", opening {ev['opening_mm']:.2f} mm"
-        lines.append(f"{s.step}: {'ok' if s.ok else 'FAILED'} ({s.reason}{extra})")
-    return lines
-
-
-def _true_contact(steps: list[Any]) -> list[float] | None:
-    """On the twin: the centre of the real contact while the contact point was identified (tool frame, mm)."""
-    for s in steps:
-        if s.step == "identify" and "true_point_mm" in s.evidence:
-            return list(s.evidence["true_point_mm"])
-    return None
-
-
-def _identified(steps: list[Any]) -> list[float] | None:
-    for s in steps:
-        if s.step == "identify" and "point_mm" in s.evidence:
-            return list(s.evidence["point_mm"])
-    return None
-
-
-def _run(command: str, kw: dict[str, Any], body: Callable[[Any], list[Any]],
-         extra_overrides: list[str] | None = None, goal: str | None = None) -> None:
+def _run(command: str, kw: dict[str, Any], body: Callable[[Any], list[Any]], goal: str | None = None,
+         seated: bool = False) -> None:
     """Open a session, run ``body(session)`` (a strategy returning StepResults) under the live view, then write
     the summary and figures and exit 0 (every step ok, ending with ``goal``), 1 (a failed step or a fault)."""
     from ftgrasp.errors import SafetyFault
     from ftgrasp.record import write_json
+    from ftgrasp.report import Report
     from ftgrasp.session import Session
-    from ftgrasp.strategy.grasp import seat_error
-    from ftgrasp.strategy.level import residual_tilt_deg
 
-    profile = _run_profile(kw, extra_overrides)
+    profile = _run_profile(kw, seated)
     session = Session(profile, command, out=kw["out"], gui=kw["gui"])
+    report = Report(session)
     view = _live_view(profile, command, kw["as_json"])
     steps: list[Any] = []
-    measured: dict[str, Any] = {}
     with contextlib.suppress(SafetyFault), session:
         if view is not None:
             session.observers.append(view.observe)
         with view if view is not None else contextlib.nullcontext():
             steps = body(session)
-        measured["residual_tilt_deg"] = residual_tilt_deg(session)
-        measured["seat_error"] = seat_error(session)
-    summary = session.summary()
-    summary["steps"] = [s.as_dict() for s in steps]
-    ok = bool(steps) and all(s.ok for s in steps) and summary["fault"] is None
-    summary["ok"] = ok and (goal is None or steps[-1].step == goal)
-    summary["contact_point_mm"] = _identified(steps)
-    truth = summary.get("ground_truth") or {}
-    summary["true_contact_point_mm"] = _true_contact(steps)
-    if "pin_contact_tool" in truth:
-        summary["true_contact_point_mm"] = [round(v * 1e3, 3) for v in truth["pin_contact_tool"]]
-    summary.update(measured)
-    lines = _steps_lines(steps)
-    if measured.get("residual_tilt_deg") is not None:
-        lines.append(f"residual tilt against the true fixture: {measured['residual_tilt_deg']:.3f} deg")
-    if measured.get("seat_error") is not None and steps and steps[-1].step == "verify":
-        se = measured["seat_error"]
-        lines.append(f"tool against the true seat: {se['position_mm']:.3f} mm, {se['rotation_deg']:.3f} deg")
-    loop = summary.get("loop") or {}
-    if loop:
-        lines.append(f"loop: {loop['ticks']} ticks at {loop['period_ms']:g} ms, {loop['overruns']} overruns, "
-                     f"lateness p99 {loop['lateness_ms_p99']:.3f} ms")
+        report.measure()
+    summary, lines = report.finish(steps, goal)
     if session.folder is not None:
         if profile.record.figures:
             summary["figures"] = _figures(session.folder, lines)
@@ -425,16 +392,10 @@ def grasp_cmd(**kw: Any) -> None:
 def release_cmd(**kw: Any) -> None:
     """Open the fingers, back off along −Z of the tool and depart to the approach point above the lug.
 
-    On the twin the arm starts seated on the lug with the fingers closed (twin.start=seated)."""
+    On a simulated cell the arm starts seated on the lug with the fingers closed (the twin's lug scene)."""
     from ftgrasp.strategy.grasp import release
 
-    profile = _load(kw["profile_name"], kw["overrides"])
-    extra = []
-    if profile.drivers.ft.driver.startswith("twin-"):
-        extra = ["twin.start=seated", "drivers.gripper.options.rest=closed"]
-        if (kw.get("scene") or profile.twin.scene) != "lug":
-            raise ConfigError("release on the twin needs the lug scene (--scene lug)")
-    _run("release", kw, release, extra_overrides=extra, goal="depart")
+    _run("release", kw, release, goal="depart", seated=True)
 
 
 @cli.command("plot")

@@ -103,14 +103,54 @@ class Simulation(Protocol):
         ...
 
 
+@runtime_checkable
+class GroundTruth(Protocol):
+    """What really happened in a simulated cell: an optional protocol that only simulated drivers implement.
+
+    Only the reporting layer (`ftgrasp.report`: summaries, JSON, the figures' truth lines, sweep judgements)
+    reads it. The controller (laws, sensing, the strategy, the session, the loop) never does: a decision taken on
+    simulator data passes on the twin and fails on the cell. All values are SI in the base frame unless said.
+    """
+
+    def ground_truth(self) -> dict[str, Any]:
+        """A JSON-ready snapshot: ``tool_pose`` (4x4), the fixture's true pose and its ``top_normal``, and what
+        else the scene knows (``seat_pose``, ``pin_contact_tool``, ...). After close: the last state seen."""
+        ...
+
+    def true_contact_centre(self) -> Array | None:
+        """Where the fixture really touches the tool now: the normal-force-weighted centre of the contact points,
+        in the tool frame S (m); None without contact."""
+        ...
+
+    def true_seat_error(self, tool_pose: Array) -> tuple[float, float] | None:
+        """How far ``tool_pose`` (S, 4x4, base frame) is from the true seat on the fixture: (mm, deg); None when
+        the scene has no seat."""
+        ...
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What a run asks of a simulated cell, from the CLI: ``scene`` (its name), the fixture's pose ``error`` (axis
+    ``dx dy dz rx ry rz`` → a quantity with its unit, e.g. ``"3 mm"``), ``seed`` (draw the error at random), and
+    ``seated`` (start with the tool seated on the fixture, fingers closed: what `release` needs)."""
+
+    scene: str | None = None
+    error: Mapping[str, str] = field(default_factory=dict)
+    seed: int | None = None
+    seated: bool = False
+
+    def __bool__(self) -> bool:
+        return self.scene is not None or bool(self.error) or self.seed is not None or self.seated
+
+
 @dataclass
 class DriverContext:
     """What the session gives every driver it builds.
 
     ``shared`` lets drivers of one session share a resource (e.g. the twin's one physics world, one CAN bus)
     through `get_or_create`; a driver that simulates its device registers the world in ``simulation`` so the
-    session can drive it with the sim clock. ``settings`` carries profile sections a driver may need (the
-    twin scene, the tool geometry), as plain dicts of SI values.
+    session can drive it with the sim clock. ``settings`` carries the profile sections a driver may need (the tool
+    geometry, the payload, the loop), as plain dicts of SI values.
     """
 
     settings: Mapping[str, Any] = field(default_factory=dict)
@@ -141,6 +181,23 @@ class Driver(ABC):  # noqa: B024 - abstract through its role subclasses
     Options: ClassVar[type[BaseModel]] = NoOptions
     #: True for a driver of a simulated device: its stamps are the simulation's time, not time.monotonic().
     simulated: ClassVar[bool] = False
+    #: True for a driver that can show its simulated world in a window (the CLI's ``--gui``).
+    has_gui: ClassVar[bool] = False
+
+    @classmethod
+    def scenario_overrides(cls, scenario: Scenario) -> list[str] | None:
+        """The profile overrides (``KEY.PATH=VALUE``, in this driver's own options) that stage ``scenario``, or
+        None when this driver stages none (a real device). A capability of simulated drivers: the CLI's
+        ``--scene``, ``--dx`` … ``--rz``, ``--seed`` and the seated start of ``release`` go through it. Raises
+        `ConfigError` for a scenario the driver cannot stage (an unknown scene, a quantity without a unit)."""
+        return None
+
+    @classmethod
+    def profile_problems(cls, profile: Any, options: Mapping[str, BaseModel]) -> list[str]:
+        """What in ``profile`` contradicts this driver's configuration: one line each, empty when nothing does.
+        ``options`` holds every role's validated driver options, by role. `ftgrasp profile check` and every run
+        refuse a profile with a problem (exit 2) before any device is opened."""
+        return []
 
     def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
                  name: str | None = None) -> None:

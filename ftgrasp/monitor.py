@@ -68,9 +68,9 @@ def _view(w: np.ndarray, bias_on: bool, rate: float, seq: int, ceiling: float) -
 def monitor(profile: Profile, console: Console, seconds: float | None = None,
             refresh_hz: float = 10.0) -> dict[str, Any]:
     """Run the display until ``q``, Ctrl-C or ``seconds``; returns the last reading and statistics."""
-    settings = profile.drivers.ft
-    context = registry.driver_context(profile)
-    ft = registry.build("ft", settings.driver, settings.options, context, where=f"{profile.name}: drivers.ft.options")
+    cell = registry.build_cell(profile, roles=("ft",))
+    context = cell.context
+    ft = cell.drivers["ft"]
     assert isinstance(ft, ForceTorqueSensor)
     bias = np.zeros(6)
     w = np.zeros(6)

@@ -193,24 +193,15 @@ def _faults(log: SessionLog) -> list[tuple[float, str]]:
 
 
 def _fixture_tilt_deg(log: SessionLog) -> float | None:
-    """Twin truth: the angle between the tool's start Z and the fixture's top normal, from summary.json's
-    ground truth (tool pose at the end, top normal) and the last measured rotation; None when unknown."""
-    from ftgrasp import spatial
+    """Twin truth (`ftgrasp.report.fixture_tilt_deg`): the fixture top's tilt from the tool's start orientation,
+    from summary.json's ground truth and the last measured rotation; None when unknown."""
+    from ftgrasp.report import fixture_tilt_deg
 
-    gt = _get(log.summary, "ground_truth")
     try:
-        R_end = np.asarray(gt["tool_pose"], dtype=np.float64)[:3, :3]
-        normal = np.asarray(gt["top_normal"], dtype=np.float64).reshape(3)
-        r = np.array([log.columns[c][-1] for c in ("ms_rx", "ms_ry", "ms_rz")])
-    except (TypeError, KeyError, ValueError, IndexError):
+        r = np.array([log.columns[c][-1] for c in ("ms_rx", "ms_ry", "ms_rz")], dtype=np.float64)
+    except (KeyError, IndexError, TypeError, ValueError):
         return None
-    if not (np.all(np.isfinite(R_end)) and np.all(np.isfinite(normal)) and np.all(np.isfinite(r))):
-        return None
-    z0 = (R_end @ spatial.exp_so3(r).T)[:, 2]
-    n = float(np.linalg.norm(normal))
-    if n == 0:
-        return None
-    return math.degrees(math.acos(max(-1.0, min(1.0, float(-z0 @ normal) / n))))
+    return fixture_tilt_deg(log.summary, r)
 
 
 # --- drawing ----------------------------------------------------------------------------------------------

@@ -39,7 +39,6 @@ from ftgrasp.quantities import (
     Vec3Angle,
     Vec3Length,
 )
-from ftgrasp.units import to_si
 
 #: Where the profiles shipped with ftgrasp live (a source checkout or an editable install).
 SHIPPED = Path(__file__).resolve().parent.parent / "profiles"
@@ -245,6 +244,18 @@ class LevelSettings(Bounded):
     max_angle: Angle = Field(0.35, gt=0)
     min_force: Force = Field(5.0, description="contact force below which no contact point is identified")
     samples: int = Field(40, ge=1, description="static samples averaged for contact identification")
+    flush_window: int = Field(
+        10, ge=1, description="ticks over which the settle stage averages the torques before it calls the face flush"
+                              " (0.28 s at 28 ms: force readings come in whole FTU, 0.23 N·m about the face at the"
+                              " tool's 162 mm length, so one reading cannot tell)")
+    flush_band: Number = Field(
+        1.0 / 16.0, gt=0, lt=1, description="the flush band as a fraction of torque_threshold (1/16: 0.11 N·m for"
+                                           " the thesis's 1.766 N·m); it sets how close to flush the settle stage"
+                                           " ends, not where: its fixed point is the flush face")
+    turn_stall: Number = Field(
+        0.05, gt=0, lt=1, description="the turn also ends once the axes still turning have slowed to this fraction"
+                                      " of ΔR: the law slows to zero at the threshold, so without overshoot it only"
+                                      " approaches it, and an axis with a tiny share of the turn would crawl")
 
 
 class ForceFeedbackSettings(Bounded):
@@ -298,9 +309,9 @@ class MotionSettings(Section):
     move: MoveSettings = Field(default_factory=MoveSettings)
 
 
-# --- the twin ------------------------------------------------------------------------------------------
+# --- the strategy --------------------------------------------------------------------------------------
 class PoseErrorSettings(Section):
-    """Where the fixture really is, relative to where the controller believes it is."""
+    """A pose error of the fixture on each axis: dx, dy, dz (m) and rx, ry, rz (rad)."""
 
     dx: Length = 0.0
     dy: Length = 0.0
@@ -336,18 +347,6 @@ class StrategySettings(Section):
     back_off: Length = Field(0.02, ge=0, description="release: back off along −Z of the tool before departing")
 
 
-class TwinSettings(Section):
-    scene: Literal["lug", "pin", "block"] = "lug"
-    error: PoseErrorSettings = Field(default_factory=PoseErrorSettings)
-    error_bounds: PoseErrorSettings = Field(default_factory=_table_3_1,
-                                            description="Table 3.1 tolerances; a seeded error is drawn within")
-    error_fraction: Number = Field(0.5, description="a seeded error is uniform within ± this × error_bounds")
-    seed: int | None = Field(None, description="draw the pose error at random (overrides `error`)")
-    pin_position: tuple[Length, Length] = (0.0, 0.0)
-    start: Literal["approach", "seated"] = Field(
-        "approach", description="where the arm starts: the approach point, or (lug) seated with the fingers closed")
-
-
 class CalibrateSettings(Section):
     """`ftgrasp calibrate`: payload identification from static readings in several orientations."""
 
@@ -379,7 +378,6 @@ class Profile(Section):
     limits: LimitSettings = Field(default_factory=LimitSettings)
     motions: MotionSettings = Field(default_factory=MotionSettings)
     strategy: StrategySettings = Field(default_factory=StrategySettings)
-    twin: TwinSettings = Field(default_factory=TwinSettings)
     calibrate: CalibrateSettings = Field(default_factory=CalibrateSettings)
     record: RecordSettings = Field(default_factory=RecordSettings)
 
@@ -586,15 +584,11 @@ def load_profile(name_or_path: str | Path | None = None, overrides: list[str] | 
     data = apply_overrides(data, list(overrides or []))
     data = _resolve_payload_file(data, path.parent, str(path))
     data.setdefault("name", path.stem)
+    if "twin" in data:
+        raise ProfileError(f"{path}: twin: the twin's settings are its drivers' options now: the scene, its pose "
+                           "error and seed under drivers.ft.options.scene (name, error, seed, error_fraction, "
+                           "pin_position), the seated start as drivers.arm.options.start (see `ftgrasp profile show`)")
     try:
         return Profile.model_validate(data)
     except ValidationError as exc:
         raise ProfileError(format_validation_error(str(path), exc)) from None
-
-
-def to_si_or_profile_error(value: Any, kind: str, key: str) -> float:
-    """`ftgrasp.units.to_si` for values that come from the command line (errors are profile errors)."""
-    try:
-        return to_si(value, kind, key)
-    except Exception as exc:
-        raise ProfileError(str(exc)) from None

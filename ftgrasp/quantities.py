@@ -56,7 +56,6 @@ def _serializer(kind: str) -> Any:
 # One Annotated alias per kind, spelled out so that type checkers see real type aliases.
 Length = Annotated[float, BeforeValidator(_parser("length")), PlainSerializer(_serializer("length"))]
 Speed = Annotated[float, BeforeValidator(_parser("speed")), PlainSerializer(_serializer("speed"))]
-Acceleration = Annotated[float, BeforeValidator(_parser("acceleration")), PlainSerializer(_serializer("acceleration"))]
 Angle = Annotated[float, BeforeValidator(_parser("angle")), PlainSerializer(_serializer("angle"))]
 AngularSpeed = Annotated[float, BeforeValidator(_parser("angular_speed")),
                           PlainSerializer(_serializer("angular_speed"))]
@@ -66,10 +65,7 @@ Time = Annotated[float, BeforeValidator(_parser("time")), PlainSerializer(_seria
 Frequency = Annotated[float, BeforeValidator(_parser("frequency")), PlainSerializer(_serializer("frequency"))]
 Mass = Annotated[float, BeforeValidator(_parser("mass")), PlainSerializer(_serializer("mass"))]
 Pressure = Annotated[float, BeforeValidator(_parser("pressure")), PlainSerializer(_serializer("pressure"))]
-Area = Annotated[float, BeforeValidator(_parser("area")), PlainSerializer(_serializer("area"))]
 Stiffness = Annotated[float, BeforeValidator(_parser("stiffness")), PlainSerializer(_serializer("stiffness"))]
-RotationalStiffness = Annotated[float, BeforeValidator(_parser("rotational_stiffness")),
-                                 PlainSerializer(_serializer("rotational_stiffness"))]
 ForceGain = Annotated[float, BeforeValidator(_parser("force_gain")), PlainSerializer(_serializer("force_gain"))]
 TorqueGain = Annotated[float, BeforeValidator(_parser("torque_gain")), PlainSerializer(_serializer("torque_gain"))]
 Number = Annotated[float, BeforeValidator(_parser("dimensionless")), PlainSerializer(_serializer("dimensionless"))]

@@ -8,12 +8,13 @@ driver class by the name a profile gives. The registry module is imported lazily
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from ftgrasp.errors import DriverError, ProfileError
+from ftgrasp.errors import DriverError, FtgraspError, ProfileError
 from ftgrasp.hal import Driver, DriverContext
 
 REGISTRY_MODULE = "drivers"
@@ -43,11 +44,6 @@ def emulator_main(name: str) -> Any:
     return _registry().emulator_main(name)
 
 
-def emulator_names() -> list[str]:
-    names: list[str] = sorted(_registry().EMULATORS)
-    return names
-
-
 def validate_options(cls: type[Driver], options: dict[str, Any], where: str) -> BaseModel:
     """Validate a driver's options from the profile with the driver's own schema."""
     from ftgrasp.profile import format_validation_error
@@ -58,10 +54,13 @@ def validate_options(cls: type[Driver], options: dict[str, Any], where: str) -> 
         raise ProfileError(format_validation_error(where, exc, model=cls.Options)) from None
 
 
+ROLES = ("ft", "arm", "gripper")
+
+
 def driver_context(profile: Any, gui: bool = False) -> DriverContext:
     """The context the drivers of one session share: the profile sections a driver may need, as SI dicts."""
-    return DriverContext(settings={"tool": profile.tool.model_dump(), "twin": profile.twin.model_dump(),
-                                   "payload": profile.payload.model_dump(), "loop": profile.loop.model_dump()},
+    return DriverContext(settings={"tool": profile.tool.model_dump(), "payload": profile.payload.model_dump(),
+                                   "loop": profile.loop.model_dump()},
                          gui=gui)
 
 
@@ -69,3 +68,69 @@ def build(role: str, name: str, options: dict[str, Any], context: DriverContext,
     """Load, validate and construct the driver ``name`` for ``role`` (nothing is opened yet)."""
     cls = driver_class(name, role)
     return cls(validate_options(cls, options, where), context, name=name)
+
+
+@dataclass
+class Cell:
+    """A profile's drivers, built (constructed, nothing opened) around one shared context."""
+
+    context: DriverContext
+    drivers: dict[str, Driver] = field(default_factory=dict)  # by role, in ROLES order
+    errors: dict[str, FtgraspError] = field(default_factory=dict)  # by role: what kept a driver from being built
+
+
+def profile_problems(profile: Any, where: str | None = None) -> list[str]:
+    """Every driver's `Driver.profile_problems` for ``profile``, each line prefixed with ``where`` (the profile's
+    name by default). Raises `ProfileError` for an unknown driver or options its schema refuses."""
+    where = where or profile.name
+    classes: dict[str, type[Driver]] = {}
+    options: dict[str, BaseModel] = {}
+    for role in ROLES:
+        settings = getattr(profile.drivers, role)
+        if settings is None:
+            continue
+        try:
+            classes[role] = driver_class(settings.driver, role)
+        except FtgraspError as exc:
+            raise ProfileError(f"{where}: drivers.{role}.driver: {exc}") from None
+        options[role] = validate_options(classes[role], settings.options, f"{where}: drivers.{role}.options")
+    problems: list[str] = []
+    seen: set[type[Driver]] = set()
+    for cls in classes.values():
+        if cls in seen:
+            continue
+        seen.add(cls)
+        problems += [f"{where}: {line}" for line in cls.profile_problems(profile, options)]
+    return problems
+
+
+def require_consistent(profile: Any, where: str | None = None) -> None:
+    """Raise `ProfileError` with every line of `profile_problems` (none: return)."""
+    problems = profile_problems(profile, where)
+    if problems:
+        raise ProfileError(problems[0] if len(problems) == 1 else
+                           f"{len(problems)} problems: " + "; ".join(problems))
+
+
+def build_cell(profile: Any, gui: bool = False, roles: tuple[str, ...] = ROLES, keep_going: bool = False) -> Cell:
+    """Build the drivers of ``profile`` for ``roles`` (constructed, nothing opened) in one shared context.
+
+    A profile whose drivers find problems in it (`profile_problems`) is refused with `ProfileError` first. With
+    ``keep_going`` a role whose driver cannot be built is left out and its error kept in ``Cell.errors`` (``ftgrasp
+    check`` reports every role); otherwise the first error is raised.
+    """
+    if not keep_going:
+        require_consistent(profile)
+    cell = Cell(driver_context(profile, gui))
+    for role in roles:
+        settings = getattr(profile.drivers, role)
+        if settings is None:
+            continue
+        try:
+            cell.drivers[role] = build(role, settings.driver, settings.options, cell.context,
+                                       where=f"{profile.name}: drivers.{role}.options")
+        except FtgraspError as exc:
+            if not keep_going:
+                raise
+            cell.errors[role] = exc
+    return cell

@@ -74,6 +74,7 @@ class Session:
         self.profile = profile
         self.command = command
         self.out = Path(out) if out is not None else Path(profile.record.out)
+        self.gui = gui
         self.context = registry.driver_context(profile, gui)
         self.E = frame_matrix(profile.tool.flange_to_tool)
         self.E_inv = spatial.inverse(self.E)
@@ -98,18 +99,20 @@ class Session:
         self._stale_limit = profile.loop.stale_ticks
         #: Called with a `TickInfo` after every recorded tick (e.g. a live view); one that raises is removed.
         self.observers: list[Callable[[TickInfo], None]] = []
+        #: Called with (kind, data) for every event recorded (motion start/end, gripper, notes, the fault), e.g. by
+        #: a report that notes what happened at a moment; one that raises is removed.
+        self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
+        #: Each called by `summary` for more keys of the summary (e.g. a report's); one that raises adds nothing.
+        self.summary_sources: list[Callable[[], dict[str, Any]]] = []
 
     # --- opening and closing ------------------------------------------------------------------------------
     def open(self) -> Session:
         p = self.profile
         built: dict[str, Driver] = {}
         try:
-            for role in ("ft", "arm", "gripper"):
-                settings = getattr(p.drivers, role)
-                if settings is None:
-                    continue
-                built[role] = registry.build(role, settings.driver, settings.options, self.context,
-                                             where=f"{p.name}: drivers.{role}.options")
+            cell = registry.build_cell(p, self.gui)
+            self.context = cell.context
+            built = cell.drivers
             self.drivers = list(built.values())
             for d in self.drivers:
                 d.configure()
@@ -328,9 +331,21 @@ class Session:
                     self.observers.remove(observer)
                 self._event("observer error", error=str(exc))
 
+    def note(self, event: str, **data: Any) -> None:
+        """Record an event of the strategy's (e.g. the contact identified) in the session log."""
+        self._event(event, **data)
+
     def _event(self, kind: str, **data: Any) -> None:
         if self.recorder is not None:
             self.recorder.event(kind, self._stamp_now() - self.sim_time0, **data)
+        for listener in tuple(self.listeners):
+            try:
+                listener(kind, data)
+            except Exception as exc:
+                with contextlib.suppress(ValueError):
+                    self.listeners.remove(listener)
+                if self.recorder is not None:
+                    self.recorder.event("listener error", self._stamp_now() - self.sim_time0, error=str(exc))
 
     def _fault(self, exc: BaseException) -> SafetyFault:
         """Turn any exception in the loop into a `SafetyFault`: nothing more is written, drivers get closed."""
@@ -384,10 +399,9 @@ class Session:
             "motions": self.results, "fault": self.fault, "loop": self.loop_summary(),
             "folder": str(self.folder) if self.folder else None,
         }
-        sim = self.context.simulation
-        truth = getattr(sim, "ground_truth", None)
-        if callable(truth):
-            out["ground_truth"] = truth()
+        for source in self.summary_sources:
+            with contextlib.suppress(Exception):  # the summary must be written whatever a source raises
+                out.update(source())
         return out
 
 

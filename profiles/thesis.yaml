@@ -1,5 +1,5 @@
 # The testbed of the grasping thesis (Greiner, MIT; JPL Telerobot Testbed, PUMA 560 + LORD wrist sensor),
-# every parameter written in the units the thesis uses. Source: shared/reference/thesis-numbers.md.
+# every parameter written in the units the thesis uses. Sources: docs/thesis-numbers.md.
 # This profile sets parameters only; `twin` extends it with the simulated drivers, `lab-example` with real ones.
 name: thesis
 description: the JPL testbed's parameters, as the thesis and its appendix code give them
@@ -46,15 +46,6 @@ motions:
 strategy:
   approach_height: 5 cm        # the approach point is 5 cm above the lug frame (5.2)
   tolerances:                  # Table 3.1: beyond any of these the grasp is reported failed (3.3)
-    dx: 0.37 in
-    dy: 0.34 in
-    dz: 0.25 in
-    rx: 11.1 deg
-    ry: 6.3 deg
-    rz: 8.6 deg
-
-twin:
-  error_bounds:                # Table 3.1: single-axis tolerances of the finger/lug design
     dx: 0.37 in
     dy: 0.34 in
     dz: 0.25 in

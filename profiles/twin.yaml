@@ -4,7 +4,11 @@ extends: thesis
 name: twin
 description: the PyBullet twin of the JPL testbed (PUMA 560, wrist F/T sensor, pneumatic gripper, lug)
 drivers:
-  ft: {driver: twin-ft}
+  ft:
+    driver: twin-ft
+    options:
+      scene:
+        name: lug      # also: pin (Table 6.1's experiment), block (levelling, 6.5.4)
   arm: {driver: twin-arm}
   gripper:
     driver: twin-gripper
@@ -46,5 +50,3 @@ strategy:
   # leaves the fingers 48.5 mm open on the gripper's readout; one wedge on a face leaves 54.9 mm, one ridge 57.7.
   opening_window: [47.0 mm, 50.0 mm]
   seat_offset: 0.5 mm          # seated, the finger bottoms float this far above the lug top
-twin:
-  scene: lug       # also: pin (Table 6.1's experiment), block (levelling, 6.5.4)

@@ -24,8 +24,9 @@ TURNED = ["approach", "identify", "relieve", "turn", "level"]
 
 
 def _level(tmp_path: Path, rx: float, ry: float, *extra: str) -> dict:
-    args = ["level", "--out", str(tmp_path), "--json", "--set", "twin.scene=block",
-            "--set", f"twin.error.rx={rx} deg", "--set", f"twin.error.ry={ry} deg"]
+    args = ["level", "--out", str(tmp_path), "--json", "--set", "drivers.ft.options.scene.name=block",
+            "--set", f"drivers.ft.options.scene.error.rx={rx} deg",
+            "--set", f"drivers.ft.options.scene.error.ry={ry} deg"]
     for s in extra:
         args += ["--set", s]
     result = CliRunner().invoke(cli, args)

@@ -83,7 +83,7 @@ def _contact_wrench(world: object) -> np.ndarray:
 
 def test_a_clamped_lug_reads_as_the_contact_forces_on_the_fingers(tmp_path: Path) -> None:
     """The clamp's reading is the lug's push on tool and fingers: the rack and the cylinder do not leak."""
-    profile = load_profile("twin", [*IDEAL, "twin.start=seated", "drivers.gripper.options.rest=closed"])
+    profile = load_profile("twin", [*IDEAL, "drivers.arm.options.start=seated", "drivers.gripper.options.rest=closed"])
     with Session(profile, "t", out=tmp_path) as s:
         world = s.context.simulation
         # Push the clamped lug 0.3 mm sideways and down: the arm's servos load it through the fingers.
@@ -114,7 +114,7 @@ def test_grasp_from_zero_error_on_the_command_line(tmp_path: Path) -> None:
     assert json.loads((folder / "summary.json").read_text())["ok"] is True
 
 
-@pytest.mark.parametrize(("error", "seated_dy_mm"), [("twin.error.dy=4 mm", -4.0), ("twin.error.rz=4 deg", 0.0)])
+@pytest.mark.parametrize(("error", "seated_dy_mm"), [("drivers.ft.options.scene.error.dy=4 mm", -4.0), ("drivers.ft.options.scene.error.rz=4 deg", 0.0)])
 def test_the_grasp_takes_up_a_y_or_z_turn_error_and_seats_within_half_a_millimetre(
         tmp_path: Path, error: str, seated_dy_mm: float) -> None:
     with Session(load_profile("twin", [error]), "grasp", out=tmp_path) as s:
@@ -128,7 +128,7 @@ def test_the_grasp_takes_up_a_y_or_z_turn_error_and_seats_within_half_a_millimet
 
 def test_a_ridge_beside_its_notch_is_a_failed_grasp_not_a_seated_one(tmp_path: Path) -> None:
     """1.5 × Table 3.1's Y bound: the ridges land on the faces, the fingers stop 19 mm too wide."""
-    with Session(load_profile("twin", ["twin.error.dy=12.9 mm"]), "grasp", out=tmp_path) as s:
+    with Session(load_profile("twin", ["drivers.ft.options.scene.error.dy=12.9 mm"]), "grasp", out=tmp_path) as s:
         steps = grasp(s)
     last = steps[-1]
     assert last.step == "verify" and not last.ok
@@ -137,7 +137,7 @@ def test_a_ridge_beside_its_notch_is_a_failed_grasp_not_a_seated_one(tmp_path: P
 
 
 def test_a_lug_beyond_the_z_tolerance_fails_the_contact_check(tmp_path: Path) -> None:
-    with Session(load_profile("twin", ["twin.error.dz=-9.5 mm"]), "grasp", out=tmp_path) as s:
+    with Session(load_profile("twin", ["drivers.ft.options.scene.error.dz=-9.5 mm"]), "grasp", out=tmp_path) as s:
         steps = grasp(s)
     last = steps[-1]
     assert last.step == "check contact" and not last.ok
@@ -148,7 +148,7 @@ def test_a_lug_beyond_the_z_tolerance_fails_the_contact_check(tmp_path: Path) ->
 
 def test_a_finger_landed_on_the_lug_top_fails_before_anything_turns(tmp_path: Path) -> None:
     """1.5 × Table 3.1's X bound: a wedge comes down on the lug's top, 26 mm higher than the feet would."""
-    with Session(load_profile("twin", ["twin.error.dx=14.1 mm"]), "grasp", out=tmp_path) as s:
+    with Session(load_profile("twin", ["drivers.ft.options.scene.error.dx=14.1 mm"]), "grasp", out=tmp_path) as s:
         steps = grasp(s)
     assert [x.step for x in steps] == ["open", "approach", "check height", "relieve"]
     assert not steps[2].ok and steps[2].evidence["dz_mm"] < -20.0
@@ -156,7 +156,7 @@ def test_a_finger_landed_on_the_lug_top_fails_before_anything_turns(tmp_path: Pa
 
 
 def test_release_opens_backs_off_and_departs_to_the_approach_point(tmp_path: Path) -> None:
-    profile = load_profile("twin", ["twin.start=seated", "drivers.gripper.options.rest=closed"])
+    profile = load_profile("twin", ["drivers.arm.options.start=seated", "drivers.gripper.options.rest=closed"])
     with Session(profile, "release", out=tmp_path) as s:
         start = s.tool_start.copy()
         assert s.gripper is not None and not s.gripper.read().open_switch

@@ -38,9 +38,9 @@ def test_the_pin_contact_point_is_identified_within_table_6_1s_scatter(tmp_path:
     rng = np.random.default_rng(seed)
     error = {"dx": rng.uniform(-OFFSET, OFFSET), "dy": rng.uniform(-OFFSET, OFFSET),
              "dz": rng.uniform(-OFFSET, OFFSET), "rx": rng.uniform(-TILT, TILT), "ry": rng.uniform(-TILT, TILT)}
-    profile = load_profile("twin", ["twin.scene=pin", f"twin.pin_position=[{x!r}, {y!r}]",
+    profile = load_profile("twin", ["drivers.ft.options.scene.name=pin", f"drivers.ft.options.scene.pin_position=[{x!r}, {y!r}]",
                                     f"drivers.ft.options.seed={seed}",
-                                    *(f"twin.error.{k}={v!r}" for k, v in error.items())])
+                                    *(f"drivers.ft.options.scene.error.{k}={v!r}" for k, v in error.items())])
     level = profile.motions.level
     with Session(profile, "approach", out=tmp_path) as s:
         steps = approach(s, relieve=False)

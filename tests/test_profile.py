@@ -71,7 +71,7 @@ def test_twin_extends_thesis() -> None:
     assert twin.bias.samples == thesis.bias.samples == 4  # thesis 4, built-in default 20
     assert twin.tool.flange_to_tool.xyz[2] == pytest.approx(0.1624)
     # Table 3.1 tolerances, written in inches and degrees, stored in m and rad:
-    bounds = twin.twin.error_bounds
+    bounds = twin.drivers.ft.options.scene.error_bounds
     assert (bounds.dx, bounds.dy, bounds.dz) == pytest.approx(
         (0.37 * INCH, 0.34 * INCH, 0.25 * INCH), rel=1e-12)
     assert (bounds.rx, bounds.ry, bounds.rz) == pytest.approx(
@@ -115,12 +115,13 @@ def test_set_quantity_strings_and_plain_numbers() -> None:
 
 def test_set_lists_booleans_integers_and_new_option_keys() -> None:
     p = load_profile("twin", ["motions.approach.direction=[0,0,-1]", "tool.flange_to_tool.xyz=[0, 0, 100 mm]",
-                              "loop.realtime=true", "twin.seed=7", "drivers.ft.options.port=/dev/ttyUSB1",
+                              "loop.realtime=true", "drivers.ft.options.scene.seed=7",
+                              "drivers.ft.options.port=/dev/ttyUSB1",
                               "name=my-run"])
     assert p.motions.approach.direction == (0.0, 0.0, -1.0)
     assert p.tool.flange_to_tool.xyz == pytest.approx((0.0, 0.0, 0.1))
     assert p.loop.realtime is True
-    assert p.twin.seed == 7
+    assert p.drivers.ft.options.scene.seed == 7
     assert p.drivers.ft.options == {"port": "/dev/ttyUSB1"}
     assert p.name == "my-run"
 

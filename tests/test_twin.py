@@ -411,7 +411,7 @@ def test_seeded_pose_error_is_reproducible_and_within_the_bounds() -> None:
 
 
 def twin_block(*overrides: str) -> Any:
-    return load_profile("twin", ["twin.scene=block", *overrides])
+    return load_profile("twin", ["drivers.ft.options.scene.name=block", *overrides])
 
 
 def test_session_approach_finds_the_block_and_relieves(tmp_path: Path) -> None:
@@ -431,13 +431,13 @@ def test_session_approach_finds_the_block_and_relieves(tmp_path: Path) -> None:
 
 
 def test_a_raised_block_is_met_earlier(tmp_path: Path) -> None:
-    with Session(twin_block("twin.error.dz=6 mm"), "approach", out=tmp_path) as s:
+    with Session(twin_block("drivers.ft.options.scene.error.dz=6 mm"), "approach", out=tmp_path) as s:
         steps = approach(s, relieve=False)
     assert steps[0].ok and 0.014 <= steps[0].evidence["distance"] <= 0.0155
 
 
 def test_cli_approach_on_the_twin_block(tmp_path: Path) -> None:
-    result = CliRunner().invoke(cli, ["approach", "--profile", "twin", "--set", "twin.scene=block",
+    result = CliRunner().invoke(cli, ["approach", "--profile", "twin", "--set", "drivers.ft.options.scene.name=block",
                                       "--out", str(tmp_path), "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)

@@ -54,7 +54,7 @@ class Record(Hold):
 
 def identify(tmp_path: Path, *overrides: str) -> tuple[dict[str, Any], np.ndarray, dict[str, Any]]:
     """Approach the pin; return the contact evidence, 20 static samples held at contact, the ground truth."""
-    with Session(load_profile("twin", ["twin.scene=pin", *overrides]), "approach", out=tmp_path) as s:
+    with Session(load_profile("twin", ["drivers.ft.options.scene.name=pin", *overrides]), "approach", out=tmp_path) as s:
         steps = approach(s, relieve=False)
         assert steps[0].ok and steps[0].reason == "contact", steps
         s.run(Hold(SETTLE_TICKS))
@@ -67,8 +67,8 @@ def identify(tmp_path: Path, *overrides: str) -> tuple[dict[str, Any], np.ndarra
 
 
 def test_pin_tip_lies_clearance_below_the_plate_at_pin_position_with_the_pose_error(tmp_path: Path) -> None:
-    with Session(load_profile("twin", ["twin.scene=pin", "twin.pin_position=[30 mm, -10 mm]",
-                                       "twin.error.dx=2 mm", "twin.error.dz=1 mm"]), "approach",
+    with Session(load_profile("twin", ["drivers.ft.options.scene.name=pin", "drivers.ft.options.scene.pin_position=[30 mm, -10 mm]",
+                                       "drivers.ft.options.scene.error.dx=2 mm", "drivers.ft.options.scene.error.dz=1 mm"]), "approach",
                  out=tmp_path) as s:
         truth = s.context.simulation.ground_truth()  # type: ignore[union-attr]
         start = np.array(truth["tool_pose"])
@@ -88,7 +88,7 @@ def test_contact_identification_on_the_pin_recovers_its_position(tmp_path: Path,
     2.46 mm; the twin gives 0.6-2.9 mm), whose filter lag and speed-dependent vibration bias the reading taken
     while still moving."""
     x, y = POINTS[point]
-    evidence, samples, truth = identify(tmp_path, f"twin.pin_position=[{x * 1e3} mm, {y * 1e3} mm]", "twin.seed=2",
+    evidence, samples, truth = identify(tmp_path, f"drivers.ft.options.scene.pin_position=[{x * 1e3} mm, {y * 1e3} mm]", "drivers.ft.options.scene.seed=2",
                                         f"drivers.ft.options.model={sensor}")
     true_xy = np.array(truth["pin_contact_tool"][:2])
     assert np.linalg.norm(true_xy - np.array(truth["pin_tip_tool"][:2])) < 2e-4  # the tilt's shift is small
@@ -106,8 +106,8 @@ def test_contact_identification_on_the_pin_recovers_its_position(tmp_path: Path,
 
 
 def test_cli_approach_meets_the_pin_and_its_wrench_locates_it(tmp_path: Path) -> None:
-    result = CliRunner().invoke(cli, ["approach", "--profile", "twin", "--set", "twin.scene=pin",
-                                      "--set", "twin.pin_position=[30 mm, 0 mm]", "--out", str(tmp_path), "--json"])
+    result = CliRunner().invoke(cli, ["approach", "--profile", "twin", "--set", "drivers.ft.options.scene.name=pin",
+                                      "--set", "drivers.ft.options.scene.pin_position=[30 mm, 0 mm]", "--out", str(tmp_path), "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
     contact = data["steps"][1]  # after the fingers opened

@@ -34,38 +34,26 @@ that geometry; `bench/twin_tolerance.py` measures them in the physics, beside Ta
 Y and about Z together (8.6 mm at a notch) still seat: Table 3.1's values are single-axis upper bounds, and
 combinations tolerate less (3.3).
 
-The lug is two static bodies, compounds of convex pieces (boxes and 45° prisms), since PyBullet collides convex
-shapes; the
-fingers are two prismatic links of the arm's model (`puma_urdf`), so their contacts load the wrist sensor.
+This module is the geometry alone (no PyBullet): the options, the fingers' shape and joint range, the lug's convex
+pieces and the seat. In the physics the lug is two static bodies, compounds of those pieces (`scenes.LugScene`),
+and the fingers are two prismatic links of the arm's model (`puma_urdf`), so their contacts load the wrist sensor.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from ftgrasp import spatial
-from ftgrasp.errors import DriverError
 from ftgrasp.quantities import Length, Mass
-
-if TYPE_CHECKING:
-    from drivers.twin.scenes import SceneOptions
-    from drivers.twin.world import TwinWorld
 
 Array = NDArray[np.float64]
 #: How far the finger plate's inner face stands back from the base of its wedge and ridge (m).
 RELIEF = 0.0005
-#: Collision margin of the lug's pieces and the fingers (m): see `LugScene`.
-COLLISION_MARGIN = 2e-5
-#: The most children PyBullet's shape arrays hold (its MAX_COMPOUND_COLLISION_SHAPES).
-COMPOUND_LIMIT = 16
 
 
 class LugOptions(BaseModel):
@@ -106,9 +94,6 @@ class FingerGeometry:
     def opening(self, q: float) -> float:
         """The gripper's opening readout (m, 0 closed to stroke open) for a half gap q."""
         return 2.0 * (q - self.q_closed)
-
-    def half_gap(self, opening: float) -> float:
-        return self.q_closed + 0.5 * opening
 
 
 def finger_geometry(o: LugOptions, stroke: float) -> FingerGeometry:
@@ -211,98 +196,9 @@ def seat_transform(o: LugOptions) -> Array:
     return T
 
 
-class LugScene:
-    """The lug, ``approach_height`` below S at the start (the approach point is 5 cm above the lug frame).
-
-    The nominal lug frame is S at the start · Trans(0, 0, approach_height) · Rx(π); the true one is it times
-    the pose error. ``ground_truth`` gives ``lug_pose`` (4x4, base), ``top_normal``, the ideal seated S
-    (``seat_pose``), the seated opening the geometry gives and, from the world's measured tool pose, the seat
-    error (``seat_error_mm``, ``seat_error_deg``: the tool's pose against ``seat_pose``).
-    """
-
-    name = "lug"
-
-    def __init__(self, world: TwinWorld, error: dict[str, float], options: SceneOptions) -> None:
-        from drivers.twin.scenes import POINTS_PER_FACE, _quaternion, error_transform
-
-        p, cid = world.p, world.client
-        o = options.lug
-        self.world = world
-        self.options = options
-        self.lug = o
-        self.error = error
-        self.nominal = world.tool_start @ spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, o.approach_height))
-        self.pose = self.nominal @ error_transform(error)
-        self.seat = self.pose @ seat_transform(o)
-        quat = _quaternion(self.pose[:3, :3])
-        boxes, prisms = lug_pieces(o)
-        colour = [0.55, 0.58, 0.66, 1.0]
-        # Static bodies whose collision shapes are compounds of the pieces: 17 separate static bodies cost PyBullet
-        # about 5 µs a step (it visits each as a multibody), two compounds almost nothing. PyBullet's shape arrays
-        # hold at most `COMPOUND_LIMIT` children (more are dropped, or crash a visual array), and they take convex
-        # hulls only from files, so the prisms are written as OBJ files for the moment it takes to load them.
-        pieces: list[tuple[int, list[float], list[float], str]] = []  # (type, half extents, centre in L, file)
-        self.bodies: list[int] = []
-        with tempfile.TemporaryDirectory(prefix="ftgrasp_lug_") as folder:
-            for centre, half in boxes:
-                pieces.append((p.GEOM_BOX, half.tolist(), centre.tolist(), ""))
-            for k, vertices in enumerate(prisms):
-                centre = vertices.mean(axis=0)
-                local = (vertices - centre).tolist()  # plain floats: a numpy scalar's repr is not a number
-                path = os.path.join(folder, f"prism{k}.obj")
-                with open(path, "w", encoding="utf-8") as f:
-                    f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in local)
-                    f.writelines(f"f {i + 1} {j + 1} {m + 1}\n" for i, j, m in prism_faces(len(local) // 2))
-                pieces.append((p.GEOM_MESH, [0.0, 0.0, 0.0], centre.tolist(), path))
-            for first in range(0, len(pieces), COMPOUND_LIMIT):
-                self.bodies.append(self._compound(pieces[first:first + COMPOUND_LIMIT], colour, quat))
-        for body in self.bodies:
-            # Bullet pads a convex hull by its collision margin (1 mm here), which would fill the 0.15 mm fit and
-            # jam wedges and ridges millimetres short of the seat; boxes keep their margin inside. Set on a
-            # compound, the margin reaches every child (measured: a hull's distance to a probe grows by 0.98 mm).
-            p.changeDynamics(body, -1, collisionMargin=COLLISION_MARGIN, physicsClientId=cid)
-            p.changeDynamics(body, -1, contactStiffness=options.stiffness / POINTS_PER_FACE,
-                             contactDamping=options.damping / POINTS_PER_FACE, lateralFriction=options.friction,
-                             physicsClientId=cid)
-
-    def _compound(self, pieces: list[tuple[int, list[float], list[float], str]], colour: list[float],
-                  quat: list[float]) -> int:
-        """One static body at the lug frame made of ``pieces`` (at most `COMPOUND_LIMIT`)."""
-        p, cid = self.world.p, self.world.client
-        types = [piece[0] for piece in pieces]
-        halves = [piece[1] for piece in pieces]
-        positions = [piece[2] for piece in pieces]
-        files = [piece[3] for piece in pieces]
-        ones = [[1.0, 1.0, 1.0]] * len(pieces)
-        shape = p.createCollisionShapeArray(types, halfExtents=halves, fileNames=files, meshScales=ones,
-                                            collisionFramePositions=positions, physicsClientId=cid)
-        visual = p.createVisualShapeArray(types, halfExtents=halves, fileNames=files, meshScales=ones,
-                                          visualFramePositions=positions, rgbaColors=[colour] * len(pieces),
-                                          physicsClientId=cid)
-        if shape < 0 or visual < 0:
-            raise DriverError("twin: PyBullet could not build the lug's shape")
-        body: int = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, baseVisualShapeIndex=visual,
-                                      basePosition=self.pose[:3, 3].tolist(), baseOrientation=quat,
-                                      physicsClientId=cid)
-        if len(p.getCollisionShapeData(body, -1, physicsClientId=cid)) != len(pieces):
-            raise DriverError("twin: PyBullet dropped pieces of the lug's shape")
-        return body
-
-    def ground_truth(self) -> dict[str, Any]:
-        truth: dict[str, Any] = {
-            "scene": self.name, "lug_pose": self.pose.tolist(), "nominal_lug_pose": self.nominal.tolist(),
-            "top_normal": self.pose[:3, 2].tolist(), "seat_pose": self.seat.tolist(),
-            "pose_error": dict(self.error), "contact_stiffness": self.options.stiffness,
-        }
-        fingers = getattr(self.world, "fingers", None)
-        if fingers is not None:
-            truth["seated_opening"] = fingers.opening(fingers.q_seat)
-        return truth
-
-    def seat_error(self, tool_pose: Array) -> tuple[float, float]:
-        """How far the tool frame ``tool_pose`` (base) is from the ideal seat: (mm, deg)."""
-        rel = spatial.inverse(self.seat) @ tool_pose
-        position_mm = float(np.linalg.norm(rel[:3, 3])) * 1e3
-        angle = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(rel[:3, :3])) - 1.0) / 2.0))))
-        return position_mm, angle
-
+def seat_error(seat: Array, tool_pose: Array) -> tuple[float, float]:
+    """How far the tool frame ``tool_pose`` is from the seat ``seat`` (both 4x4, one frame): (mm, deg)."""
+    rel = spatial.inverse(seat) @ tool_pose
+    position_mm = float(np.linalg.norm(rel[:3, 3])) * 1e3
+    angle = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(rel[:3, :3])) - 1.0) / 2.0))))
+    return position_mm, angle

@@ -31,8 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ftgrasp.control.base import Array, Finished, Motion, Step, Tick
-from ftgrasp.control.translational import _positive, unit_vector
+from ftgrasp.control.base import Array, Finished, Motion, Step, Tick, positive, unit_vector
 
 if TYPE_CHECKING:
     from ftgrasp.profile import BackdriveSettings
@@ -61,13 +60,13 @@ class Backdrive(Motion):
                  max_ticks: int, reference_wrench: ArrayLike | None = None, frame: Array | None = None) -> None:
         super().__init__(max_ticks, frame)
         self.direction = unit_vector(direction, "direction")
-        self.increment = _positive(increment, "increment")
+        self.increment = positive(increment, "increment")
         thr = float(force_threshold)
         if not (math.isfinite(thr) and thr <= 0.0):
             raise ValueError("force_threshold is the contact force along the direction at which the backdrive "
                              f"stops; the contact pushes along −u, so it must be ≤ 0 (e.g. −11.12 N), got {thr!r}")
         self.force_threshold = thr
-        self.max_distance = _positive(max_distance, "max_distance")
+        self.max_distance = positive(max_distance, "max_distance")
         self.reference_wrench = _wrench6(reference_wrench, "reference_wrench")
         self._u = tuple(self.direction.tolist())
         self.delta_force = 0.0
@@ -80,7 +79,7 @@ class Backdrive(Motion):
                       reference_wrench: ArrayLike | None = None, frame: Array | None = None) -> Backdrive:
         """From the profile's ``motions.backdrive``: increment = speed × period; ``direction`` is the approach
         direction it reverses."""
-        return cls(direction, settings.speed * _positive(period, "period"), settings.force_threshold,
+        return cls(direction, settings.speed * positive(period, "period"), settings.force_threshold,
                    settings.max_distance, settings.max_ticks, reference_wrench, frame)
 
     def _step(self, tick: Tick) -> Step | Finished:

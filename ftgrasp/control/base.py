@@ -15,12 +15,13 @@ setpoint goes through the same safety checks in the session.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
@@ -62,7 +63,32 @@ class Finished:
     data: dict[str, Any] = field(default_factory=dict)
 
 
-ZERO3: Array = np.zeros(3)
+# --- the validators the laws share -------------------------------------------------------------------
+def unit_vector(v: ArrayLike, name: str) -> Array:
+    """``v`` (3,) scaled to unit length; ValueError for a wrong shape, a non-finite or a zero vector."""
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (3,):
+        raise ValueError(f"{name} must have 3 components, got {a.shape[0]}")
+    n = float(np.linalg.norm(a))
+    if not math.isfinite(n) or n == 0.0:
+        raise ValueError(f"{name} must be a finite non-zero vector, got {a.tolist()}")
+    return a / n
+
+
+def positive(value: float, name: str) -> float:
+    """``value`` as a float; ValueError unless it is finite and > 0."""
+    v = float(value)
+    if not (math.isfinite(v) and v > 0.0):
+        raise ValueError(f"{name} must be positive, got {value!r}")
+    return v
+
+
+def fraction(value: float, name: str) -> float:
+    """``value`` as a float; ValueError unless it lies in [0, 1)."""
+    v = float(value)
+    if not 0.0 <= v < 1.0:
+        raise ValueError(f"{name} must be in [0, 1), got {value!r}")
+    return v
 
 
 class Motion(ABC):

@@ -35,8 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ftgrasp.control.backdrive import _wrench6
-from ftgrasp.control.base import Array, Finished, Motion, Step, Tick
-from ftgrasp.control.translational import _positive
+from ftgrasp.control.base import Array, Finished, Motion, Step, Tick, positive
 
 if TYPE_CHECKING:
     from ftgrasp.profile import ForceFeedbackSettings
@@ -100,7 +99,7 @@ class DirectForceFeedback(Motion):
                       frame: Array | None = None) -> DirectForceFeedback:
         """From the profile's ``motions.force_feedback`` (gains are per tick, as the thesis's K);
         ``feedforward_velocity`` (m/s) becomes the per-tick feed-forward dp = velocity × period."""
-        period = _positive(period, "period")
+        period = positive(period, "period")
         ff = None
         if feedforward_velocity is not None:
             vx, vy, vz = _vec3(feedforward_velocity, "feedforward_velocity")

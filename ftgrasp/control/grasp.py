@@ -41,9 +41,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ftgrasp.control.backdrive import _wrench6
-from ftgrasp.control.base import Array, Finished, Motion, Step, Tick
+from ftgrasp.control.base import Array, Finished, Motion, Step, Tick, positive
 from ftgrasp.control.force_feedback import _non_negative, _vec3
-from ftgrasp.control.translational import _positive
 
 __all__ = ["FingerClose"]
 
@@ -72,11 +71,11 @@ class FingerClose(Motion):
         if int(settle_ticks) < 1:
             raise ValueError(f"settle_ticks must be at least 1, got {settle_ticks!r}")
         self.settle_ticks = int(settle_ticks)
-        self.stopped = _positive(stopped, "stopped")
+        self.stopped = positive(stopped, "stopped")
         self.engage_force = _non_negative(engage_force, "engage_force")
         self.follow = _non_negative(follow, "follow")
-        self.max_step = _positive(max_step, "max_step")
-        self.max_turn = _positive(max_turn, "max_turn")
+        self.max_step = positive(max_step, "max_step")
+        self.max_turn = positive(max_turn, "max_turn")
         self._ref = _wrench6(reference_wrench, "reference_wrench")
         self._last_opening: float | None = None
         self._window: deque[list[float]] = deque(maxlen=self.settle_ticks)

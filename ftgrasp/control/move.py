@@ -35,8 +35,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ftgrasp.control.base import Array, Finished, Motion, Step, Tick
-from ftgrasp.control.translational import _positive
+from ftgrasp.control.base import Array, Finished, Motion, Step, Tick, positive
 
 if TYPE_CHECKING:
     from ftgrasp.profile import MoveSettings
@@ -102,10 +101,10 @@ class PositionMove(Motion):
         super().__init__(max_ticks, frame)
         self.target_p = self._vec(target_p, "target_p")
         self.target_r = self._vec(target_r, "target_r")
-        self.speed = _positive(speed, "speed")
-        self.angular_speed = _positive(angular_speed, "angular_speed")
-        self.acceleration = _positive(acceleration, "acceleration")
-        self.period = _positive(period, "period")
+        self.speed = positive(speed, "speed")
+        self.angular_speed = positive(angular_speed, "angular_speed")
+        self.acceleration = positive(acceleration, "acceleration")
+        self.period = positive(period, "period")
         if shape not in ("trapezoid", "minimum_jerk"):
             raise ValueError(f"shape must be 'trapezoid' or 'minimum_jerk', got {shape!r}")
         self.shape: Shape = shape

@@ -82,8 +82,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ftgrasp.control.base import Array, Finished, Motion, Step, Tick
-from ftgrasp.control.translational import _fraction, _positive, unit_vector
+from ftgrasp.control.base import Array, Finished, Motion, Step, Tick, fraction, positive, unit_vector
 
 if TYPE_CHECKING:
     from ftgrasp.profile import LevelSettings
@@ -108,10 +107,10 @@ class RotationalAccommodation(Motion):
             raise ValueError(f"axis must lie in the XY plane of the motion frame (z = 0), got {raw.tolist()}")
         u[2] = 0.0
         self.axis = u
-        self.increment = _positive(increment, "increment")
-        self.torque_threshold = _positive(torque_threshold, "torque_threshold")
-        self.max_angle = _positive(max_angle, "max_angle")
-        self.stall_fraction = _fraction(stall_fraction, "stall_fraction")
+        self.increment = positive(increment, "increment")
+        self.torque_threshold = positive(torque_threshold, "torque_threshold")
+        self.max_angle = positive(max_angle, "max_angle")
+        self.stall_fraction = fraction(stall_fraction, "stall_fraction")
         self.gain = self.increment / self.torque_threshold    # K
         self._stall_speed = self.stall_fraction * self.increment
         self._t_init = (0.0, 0.0, 0.0)
@@ -153,7 +152,7 @@ class RotationalAccommodation(Motion):
         (see `about_contact`) or an ``axis`` (with an optional ``frame``)."""
         if (axis is None) == (point is None):
             raise ValueError("give exactly one of axis or point")
-        inc = settings.angular_speed * _positive(period, "period")
+        inc = settings.angular_speed * positive(period, "period")
         if point is not None:
             if frame is not None:
                 raise ValueError("frame is implied by point; do not give both")
@@ -230,23 +229,23 @@ class FlushAccommodation(Motion):
                  direction: ArrayLike = (0.0, 0.0, 1.0), flush_torque: ArrayLike = (0.0, 0.0),
                  max_force: float | None = None) -> None:
         super().__init__(max_ticks, frame)
-        self.increment = _positive(increment, "increment")
-        self.torque_threshold = _positive(torque_threshold, "torque_threshold")
+        self.increment = positive(increment, "increment")
+        self.torque_threshold = positive(torque_threshold, "torque_threshold")
         self.gain = self.increment / self.torque_threshold
-        self.band = _positive(band, "band")
+        self.band = positive(band, "band")
         if int(settle_ticks) < 1:
             raise ValueError(f"settle_ticks must be at least 1, got {settle_ticks!r}")
         self.settle_ticks = int(settle_ticks)
-        self.hold_force = _positive(hold_force, "hold_force")
-        self.max_force = math.inf if max_force is None else _positive(max_force, "max_force")
+        self.hold_force = positive(hold_force, "hold_force")
+        self.max_force = math.inf if max_force is None else positive(max_force, "max_force")
         if self.max_force < self.hold_force:
             raise ValueError(f"max_force ({max_force!r} N) must be at least hold_force ({hold_force!r} N)")
-        self.force_gain = _positive(force_gain, "force_gain")
-        self.force_increment = _positive(force_increment, "force_increment")
+        self.force_gain = positive(force_gain, "force_gain")
+        self.force_increment = positive(force_increment, "force_increment")
         self.min_force = float(min_force)
         if not (math.isfinite(self.min_force) and self.min_force >= 0.0):
             raise ValueError(f"min_force must be ≥ 0, got {min_force!r}")
-        self.max_angle = _positive(max_angle, "max_angle")
+        self.max_angle = positive(max_angle, "max_angle")
         self.direction = unit_vector(direction, "direction")
         ref = np.asarray(flush_torque, dtype=np.float64).reshape(-1)
         if ref.shape != (2,) or not np.all(np.isfinite(ref)):
@@ -265,7 +264,7 @@ class FlushAccommodation(Motion):
                       flush_torque: ArrayLike = (0.0, 0.0), max_force: float | None = None) -> FlushAccommodation:
         """From the profile's ``motions.level``: ΔR = angular_speed × period, K = ΔR / torque_threshold, the
         angle and tick budgets and ``min_force``; the rest as given (see the class)."""
-        inc = settings.angular_speed * _positive(period, "period")
+        inc = settings.angular_speed * positive(period, "period")
         return cls(inc, settings.torque_threshold, band, settle_ticks, hold_force, force_gain, force_increment,
                    settings.min_force, settings.max_angle, settings.max_ticks, frame, direction=direction,
                    flush_torque=flush_torque, max_force=max_force)

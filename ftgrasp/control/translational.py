@@ -38,37 +38,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ftgrasp.control.base import Array, Finished, Motion, Step, Tick
+from ftgrasp.control.base import Array, Finished, Motion, Step, Tick, fraction, positive, unit_vector
 
 if TYPE_CHECKING:
     from ftgrasp.profile import ApproachSettings
 
-__all__ = ["TranslationalAccommodation", "unit_vector"]
-
-
-def unit_vector(v: ArrayLike, name: str) -> Array:
-    """``v`` (3,) scaled to unit length; ValueError for a wrong shape, a non-finite or a zero vector."""
-    a = np.asarray(v, dtype=np.float64).reshape(-1)
-    if a.shape != (3,):
-        raise ValueError(f"{name} must have 3 components, got {a.shape[0]}")
-    n = float(np.linalg.norm(a))
-    if not math.isfinite(n) or n == 0.0:
-        raise ValueError(f"{name} must be a finite non-zero vector, got {a.tolist()}")
-    return a / n
-
-
-def _positive(value: float, name: str) -> float:
-    v = float(value)
-    if not (math.isfinite(v) and v > 0.0):
-        raise ValueError(f"{name} must be positive, got {value!r}")
-    return v
-
-
-def _fraction(value: float, name: str) -> float:
-    v = float(value)
-    if not 0.0 <= v < 1.0:
-        raise ValueError(f"{name} must be in [0, 1), got {value!r}")
-    return v
+__all__ = ["TranslationalAccommodation"]
 
 
 class TranslationalAccommodation(Motion):
@@ -83,13 +58,13 @@ class TranslationalAccommodation(Motion):
                  stall_fraction: float = 0.0) -> None:
         super().__init__(max_ticks, frame)
         self.direction = unit_vector(direction, "direction")
-        self.increment = _positive(increment, "increment")
-        self.force_threshold = _positive(force_threshold, "force_threshold")
-        self.max_distance = _positive(max_distance, "max_distance")
+        self.increment = positive(increment, "increment")
+        self.force_threshold = positive(force_threshold, "force_threshold")
+        self.max_distance = positive(max_distance, "max_distance")
         self.position_tolerance = float(position_tolerance)
         if not (math.isfinite(self.position_tolerance) and self.position_tolerance >= 0.0):
             raise ValueError(f"position_tolerance must be ≥ 0, got {position_tolerance!r}")
-        self.stall_fraction = _fraction(stall_fraction, "stall_fraction")
+        self.stall_fraction = fraction(stall_fraction, "stall_fraction")
         self._u = tuple(self.direction.tolist())
         self._slow_limit = -(1.0 - self.stall_fraction) * self.force_threshold
         self._f_init = (0.0, 0.0, 0.0)
@@ -108,7 +83,7 @@ class TranslationalAccommodation(Motion):
     def from_settings(cls, settings: ApproachSettings, period: float, frame: Array | None = None, *,
                       stall_fraction: float = 0.0) -> TranslationalAccommodation:
         """From the profile's ``motions.approach``: ΔP = speed × period."""
-        return cls(settings.direction, settings.speed * _positive(period, "period"), settings.force_threshold,
+        return cls(settings.direction, settings.speed * positive(period, "period"), settings.force_threshold,
                    settings.max_distance, settings.position_tolerance, settings.max_ticks, frame,
                    stall_fraction=stall_fraction)
 

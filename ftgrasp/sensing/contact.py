@@ -36,6 +36,7 @@ point), leaving one check:
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -50,6 +51,7 @@ Array = NDArray[np.float64]
 
 __all__ = [
     "ContactEstimate",
+    "ContactKind",
     "Cylinder",
     "Plane",
     "Sphere",
@@ -281,14 +283,39 @@ def axis_contact(w: ArrayLike, surface: Surface) -> Array | None:
 
 
 # --- many samples ------------------------------------------------------------------------------------------
+class ContactKind(enum.Enum):
+    """What the samples say the contact is; the value is the word that starts `ContactEstimate.reason`.
+
+    A point fits the torques (``POINT``). A line or area contact cannot give a point (5.3.1); it shows as a couple
+    about the force axis (``LINE_COUPLE``: friction twisting the edge) or as a centre of pressure that moved while
+    the load settled (``LINE_MOVES``); either way the fitted point is its centre of pressure. The others are
+    refusals with no usable point: the force too small (``TOO_SMALL``), pulling away (``PULLS``), its axis missing
+    the surface (``MISSES``), the point off the face (``OUTSIDE``). Whether a line contact is in fact the whole
+    face (a plane contact) is for the caller to judge from the torque it leaves.
+    """
+
+    POINT = "point"
+    LINE_COUPLE = "couple"
+    LINE_MOVES = "moves"
+    TOO_SMALL = "too small"
+    PULLS = "pulls"
+    MISSES = "misses"
+    OUTSIDE = "outside"
+
+    @property
+    def line(self) -> bool:
+        """A line (or area) contact: its centre of pressure is the point, not a point contact."""
+        return self in (ContactKind.LINE_COUPLE, ContactKind.LINE_MOVES)
+
+
 @dataclass(frozen=True, eq=False)  # array fields: compare values explicitly
 class ContactEstimate:
     """The contact point from many static samples.
 
     ``point`` (3,) m in S (NaN when no point could be formed); ``covariance`` (3×3, m², in the surface's
     tangent plane); ``std_mm``: √trace(covariance), the RMS radial uncertainty in mm; ``residual``: RMS torque
-    residual of the point fit per component (N·m); ``ok``/``reason``: accepted, or why not (starts with one of
-    "too small", "pulls", "misses", "outside", "couple", "moves"); ``normal_force``: the mean force pressing
+    residual of the point fit per component (N·m); ``ok``/``reason``: accepted, or why not, for people;
+    ``kind``: what the contact is (`ContactKind`), for code to branch on; ``normal_force``: the mean force pressing
     into the surface (N); ``couple``: the mean torque about the force axis (N·m, 0 for a point force);
     ``checked``: whether the couple and movement checks ran (they need a noise level: given, or enough samples
     to estimate it).
@@ -301,15 +328,16 @@ class ContactEstimate:
     residual: float
     ok: bool
     reason: str
+    kind: ContactKind = ContactKind.POINT
     normal_force: float = math.nan
     couple: float = math.nan
     checked: bool = False
 
 
-def _rejected(reason: str, n: int, point: Array | None = None, **extra: float) -> ContactEstimate:
+def _rejected(kind: ContactKind, reason: str, n: int, point: Array | None = None, **extra: float) -> ContactEstimate:
     nan3 = np.full(3, math.nan)
     return ContactEstimate(point=nan3 if point is None else point, covariance=np.full((3, 3), math.nan),
-                           std_mm=math.nan, n_samples=n, residual=math.nan, ok=False, reason=reason,
+                           std_mm=math.nan, n_samples=n, residual=math.nan, ok=False, reason=reason, kind=kind,
                            normal_force=extra.get("normal_force", math.nan), couple=extra.get("couple", math.nan))
 
 
@@ -375,20 +403,23 @@ def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min
     f_mean, t_mean = F.mean(axis=0), T.mean(axis=0)
     f_norm = float(np.linalg.norm(f_mean))
     if f_norm < min_force:
-        return _rejected(f"too small: contact force {f_norm:.3g} N, below min_force {min_force:.3g} N", n,
+        return _rejected(ContactKind.TOO_SMALL,
+                         f"too small: contact force {f_norm:.3g} N, below min_force {min_force:.3g} N", n,
                          normal_force=f_norm)
     c0, _, _ = wrench_axis(np.concatenate([f_mean, t_mean]))
     p = _pushing_root(surf, c0, f_mean)
     if p is None:
         roots = surf.roots(c0, f_mean)
         if roots:
-            return _rejected("pulls: the force pulls the tool away from the surface where its axis meets it "
+            return _rejected(ContactKind.PULLS,
+                             "pulls: the force pulls the tool away from the surface where its axis meets it "
                              "(no contact, or the wrench sign is wrong: it must be the force on the tool)", n)
-        return _rejected(f"misses: {_miss(surf, c0, f_mean)}", n)
+        return _rejected(ContactKind.MISSES, f"misses: {_miss(surf, c0, f_mean)}", n)
     normal = surf.normal_at(p)
     f_n = -float(f_mean @ normal)
     if f_n < min_force:
-        return _rejected(f"too small: normal force {f_n:.3g} N, below min_force {min_force:.3g} N", n, p,
+        return _rejected(ContactKind.TOO_SMALL,
+                         f"too small: normal force {f_n:.3g} N, below min_force {min_force:.3g} N", n, p,
                          normal_force=f_n)
 
     # Least squares on the surface: J(p) = pᵀMp − 2bᵀp + const with t_i = −[f_i]× p.
@@ -417,13 +448,15 @@ def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min
     couple = float(c.mean())
     base = {"normal_force": f_n, "couple": couple}
 
-    def result(ok: bool, reason: str, checked: bool) -> ContactEstimate:
+    def result(ok: bool, reason: str, checked: bool, kind: ContactKind = ContactKind.POINT) -> ContactEstimate:
         return ContactEstimate(point=p, covariance=cov, std_mm=math.sqrt(max(float(np.trace(cov)), 0.0)) * 1e3,
-                               n_samples=n, residual=residual, ok=ok, reason=reason, checked=checked, **base)
+                               n_samples=n, residual=residual, ok=ok, reason=reason, kind=kind, checked=checked,
+                               **base)
 
     off = surf.outside(p)
     if off:
-        return result(False, f"outside: the point is {off} (a contact at the edge or elsewhere on the tool)", False)
+        return result(False, f"outside: the point is {off} (a contact at the edge or elsewhere on the tool)", False,
+                      ContactKind.OUTSIDE)
 
     # Noise of the couple and of the residual across the force, per sample: the torque noise plus the force
     # noise times the lever arm (t_i·f̂_i picks up |p × f|·σ_f/|f| from a force error).
@@ -445,12 +478,12 @@ def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min
     if abs(couple) > max(k_sigma * se_c, min_couple):
         return result(False, f"couple: {couple:.3g} N·m about the force axis ({abs(couple) / se_c:.1f} standard "
                              "errors; a single point force has none): a line or area contact being twisted, or "
-                             "torsional friction", True)
+                             "torsional friction", True, ContactKind.LINE_COUPLE)
     rms_perp = math.sqrt(float(np.sum(r_perp * r_perp)) / max(2 * n - 2, 1))
     if n > 1 and rms_perp > residual_ratio * sigma_perp:
         return result(False, f"moves: the torques do not fit one point (residual {rms_perp:.3g} N·m against "
                              f"noise {sigma_perp:.3g} N·m): the centre of pressure moved — a line or area "
-                             "contact, or the tool slid", True)
+                             "contact, or the tool slid", True, ContactKind.LINE_MOVES)
     return result(True, "", True)
 
 

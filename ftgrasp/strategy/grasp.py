@@ -44,7 +44,8 @@ from ftgrasp.strategy.level import level
 AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
 
 
-def _measured_tool(session: Session) -> np.ndarray:
+def measured_tool(session: Session) -> np.ndarray:
+    """The tool frame S where the arm says it is (4x4, base frame)."""
     return session.arm.read().flange @ session.E
 
 
@@ -53,7 +54,7 @@ def pose_change(session: Session) -> dict[str, float]:
     tool Z), in the start tool frame: dx, dy, dz (m) and the rotation vector rx, ry, rz (rad)."""
     s = session.profile.strategy
     nominal = spatial.transform(None, (0.0, 0.0, s.approach_height - s.seat_offset))
-    rel = spatial.inverse(session.tool_start @ nominal) @ _measured_tool(session)
+    rel = spatial.inverse(session.tool_start @ nominal) @ measured_tool(session)
     r = spatial.log_so3(rel[:3, :3])
     return {"dx": float(rel[0, 3]), "dy": float(rel[1, 3]), "dz": float(rel[2, 3]),
             "rx": float(r[0]), "ry": float(r[1]), "rz": float(r[2])}
@@ -241,16 +242,6 @@ def _ready(session: Session) -> StepResult | None:
         return StepResult("prepare", False, "the gripper reports no finger opening: the grasp needs it to follow "
                           "the fingers as they close and to verify the seat (3.3); use a gripper with an opening "
                           "readout", {"driver": session.gripper.name})
-    scene = getattr(session.context.simulation, "scene", None)
-    lug = getattr(scene, "lug", None)
-    s = session.profile.strategy
-    if lug is not None:
-        for ours, theirs, key in ((s.approach_height, lug.approach_height, "approach_height"),
-                                  (s.seat_offset, lug.seat_gap, "seat_gap")):
-            if abs(ours - theirs) > 1e-6:
-                return StepResult("prepare", False, f"the strategy and the twin's lug disagree: strategy "
-                                  f"{ours * 1e3:.2f} mm against drivers.ft.options.scene.lug.{key} "
-                                  f"{theirs * 1e3:.2f} mm; set both", {})
     return None
 
 
@@ -297,13 +288,3 @@ def release(session: Session) -> list[StepResult]:
     end = session.run(depart)
     steps.append(StepResult("depart", end.ok, end.reason, {"distance_mm": round(rest * 1e3, 3)}))
     return steps
-
-
-def seat_error(session: Session) -> dict[str, float] | None:
-    """On a simulated cell that knows the lug: the measured tool pose against the true seat (mm, deg)."""
-    sim = session.context.simulation
-    scene = getattr(sim, "scene", None)
-    if scene is None or not hasattr(scene, "seat_error"):
-        return None
-    mm, deg = scene.seat_error(_measured_tool(session))
-    return {"position_mm": round(mm, 3), "rotation_deg": round(deg, 3)}

@@ -21,7 +21,8 @@ sign of the side that presses harder. So it turns about the face centre by K·(t
 gain of the first stage, K = ΔR / T_thr, capped at ΔR per tick — while keeping the contact: it presses along
 the approach direction when the force falls below the relieve force |BACK_THRESHOLD| (the approach's gain
 ΔP / F_thr, capped at ΔP) and backs off only beyond the approach's F_thr — and ends when the torques about X
-and Y, averaged over `FLUSH_WINDOW` ticks, are both within T_thr / 16 of zero with contact kept. Its fixed
+and Y, averaged over ``motions.level.flush_window`` ticks, are both within ``flush_band`` × T_thr (1/16) of
+zero with contact kept. Its fixed
 point is the flush face whatever the contact stiffness; the band only sets how close (about 0.03° about X on
 the twin's block). A plane contact found at the identification (no torque beyond T_thr) goes straight to it,
 so a slightly tilted face is settled too instead of being declared flush (or, when friction's couple did not
@@ -56,18 +57,8 @@ from ftgrasp.sensing.contact import estimate_contact, surface_from_settings
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.approach import StepResult, approach_motions
 
-#: ticks over which the settle stage averages the torques before it calls the face flush (0.28 s at 28 ms:
-#: the force readings come in whole FTU, 0.23 N·m of torque about the face at the tool's 162 mm length)
-FLUSH_WINDOW = 10
-#: the flush band, as a fraction of the levelling torque threshold: T_thr / 16 = 0.11 N·m for ROT_THRESHOLD
-FLUSH_BAND = 1.0 / 16.0
-
-#: the first stage also ends once the axes still turning have slowed to this fraction of ΔR: the law slows to
-#: zero exactly at the threshold, so a contact without overshoot only approaches it, and an axis left with a
-#: tiny component of u (a contact point almost on the other axis) would turn at a crawl until the tick budget
-TURN_STALL = 0.05
-
-_LINE = ("couple", "moves")  # rejections of a contact point that a line contact gives
+#: The event `level` records when the held samples have identified the contact (whatever the estimate said).
+CONTACT_IDENTIFIED = "contact identified"
 
 
 def flush_motion(session: Session) -> FlushAccommodation:
@@ -81,7 +72,7 @@ def flush_motion(session: Session) -> FlushAccommodation:
     frame[:3, 3] = centre
     lv, ap = m.level, m.approach
     return FlushAccommodation.from_settings(
-        lv, period, band=FLUSH_BAND * lv.torque_threshold, settle_ticks=FLUSH_WINDOW,
+        lv, period, band=lv.flush_band * lv.torque_threshold, settle_ticks=lv.flush_window,
         hold_force=max(abs(m.backdrive.force_threshold), 2.0 * lv.min_force),
         force_gain=ap.speed * period / ap.force_threshold, force_increment=ap.speed * period,
         max_force=ap.force_threshold, direction=ap.direction, frame=frame)
@@ -120,12 +111,8 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     torque = np.mean(held, axis=0)[3:5]
     evidence = {"point_mm": [round(float(v) * 1e3, 3) for v in estimate.point], "std_mm": estimate.std_mm,
                 "samples": estimate.n_samples, "torque_xy_Nm": [round(float(v), 4) for v in torque]}
-    true_centre = getattr(session.context.simulation, "contact_centre", None)
-    if callable(true_centre):  # a simulated cell knows where it really touches: for the record, never for control
-        centre = true_centre()
-        if centre is not None:
-            evidence["true_point_mm"] = [round(float(v) * 1e3, 3) for v in centre]
-    line = (estimate.reason or "").startswith(_LINE)
+    session.note(CONTACT_IDENTIFIED, contact=estimate.kind.value, ok=estimate.ok, point_mm=evidence["point_mm"])
+    line = estimate.kind.line
     if not estimate.ok and not (line and bool(np.all(np.isfinite(estimate.point)))):
         results.append(StepResult("identify", False, estimate.reason or "no contact point", evidence))
         return results
@@ -140,9 +127,9 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     else:
         reason = "line contact: turning about its centre of pressure" if line else "point contact"
         turn = RotationalAccommodation.from_settings(m.level, period, point=tuple(estimate.point),
-                                                     stall_fraction=TURN_STALL)
+                                                     stall_fraction=m.level.turn_stall)
     if line:
-        evidence["contact"] = estimate.reason.split(":")[0]
+        evidence["contact"] = estimate.kind.value
     results.append(StepResult("identify", True, reason, evidence))
 
     relief = session.run(back)
@@ -157,17 +144,3 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     flush = session.run(settle)
     results.append(StepResult("level", flush.ok, flush.reason, dict(flush.data)))
     return results
-
-
-def residual_tilt_deg(session: Session) -> float | None:
-    """On a simulated cell that knows the fixture: the angle (deg) between the finger bottoms and its top."""
-    sim = session.context.simulation
-    truth = getattr(sim, "ground_truth", None)
-    if not callable(truth):
-        return None
-    gt = truth()
-    if "top_normal" not in gt or "tool_pose" not in gt:
-        return None
-    z_tool = np.asarray(gt["tool_pose"])[:3, 2]
-    normal = np.asarray(gt["top_normal"])
-    return math.degrees(math.acos(max(-1.0, min(1.0, float(-z_tool @ normal)))))

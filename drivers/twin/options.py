@@ -1,0 +1,145 @@
+"""The option schemas of ``twin-ft`` (the sensor, the tool it carries and the scene) and ``twin-arm`` (the start
+and the servos), validated from the profile's ``drivers.<role>.options``. ``twin-gripper``'s are with its model
+(`gripper.TwinGripperOptions`).
+
+The scene is the sensor driver's: what the tool meets is what the sensor feels. ``scene.name`` picks it (``lug``,
+``pin``, ``block``); ``scene.error`` is the fixture's pose error (dx, dy, dz with a length unit, rx, ry, rz with
+an angle unit; SI when plain), or, with ``scene.seed``, an error drawn uniformly within ± ``error_fraction`` ×
+``error_bounds`` per axis (`physics.draw_pose_error`); the bounds default to thesis Table 3.1.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from drivers.twin.lug import LugOptions
+from drivers.twin.physics import AXES, draw_pose_error
+from drivers.twin.sensor_model import ModelName, TestbedSensorOptions
+from ftgrasp.quantities import Angle, Frequency, Length, Mass, Number, Stiffness
+
+INCH = 0.0254  # m
+SceneName = Literal["lug", "pin", "block"]
+SCENES: tuple[SceneName, ...] = ("lug", "pin", "block")
+
+
+class PoseError(BaseModel):
+    """A fixture's pose error in its nominal frame: translation (m) then rotations (rad), see `physics`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    dx: Length = 0.0
+    dy: Length = 0.0
+    dz: Length = 0.0
+    rx: Angle = 0.0
+    ry: Angle = 0.0
+    rz: Angle = 0.0
+
+
+def table_3_1() -> PoseError:
+    """Thesis Table 3.1, in the thesis's units: the largest single-axis error the finger/lug design tolerates."""
+    return PoseError(dx=0.37 * INCH, dy=0.34 * INCH, dz=0.25 * INCH,
+                     rx=math.radians(11.1), ry=math.radians(6.3), rz=math.radians(8.6))
+
+
+class SceneOptions(BaseModel):
+    """The scene (``drivers.ft.options.scene``): which one, where its fixture really is, its physical parameters.
+
+    Contacts: PyBullet models a contact with ``contactStiffness``/``contactDamping`` as a spring-damper *per
+    contact point*, so a flat face resting on the block, which PyBullet touches at four points, is four springs in
+    parallel: ``stiffness`` is that of a flat face contact (the levelled tool on the block), each point gets a
+    quarter. Friction is the product of both bodies' coefficients in Bullet; the tool's is 1, so ``friction`` is
+    the coefficient of the pair.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: SceneName = Field("lug", description="what the tool meets: lug (with the fingers), pin, block")
+    error: PoseError = Field(default_factory=PoseError, description="the fixture's pose error (unless seed)")
+    error_bounds: PoseError = Field(default_factory=table_3_1,
+                                    description="Table 3.1 tolerances; a seeded error is drawn within")
+    error_fraction: Number = Field(0.5, description="a seeded error is uniform within ± this × error_bounds")
+    seed: int | None = Field(None, description="draw the pose error at random (overrides error)")
+    pin_position: tuple[Length, Length] = Field((0.0, 0.0), description="pin scene: the tip's x, y in S at start")
+
+    clearance: Length = Field(0.020, description="fixture top below the tool's bottom face at the start")
+    block_size: tuple[Length, Length, Length] = Field((0.300, 0.300, 0.100), description="block x, y, z size")
+    stiffness: Stiffness = Field(
+        2.0e5, description="flat-face contact stiffness: a steel block on a PUMA wrist and plate tool, 200 N/mm")
+    damping: float = Field(2.0e3, ge=0.0, description="flat-face contact damping (N·s/m)")
+    friction: Number = Field(0.4, description="friction coefficient of tool on fixture (dry steel)")
+    pin_radius: Length = Field(0.003, description="pin scene: radius of the pin's shank")
+    pin_tip_radius: Length = Field(0.001, description="pin scene: radius of the ball at the tapered tip")
+    pin_length: Length = Field(0.030, description="pin scene: how far the tip stands above the block")
+    pin_block_size: tuple[Length, Length, Length] = Field((0.080, 0.080, 0.050),
+                                                          description="pin scene: the block the pin stands in")
+    pin_stiffness: Stiffness = Field(
+        2.0e5, description="pin scene: stiffness of the point contact (pin, block and plate), 200 N/mm")
+    pin_damping: float = Field(2.0e3, ge=0.0, description="pin scene: contact damping (N·s/m)")
+    lug: LugOptions = Field(default_factory=LugOptions, description="lug scene: the lug's and fingers' dimensions")
+
+    def pose_error(self) -> dict[str, float]:
+        """The fixture's pose error: drawn from ``seed`` when set, else ``error``."""
+        if self.seed is not None:
+            return draw_pose_error(self.seed, self.error_bounds.model_dump(), float(self.error_fraction))
+        error = self.error.model_dump()
+        return {k: float(error[k]) for k in AXES}
+
+
+class TwinSensorOptions(BaseModel):
+    """Options of ``twin-ft``: the sensor model, the tool the sensor carries and the scene.
+
+    ``tool_com`` is in the sensor frame, as ``payload.com`` is. ``model`` is what the sensor reports:
+    ``testbed`` the LORD sensor of the testbed (`drivers.twin.sensor_model`: 104/83 Hz internal rate,
+    window filter, delivery latency, speed-dependent noise, 1 FTU counts; its parameters in ``testbed``),
+    ``ideal`` the true wrench at the end of each control period (the physics tests use it). ``seed`` seeds the
+    noise (else ``scene.seed``, else 0).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    model: ModelName = Field("testbed", description="sensor model: testbed (the LORD sensor) or ideal")
+    testbed: TestbedSensorOptions = Field(default_factory=TestbedSensorOptions)
+    seed: int | None = Field(None, description="noise seed of the testbed model (default: scene.seed, else 0)")
+
+    tool_mass: Mass = Field(1.0, ge=0.0, description="mass below the gauges: plate, stem and the sensor's tool side")
+    tool_com: tuple[Length, Length, Length] = Field((0.0, 0.0, 0.09), description="tool COM, sensor frame")
+    scene: SceneOptions = Field(default_factory=SceneOptions)
+
+    @property
+    def noise_seed(self) -> int:
+        """The testbed model's noise seed: ``seed``, else ``scene.seed``, else 0."""
+        seed = self.seed if self.seed is not None else self.scene.seed
+        return 0 if seed is None else int(seed)
+
+
+class TwinArmOptions(BaseModel):
+    """Options of ``twin-arm``: the start pose and the joint servos.
+
+    The default start puts S 0.70 m in front of the base at 0.30 m height, tool pointing straight down, in the
+    right-arm / elbow-up / no-flip configuration: q ≈ (12, 17, −156, 0, −42, −168)°. There the wrist is 42°
+    from its singularity (q5 = 0) and the elbow 68° from stretched, so ±30° tilts about the tool's X axis and
+    ±20° about any axis stay clear of both (at (0.55, 0, 0.25) q5 is only −20°). ``start: seated`` (the lug
+    scene only) starts instead with the tool at the lug's true seat and the fingers closed on it: what a release
+    needs.
+
+    With the default servos (see `servo.ArmServo`) a 5 mm step of the setpoint is 31 % done after one 28 ms tick,
+    82 % after two and 98 % after three (90 % at 65 ms), with 2 % overshoot; a ramp is followed without lag
+    once the integral has caught up. Before the integral acts the tool yields about 30 N/mm (with as much
+    sideways as along a vertical push: the joint-space compliance is not isotropic) and 1000 N·m/rad in twist.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    start: Literal["approach", "seated"] = Field(
+        "approach", description="where the arm starts: the approach point, or (lug) seated with the fingers closed")
+    start_xyz: tuple[Length, Length, Length] = Field((0.70, 0.0, 0.30),
+                                                     description="tool frame S at start, base frame")
+    configuration: str = Field("run", description="IK configuration kept throughout: [l|r][u|d][f|n]")
+    servo_frequency: Frequency = Field(9.0, description="natural frequency of each joint's position servo")
+    servo_damping: Number = Field(1.0, description="damping ratio of the position servos")
+    servo_integral_frequency: Frequency = Field(0.2, description="integral action on the residual error")
+    interpolate: bool = Field(True, description="ramp joint targets over each period (the controller's "
+                                                "1 kHz interpolation of 28 ms setpoints) instead of a step")

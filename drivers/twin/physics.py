@@ -1,0 +1,75 @@
+"""The twin's physics constants and the helpers every part of it shares; imports nothing else of the twin.
+
+Gravity is −9.80665 m/s² (standard gravity) along base Z and the physics step 1 ms. pybullet is imported here
+only, and only when `pybullet` is first called (its import prints a build banner on stderr), so importing the
+twin's modules, ftgrasp, ``--help`` and profile checks never load it.
+
+A fixture's pose error (dx, dy, dz in m; rx, ry, rz in rad) is applied in its nominal frame: T_true = T_nominal ·
+Trans(dx, dy, dz) · Rz(rz) Ry(ry) Rx(rx) (`error_transform`); `draw_pose_error` draws one uniformly within ±
+fraction × bounds per axis.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ftgrasp import spatial
+from ftgrasp.errors import DriverError
+
+Array = NDArray[np.float64]
+
+GRAVITY = -9.80665  # m/s², along base Z
+TIME_STEP = 0.001  # s: the physics runs at 1 kHz
+#: Collision margin of the lug's pieces and the fingers (m): see `scenes.LugScene`.
+COLLISION_MARGIN = 2e-5
+#: Contact points PyBullet creates for a flat box face on a box: a face contact's stiffness is split among them.
+POINTS_PER_FACE = 4
+#: The pose error's axes, in the order a seeded error draws them.
+AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
+
+
+def pybullet() -> Any:
+    """The pybullet module, imported on first use so that only the twin needs it."""
+    try:
+        import pybullet as module
+    except ImportError as exc:  # pragma: no cover - pybullet is a dependency of the twin
+        raise DriverError(f"the PyBullet twin needs pybullet ({exc}); install it with `pip install pybullet`") from exc
+    return module
+
+
+def quaternion(R: Array) -> list[float]:
+    """(x, y, z, w) of rotation ``R``, for PyBullet."""
+    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+    x = math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0
+    y = math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0
+    z = math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0
+    x = math.copysign(x, R[2, 1] - R[1, 2])
+    y = math.copysign(y, R[0, 2] - R[2, 0])
+    z = math.copysign(z, R[1, 0] - R[0, 1])
+    return [x, y, z, w]
+
+
+def pose_of(position: Any, orientation: Any, p: Any) -> Array:
+    """The 4x4 pose of a PyBullet position and (x, y, z, w) quaternion."""
+    T = np.eye(4)
+    T[:3, :3] = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
+    T[:3, 3] = position
+    return T
+
+
+def error_transform(e: Mapping[str, float]) -> Array:
+    """Trans(dx, dy, dz) · Rz(rz) Ry(ry) Rx(rx) of a pose error."""
+    T: Array = spatial.transform(spatial.rpy(e["rx"], e["ry"], e["rz"]), (e["dx"], e["dy"], e["dz"]))
+    return T
+
+
+def draw_pose_error(seed: int, bounds: Mapping[str, float], fraction: float) -> dict[str, float]:
+    """A pose error drawn uniformly within ± ``fraction`` × ``bounds`` per axis, in `AXES` order, from numpy's
+    default generator seeded with ``seed`` (the same seed draws the same error)."""
+    rng = np.random.default_rng(int(seed))
+    return {k: float(rng.uniform(-1.0, 1.0) * fraction * float(bounds.get(k, 0.0))) for k in AXES}

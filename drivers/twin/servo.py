@@ -1,0 +1,143 @@
+"""The twin arm's six joint position servos (`ArmServo`), run before every physics step by the world.
+
+The servo acts on a robot already loaded in a PyBullet client (``p``, ``client``, ``robot``): the PUMA 560 of
+`puma_urdf`, its joints `puma_urdf.ARM_JOINTS`, whose rotor inertias (`puma_urdf.ARMATURE`) and torque limits
+(`puma_urdf.TORQUE_LIMITS`) it uses.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.twin import puma_urdf
+from drivers.twin.options import TwinArmOptions
+from drivers.twin.physics import TIME_STEP
+
+Array = NDArray[np.float64]
+#: PyBullet's position motors hold a static load with about 0.9 times the deflection M⁻¹τ/ω² predicts (measured
+#: on every joint at the start pose), so the gravity feed-forward is scaled to match.
+FF_SCALE = 0.9
+
+
+class ArmServo:
+    """The six joint position servos: PyBullet ``POSITION_CONTROL`` (the PD part), gravity feed-forward and a
+    slow integral term, with the PUMA's torque limits. The world calls `before_step` before every physics step;
+    ``held`` gives the positions of the robot's further joints (the lug scene's fingers) where M(q) and g(q) are
+    evaluated.
+
+    PyBullet's position motor is a velocity constraint solved within the joint's torque limit, aiming each step at
+    the velocity kp·e/dt + (1 − kd)·v (e the position error, v the velocity), the six rows together, so its
+    impulse scales with the joint-space mass matrix M: an inertia-normalised PD, e'' + (kd/dt) e' + (kp/dt²) e =
+    M⁻¹τ_load, whose stiffness matrix is M·diag(kp)/dt² (measured: the static sag under gravity is 0.9 times
+    what this predicts, `FF_SCALE`).
+
+    Gains. A real joint servo of bandwidth ω = 2π·``servo_frequency`` acts on the link inertia plus the rotor's
+    reflected inertia a_j = Jm·G² (`puma_urdf.ARMATURE`; 0.2 kg·m² on a wrist joint against a few 1e-3 of link
+    and tool), so its stiffness is (M_jj + a_j)·ω². PyBullet has no armature, so each joint gets ω_j =
+    ω·√(1 + a_j / M_jj(q)), recomputed at every command: the same diagonal stiffness, reached on the lighter
+    model joint by a faster servo. ω_j is capped at 2π·60 Hz (kd < 1 keeps the 1 kHz update stable), which
+    leaves the wrist joints softer than the real ones (joint 6 gets about a third of its stiffness). kp_j =
+    (ω_j dt)², kd_j = 2ζω_j dt. Joints 1-3 carry most of the lag of a Cartesian move; their ω_j is 1.1-1.4 ω
+    at the start pose (9.8, 12.0, 12.5 Hz with the default 9 Hz).
+
+    Holding. Being a PD it sags under a static load by diag(dt²/kp) M⁻¹τ: gravity alone sagged joint 2 by
+    0.4° (3.6 mm at the tool) with 8 Hz on joint 2. A PUMA's servo holds position, so (1) each motor target
+    carries the gravity feed-forward FF_SCALE · diag(dt²/kp) M⁻¹g, by PyBullet's inverse dynamics at each
+    commanded pose, and (2) an integral
+    term z, z' = ω_i·e (ω_i = 2π·``servo_integral_frequency``, |z| ≤ 0.05 rad against wind-up) removes the rest
+    and steady contact loads. Per joint the characteristic polynomial is s³ + 2ζω_j s² + ω_j² s + ω_j² ω_i:
+    stable for ω_i < 2ζω_j. Torques are limited to `puma_urdf.TORQUE_LIMITS`: there inertia and gravity win.
+    """
+
+    INTEGRAL_LIMIT = 0.05  # rad
+    OMEGA_MAX = 2.0 * math.pi * 60.0  # rad/s
+
+    def __init__(self, p: Any, client: int, robot: int, options: TwinArmOptions, q0: Array,
+                 held: Callable[[], tuple[float, ...]] | None = None) -> None:
+        self.p, self.client, self.robot = p, client, robot
+        self.held = held
+        self.omega = 2.0 * math.pi * options.servo_frequency
+        self.zeta = options.servo_damping
+        self.ki = 2.0 * math.pi * options.servo_integral_frequency * TIME_STEP  # per step
+        self.interpolate = options.interpolate
+        # The per-step work is on plain lists of six floats: numpy's per-call overhead would dominate it.
+        self._target = [float(v) for v in q0]  # the last commanded joint vector (rad)
+        self._reference = list(self._target)  # the ramped reference of the current step (rad)
+        self._from = list(self._target)
+        self._integral = [0.0] * 6
+        self._ramp = 0  # physics steps taken since the last command
+        self._ramp_steps = 1
+        self._joints = list(puma_urdf.ARM_JOINTS)
+        self._forces = list(puma_urdf.TORQUE_LIMITS)
+        self._kp = [0.0] * 6
+        self._kd = [0.0] * 6
+        self._feedforward = [0.0] * 6
+        self._tune(self._target)
+
+    @property
+    def target(self) -> Array:
+        """The last commanded joint vector (rad)."""
+        return np.array(self._target)
+
+    @property
+    def reference(self) -> Array:
+        """The ramped joint reference of the latest step (rad)."""
+        return np.array(self._reference)
+
+    @property
+    def integral(self) -> Array:
+        """The integral term's motor-target offsets (rad)."""
+        return np.array(self._integral)
+
+    @property
+    def frequencies(self) -> Array:
+        """Each joint's servo natural frequency ω_j / 2π (Hz) at the last command."""
+        hz: Array = np.sqrt(np.array(self._kp)) / TIME_STEP / (2.0 * math.pi)
+        return hz
+
+    def command(self, q: Array, steps: int) -> None:
+        """Move to joint vector ``q`` (rad) over the next ``steps`` physics steps (ramped, or at once)."""
+        self._from = list(self._reference)
+        self._target = [float(v) for v in q]
+        self._ramp = 0
+        self._ramp_steps = max(1, steps) if self.interpolate else 1
+        self._tune(self._target)
+
+    def _tune(self, q: list[float]) -> None:
+        """Gains and gravity feed-forward for the pose ``q`` (rad), from M(q) and g(q)."""
+        p, cid, robot = self.p, self.client, self.robot
+        if self.held is not None:  # more degrees of freedom (the fingers), held where they are
+            q = list(q) + list(self.held())
+        zero = [0.0] * len(q)
+        M = np.asarray(p.calculateMassMatrix(robot, q, physicsClientId=cid), dtype=float)[:6, :6]
+        g = np.asarray(p.calculateInverseDynamics(robot, q, zero, zero, physicsClientId=cid), dtype=float)[:6]
+        diag = np.diag(M)
+        omega = np.minimum(self.omega * np.sqrt(1.0 + np.asarray(puma_urdf.ARMATURE) / diag), self.OMEGA_MAX)
+        self._kp = [float(v) for v in (omega * TIME_STEP) ** 2]
+        self._kd = [float(v) for v in 2.0 * self.zeta * omega * TIME_STEP]
+        self._feedforward = [float(v) for v in FF_SCALE * np.linalg.solve(M, g) / omega**2]
+
+    def before_step(self) -> None:
+        """The servos' work before a physics step (the world's ``pre_step`` hook): ramp, integral, motor targets."""
+        ref = self._reference
+        if self._ramp < self._ramp_steps:
+            self._ramp += 1
+            s = self._ramp / self._ramp_steps
+            ref = self._reference = [a + s * (b - a) for a, b in zip(self._from, self._target, strict=True)]
+        p = self.p
+        states = p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
+        ki, lim, integral, ff = self.ki, self.INTEGRAL_LIMIT, self._integral, self._feedforward
+        motor = [0.0] * 6
+        for j in range(6):
+            z = integral[j] + ki * (ref[j] - states[j][0])
+            z = lim if z > lim else -lim if z < -lim else z
+            integral[j] = z
+            motor[j] = ref[j] + ff[j] + z
+        p.setJointMotorControlArray(self.robot, self._joints, p.POSITION_CONTROL, targetPositions=motor,
+                                    forces=self._forces, positionGains=self._kp, velocityGains=self._kd,
+                                    physicsClientId=self.client)

@@ -1,0 +1,152 @@
+"""The controller never sees the simulator: checked on the source, by AST.
+
+A strategy that looks at the simulator can pass on the twin and fail on a real cell. So the laws
+(``ftgrasp/control``), sensing (``ftgrasp/sensing``), the strategy (``ftgrasp/strategy``), the session and the loop
+may use a simulated world only as `ftgrasp.hal.Simulation` declares it — its ``time`` and ``advance`` — and never
+the optional `ftgrasp.hal.GroundTruth` protocol, which only the reporting layer (``ftgrasp/report.py``) reads.
+Beside the import rule of ``test_registry.py`` (``ftgrasp`` never imports ``drivers``), this is the rule that keeps
+a twin result meaningful on hardware.
+"""
+
+from __future__ import annotations
+
+import ast
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CONTROLLER = [*(path for package in ("control", "sensing", "strategy")
+                for path in sorted((ROOT / "ftgrasp" / package).glob("*.py"))),
+              ROOT / "ftgrasp" / "session.py", ROOT / "ftgrasp" / "loop.py"]
+
+#: What a simulation may be asked for (`ftgrasp.hal.Simulation`).
+ALLOWED = {"time", "advance"}
+#: Names that only the truth has: the GroundTruth protocol, the twin's world and its scene.
+TRUTH = {"GroundTruth", "ground_truth", "true_contact_centre", "true_seat_error", "contact_centre", "seat_error",
+         "scene", "world", "lug", "fingers", "report"}
+#: Calls that may be handed a simulation: the sim clock steps it.
+PASS_TO = {"SimClock"}
+
+
+def _dotted(node: ast.AST) -> str | None:
+    if isinstance(node, ast.Name):
+        return node.id
+    if isinstance(node, ast.Attribute):
+        base = _dotted(node.value)
+        return f"{base}.{node.attr}" if base is not None else None
+    return None
+
+
+def _call_name(call: ast.Call) -> str:
+    f = call.func
+    return f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+
+
+def violations(source: str, filename: str = "<source>") -> list[str]:
+    """Every place in ``source`` that reaches past ``Simulation.time/advance`` or touches the truth."""
+    tree = ast.parse(source, filename)
+    parents: dict[ast.AST, ast.AST] = {}
+    for node in ast.walk(tree):
+        for child in ast.iter_child_nodes(node):
+            parents[child] = node
+    found: list[str] = []
+
+    def bad(node: ast.AST, what: str) -> None:
+        found.append(f"{filename}:{getattr(node, 'lineno', '?')}: {what}")
+
+    # 1. The truth by name: imports, attributes, names, and getattr/hasattr with a string.
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            module = node.module or ""
+            if module.endswith("report") or any(a.name in TRUTH for a in node.names):
+                bad(node, f"imports {module}: {', '.join(a.name for a in node.names)}")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.endswith(".report") or a.name.startswith("drivers"):
+                    bad(node, f"imports {a.name}")
+        elif isinstance(node, ast.Attribute) and node.attr in TRUTH:
+            bad(node, f"reads .{node.attr}")
+        elif isinstance(node, ast.Name) and node.id == "GroundTruth":
+            bad(node, "names GroundTruth")
+        elif (isinstance(node, ast.Call) and _call_name(node) in {"getattr", "hasattr", "setattr"}
+              and len(node.args) > 1 and isinstance(node.args[1], ast.Constant)
+              and node.args[1].value in TRUTH | {"simulation"}):
+            bad(node, f"{_call_name(node)}(..., {node.args[1].value!r})")
+
+    # 2. A simulation, and whatever holds one, is used for time and advance only (or passed to the sim clock).
+    tainted: set[str] = set()
+    for _ in range(3):  # names holding a simulation can be copied to other names: iterate to a fixed point
+        for node in ast.walk(tree):
+            name = _dotted(node) if isinstance(node, ast.Name | ast.Attribute) else None
+            is_source = (isinstance(node, ast.Attribute) and node.attr == "simulation") or name in tainted
+            if not is_source or isinstance(getattr(node, "ctx", None), ast.Store):
+                continue
+            use: ast.AST = node
+            parent = parents.get(use)
+            while isinstance(parent, ast.IfExp | ast.BoolOp) and use is not getattr(parent, "test", None):
+                use, parent = parent, parents.get(parent)
+            if isinstance(parent, ast.Attribute):
+                if parent.attr not in ALLOWED and not (name in tainted and parent.attr == "simulation"):
+                    bad(parent, f"a simulation's .{parent.attr} (only {', '.join(sorted(ALLOWED))})")
+            elif isinstance(parent, ast.Assign | ast.AnnAssign):
+                targets = parent.targets if isinstance(parent, ast.Assign) else [parent.target]
+                tainted.update(t for t in (_dotted(x) for x in targets) if t is not None)
+            elif isinstance(parent, ast.Call):
+                if parent.func is not use and _call_name(parent) not in PASS_TO:
+                    bad(parent, f"a simulation handed to {_call_name(parent) or 'a call'}()")
+            elif isinstance(parent, ast.keyword):
+                call = parents.get(parent)
+                if not (isinstance(call, ast.Call) and _call_name(call) in PASS_TO):
+                    bad(parent, "a simulation handed to a call")
+            elif isinstance(parent, ast.Compare | ast.If | ast.UnaryOp | ast.IfExp | ast.BoolOp | ast.While):
+                pass  # `sim is None`, `if sim:`: whether there is one
+            else:
+                bad(use, f"a simulation used as {type(parent).__name__}")
+    return sorted(set(found))
+
+
+def test_no_controller_module_reads_the_truth_or_the_simulator_beyond_time_and_advance() -> None:
+    assert len(CONTROLLER) > 15  # control, sensing, strategy, session, loop: the checker looked at them all
+    found = [v for path in CONTROLLER
+             for v in violations(path.read_text(encoding="utf-8"), str(path.relative_to(ROOT)))]
+    assert found == []
+
+
+def test_the_checker_finds_each_way_of_peeking() -> None:
+    peeks = textwrap.dedent("""
+        from ftgrasp.hal import GroundTruth
+        from ftgrasp import report
+
+        def ready(session):
+            lug = session.context.simulation.scene.lug
+            sim = session.context.simulation
+            other = sim
+            truth = getattr(other, "ground_truth", None)
+            centre = sim.contact_centre()
+            keep = [sim]
+            return isinstance(sim, GroundTruth), vars(session.context.simulation), keep, lug, truth, centre
+    """)
+    found = violations(peeks)
+    text = "\n".join(found)
+    for what in ("imports ftgrasp.hal: GroundTruth", "imports ftgrasp: report", "reads .scene", "reads .lug",
+                 "getattr(..., 'ground_truth')", "reads .contact_centre", "a simulation used as List",
+                 "a simulation handed to isinstance()", "a simulation handed to vars()"):
+        assert what in text, what
+
+
+def test_the_checker_lets_the_sim_clock_use_time_and_advance() -> None:
+    fine = textwrap.dedent("""
+        class Session:
+            def clock(self):
+                sim = self.context.simulation
+                if sim is None:
+                    return WallClock(1.0)
+                self.rt = self.context.simulation if self.wall else None
+                if self.rt is not None:
+                    self.rt.advance(0.028)
+                return SimClock(0.028, sim) if sim else SimClock(0.028, simulation=sim)
+
+            def now(self):
+                return self.context.simulation.time
+    """)
+    assert violations(fine) == []
