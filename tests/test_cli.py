@@ -256,3 +256,63 @@ def test_showing_a_profile_imports_no_driver_code() -> None:
     assert done.returncode == 0, done.stderr
     assert "name: lab-example" in done.stdout
     assert done.stderr.strip() == "[]"
+
+
+# --- what a simulated cell stages, offered by the drivers that can ---------------------------------------------
+@pytest.mark.usefixtures("fake_registry")
+@pytest.mark.parametrize("flags", [["--scene", "pin"], ["--dx", "3mm"], ["--seed", "4"]])
+def test_scene_options_on_a_cell_that_stages_none_exit_2_before_anything_opens(flags: list[str]) -> None:
+    # The fake drivers declare no scenario capability (Driver.scenario_overrides returns None), as real devices.
+    result = run("approach", "--profile", str(FAKE_CELL), *flags)
+    assert result.exit_code == 2, result.output
+    assert result.stderr.strip().splitlines() == [
+        "ftgrasp: error: the scene options stage a simulated cell, and profile 'fake-cell' drives fake-ft, "
+        "fake-arm, fake-gripper, which stage none; use --profile twin"]
+
+
+@pytest.mark.usefixtures("fake_registry")
+def test_gui_on_a_cell_without_a_window_exits_2() -> None:
+    result = run("level", "--profile", str(FAKE_CELL), "--gui")
+    assert result.exit_code == 2
+    assert "--gui opens a simulated cell's window, and profile 'fake-cell' drives fake-ft, fake-arm, fake-gripper"\
+        in result.stderr
+
+
+def test_a_bare_number_for_a_pose_error_is_refused_whatever_the_cell() -> None:
+    result = run("approach", "--profile", str(FAKE_CELL), "--rz", "2")
+    assert result.exit_code == 2
+    assert "--rz 2: give a unit, e.g. --rz 2deg" in result.stderr
+
+
+def test_the_old_twin_section_says_where_its_settings_went(tmp_path: Path) -> None:
+    path = tmp_path / "old.yaml"
+    path.write_text("extends: twin\ntwin: {scene: pin}\n", encoding="utf-8")
+    result = run("profile", "check", str(path))
+    assert result.exit_code == 2
+    assert "drivers.ft.options.scene" in result.stderr and "drivers.arm.options.start" in result.stderr
+
+
+@pytest.mark.parametrize(("key", "value", "names"), [
+    ("strategy.approach_height", "60 mm", ("strategy.approach_height", "drivers.ft.options.scene.lug.approach_height")),
+    ("strategy.seat_offset", "1 mm", ("strategy.seat_offset", "drivers.ft.options.scene.lug.seat_gap")),
+])
+def test_a_strategy_that_disagrees_with_the_twins_lug_is_a_profile_error(key: str, value: str,
+                                                                       names: tuple[str, str]) -> None:
+    # The twin puts its lug where its own options say; the strategy believes it is where its settings say. The
+    # two are one fact about the cell, so a profile that states it twice, differently, is refused before a run.
+    checked = run("profile", "check", "twin", "--set", f"{key}={value}")
+    assert checked.exit_code == 2, checked.output
+    assert all(n in checked.stderr for n in names), checked.stderr
+    assert len(checked.stderr.strip().splitlines()) == 1
+    ran = run("grasp", "--set", f"{key}={value}", "--json")
+    assert ran.exit_code == 2 and ran.stdout == ""  # refused before the session opened: nothing to report
+    assert all(n in ran.stderr for n in names)
+
+
+def test_a_seated_start_needs_the_lug_scene() -> None:
+    checked = run("profile", "check", "twin", "--set", "drivers.arm.options.start=seated",
+                  "--set", "drivers.ft.options.scene.name=block")
+    assert checked.exit_code == 2
+    assert "drivers.arm.options.start" in checked.stderr and "lug" in checked.stderr
+    released = run("release", "--scene", "pin")
+    assert released.exit_code == 2 and "lug" in released.stderr

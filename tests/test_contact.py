@@ -11,6 +11,7 @@ import pytest
 
 from ftgrasp.profile import SurfaceSettings
 from ftgrasp.sensing.contact import (
+    ContactKind,
     Cylinder,
     Plane,
     Sphere,
@@ -146,17 +147,20 @@ def test_too_small_and_pulling_forces_are_rejected() -> None:
     p = np.array([0.02, 0.0, 0.0])
     est = estimate_contact(np.tile(point_wrench(p, np.array([0, 0, -3.0])), (10, 1)), min_force=5.0)
     assert not est.ok and est.reason.startswith("too small") and "3 N" in est.reason
+    assert est.kind is ContactKind.TOO_SMALL
     # 20 N mostly along the face: only 2 N press on it.
     est = estimate_contact(np.tile(point_wrench(p, np.array([19.9, 0, -2.0])), (10, 1)), min_force=5.0)
     assert not est.ok and est.reason.startswith("too small: normal force 2 N")
     est = estimate_contact(np.tile(point_wrench(p, np.array([0, 0, 30.0])), (10, 1)))
     assert not est.ok and est.reason.startswith("pulls") and math.isnan(est.point[0])
+    assert est.kind is ContactKind.PULLS and not est.kind.line
 
 
 def test_an_axis_that_misses_the_surface_is_rejected() -> None:
     sphere = Sphere(np.zeros(3), 0.01)
     est = estimate_contact(point_wrench(np.array([0.05, 0.0, 0.0]), np.array([0, 0, -20.0])), sphere)
     assert not est.ok and est.reason == "misses: the force axis passes 40.0 mm outside the sphere"
+    assert est.kind is ContactKind.MISSES
     cylinder = Cylinder(np.zeros(3), np.array([0, 0, 1.0]), 0.01)
     est = estimate_contact(point_wrench(np.array([0.0, 0.0, 0.01]), np.array([0, 0, -20.0])), cylinder)
     assert not est.ok and "along the cylinder's axis" in est.reason
@@ -168,6 +172,7 @@ def test_a_point_off_the_face_is_rejected() -> None:
     w = point_wrench(np.array([0.06, 0.02, 0.0]), np.array([0, 0, -40.0]))
     est = estimate_contact(np.tile(w, (5, 1)), face)
     assert not est.ok and est.reason.startswith("outside: the point is 63.2 mm from the face centre")
+    assert est.kind is ContactKind.OUTSIDE
     assert est.point == pytest.approx([0.06, 0.02, 0.0])  # the estimate is still reported
     assert estimate_contact(np.tile(w, (5, 1)), Plane()).ok  # an unbounded face has no edge
 
@@ -179,6 +184,7 @@ def test_a_twisted_line_contact_is_rejected_by_its_couple() -> None:
     w = point_wrench(p, f) + np.array([0, 0, 0, 0, 0, 0.15])  # 0.15 N·m about the normal
     est = estimate_contact(w + rng.normal(size=(53, 6)) * SIGMA)
     assert not est.ok and est.reason.startswith("couple: ")
+    assert est.kind is ContactKind.LINE_COUPLE and est.kind.line
     # The couple is signed along the force, which points down (−z): t·f̂ = 0.15·(−69.5)/|f|.
     assert est.couple == pytest.approx(-0.15 * 69.5 / np.linalg.norm(f), abs=0.03)
     # The thesis's planar form ignores t_z, so the same wrench still gives it the centre of pressure.
@@ -193,6 +199,7 @@ def test_a_rocking_line_contact_is_rejected_because_its_centre_of_pressure_moves
     samples = np.array([point_wrench(np.array([x, 0.02, 0.0]), f) for x in xs]) + rng.normal(size=(n, 6)) * SIGMA
     est = estimate_contact(samples)
     assert not est.ok and est.reason.startswith("moves: the torques do not fit one point")
+    assert est.kind is ContactKind.LINE_MOVES and est.kind.line
     assert est.point[:2] == pytest.approx([0.0, 0.02], abs=2e-3)  # the mean centre of pressure
 
 
@@ -214,6 +221,7 @@ def test_noise_level_given_or_missing() -> None:
     assert unchecked.ok and not unchecked.checked and unchecked.reason.startswith("accepted unchecked")
     checked = estimate_contact(samples, noise=(1.4, 0.06))
     assert checked.ok and checked.checked and checked.reason == ""
+    assert checked.kind is unchecked.kind is ContactKind.POINT
     twisted = samples + np.array([0, 0, 0, 0, 0, 0.5])
     assert estimate_contact(twisted, noise=(1.4, 0.06)).reason.startswith("couple")
 

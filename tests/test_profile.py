@@ -71,7 +71,7 @@ def test_twin_extends_thesis() -> None:
     assert twin.bias.samples == thesis.bias.samples == 4  # thesis 4, built-in default 20
     assert twin.tool.flange_to_tool.xyz[2] == pytest.approx(0.1624)
     # Table 3.1 tolerances, written in inches and degrees, stored in m and rad:
-    bounds = twin.drivers.ft.options.scene.error_bounds
+    bounds = twin.strategy.tolerances
     assert (bounds.dx, bounds.dy, bounds.dz) == pytest.approx(
         (0.37 * INCH, 0.34 * INCH, 0.25 * INCH), rel=1e-12)
     assert (bounds.rx, bounds.ry, bounds.rz) == pytest.approx(
@@ -121,8 +121,8 @@ def test_set_lists_booleans_integers_and_new_option_keys() -> None:
     assert p.motions.approach.direction == (0.0, 0.0, -1.0)
     assert p.tool.flange_to_tool.xyz == pytest.approx((0.0, 0.0, 0.1))
     assert p.loop.realtime is True
-    assert p.drivers.ft.options.scene.seed == 7
-    assert p.drivers.ft.options == {"port": "/dev/ttyUSB1"}
+    assert p.drivers.ft.options["scene"]["seed"] == 7  # a driver's option: kept as given, the driver validates it
+    assert p.drivers.ft.options["port"] == "/dev/ttyUSB1"
     assert p.name == "my-run"
 
 
@@ -198,7 +198,7 @@ motions:
   approach: {speed: 0.1 mm / (28 ms), force_threshold: 50 FTU}
   level: {torque_threshold: 200 LTU, angular_speed: 0.0001 rad / (28 ms)}
 limits: {max_payload: 5 lb, tilt_cone: 0.35}
-twin: {error_bounds: {dx: 0.37 in, rx: 11.1 deg}}
+strategy: {tolerances: {dx: 0.37 in, rx: 11.1 deg}}
 """
 
 
@@ -218,7 +218,7 @@ def test_dump_with_units_is_readable() -> None:
     dumped = load_profile("twin").dump(units=True)
     assert dumped["loop"]["period"] == "28 ms"
     assert dumped["tool"]["flange_to_tool"]["xyz"] == ["0 mm", "0 mm", "162.4 mm"]
-    assert dumped["twin"]["error_bounds"]["rx"] == "11.1 deg"
+    assert dumped["strategy"]["tolerances"]["rx"] == "11.1 deg"
     assert dumped["motions"]["backdrive"]["speed"] == "1.8 mm/s"
 
 
@@ -306,6 +306,10 @@ BAD: dict[str, Bad] = {
     "several-problems": Bad(
         M + "loop: {period: 28 mm, spin: 1 kg, stale_ticks: x, max_sample_age: 1 m}\n",
         ["loop.period: '28 mm'", "loop.spin: '1 kg'", "loop.stale_ticks:", "... and 1 more"]),
+    "old-twin-section": Bad(
+        M + "twin: {scene: pin}\n",
+        ["twin: the twin's settings are its drivers' options now: the scene, its pose error and seed under "
+         "drivers.ft.options.scene"]),
     # --- drivers
     "missing-drivers": Bad(
         "loop: {period: 28 ms}\n",
