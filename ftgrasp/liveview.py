@@ -76,7 +76,17 @@ class LiveView:
         self._ticks += 1
         self._info = info
 
+    @property
+    def latest(self) -> TickInfo | None:
+        """The latest tick kept (None before the first, and always for a disabled view)."""
+        return self._info
+
     # --- the display's side -------------------------------------------------------------------------------
+    @property
+    def showing(self) -> bool:
+        """Whether the display is running (between entering the view and `stop`)."""
+        return self._live is not None
+
     def __enter__(self) -> LiveView:
         if self.enabled and self._live is None:
             from rich.live import Live

@@ -273,12 +273,12 @@ def wrench_jacobian(T: ArrayLike) -> FloatArray:
     return J
 
 
-def _eq62_literal(T: ArrayLike, Q: ArrayLike) -> FloatArray:
+def eq62_literal(T: ArrayLike, Q: ArrayLike) -> FloatArray:
     """Eq. 6.2 taken literally with the printed J: solve(Jᵀ, Q).
 
     Jᵀ⁻¹ = [[R, skew(p) R], [0, R]] = adjoint(T): a twist map. Applied to a (force, torque) vector it adds
-    p × torque to the force (m·N·m where N is due), so it is no wrench transform. Kept, private, so the tests
-    can pin this finding down.
+    p × torque to the force (m·N·m where N is due), so it is no wrench transform. Kept (not used by
+    the controller) so the tests can pin this finding down.
     """
     F = np.linalg.solve(wrench_jacobian(T).T, _vec(Q, 6, "Q"))
     return np.asarray(F, dtype=np.float64)
@@ -291,7 +291,7 @@ def wrench_via_jacobian(T: ArrayLike, Q: ArrayLike) -> FloatArray:
     wrench in a; the result F is the same wrench expressed in b, about b's origin. Equals
     ``wrench_transform(inverse(T), Q)``.
 
-    Why not solve(Jᵀ, Q) with the printed J: that is adjoint(T) @ Q, dimensionally wrong (see _eq62_literal).
+    Why not solve(Jᵀ, Q) with the printed J: that is adjoint(T) @ Q, dimensionally wrong (see eq62_literal).
     The printed matrix is the transpose of Paul's differential Jacobian (Paul writes n, o, a, p×n, ... as
     rows; eq. 6.3 has them as columns). With Paul's J = wrench_jacobian(T)ᵀ, eq. 6.2 reads
     F = solve(J_Paulᵀ, Q) = solve(wrench_jacobian(T), Q): the virtual-work dual of the twist map a → b.

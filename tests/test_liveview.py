@@ -47,7 +47,7 @@ def test_a_view_off_a_terminal_is_disabled_and_writes_nothing() -> None:
         for info in approach_ticks(500):
             view.observe(info)
     assert out.getvalue() == ""
-    assert view._info is None  # nothing kept either
+    assert view.latest is None  # nothing kept either
     # Forced off, even a terminal console gets nothing.
     out2 = io.StringIO()
     forced = LiveView(profile, "approach", console=Console(file=out2, force_terminal=True), enabled=False)
@@ -77,7 +77,7 @@ def test_an_enabled_view_shows_the_step_the_force_against_its_threshold_and_the_
     assert "worst 0.95 ms" in text
     assert "1.65 s" in text  # the step has run 59 ticks of 28 ms
     # Leaving the view stops the display with its last frame written out: later lines are not overdrawn.
-    assert view._live is None
+    assert not view.showing
     console.print("approach: ok")
     view.stop()  # twice is fine
     written = out.getvalue()

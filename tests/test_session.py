@@ -181,22 +181,12 @@ def test_sigkill_loses_at_most_the_last_tick(tmp_path: Path) -> None:
 
 
 def test_a_driver_exception_is_a_fault_that_names_the_driver(tmp_path: Path) -> None:
-    from ftgrasp.errors import DriverError
-
-    s = Session(sim_profile(), "approach", out=tmp_path)
-    calls = {"n": 0}
+    fail_at = 30
+    profile = sim_profile(f"drivers.arm.options.fail_write_at={fail_at}")
+    s = Session(profile, "approach", out=tmp_path)
     with pytest.raises(SafetyFault) as info, s:
-        original = s.arm._write
-
-        def flaky(setpoint: np.ndarray) -> None:
-            calls["n"] += 1
-            if calls["n"] == 30:
-                raise DriverError("sim-arm: CAN bus off (check the cable)")
-            original(setpoint)
-
-        s.arm._write = flaky  # type: ignore[method-assign]
         approach(s)
-    assert "driver fault: sim-arm: CAN bus off" in str(info.value)
+    assert "driver fault: sim-arm: bus off at setpoint 30" in str(info.value)
     summary = json.loads((s.folder / "summary.json").read_text())
     assert summary["fault"]["evidence"]["driver_error"].startswith("sim-arm")
     log = read_session(s.folder)
@@ -204,4 +194,7 @@ def test_a_driver_exception_is_a_fault_that_names_the_driver(tmp_path: Path) -> 
     assert world is not None
     # The failed tick is not logged as done: the last logged setpoint is the arm's last accepted command.
     assert (world.command @ s.E)[2, 3] == pytest.approx(0.02 - log.columns["sp_z"][-1], abs=1e-12)
-    assert log.motion[-1] == "approach" and log.ticks[-1] == 25
+    # Which tick that is, by counting writes: the bias hold writes on all its bias.samples ticks but the last
+    # (which finishes it), then the approach writes once a tick from tick 0; the write that fails is not logged.
+    bias_writes = profile.bias.samples - 1
+    assert log.motion[-1] == "approach" and log.ticks[-1] == fail_at - bias_writes - 2

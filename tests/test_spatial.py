@@ -88,12 +88,12 @@ def test_contact_point_torque_signs(x: float, y: float, fz: float) -> None:
     assert (-w[4] / fz, w[3] / fz) == pytest.approx((x, y), abs=1e-12)
 
 
-def test_pure_couple_has_no_force_and_eq62_literal_breaks_that() -> None:
+def test_pure_couple_has_no_force_andeq62_literal_breaks_that() -> None:
     T = transform(p=[0.1, 0.0, 0.0])
     couple = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0])  # 1 N·m about z, no force
     np.testing.assert_allclose(wrench_via_jacobian(T, couple), couple, atol=1e-12)
     # solve(Jᵀ, Q) with the printed J invents a force p × t = (0, −0.1, 0): it is the twist adjoint.
-    np.testing.assert_allclose(sp._eq62_literal(T, couple), [0.0, -0.1, 0.0, 0.0, 0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(sp.eq62_literal(T, couple), [0.0, -0.1, 0.0, 0.0, 0.0, 1.0], atol=1e-12)
 
 
 def test_wrench_jacobian_entries_follow_eq_6_3() -> None:
@@ -232,7 +232,7 @@ def test_eq_6_2_relationship_to_wrench_transform(T: F64, Q: F64) -> None:
     np.testing.assert_allclose(wrench_jacobian(T) @ Q, wrench_transform(T, Q), atol=1e-9)
     np.testing.assert_allclose(wrench_via_jacobian(T, Q), wrench_transform(inverse(T), Q), atol=1e-9)
     # solve(Jᵀ, Q) with the printed J is the twist adjoint, not a wrench map
-    np.testing.assert_allclose(sp._eq62_literal(T, Q), adjoint(T) @ Q, atol=1e-9)
+    np.testing.assert_allclose(sp.eq62_literal(T, Q), adjoint(T) @ Q, atol=1e-9)
 
 
 @FAST

@@ -8,6 +8,7 @@ from pydantic import BaseModel
 
 from drivers.sim.world import SimArmOptions, SimCellOptions, SimWorld, world_for
 from drivers.simulated import SimulatedCellDriver
+from ftgrasp.errors import DriverError
 from ftgrasp.hal import (
     Arm,
     ArmState,
@@ -54,11 +55,16 @@ class SimArm(_SimDriver, Arm):
 
     def _on_configure(self) -> None:
         self._attach()
+        self.writes = 0  # setpoints written (the fault injection counts them)
 
     def _read(self) -> ArmState:
         return ArmState(self.world.flange.copy(), None, self.world.time)
 
     def _write(self, flange_setpoint: Any) -> None:
+        self.writes += 1
+        if self.writes == self.options.fail_write_at:
+            raise DriverError(f"{self.name}: bus off at setpoint {self.writes} (injected: "
+                              "drivers.arm.options.fail_write_at)")
         self.world.command = flange_setpoint.copy()
 
 

@@ -30,6 +30,8 @@ class SimArmOptions(BaseModel):
 
     start_xyz: tuple[Length, Length, Length] = Field((0.5, 0.0, 0.02), description="tool origin at start, base")
     servo_lag: Time = Field(0.0, description="first-order time constant of the arm's tracking")
+    fail_write_at: int | None = Field(None, ge=1, description="fault injection: the Nth setpoint write (1-based)"
+                                                              " fails as a lost bus would")
 
 
 class SimCellOptions(BaseModel):
