@@ -1,6 +1,6 @@
 """A PUMA 560 retrofitted with six CiA 402 servo drives on CAN (canopen on python-can): the ``cia402-puma`` driver.
 
-Wire (``reference/protocols.md``, "CiA 402"): one drive per joint in cyclic synchronous position mode (CSP,
+Wire (``docs/protocols.md``, "CiA 402"): one drive per joint in cyclic synchronous position mode (CSP,
 0x6060 = 8). Every `write()` solves the closed-form inverse kinematics (`puma560.ikine`, keeping one
 configuration, nearest the last command), converts the joint targets to motor counts, sends each drive its
 RPDO1 (controlword 0x6040 u16 + target position 0x607A i32) and then one SYNC; the drives apply the targets on
@@ -322,8 +322,8 @@ class Cia402PumaArm(Arm):
             sw = first.status[j]
             return f"left operation enabled, now {DriveState.of(sw).label} (statusword 0x{sw:04X})"
         if kind == "following":
-            limit, target, actual = self.opts.following_error_limit, self._q_cmd[j], self.scaling.to_joints(
-                first.counts)[j]
+            limit, target = self.opts.following_error_limit, self._q_cmd[j]
+            actual = self.scaling.to_joints(first.counts)[j]
             return (f"following error {abs(target - actual):.3f} rad > {limit:.3f} rad (target {target:.3f} rad, "
                     f"actual {actual:.3f} rad): check for a collision, the brake and the drive's tuning")
         return (f"no TPDO1 for the last {fresh.sync - first.seen[j]} SYNCs: check the drive's NMT state and "

@@ -63,7 +63,7 @@ class DHLink:
     alpha: float
 
 
-D1 = 26.45 * 0.0254  # shoulder height above the mounting surface, 0.67183 m (protocols.md rounds to 0.6718)
+D1 = 26.45 * 0.0254  # shoulder height above the mounting surface, 0.67183 m (docs/protocols.md rounds to 0.6718)
 A2 = 0.4318  # upper arm length (m)
 D3 = 0.15005  # lateral shoulder offset (m)
 A3 = 0.0203  # forearm offset at the elbow (m)
@@ -81,13 +81,13 @@ def _frozen(values: ArrayLike) -> FloatArray:
 
 #: (lower, upper) limit of each joint (rad), rows 0..5 for joints 1..6 (Wang & Chen 1991 via rtb).
 JOINT_LIMITS = _frozen(np.radians([[-160, 160], [-45, 225], [-225, 45], [-110, 170], [-100, 100], [-266, 266]]))
-#: Motor-to-joint gear ratios as in protocols.md (rtb has one more digit on joints 1, 3 and 4).
+#: Motor-to-joint gear ratios as in docs/protocols.md (rtb has one more digit on joints 1, 3 and 4).
 GEAR_RATIOS = _frozen([-62.611, 107.815, -53.706, 76.036, 71.923, 76.686])
 #: Zero pose: upper arm horizontal, forearm vertical ('L' shape). Elbow singular-free, but q5 = 0 (wrist).
 QZ = _frozen(np.zeros(6))
 #: Ready pose: arm straight up (0, 90 deg, -90 deg, 0, 0, 0).
 QR = _frozen([0.0, _HALF_PI, -_HALF_PI, 0.0, 0.0, 0.0])
-#: Nominal table-top pose (0, 45 deg, -180 deg, 0, 45 deg, 0). protocols.md writes q3 = 180 deg: the same angle,
+#: Nominal table-top pose (0, 45 deg, -180 deg, 0, 45 deg, 0). docs/protocols.md writes q3 = 180 deg: the same angle,
 #: but outside joint 3's range (-225..45 deg), so rtb's -180 deg is used.
 QN = _frozen([0.0, 0.25 * math.pi, -math.pi, 0.0, 0.25 * math.pi, 0.0])
 

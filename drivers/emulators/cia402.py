@@ -16,7 +16,8 @@ dictionary of `drivers.emulators.cia402_od`; this module adds what canopen leave
 - NMT reset node / reset communication restore the object dictionary (communication area only for the latter),
   send the boot-up message and enter pre-operational. Leaving operational while enabled quick-stops the drive.
 - Heartbeat consumer 0x1016: after the first heartbeat of the watched node, a gap longer than its time sends
-  EMCY 0x8130 and faults a drive that is enabled (operation enabled or quick stop active).
+  EMCY 0x8130 and faults a drive that is enabled (operation enabled or quick stop active). `lose_master_heartbeat`
+  makes the drives stop hearing it, as when the controller hangs.
 
 Joints are converted with the driver's `JointScaling`, so `joints()` is in the driver's radians. The default
 start pose `START_JOINTS` is (0, 45°, −180°, 0, −45°, 180°): the nominal pose QN with the wrist turned so that
@@ -138,6 +139,7 @@ class Cia402ArmEmulator(ThreadedEmulator):
         self._routes: dict[int, tuple[_Drive, int, list[Entry]]] = {}  # RPDO COB-ID → (drive, type, entries)
         self._lock = threading.RLock()
         self._net: Any = None
+        self._master_heartbeat_lost = False
 
     # --- what the drives are doing -------------------------------------------------------------------------
     def joints(self) -> Array:
@@ -197,6 +199,13 @@ class Cia402ArmEmulator(ThreadedEmulator):
             d = self.drives[joint - 1]
             d.heartbeat_lost = False
             d.node.nmt.start_heartbeat(struct.unpack("<H", d.node.get_data(0x1017, 0))[0])
+
+    def lose_master_heartbeat(self, lost: bool = True) -> None:
+        """Make every drive stop hearing the heartbeat it consumes (0x1016), as when the controller hangs or its
+        frames are lost (or hear it again): each enabled drive faults with EMCY 0x8130 once its consumer time has
+        passed since the last heartbeat it heard."""
+        with self._lock:
+            self._master_heartbeat_lost = lost
 
     def stall(self, joint: int, stalled: bool = True) -> None:
         """Make joint ``joint``'s actual position stop following its target (a blocked joint), or follow again."""
@@ -454,6 +463,8 @@ class Cia402ArmEmulator(ThreadedEmulator):
     def _on_watched_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         now = time.monotonic()
         with self._lock:
+            if self._master_heartbeat_lost:
+                return
             for d in self.drives:
                 if d.consumer is not None and d.consumer[0] == can_id - 0x700:
                     d.consumer_last, d.consumer_tripped = now, False

@@ -1,6 +1,6 @@
 """ATI Net CAN OEM wrist force/torque sensor on a CAN bus (python-can): the ``ati-netcanoem`` driver.
 
-Wire format (``reference/protocols.md``, "ATI Net CAN OEM"): 11-bit ids ``(base_id << 4) | opcode`` for
+Wire format (``docs/protocols.md``, "ATI Net CAN OEM"): 11-bit ids ``(base_id << 4) | opcode`` for
 requests and replies alike, big-endian values, and a sensor that answers polls and never streams. Each
 `read()` sends one strain-gauge poll (opcode 0) and waits up to ``timeout_s`` for its two reply frames, then
 computes wrench = C · (SG − SG_bias) with rows 0–2 divided by counts-per-force and rows 3–5 by

@@ -1,6 +1,6 @@
 """Robotiq FT 300 over RS-485: Modbus RTU to identify the sensor and start it, then its 100 Hz binary stream.
 
-Wire format (``reference/protocols.md``, "Robotiq FT 300"): 19200 baud 8N1, Modbus slave 9. Function 03 reads
+Wire format (``docs/protocols.md``, "Robotiq FT 300"): 19200 baud 8N1, Modbus slave 9. Function 03 reads
 the firmware (registers 500–502: three ASCII letters starting with 'F', then three version bytes) and the
 serial number (510–513); function 16 writing 0x0200 to register 410 starts the stream. A stream frame is 16
 bytes: ``20 4E``, six little-endian int16 (Fx, Fy, Fz in 0.01 N; Mx, My, Mz in 0.001 N·m) and the

@@ -1,6 +1,6 @@
 """A pneumatic valve gripper on a CANopen CiA 401 digital I/O node: the ``cia401-valve`` driver.
 
-Wire format (``reference/protocols.md``, "Pneumatic gripper"): 8-bit outputs in 0x6200 sub 1 on RPDO1
+Wire format (``docs/protocols.md``, "Pneumatic gripper"): 8-bit outputs in 0x6200 sub 1 on RPDO1
 (COB-ID 0x200 + node), 8-bit inputs in 0x6000 sub 1 on TPDO1 (0x180 + node), heartbeat producer time 0x1017,
 and the outputs' behaviour on a communication fault in 0x6206 sub 1 (error mode: the outputs that take an error
 value) and 0x6207 sub 1 (the error values). The driver talks to the node through canopen's `RemoteNode`.

@@ -1,6 +1,6 @@
 """A pneumatic valve gripper on a Modbus RTU digital I/O module (RS-485): the ``modbus-valve`` driver.
 
-Wire format (``reference/protocols.md``, "Pneumatic gripper"): 9600 baud 8N1 by default; the solenoid outputs
+Wire format (``docs/protocols.md``, "Pneumatic gripper"): 9600 baud 8N1 by default; the solenoid outputs
 are coils, written with function 05 (one coil, ``FF00`` on / ``0000`` off) or 15 (adjacent coils in one
 request, used for the two coils of a double-solenoid valve); the switches are discrete inputs, read with
 function 02 in one request spanning the lowest to the highest input used. Addresses are vendor-specific: they

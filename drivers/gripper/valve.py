@@ -1,7 +1,7 @@
 """What every pneumatic valve gripper shares: the valve and reed-switch options, the command → output logic, the
 classification of the switches, and a `ValveGripper` base class that leaves only the bus to its subclasses.
 
-The hardware (``reference/protocols.md``, "Pneumatic gripper"): a two-finger cylinder driven by a 5/2 valve, with
+The hardware (``docs/protocols.md``, "Pneumatic gripper"): a two-finger cylinder driven by a 5/2 valve, with
 a magnetic (reed or PNP) switch at each end stop and, optionally, a pressure switch on the supply.
 
 - **single**: one solenoid output, spring return. Without power the valve goes to its ``rest`` position, so
