@@ -1,9 +1,9 @@
 """The whole grasp on the twin's lug from random pose errors within ± 50 % of every Table 3.1 bound at once.
 
 Trial k draws the lug's pose error with ``drivers.ft.options.scene.seed = seed + k`` (uniform per axis within
-± ``error_fraction`` × ``error_bounds``, the twin profile's 0.5 × Table 3.1) and runs `ftgrasp.strategy.grasp.grasp` with the default
-twin profile (28 ms, the testbed's parameters, the LORD sensor model). A success is a grasp the controller
-reports seated; each success's seat is measured against the twin's true lug.
+± ``error_fraction`` × ``error_bounds``, the twin profile's 0.5 × Table 3.1) and runs `ftgrasp.strategy.grasp.grasp`
+with the default twin profile (28 ms, the testbed's parameters, the LORD sensor model). A success is a grasp the
+controller reports seated; each success's seat is measured against the twin's true lug.
 
     python bench/grasp_success.py [--trials 50] [--seed 1] [--jobs 2] [--fraction 0.5]
 

@@ -19,8 +19,8 @@ Against the truth: ``ground_truth()["pin_contact_tool"]`` (the top of the pin's 
 
 Trial k (0-based) at point i (A 0, B 1, C 2) has seed ``--seed`` + 100·i + k: it seeds the sensor model's
 noise (``drivers.ft.options.seed``) and the pin's pose error, drawn uniformly within ±``--offset`` (0.3 mm) in
-dx, dy, dz and ±``--tilt`` (0.5°) in rx, ry of the pin's nominal tip frame (``twin.error``; rz is irrelevant
-for a ball tip): a pin a few tenths of a mm and half a degree off where it was meant to be.
+dx, dy, dz and ±``--tilt`` (0.5°) in rx, ry of the pin's nominal tip frame (``drivers.ft.options.scene.error``;
+rz is irrelevant for a ball tip): a pin a few tenths of a mm and half a degree off where it was meant to be.
 
 Errors are per trial, mm in S: mean |x|, mean |y|, worst radial, and the mean signed x (the thesis noted its
 estimates lean positive). ``errors_grow_with_distance``: whether the single-reading radial error grows with

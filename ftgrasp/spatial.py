@@ -6,8 +6,8 @@ its last column p is b's origin in a). A wrench is a (6,) array ordered (fx, fy,
 the wrist sensor delivers (thesis appendix A, ``forceValues[0..5]``); a twist is ordered
 (vx, vy, vz, wx, wy, wz).
 
-Thesis references (seeds/004): eq. 4.1 (first-order Δ), eq. 5.1-5.3 (torque of a contact force), eq. 6.1
-(RCCL position equation), eq. 6.2/6.3 (the Jacobian force transform).
+Thesis references (Greiner, MIT; docs/thesis-numbers.md): eq. 4.1 (first-order Δ), eq. 5.1-5.3 (torque of a
+contact force), eq. 6.1 (RCCL position equation), eq. 6.2/6.3 (the Jacobian force transform).
 """
 
 from __future__ import annotations

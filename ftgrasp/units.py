@@ -3,7 +3,7 @@
 Inside ftgrasp every number is SI (m, rad, N, N·m, s, kg, Pa). At the edges — profiles and ``--set`` overrides —
 a value may be a quantity string with units, or a plain number taken to be in the documented SI unit.
 
-Two units of the original testbed are defined here (``reference/thesis-numbers.md``):
+Two units of the original testbed are defined here (``docs/thesis-numbers.md``):
 
 - ``FTU``: the LORD wrist sensor's force unit, 5 ounce-force = 1.3901 N.
 - ``LTU``: the torque unit of the thesis's appendix code, where contact points are computed as

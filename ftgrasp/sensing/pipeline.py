@@ -1,4 +1,4 @@
-"""The compute step's wrench processing, in the order DESIGN.md fixes:
+"""The compute step's wrench processing, in the order the design fixes (docs/design.md):
 
     raw (sensor frame) → − bias → filter → − gravity wrench of the payload → tool frame S → motion frame M
 
