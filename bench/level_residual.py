@@ -38,7 +38,7 @@ from ftgrasp.sensing.gravity import Payload, gravity_wrench
 from ftgrasp.session import Session
 from ftgrasp.strategy.level import level
 
-#: the twin's default tool (drivers.twin.world.TwinSensorOptions) as calibrate finds it on the twin
+#: the twin's default tool (drivers.twin.options.TwinSensorOptions) as calibrate finds it on the twin
 TOOL = {"mass": 1.0, "com": (0.0, 0.0, 0.090)}
 #: a heavier gripper: 2 kg (the PUMA's 5 lb payload limit is 2.27 kg) with its mass just below the sensor,
 #: 122 mm above the face; comp runs compensate it with its true payload

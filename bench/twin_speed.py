@@ -28,8 +28,9 @@ from ftgrasp.hal import DriverContext
 
 
 def run(seconds: float, period: float, scene: str = "lug") -> dict[str, Any]:
-    context = DriverContext(settings={"twin": {"scene": scene}})
-    ft, arm, gripper = TwinForceTorqueSensor(None, context), TwinArm(None, context), TwinGripper(None, context)
+    context = DriverContext()
+    options = TwinForceTorqueSensor.Options.model_validate({"scene": {"name": scene}})
+    ft, arm, gripper = TwinForceTorqueSensor(options, context), TwinArm(None, context), TwinGripper(None, context)
     t_build = time.perf_counter()
     for d in (ft, arm, gripper):
         d.configure()

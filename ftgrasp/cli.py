@@ -223,26 +223,10 @@ def run_options(func: F) -> F:
 
 
 def _scenario(kw: dict[str, Any], seated: bool = False) -> Any:
-    """The `ftgrasp.hal.Scenario` the command line asks for; a pose error needs its unit."""
+    """The `ftgrasp.hal.Scenario` the command line asks for (which refuses a pose error without its unit)."""
     from ftgrasp.hal import Scenario
 
-    error: dict[str, str] = {}
-    for axis in _SCENE_AXES:
-        value = kw.get(axis)
-        if value is None:
-            continue
-        text = str(value).strip()
-        try:
-            float(text)
-        except ValueError:
-            pass
-        else:
-            unit = "mm" if axis[0] == "d" else "deg"
-            raise ConfigError(f"--{axis} {text}: give a unit, e.g. --{axis} {text}{unit}")
-        error[axis] = text
-    if kw.get("seed") is not None and error:
-        given = " ".join(f"--{a}" for a in error)
-        raise ConfigError(f"--seed draws the whole pose error; drop {given} or --seed")
+    error = {axis: str(kw[axis]).strip() for axis in _SCENE_AXES if kw.get(axis) is not None}
     return Scenario(scene=kw.get("scene") or None, error=error, seed=kw.get("seed"), seated=seated)
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict
 
-from ftgrasp.errors import DriverError
+from ftgrasp.errors import ConfigError, DriverError
 
 Array = NDArray[np.float64]
 
@@ -138,6 +138,27 @@ class Scenario:
     error: Mapping[str, str] = field(default_factory=dict)
     seed: int | None = None
     seated: bool = False
+
+    AXES: ClassVar[tuple[str, ...]] = ("dx", "dy", "dz", "rx", "ry", "rz")
+
+    def __post_init__(self) -> None:
+        """Refuse, with `ConfigError`, what no cell could stage: an axis not in `AXES`, a pose error without its
+        unit (a bare number: mm or deg?), a seed beside an explicit error (the seed draws the whole error)."""
+        object.__setattr__(self, "error", {axis: str(text).strip() for axis, text in self.error.items()})
+        unknown = sorted(set(self.error) - set(self.AXES))
+        if unknown:
+            raise ConfigError(f"--{unknown[0]}: not a pose error axis; choose {', '.join(self.AXES)}")
+        for axis in self.AXES:
+            text = str(self.error.get(axis, "")).strip()
+            try:
+                float(text)
+            except ValueError:
+                continue
+            unit = "mm" if axis[0] == "d" else "deg"
+            raise ConfigError(f"--{axis} {text}: give a unit, e.g. --{axis} {text}{unit}")
+        if self.seed is not None and self.error:
+            given = " ".join(f"--{a}" for a in self.AXES if a in self.error)
+            raise ConfigError(f"--seed draws the whole pose error; drop {given} or --seed")
 
     def __bool__(self) -> bool:
         return self.scene is not None or bool(self.error) or self.seed is not None or self.seated

@@ -45,6 +45,10 @@ motions:
 
 strategy:
   approach_height: 5 cm        # the approach point is 5 cm above the lug frame (5.2)
+  # Seated, the finger bottoms float above the lug top: the grooves, not the feet, set the height. The thesis gives
+  # no number; 0.5 mm is the twin lug's (drivers.ft.options.scene.lug.seat_gap), which this profile's drivers use
+  # and `ftgrasp profile check` holds it to. A real lug sets its own.
+  seat_offset: 0.5 mm
   tolerances:                  # Table 3.1: beyond any of these the grasp is reported failed (3.3)
     dx: 0.37 in
     dy: 0.34 in

@@ -49,4 +49,3 @@ strategy:
   # The twin's lug (drivers.twin.lug): 114 mm between the grooved faces, 0.15 mm fit each side, so a seated lug
   # leaves the fingers 48.5 mm open on the gripper's readout; one wedge on a face leaves 54.9 mm, one ridge 57.7.
   opening_window: [47.0 mm, 50.0 mm]
-  seat_offset: 0.5 mm          # seated, the finger bottoms float this far above the lug top

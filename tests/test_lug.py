@@ -11,13 +11,18 @@ import pytest
 from click.testing import CliRunner
 
 from drivers.twin import puma_urdf
-from drivers.twin.lug import COLLISION_MARGIN, LugOptions, finger_geometry, lug_pieces
+from drivers.twin.drivers import TwinForceTorqueSensor
+from drivers.twin.lug import LugOptions, finger_geometry, lug_pieces
+from drivers.twin.options import TwinSensorOptions
+from drivers.twin.physics import COLLISION_MARGIN
+from ftgrasp import registry
 from ftgrasp.cli import cli
 from ftgrasp.control.move import PositionMove
 from ftgrasp.hal import GripperCommand
 from ftgrasp.profile import load_profile
+from ftgrasp.report import seat_error
 from ftgrasp.session import Hold, Session
-from ftgrasp.strategy.grasp import grasp, release, seat_error
+from ftgrasp.strategy.grasp import grasp, release
 
 IDEAL = ["drivers.ft.options.model=ideal"]
 
@@ -86,6 +91,13 @@ def test_a_clamped_lug_reads_as_the_contact_forces_on_the_fingers(tmp_path: Path
     profile = load_profile("twin", [*IDEAL, "drivers.arm.options.start=seated", "drivers.gripper.options.rest=closed"])
     with Session(profile, "t", out=tmp_path) as s:
         world = s.context.simulation
+        # Seated: the tool at the lug's true seat (within the grasp's own seated criterion, 0.5 mm and 0.5°).
+        ft = next(d for d in s.drivers if isinstance(d, TwinForceTorqueSensor))
+        seated = ft.true_seat_error(world.link_pose(puma_urdf.TOOL_LINK))
+        assert seated is not None and seated[0] < 0.5 and seated[1] < 0.5
+        # The geometry's seated opening: 2 (q_seat − q_closed), q_seat = a + fit = 57.15 mm, q_closed = q_open −
+        # stroke / 2 = (a + h + fit + x_clearance) − 40 mm = 32.9 mm: 48.5 mm.
+        assert ft.ground_truth()["seated_opening"] == pytest.approx(0.0485, abs=1e-9)
         # Push the clamped lug 0.3 mm sideways and down: the arm's servos load it through the fingers.
         s.run(PositionMove.from_settings(profile.motions.move, profile.loop.period, (0.0, 3e-4, 3e-4)))
         s.run(Hold(30))
@@ -114,7 +126,8 @@ def test_grasp_from_zero_error_on_the_command_line(tmp_path: Path) -> None:
     assert json.loads((folder / "summary.json").read_text())["ok"] is True
 
 
-@pytest.mark.parametrize(("error", "seated_dy_mm"), [("drivers.ft.options.scene.error.dy=4 mm", -4.0), ("drivers.ft.options.scene.error.rz=4 deg", 0.0)])
+@pytest.mark.parametrize(("error", "seated_dy_mm"), [("drivers.ft.options.scene.error.dy=4 mm", -4.0),
+                                                     ("drivers.ft.options.scene.error.rz=4 deg", 0.0)])
 def test_the_grasp_takes_up_a_y_or_z_turn_error_and_seats_within_half_a_millimetre(
         tmp_path: Path, error: str, seated_dy_mm: float) -> None:
     with Session(load_profile("twin", [error]), "grasp", out=tmp_path) as s:
@@ -184,7 +197,8 @@ def test_scene_options_need_units_and_the_twin(tmp_path: Path) -> None:
     bare = runner.invoke(cli, ["grasp", "--dx", "3", "--out", str(tmp_path)])
     assert bare.exit_code == 2 and "give a unit, e.g. --dx 3mm" in bare.output
     real = runner.invoke(cli, ["grasp", "--profile", "lab-example", "--dy", "2mm", "--out", str(tmp_path)])
-    assert real.exit_code == 2 and "drive the PyBullet twin" in real.output
+    # A real cell stages no scenario (its drivers' scenario_overrides are None): refused, pointing at the twin.
+    assert real.exit_code == 2 and "use --profile twin" in real.output
 
 
 def test_a_pressure_loss_while_closing_fails_the_grasp(tmp_path: Path) -> None:
@@ -220,8 +234,9 @@ def test_jaws_on_an_end_stop_are_held_there_and_let_go_when_driven(tmp_path: Pat
     """Jaws pressed on a stop are held by their joint limits (motors off); the valve or a pressure loss frees them."""
     with Session(load_profile("twin", IDEAL), "t", out=tmp_path) as s:
         world = s.context.simulation
-        f = world.fingers
-        assert world.fingers_locked
+        jaws = world.jaws
+        f = jaws.geometry
+        assert jaws.locked
         # The arm swings the open gripper 20 mm sideways at 50 mm/s (the speed limit), 1 m/s², and back: the jaws
         # stay on the open stop.
         gaps: list[tuple[float, float]] = []
@@ -229,23 +244,23 @@ def test_jaws_on_an_end_stop_are_held_there_and_let_go_when_driven(tmp_path: Pat
         moved = []
         for dy in (0.02, -0.02):
             s.run(PositionMove((0.0, dy, 0.0), (0.0, 0.0, 0.0), 0.045, 1.0, 1.0, 0.028),
-                  on_sample=lambda *_: (gaps.append(world.finger_half_gaps()),
+                  on_sample=lambda *_: (gaps.append(jaws.half_gaps()),
                                         moved.append(abs(world.link_pose(puma_urdf.TOOL_LINK)[1, 3] - y0))))
         assert max(moved) > 0.018
         assert np.abs(np.array(gaps) - f.q_open).max() < 1e-6
-        assert world.fingers_locked
+        assert jaws.locked
         s.gripper_command(GripperCommand.CLOSE)
         s.run(Hold(5))
-        assert not world.fingers_locked
-        gaps = world.finger_half_gaps()
+        assert not jaws.locked
+        gaps = jaws.half_gaps()
         assert f.q_closed + 1e-3 < gaps[0] < f.q_open - 1e-3  # moving
         s.run(Hold(round(2.6 / 0.028)))  # the 2 s stroke and the flow lag
-        assert world.fingers_locked  # on the closed stop, over the lug's top
-        assert world.finger_half_gaps() == pytest.approx((f.q_closed, f.q_closed), abs=1e-6)
+        assert jaws.locked  # on the closed stop, over the lug's top
+        assert jaws.half_gaps() == pytest.approx((f.q_closed, f.q_closed), abs=1e-6)
         assert s.gripper.read().closed_switch
         s.gripper.lose_pressure()
         s.run(Hold(1))
-        assert not world.fingers_locked  # the cylinder no longer presses them on the stop
+        assert not jaws.locked  # the cylinder no longer presses them on the stop
         assert world.wrench[:3] == pytest.approx([0.0, 0.0, 9.80665], abs=0.098)
 
 
@@ -267,3 +282,23 @@ def test_the_lug_is_all_its_pieces_and_its_flanks_are_not_padded(tmp_path: Path)
         gaps = [c[8] for b in world.scene.bodies
                 for c in p.getClosestPoints(b, probe, 0.01, physicsClientId=cid)]
         assert min(gaps) == pytest.approx(0.0015 - COLLISION_MARGIN, abs=1e-5)  # sphere radius 0.5 mm
+
+
+def test_the_strategy_must_believe_the_lug_the_twin_builds() -> None:
+    """strategy.approach_height and seat_offset against the lug's approach_height and seat_gap (the twin profile
+    sets 5 cm and 0.5 mm, thesis 5.2 and the lug's 0.5 mm float): a profile that disagrees is refused."""
+    assert registry.profile_problems(load_profile("twin")) == []
+    problems = registry.profile_problems(load_profile("twin", ["strategy.seat_offset=0.3 mm",
+                                                               "strategy.approach_height=4 cm"]))
+    assert problems == [
+        "twin: strategy.approach_height 40.00 mm and drivers.ft.options.scene.lug.approach_height 50.00 mm disagree: "
+        "the strategy must believe the lug the twin builds; set both",
+        "twin: strategy.seat_offset 0.30 mm and drivers.ft.options.scene.lug.seat_gap 0.50 mm disagree: "
+        "the strategy must believe the lug the twin builds; set both"]
+    both = load_profile("twin", ["strategy.seat_offset=0.3 mm", "drivers.ft.options.scene.lug.seat_gap=0.3 mm"])
+    assert registry.profile_problems(both) == []
+    # Only the lug has a seat and an approach point to agree on.
+    assert registry.profile_problems(load_profile("twin", ["strategy.seat_offset=0.3 mm",
+                                                           "drivers.ft.options.scene.name=pin"])) == []
+    options = {"ft": TwinSensorOptions()}
+    assert TwinForceTorqueSensor.profile_problems(load_profile("twin"), options) == []

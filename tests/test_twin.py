@@ -1,5 +1,6 @@
 """The PyBullet twin: its PUMA 560 against the DH kinematics and rtb's dynamics, the wrist sensor against the
-tool's known weight and a known push, the servos' lag, contact with the block, and the world's lifetime.
+tool's known weight and a known push, the servos' lag, contact with the block, the world's lifetime, and what the
+drivers offer the CLI and the reporting layer (scenarios, profile problems, the ground truth).
 
 One world per module where the tests can share it (moving the arm between orientations is cheap, building a
 world is not); every test leaves the arm back at its start pose.
@@ -27,13 +28,15 @@ import drivers
 from drivers.arm import puma560
 from drivers.twin import puma_urdf
 from drivers.twin.drivers import TwinArm, TwinForceTorqueSensor, TwinGripper
-from drivers.twin.scenes import pose_error
-from drivers.twin.world import TwinArmOptions, TwinSensorOptions, TwinWorld
-from ftgrasp import spatial
+from drivers.twin.options import SceneOptions, TwinArmOptions, TwinSensorOptions
+from drivers.twin.physics import AXES
+from drivers.twin.world import TwinWorld
+from ftgrasp import registry, spatial
 from ftgrasp.cli import cli
 from ftgrasp.errors import ConfigError, DriverError
-from ftgrasp.hal import DriverContext, GripperCommand
+from ftgrasp.hal import DriverContext, GripperCommand, GroundTruth, Scenario
 from ftgrasp.profile import load_profile
+from ftgrasp.report import Report
 from ftgrasp.session import Session
 from ftgrasp.strategy.approach import approach
 
@@ -46,14 +49,15 @@ DOWN = spatial.rot_x(math.pi)  # the tool pointing straight down
 
 
 class Cell:
-    """The three twin drivers on one context, configured and active."""
+    """The three twin drivers on one context, configured and active, over the block scene (``scene`` adds to the
+    sensor's scene options)."""
 
     def __init__(self, settings: dict[str, Any] | None = None, ft: dict[str, Any] | None = None,
-                 arm: dict[str, Any] | None = None) -> None:
-        self.context = DriverContext(settings=settings or {"twin": {"scene": "block"}})
+                 arm: dict[str, Any] | None = None, scene: dict[str, Any] | None = None) -> None:
+        self.context = DriverContext(settings=settings or {})
         # The physics tests read PyBullet's reaction itself: the ideal sensor model, no testbed noise.
-        self.ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options(**{"model": "ideal", **(ft or {})}),
-                                        self.context)
+        options = {"model": "ideal", "scene": {"name": "block", **(scene or {})}, **(ft or {})}
+        self.ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options(**options), self.context)
         self.arm = TwinArm(TwinArm.Options(**(arm or {})), self.context)
         self.gripper = TwinGripper(None, self.context)
         for d in (self.ft, self.arm, self.gripper):
@@ -199,8 +203,7 @@ def test_static_readings_are_the_tools_weight_and_com_torque_in_every_orientatio
 
 
 def test_static_reading_with_a_rotated_and_offset_sensor_frame() -> None:
-    settings = {"twin": {"scene": "block"},
-                "tool": {"flange_to_sensor": {"xyz": (0.0, 0.0, 0.035), "rpy": (0.0, 0.0, math.radians(45))},
+    settings = {"tool": {"flange_to_sensor": {"xyz": (0.0, 0.0, 0.035), "rpy": (0.0, 0.0, math.radians(45))},
                          "flange_to_tool": {"xyz": (0.0, 0.0, 0.1624)}}}
     c = Cell(settings, ft={"tool_mass": 1.5, "tool_com": (0.02, 0.0, 0.06)})
     try:
@@ -364,7 +367,7 @@ def test_unreachable_setpoint_raises_a_kinematics_error_and_keeps_the_arm(cell: 
 
 def test_block_top_is_20mm_below_the_tool_with_the_pose_error_applied() -> None:
     error = {"dx": 0.004, "dy": -0.003, "dz": 0.002, "rx": 0.05, "ry": -0.03, "rz": 0.1}
-    c = Cell({"twin": {"scene": "block", "error": error}})
+    c = Cell(scene={"error": error})
     try:
         truth = c.world.ground_truth()
         top = np.asarray(truth["top_pose"])
@@ -398,16 +401,45 @@ def test_pressing_on_the_block_reads_weight_plus_contact_wrench_and_the_block_is
     depth = float(np.asarray(world.ground_truth()["top_pose"])[2, 3] - world.link_pose(puma_urdf.TOOL_LINK)[2, 3])
     normal = float(world.tool_contact_force()[2])
     assert normal / depth == pytest.approx(2.0e5, rel=0.05)
+    # The true contact centre is the centre of pressure of the contact wrench: in S, where the plate's face (z = 0)
+    # carries it, x = −τy/Fz and y = τx/Fz of the contact forces' wrench about S's origin.
+    S = world.link_pose(puma_urdf.TOOL_LINK)
+    f_S, t_S = np.zeros(3), np.zeros(3)
+    for c in contacts:
+        f = c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
+        f_S += S[:3, :3].T @ f
+        t_S += S[:3, :3].T @ np.cross(np.asarray(c[5]) - S[:3, 3], f)
+    centre = cell.ft.true_contact_centre()
+    assert centre is not None and abs(centre[2]) < 1e-4  # on the plate's face
+    assert centre[:2] == pytest.approx([-t_S[1] / f_S[2], t_S[0] / f_S[2]], abs=5e-4)
     cell.move_tool(cell.start_tool, seconds=0.5, settle=2.0)
     assert np.allclose(world.tool_contact_force(), 0.0)
 
 
+INCH = 0.0254  # m, exactly
+
+
+def test_the_seeded_error_bounds_are_table_3_1_in_the_thesis_units() -> None:
+    """Thesis Table 3.1: 0.37, 0.34, 0.25 in; 11.1, 6.3, 8.6 deg (what the profiles gave before the twin's
+    settings became its drivers' options)."""
+    bounds = SceneOptions().error_bounds
+    assert (bounds.dx, bounds.dy, bounds.dz) == (0.37 * INCH, 0.34 * INCH, 0.25 * INCH)
+    assert (bounds.rx, bounds.ry, bounds.rz) == (math.radians(11.1), math.radians(6.3), math.radians(8.6))
+    assert SceneOptions().error_fraction == 0.5 and SceneOptions().name == "lug"
+
+
 def test_seeded_pose_error_is_reproducible_and_within_the_bounds() -> None:
-    bounds = {"dx": 0.0094, "dy": 0.0086, "dz": 0.00635, "rx": 0.19, "ry": 0.11, "rz": 0.15}
-    twin = {"seed": 3, "error_bounds": bounds, "error_fraction": 0.5, "error": {"dx": 1.0}}
-    a, b = pose_error(twin), pose_error(twin)
-    assert a == b and a != pose_error({**twin, "seed": 4})
-    assert all(abs(a[k]) <= 0.5 * bounds[k] for k in bounds)
+    seeded = SceneOptions(seed=3, error={"dx": "1 m"})  # the seed draws the whole error: dx is not 1 m
+    a, b = seeded.pose_error(), seeded.pose_error()
+    assert a == b and a != SceneOptions(seed=4).pose_error()
+    bounds = seeded.error_bounds.model_dump()
+    assert all(abs(a[k]) <= 0.5 * bounds[k] for k in AXES)
+    # The draw: numpy's default generator seeded with the seed, one uniform(−1, 1) per axis in dx … rz order,
+    # scaled by error_fraction × the bound, so a seed draws the same error as it always has.
+    rng = np.random.default_rng(3)
+    assert a == {k: rng.uniform(-1.0, 1.0) * 0.5 * bounds[k] for k in AXES}
+    assert SceneOptions(error={"dz": "6 mm", "rx": "2 deg"}).pose_error() == {
+        "dx": 0.0, "dy": 0.0, "dz": 0.006, "rx": math.radians(2.0), "ry": 0.0, "rz": 0.0}
 
 
 def twin_block(*overrides: str) -> Any:
@@ -415,7 +447,9 @@ def twin_block(*overrides: str) -> Any:
 
 
 def test_session_approach_finds_the_block_and_relieves(tmp_path: Path) -> None:
-    with Session(twin_block(), "approach", out=tmp_path) as s:
+    session = Session(twin_block(), "approach", out=tmp_path)
+    Report(session)  # the reporting layer adds the drivers' ground truth to the summary
+    with session as s:
         steps = approach(s)
         world = s.context.simulation
         assert isinstance(world, TwinWorld)
@@ -445,11 +479,60 @@ def test_cli_approach_on_the_twin_block(tmp_path: Path) -> None:
     assert data["ground_truth"]["top_pose"][2][3] == pytest.approx(0.28)
 
 
-def test_an_unknown_scene_is_a_configuration_error_naming_the_choices(tmp_path: Path) -> None:
-    profile = load_profile("twin")
-    object.__setattr__(profile.twin, "scene", "moon")  # the schema refuses it; the world must too
+def test_an_unknown_scene_is_a_configuration_error_naming_the_choices() -> None:
     with pytest.raises(ConfigError, match=r"choose lug, pin or block"):
-        Session(profile, "approach", out=tmp_path).open()
+        TwinForceTorqueSensor.scenario_overrides(Scenario(scene="moon"))
+    with pytest.raises(ValueError, match=r"'lug', 'pin' or 'block'"):  # the schema refuses it too
+        TwinSensorOptions.model_validate({"scene": {"name": "moon"}})
+
+
+# --- scenarios, profile problems, the truth ----------------------------------------------------------------------
+
+def test_each_driver_stages_its_part_of_a_scenario_in_its_own_options() -> None:
+    scenario = Scenario(scene="pin", error={"rz": "2deg", "dx": " 3 mm "})
+    assert TwinForceTorqueSensor.scenario_overrides(scenario) == [
+        "drivers.ft.options.scene.name=pin", "drivers.ft.options.scene.error.dx=3 mm",
+        "drivers.ft.options.scene.error.rz=2deg"]
+    assert TwinArm.scenario_overrides(scenario) == [] and TwinGripper.scenario_overrides(scenario) == []
+    assert TwinForceTorqueSensor.scenario_overrides(Scenario(seed=7)) == ["drivers.ft.options.scene.seed=7"]
+    seated = Scenario(seated=True)
+    assert TwinForceTorqueSensor.scenario_overrides(seated) == []
+    assert TwinArm.scenario_overrides(seated) == ["drivers.arm.options.start=seated"]
+    assert TwinGripper.scenario_overrides(seated) == ["drivers.gripper.options.rest=closed"]
+    assert TwinForceTorqueSensor.has_gui and TwinArm.has_gui and TwinGripper.has_gui
+    # What the overrides stage is what the options read.
+    profile = load_profile("twin", TwinForceTorqueSensor.scenario_overrides(scenario))
+    options = TwinSensorOptions.model_validate(profile.drivers.ft.options)
+    assert options.scene.name == "pin" and options.scene.error.dx == pytest.approx(0.003)
+    assert options.scene.error.rz == pytest.approx(math.radians(2.0))
+
+
+def test_a_scenario_the_twin_cannot_stage_is_a_configuration_error() -> None:
+    with pytest.raises(ConfigError, match=r"--dx 3: give a unit, e.g. --dx 3mm"):
+        TwinForceTorqueSensor.scenario_overrides(Scenario(error={"dx": "3"}))
+    with pytest.raises(ConfigError, match=r"--rx 2e0: give a unit, e.g. --rx 2e0deg"):
+        TwinForceTorqueSensor.scenario_overrides(Scenario(error={"rx": "2e0"}))
+    with pytest.raises(ConfigError, match=r"--seed draws the whole pose error; drop --dx --rz or --seed"):
+        TwinForceTorqueSensor.scenario_overrides(Scenario(error={"rz": "1 deg", "dx": "1 mm"}, seed=3))
+
+
+def test_a_seated_start_needs_the_lug_scene() -> None:
+    profile = load_profile("twin", ["drivers.arm.options.start=seated", "drivers.ft.options.scene.name=block"])
+    problems = registry.profile_problems(profile)
+    assert problems == ["twin: drivers.arm.options.start: seated needs the lug scene (drivers.ft.options.scene.name: "
+                        "lug, or --scene lug); the scene is block"]
+    assert registry.profile_problems(load_profile("twin", ["drivers.arm.options.start=seated"])) == []
+    assert registry.profile_problems(load_profile("twin", ["drivers.ft.options.scene.name=block"])) == []
+
+
+def test_the_drivers_are_the_ground_truth_of_the_world(cell: Cell) -> None:
+    assert all(isinstance(d, GroundTruth) for d in (cell.ft, cell.arm, cell.gripper))
+    truth = cell.ft.ground_truth()
+    assert {"tool_pose", "flange_pose", "top_pose", "top_normal", "pose_error", "time", "wrench"} <= set(truth)
+    assert truth == cell.world.ground_truth()
+    assert truth["top_normal"] == pytest.approx([0.0, 0.0, 1.0])  # no pose error: the block's top is level
+    assert cell.arm.true_seat_error(cell.start_tool) is None  # a block has no seat
+    assert cell.gripper.true_contact_centre() is None  # 20 mm above the block
 
 
 # --- lifetime and isolation --------------------------------------------------------------------------------------
@@ -458,6 +541,7 @@ def test_close_twice_keeps_the_ground_truth_and_refuses_to_advance() -> None:
     c = Cell()
     c.gripper.write(GripperCommand.CLOSE)
     assert c.gripper.read().closed_switch
+    c.tick()
     c.close()
     c.close()
     world = c.world
@@ -466,6 +550,9 @@ def test_close_twice_keeps_the_ground_truth_and_refuses_to_advance() -> None:
     assert world.ground_truth()["scene"] == "block"
     with pytest.raises(DriverError):
         world.advance(PERIOD)
+    # The drivers keep the last state seen; what needs the live world is gone.
+    assert c.ft.ground_truth()["time"] == pytest.approx(PERIOD) and c.arm.ground_truth() == world.ground_truth()
+    assert c.gripper.true_contact_centre() is None
 
 
 def test_two_worlds_in_one_process_do_not_interfere() -> None:
@@ -501,3 +588,5 @@ def test_options_reject_typos() -> None:
         TwinSensorOptions.model_validate({"tool_mas": 1.0})
     with pytest.raises(ValueError):
         TwinArmOptions.model_validate({"start": (0.6, 0.0, 0.3)})
+    with pytest.raises(ValueError):
+        TwinSensorOptions.model_validate({"scene": {"error": {"dw": "1 mm"}}})

@@ -29,6 +29,7 @@ from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.approach import approach
 from ftgrasp.units import ureg
 
+SCENE = "drivers.ft.options.scene"  # the twin's scene: the sensor driver's options
 POINTS = {"A": (0.0, 0.0), "B": (0.030, 0.0), "C": (0.060, 0.0)}
 TOLERANCE = 0.001  # m: "within about 1 mm" (the thesis's mean errors are 0.6-0.9 mm)
 # The twin's sensor is noise-free, so the estimator is given the noise of the thesis's sensor's quantisation
@@ -54,7 +55,7 @@ class Record(Hold):
 
 def identify(tmp_path: Path, *overrides: str) -> tuple[dict[str, Any], np.ndarray, dict[str, Any]]:
     """Approach the pin; return the contact evidence, 20 static samples held at contact, the ground truth."""
-    with Session(load_profile("twin", ["drivers.ft.options.scene.name=pin", *overrides]), "approach", out=tmp_path) as s:
+    with Session(load_profile("twin", [f"{SCENE}.name=pin", *overrides]), "approach", out=tmp_path) as s:
         steps = approach(s, relieve=False)
         assert steps[0].ok and steps[0].reason == "contact", steps
         s.run(Hold(SETTLE_TICKS))
@@ -67,9 +68,9 @@ def identify(tmp_path: Path, *overrides: str) -> tuple[dict[str, Any], np.ndarra
 
 
 def test_pin_tip_lies_clearance_below_the_plate_at_pin_position_with_the_pose_error(tmp_path: Path) -> None:
-    with Session(load_profile("twin", ["drivers.ft.options.scene.name=pin", "drivers.ft.options.scene.pin_position=[30 mm, -10 mm]",
-                                       "drivers.ft.options.scene.error.dx=2 mm", "drivers.ft.options.scene.error.dz=1 mm"]), "approach",
-                 out=tmp_path) as s:
+    overrides = [f"{SCENE}.name=pin", f"{SCENE}.pin_position=[30 mm, -10 mm]", f"{SCENE}.error.dx=2 mm",
+                 f"{SCENE}.error.dz=1 mm"]
+    with Session(load_profile("twin", overrides), "approach", out=tmp_path) as s:
         truth = s.context.simulation.ground_truth()  # type: ignore[union-attr]
         start = np.array(truth["tool_pose"])
     assert truth["scene"] == "pin"
@@ -88,8 +89,8 @@ def test_contact_identification_on_the_pin_recovers_its_position(tmp_path: Path,
     2.46 mm; the twin gives 0.6-2.9 mm), whose filter lag and speed-dependent vibration bias the reading taken
     while still moving."""
     x, y = POINTS[point]
-    evidence, samples, truth = identify(tmp_path, f"drivers.ft.options.scene.pin_position=[{x * 1e3} mm, {y * 1e3} mm]", "drivers.ft.options.scene.seed=2",
-                                        f"drivers.ft.options.model={sensor}")
+    evidence, samples, truth = identify(tmp_path, f"{SCENE}.pin_position=[{x * 1e3} mm, {y * 1e3} mm]",
+                                        f"{SCENE}.seed=2", f"drivers.ft.options.model={sensor}")
     true_xy = np.array(truth["pin_contact_tool"][:2])
     assert np.linalg.norm(true_xy - np.array(truth["pin_tip_tool"][:2])) < 2e-4  # the tilt's shift is small
     single = planar_contact(evidence["wrench"])[:2] - true_xy
@@ -106,8 +107,9 @@ def test_contact_identification_on_the_pin_recovers_its_position(tmp_path: Path,
 
 
 def test_cli_approach_meets_the_pin_and_its_wrench_locates_it(tmp_path: Path) -> None:
-    result = CliRunner().invoke(cli, ["approach", "--profile", "twin", "--set", "drivers.ft.options.scene.name=pin",
-                                      "--set", "drivers.ft.options.scene.pin_position=[30 mm, 0 mm]", "--out", str(tmp_path), "--json"])
+    result = CliRunner().invoke(cli, ["approach", "--profile", "twin", "--set", f"{SCENE}.name=pin",
+                                      "--set", f"{SCENE}.pin_position=[30 mm, 0 mm]", "--out", str(tmp_path),
+                                      "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
     contact = data["steps"][1]  # after the fingers opened
@@ -130,13 +132,16 @@ PERIOD = 0.028
 
 
 class GripperCell:
-    """A twin gripper alone in a world (the world builds the arm and the default block scene)."""
+    """A twin gripper alone in a world over the block scene, where the fingers are the pneumatic model alone (the
+    world builds the arm; the sensor driver, never configured, only gives the world its scene)."""
 
     def __init__(self, **options: Any) -> None:
-        from drivers.twin.drivers import TwinGripper
+        from drivers.twin.drivers import TwinForceTorqueSensor, TwinGripper
         from ftgrasp.hal import DriverContext
 
-        self.gripper = TwinGripper(TwinGripper.Options(**options), DriverContext(settings={"twin": {"scene": "block"}}))
+        context = DriverContext()
+        TwinForceTorqueSensor(TwinForceTorqueSensor.Options(scene={"name": "block"}), context)
+        self.gripper = TwinGripper(TwinGripper.Options(**options), context)
         self.gripper.configure()
         self.gripper.activate()
         self.world = self.gripper.world

@@ -1,5 +1,5 @@
 """The twin's testbed sensor model (drivers.twin.sensor_model): internal rate, window filter delay, delivery
-staleness, quantisation, noise at rest and with speed, determinism."""
+staleness, quantisation, noise at rest and with speed, determinism, the vibration process and its seed."""
 
 from __future__ import annotations
 
@@ -11,7 +11,9 @@ import pytest
 pytest.importorskip("pybullet")
 
 from drivers.twin.drivers import TwinArm, TwinForceTorqueSensor, TwinGripper
-from drivers.twin.sensor_model import FTU, LTU, TestbedSensorModel
+from drivers.twin.options import TwinSensorOptions
+from drivers.twin.physics import TIME_STEP
+from drivers.twin.sensor_model import FTU, LTU, TestbedSensorModel, Vibration
 from ftgrasp import spatial
 from ftgrasp.hal import DriverContext
 
@@ -20,8 +22,8 @@ PERIOD = 0.028
 
 class Cell:
     def __init__(self, testbed: dict[str, Any] | None = None, seed: int | None = 1) -> None:
-        self.context = DriverContext(settings={"twin": {"scene": "block"}})
-        opts = {"model": "testbed", "testbed": testbed or {}, "seed": seed}
+        self.context = DriverContext()
+        opts = {"model": "testbed", "testbed": testbed or {}, "seed": seed, "scene": {"name": "block"}}
         self.ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options(**opts), self.context)
         self.arm = TwinArm(TwinArm.Options(), self.context)
         self.gripper = TwinGripper(None, self.context)
@@ -68,14 +70,14 @@ def test_window_filter_step_reaches_90_percent_after_4_internal_samples() -> Non
     c = Cell({"force_noise": 0.0, "torque_noise": 0.0, "quantise": False, "start_mass": 0.0})
     try:
         m = c.model
-        base = m._outputs[-1][1][2]
+        base = m.outputs[-1].wrench[2]
         n0 = m.samples
         step = 100.0  # a step of the true wrench: 100 N more along the sensor Z, held
         real = c.world.read_reaction
         c.world.read_reaction = lambda: real() + np.array([0.0, 0.0, step, 0.0, 0.0, 0.0])  # type: ignore[method-assign]
         c.tick()
         c.tick()
-        levels = [(y[2] - base) / step for t, y, _ in list(m._outputs)[-(m.samples - n0):]]
+        levels = [(o.wrench[2] - base) / step for o in m.outputs[-(m.samples - n0):]]
         first = next(i for i, v in enumerate(levels) if v >= 0.9) + 1
         assert first == 4, levels
     finally:
@@ -86,11 +88,18 @@ def test_delivered_sample_is_at_most_one_internal_period_plus_latency_old() -> N
     c = Cell({"latency": 0.005})
     try:
         worst = 0.0
+        seqs = []
         for _ in range(60):
             c.tick()
-            worst = max(worst, c.world.time - c.model.delivered_time)
+            sample = c.ft.read()
+            # The sample carries the sensor's own stamp and counter: the internal sample it is.
+            assert (sample.stamp, sample.seq) == (c.model.delivered_time, c.model.delivered_seq)
+            seqs.append(sample.seq)
+            worst = max(worst, c.world.time - sample.stamp)
         assert worst <= 1.0 / 83.0 + 0.005 + 1e-6
         assert worst >= 0.005
+        # 83 internal samples a second read every 28 ms: 2 or 3 new ones per read (83 × 0.028 = 2.3).
+        assert set(np.diff(seqs)) <= {2, 3}
     finally:
         c.close()
 
@@ -142,40 +151,44 @@ def test_deterministic_with_a_seed() -> None:
     assert not np.array_equal(runs[0], runs[2])
 
 
+def test_the_noise_seed_falls_back_to_the_scenes_seed_then_0() -> None:
+    assert TwinSensorOptions(seed=4, scene={"seed": 9}).noise_seed == 4
+    assert TwinSensorOptions(scene={"seed": 9}).noise_seed == 9
+    assert TwinSensorOptions().noise_seed == 0
+
+
+def _vibration(seed: int = 1) -> Vibration:
+    o = TwinSensorOptions().testbed  # the default model: 40 Hz band, damping 0.08
+    return Vibration(np.random.default_rng(seed), o.vibration_frequency, o.vibration_damping, TIME_STEP)
+
+
 def test_the_vibration_caught_up_at_a_sample_is_the_per_step_recursion() -> None:
     """k steps at once (at the internal samples) give what k single steps of the AR(2) recursion give."""
-    c = Cell()
-    try:
-        m = c.model
-        rng = np.random.default_rng(3)
-        for k in (1, 9, 12, 13, 40):
-            state = rng.standard_normal((2, 6))
-            draws = rng.standard_normal((k, 6))
-            x1, x2 = state[0].copy(), state[1].copy()
-            for w in draws:
-                x1, x2 = m._a1 * x1 + m._a2 * x2 + m._e * w, x1
-            Ak, G = m._propagator(k)
-            out = Ak @ state + G @ draws
-            assert np.abs(out[0] - x1).max() < 1e-12
-            assert np.abs(out[1] - x2).max() < 1e-12
-    finally:
-        c.close()
+    v = _vibration()
+    rng = np.random.default_rng(3)
+    for k in (1, 9, 12, 13, 40):
+        state = rng.standard_normal((2, 6))
+        draws = rng.standard_normal((k, 6))
+        x1, x2 = state[0].copy(), state[1].copy()
+        for w in draws:
+            x1, x2 = v.a1 * x1 + v.a2 * x2 + v.gain * w, x1
+        Ak, G = v.propagator(k)
+        out = Ak @ state + G @ draws
+        assert np.abs(out[0] - x1).max() < 1e-12
+        assert np.abs(out[1] - x2).max() < 1e-12
+    # Caught up in one go or step by step, from the same draws: the same process (to rounding).
+    once, stepwise = _vibration(5), _vibration(5)
+    for n in range(1, 200):
+        stepwise.at(n)
+    assert np.abs(once.at(199) - stepwise.at(199)).max() < 1e-9
 
 
 def test_the_vibration_has_unit_rms_and_its_band_at_the_set_frequency() -> None:
-    c = Cell()
-    try:
-        m = c.model
-        n = 40_000
-        xs = []
-        for _ in range(n):
-            c.world._steps += 1  # the model's clock, without the physics
-            xs.append(m._vibration_catch_up()[0])
-        x = np.array(xs)
-        assert np.sqrt(np.mean(x**2)) == pytest.approx(1.0, rel=0.1)
-        spectrum = np.abs(np.fft.rfft(x)) ** 2
-        freqs = np.fft.rfftfreq(n, d=0.001)
-        smooth = np.convolve(spectrum, np.ones(200) / 200, mode="same")
-        assert freqs[np.argmax(smooth)] == pytest.approx(m.options.vibration_frequency, abs=4.0)
-    finally:
-        c.close()
+    v = _vibration()
+    n = 40_000
+    x = np.array([v.at(step)[0] for step in range(1, n + 1)])
+    assert np.sqrt(np.mean(x**2)) == pytest.approx(1.0, rel=0.1)
+    spectrum = np.abs(np.fft.rfft(x)) ** 2
+    freqs = np.fft.rfftfreq(n, d=TIME_STEP)
+    smooth = np.convolve(spectrum, np.ones(200) / 200, mode="same")
+    assert freqs[np.argmax(smooth)] == pytest.approx(TwinSensorOptions().testbed.vibration_frequency, abs=4.0)

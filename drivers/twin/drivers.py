@@ -3,11 +3,16 @@
 They share one `TwinWorld` through the driver context (built when the first of them is configured, closed when
 the last is closed) and register it as the session's simulation, so the session runs them on the sim clock.
 All stamps are the world's physics time (s).
+
+Each is a `ftgrasp.hal.GroundTruth` (what really happened, for the reporting layer only) and stages the CLI's
+scenarios in its own options (`ftgrasp.hal.Driver.scenario_overrides`): the sensor driver owns the scene
+(``--scene``, ``--dx`` … ``--rz``, ``--seed``), the arm the seated start, the gripper the valve's rest state.
 """
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Protocol
+from collections.abc import Callable, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,9 +20,12 @@ from pydantic import BaseModel
 
 from drivers.arm import puma560
 from drivers.simulated import SimulatedCellDriver
-from drivers.twin.gripper import PneumaticGripperModel, TwinGripperOptions
-from drivers.twin.sensor_model import TestbedSensorModel
-from drivers.twin.world import TIME_STEP, TwinArmOptions, TwinSensorOptions, TwinWorld, world_for
+from drivers.twin.gripper import JawDrive, PneumaticGripperModel, TwinGripperOptions
+from drivers.twin.options import SCENES, TwinArmOptions, TwinSensorOptions
+from drivers.twin.physics import AXES, TIME_STEP
+from drivers.twin.sensor_model import IdealSensorModel, SensorModel, TestbedSensorModel
+from drivers.twin.world import TwinWorld, world_for
+from ftgrasp.errors import ConfigError
 from ftgrasp.hal import (
     Arm,
     ArmState,
@@ -25,6 +33,7 @@ from ftgrasp.hal import (
     Gripper,
     GripperCommand,
     GripperState,
+    Scenario,
     WrenchSample,
 )
 
@@ -32,7 +41,10 @@ Array = NDArray[np.float64]
 
 
 class _TwinDriver(SimulatedCellDriver):
+    """What the three twin drivers share: the world, and the truth about it (`ftgrasp.hal.GroundTruth`)."""
+
     cell: ClassVar[str] = "twin"
+    has_gui: ClassVar[bool] = True
     world: TwinWorld
 
     def _attach(self) -> None:
@@ -47,50 +59,83 @@ class _TwinDriver(SimulatedCellDriver):
         if world is not None:
             world.detach(self)
 
+    # --- GroundTruth ------------------------------------------------------------------------------------
+    def ground_truth(self) -> dict[str, Any]:
+        """The world's truth (`TwinWorld.ground_truth`): after close the last state seen; {} before configure."""
+        world: TwinWorld | None = getattr(self, "world", None)
+        return world.ground_truth() if world is not None else {}
 
-class SensorModel(Protocol):
-    """How the twin's sensor turns the true wrench into what it reports (extension point: rate, window filter,
-    delivery latency, speed-dependent noise). ``sample`` gets the true wrench (N, N·m, sensor frame) and the
-    world time (s) and returns the reported wrench."""
+    def true_contact_centre(self) -> Array | None:
+        """The true contact centre now (`TwinWorld.contact_centre`, S, m); None without contact or world."""
+        world: TwinWorld | None = getattr(self, "world", None)
+        if world is None or world.closed:
+            return None
+        return world.contact_centre()
 
-    def sample(self, wrench: Array, time: float) -> Array: ...
-
-
-class IdealSensorModel:
-    """Reports the true wrench at the end of each control period."""
-
-    def sample(self, wrench: Array, time: float) -> Array:
-        return wrench.copy()
+    def true_seat_error(self, tool_pose: Array) -> tuple[float, float] | None:
+        """``tool_pose`` against the scene's true seat (mm, deg); None without a seat (pin, block) or world."""
+        world: TwinWorld | None = getattr(self, "world", None)
+        if world is None or not hasattr(world, "scene"):
+            return None
+        return world.scene.seat_error(np.asarray(tool_pose, dtype=float))
 
 
 class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
     """The wrist F/T sensor: PyBullet's reaction at the sensor's fixed joint, in the sensor frame, as the sensor
-    reports it (the tool's weight along gravity at rest; see `TwinWorld.read_reaction`). One new sample (seq + 1)
-    per `TwinWorld.advance`."""
+    reports it (the tool's weight along gravity at rest; see `TwinWorld.read_reaction`), through its sensor model
+    (``model``: the testbed's LORD sensor, or ideal: one new sample, seq + 1, per `TwinWorld.advance`)."""
 
     Options: ClassVar[type[BaseModel]] = TwinSensorOptions
+
+    @classmethod
+    def scenario_overrides(cls, scenario: Scenario) -> list[str]:
+        """The scene, the pose error (each axis a quantity with its unit) or its seed, as overrides of
+        ``drivers.<role>.options.scene``. `ConfigError` for a scene the twin does not have."""
+        key = f"drivers.{cls.role}.options.scene"
+        out = []
+        if scenario.scene is not None:
+            if scenario.scene not in SCENES:
+                raise ConfigError(f"--scene {scenario.scene}: the twin has no such scene; choose "
+                                  f"{', '.join(SCENES[:-1])} or {SCENES[-1]}")
+            out.append(f"{key}.name={scenario.scene}")
+        # The axes, their units and the seed beside an error are checked by Scenario itself.
+        out += [f"{key}.error.{axis}={scenario.error[axis]}" for axis in AXES if axis in scenario.error]
+        if scenario.seed is not None:
+            out.append(f"{key}.seed={int(scenario.seed)}")
+        return out
+
+    @classmethod
+    def profile_problems(cls, profile: Any, options: Mapping[str, BaseModel]) -> list[str]:
+        """On the lug the strategy must believe the lug the twin builds: ``strategy.approach_height`` and
+        ``strategy.seat_offset`` equal to ``scene.lug.approach_height`` and ``scene.lug.seat_gap`` (to 1 µm)."""
+        o = options.get(cls.role)
+        strategy = getattr(profile, "strategy", None)
+        if not isinstance(o, TwinSensorOptions) or o.scene.name != "lug" or strategy is None:
+            return []
+        problems = []
+        for ours, theirs, key in (("approach_height", "approach_height", "approach_height"),
+                                  ("seat_offset", "seat_gap", "seat_gap")):
+            believed, built = float(getattr(strategy, ours)), float(getattr(o.scene.lug, theirs))
+            if abs(believed - built) > 1e-6:
+                problems.append(f"strategy.{ours} {believed * 1e3:.2f} mm and drivers.{cls.role}.options.scene.lug."
+                                f"{key} {built * 1e3:.2f} mm disagree: the strategy must believe the lug the twin "
+                                "builds; set both")
+        return problems
 
     def _on_configure(self) -> None:
         super()._on_configure()
         o: TwinSensorOptions = self.options
         self.model: SensorModel = IdealSensorModel()
         if o.model == "testbed":
-            twin = self.context.settings.get("twin", {}) or {}
-            seed = o.seed if o.seed is not None else twin.get("seed")
-            self.model = TestbedSensorModel(self.world, o.testbed, seed)
+            self.model = TestbedSensorModel(self.world, o.testbed, o.noise_seed)
 
     def _read(self) -> WrenchSample:
         w = self.world
-        wrench = self.model.sample(w.wrench, w.time)
-        if isinstance(self.model, TestbedSensorModel):
-            # The sensor's own counter and the time its sample was taken: repeats and staleness show, as on a
-            # real 83 Hz sensor read every 28 ms.
-            return WrenchSample(wrench, stamp=self.model.delivered_time, seq=self.model.delivered_seq)
-        return WrenchSample(wrench, stamp=w.time, seq=w.seq)
+        return self.model.sample(w.wrench, w.time, w.seq)
 
     def identity(self) -> dict[str, Any]:
-        testbed = isinstance(getattr(self, "model", None), TestbedSensorModel)
-        kind = "testbed LORD sensor model" if testbed else "ideal sensor"
+        model = getattr(self, "model", None)
+        kind = model.description if model is not None else f"{self.options.model} sensor model"
         return {"driver": self.name, "model": f"PyBullet twin: fixed-joint reaction, {kind}"}
 
 
@@ -100,6 +145,22 @@ class TwinArm(_TwinDriver, Arm):
     the *measured* joint angles, so servo lag and inertia show. IK failures raise `KinematicsError`."""
 
     Options: ClassVar[type[BaseModel]] = TwinArmOptions
+
+    @classmethod
+    def scenario_overrides(cls, scenario: Scenario) -> list[str]:
+        """The seated start (``start: seated``); nothing else of a scenario is the arm's."""
+        return [f"drivers.{cls.role}.options.start=seated"] if scenario.seated else []
+
+    @classmethod
+    def profile_problems(cls, profile: Any, options: Mapping[str, BaseModel]) -> list[str]:
+        """``start: seated`` needs the lug scene of the twin's sensor."""
+        ft_role = TwinForceTorqueSensor.role
+        arm, ft = options.get(cls.role), options.get(ft_role)
+        if (isinstance(arm, TwinArmOptions) and arm.start == "seated" and isinstance(ft, TwinSensorOptions)
+                and ft.scene.name != "lug"):
+            return [f"drivers.{cls.role}.options.start: seated needs the lug scene (drivers.{ft_role}.options."
+                    f"scene.name: lug, or --scene lug); the scene is {ft.scene.name}"]
+        return []
 
     def _on_configure(self) -> None:
         super()._on_configure()
@@ -127,51 +188,31 @@ class TwinArm(_TwinDriver, Arm):
         return T
 
 
-#: Jaws at rest on an end stop are left alone for this many physics steps and looked at on the next (every 8 ms).
-REST_STEPS = 7
-
-
-def _halved(drive: tuple[float, float]) -> tuple[float, float]:
-    return 0.5 * drive[0], 0.5 * drive[1]
-
-
 class TwinGripper(_TwinDriver, Gripper):
     """The pneumatic gripper: `gripper.PneumaticGripperModel` stepped with the physics (before every step), so
     the fingers take the flow-limited stroke time, stop on a part, and report reed switches, opening and supply
-    pressure at world time. In the lug scene the fingers are bodies that the model drives (`drivers.twin.lug`);
+    pressure at world time. In the lug scene the fingers are bodies that the model drives (`gripper.JawDrive`);
     elsewhere they have no geometry (see `drivers.twin.gripper`)."""
 
     Options: ClassVar[type[BaseModel]] = TwinGripperOptions
 
+    @classmethod
+    def scenario_overrides(cls, scenario: Scenario) -> list[str]:
+        """The seated start: the valve at rest closed, so the fingers stay closed on the lug."""
+        return [f"drivers.{cls.role}.options.rest=closed"] if scenario.seated else []
+
     def _on_configure(self) -> None:
         super()._on_configure()
         self._commanded: GripperCommand | None = None
-        self._woken = False
-        self._resting = False
         self.model = PneumaticGripperModel(self.options)
         world = self.world
-        fingers = world.fingers
-        if fingers is None:
+        self._jaws: JawDrive | None = None
+        self._hook: Callable[[], None]
+        if world.jaws is None:
             self._hook = lambda: self.model.step(TIME_STEP, world.time + TIME_STEP)
         else:
-            model = self.model
-            rest = [0]  # physics steps left before a jaw at rest is looked at again
-
-            def drive() -> None:
-                if rest[0] > 0 and not self._woken:
-                    rest[0] -= 1
-                    return
-                self._woken = False
-                # One cylinder drives both jaws through the rack: half the rate and half the force each. Jaws
-                # at rest on an end stop keep their motor settings; they are looked at again every
-                # REST_STEPS + 1 steps, or at once when the valve is switched.
-                dt = TIME_STEP * (1 + REST_STEPS) if rest[0] == 0 and self._resting else TIME_STEP
-                held = world.drive_fingers(lambda opening: _halved(model.drive(dt, world.time + TIME_STEP, opening)))
-                self._resting = held
-                rest[0] = REST_STEPS if held else 0
-
-            self.model.opening = fingers.opening(0.5 * sum(world.finger_half_gaps()))
-            self._hook = drive
+            self._jaws = JawDrive(self.model, world.jaws, lambda: world.time)
+            self._hook = self._jaws
         world.pre_step.append(self._hook)
 
     def _on_close(self) -> None:
@@ -193,5 +234,5 @@ class TwinGripper(_TwinDriver, Gripper):
     def _write(self, command: GripperCommand) -> None:
         self._commanded = command
         self.model.command(command)
-        self._woken = True
-
+        if self._jaws is not None:
+            self._jaws.wake()

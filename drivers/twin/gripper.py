@@ -1,10 +1,12 @@
-"""The twin's pneumatic gripper: a pure model of two fingers on a double-acting cylinder, stepped at 1 kHz.
+"""The twin's pneumatic gripper: a model of two fingers on a double-acting cylinder, stepped at 1 kHz, and the
+mechanics of the jaws it drives when they are bodies.
 
-In the ``block`` and ``pin`` scenes the fingers are this model alone: they have no bodies, so they neither touch
-the scene nor load the wrist sensor (``part_width`` stands in for a part). In the ``lug`` scene they are the
-two prismatic links of `drivers.twin.lug` and `drive` gives the world their speed and force; the opening is
-measured. What is modelled either way is what the controller sees of a pneumatic gripper (protocols "Pneumatic
-gripper"):
+In the ``block`` and ``pin`` scenes the fingers are the model alone (`PneumaticGripperModel.step`): they have no
+bodies, so they neither touch the scene nor load the wrist sensor (``part_width`` stands in for a part). In the
+``lug`` scene they are the two prismatic links of `puma_urdf` shaped by `lug.finger_geometry`: `Jaws` drives
+those joints with the speed and force `PneumaticGripperModel.drive` gives (the rack, the cushions, the end stops),
+`JawDrive` runs the two before every physics step, and the opening is measured. What is modelled either way is
+what the controller sees of a pneumatic gripper (protocols "Pneumatic gripper"):
 
 - a single-solenoid 5/2 valve with spring return: it follows the command; before the first command it is in
   its ``rest`` state (closed by default: a gripper holding a part must not drop it), and the fingers start
@@ -28,12 +30,19 @@ Units SI: m, s, Pa, N.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from collections.abc import Callable
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from drivers.twin.lug import FingerGeometry
+from drivers.twin.physics import COLLISION_MARGIN, TIME_STEP
+from drivers.twin.puma_urdf import FINGER_LINKS
 from ftgrasp.hal import GripperCommand
 from ftgrasp.quantities import Length, Pressure, Time
+
+#: Jaws at rest on an end stop are left alone for this many physics steps and looked at on the next (every 8 ms).
+REST_STEPS = 7
 
 
 class TwinGripperOptions(BaseModel):
@@ -139,3 +148,168 @@ class PneumaticGripperModel:
         elif opening >= high:
             opening, self.speed = high, 0.0
         self.opening = opening
+
+
+class Jaws:
+    """The two finger joints of the lug scene's gripper (`puma_urdf.FINGER_LINKS`, half gaps in m), driven by the
+    cylinder through their velocity motors (`drive`).
+
+    At construction they are put where the valve's ``rest`` state puts them (open or closed) and held there on
+    their end stop (`lock`) until the gripper drives them.
+    """
+
+    #: The rack that synchronises the jaws: each jaw's speed is corrected by this (1/s) times its lead on the other.
+    SYNC_GAIN = 200.0
+    #: The jaw motors may push up to this many times the cylinder's force: the rack's strength, not the drive's.
+    RACK_STRENGTH = 10.0
+    #: End-of-stroke cushion (1/s): near an end stop a jaw's speed is at most this times the distance left.
+    CUSHION = 50.0
+    #: A jaw at rest within this of an end stop (m) is on it (`lock`).
+    STOP_BAND = 1e-6
+
+    def __init__(self, p: Any, client: int, robot: int, geometry: FingerGeometry,
+                 rest: Literal["open", "closed"]) -> None:
+        self.p, self.client, self.robot = p, client, robot
+        self.geometry = geometry
+        self.links = list(FINGER_LINKS)
+        start = geometry.q_open if rest == "open" else geometry.q_closed  # where the spring-return valve holds them
+        for link in self.links:
+            p.resetJointState(robot, link, start, 0.0, physicsClientId=client)
+            p.changeDynamics(robot, link, lateralFriction=1.0, linearDamping=0.0, angularDamping=0.0,
+                             collisionMargin=COLLISION_MARGIN, physicsClientId=client)
+        # Pressed on their stop by the pressurised cylinder until the gripper driver drives them.
+        self._locked: float | None = None
+        self.lock(start)
+
+    @property
+    def locked(self) -> bool:
+        """Whether the jaws are held on an end stop by their joint limits (`lock`)."""
+        return self._locked is not None
+
+    def half_gaps(self) -> tuple[float, float]:
+        """Each finger's measured half gap (m): its inner face's distance from S's Z axis."""
+        states = self.p.getJointStates(self.robot, self.links, physicsClientId=self.client)
+        return float(states[0][0]), float(states[1][0])
+
+    def opening(self) -> float:
+        """The gripper's opening readout (m) for the jaws' mean measured half gap."""
+        return self.geometry.opening(0.5 * sum(self.half_gaps()))
+
+    def lock(self, stop: float) -> None:
+        """Hold both jaws on the end stop ``stop`` (half gap, m) by their joint limits, motors off.
+
+        A jaw the cylinder presses on its stop sits there whatever the arm does, as if the stop were rigid, and
+        so does a joint whose limits are both the stop. The limit rows are in PyBullet's solver anyway and the
+        motors' two rows cost about 3 µs a step, a tenth of a physics step: jaws spend most of a session on a
+        stop. The locked joints' constraint forces stay inside the tool, as the motors' do.
+        """
+        p, cid = self.p, self.client
+        for link in self.links:
+            p.setJointMotorControl2(self.robot, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0,
+                                    physicsClientId=cid)
+            p.changeDynamics(self.robot, link, jointLowerLimit=stop, jointUpperLimit=stop, physicsClientId=cid)
+        self._locked = stop
+
+    def unlock(self) -> None:
+        """The jaws' joint range back to the whole stroke, for the motors to drive them."""
+        f = self.geometry
+        for link in self.links:
+            self.p.changeDynamics(self.robot, link, jointLowerLimit=f.q_closed, jointUpperLimit=f.q_open,
+                                  physicsClientId=self.client)
+        self._locked = None
+
+    def seat(self) -> None:
+        """Put the jaws at the lug's seat (``q_seat``), held there by their motors until the gripper presses them
+        on the lug (the seated start)."""
+        p, cid = self.p, self.client
+        self.unlock()
+        for link in self.links:
+            p.resetJointState(self.robot, link, self.geometry.q_seat, 0.0, physicsClientId=cid)
+            p.setJointMotorControl2(self.robot, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=50.0,
+                                    physicsClientId=cid)
+
+    def drive(self, cylinder: Callable[[float], tuple[float, float]]) -> bool:
+        """The cylinder drives the jaws: ``cylinder(opening)`` gives, for the measured opening (m), the speed
+        ``velocity`` (m/s of half gap, + opening) the flow allows and the force ``force`` (N per jaw) it stalls at.
+
+        A pneumatic cylinder behind a flow restrictor slows as its load grows and stalls at p·A: the common speed
+        is ``velocity`` · (1 − push / ``force``), push being what the jaw motors pushed with in the last step
+        along the drive (a jaw on the lug stops and presses with the cylinder's force; a larger load drives it
+        back). The jaws of a parallel gripper are synchronised by a rack and pinion, so one that is held back holds
+        the other: each jaw's speed is corrected by ``SYNC_GAIN`` times its lead on the other, and the motors may
+        push up to ``RACK_STRENGTH`` × ``force`` to keep them together. All of it is done with the jaws' velocity
+        motors: PyBullet's gear constraint and TORQUE_CONTROL joint forces both leak into the wrist sensor's joint
+        reaction although they are internal to the tool (measured: 0.3 N holding and 10 N on an end stop with the
+        gear; the whole applied force with TORQUE_CONTROL, bullet3 #2966's kin), the motors' constraint forces do
+        not. End-of-stroke cushions slow a jaw near its stop. Jaws at rest on a stop the cylinder presses them
+        on are held there by their joint limits, motors off (`lock`), until it stops pressing them on it
+        (the valve switched, the supply lost). Returns whether the jaws are at rest and held.
+        """
+        f = self.geometry
+        p, cid, robot = self.p, self.client, self.robot
+        (qr, vr, _, fr), (ql, vl, _, fl) = p.getJointStates(robot, self.links, physicsClientId=cid)
+        velocity, force = cylinder(f.opening(0.5 * (qr + ql)))
+        if self._locked is not None:
+            toward = 1.0 if self._locked == f.q_open else -1.0
+            if force > 1e-6 and velocity * toward > 0.0:
+                return True  # still pressed on its stop
+            self.unlock()
+        common = velocity
+        if force > 1e-6 and velocity != 0.0:
+            direction = 1.0 if velocity > 0.0 else -1.0
+            push = direction * 0.5 * (fr + fl)
+            common = velocity * max(-1.0, 1.0 - push / force)
+        targets = []
+        for q, other in ((qr, ql), (ql, qr)):
+            v = common - self.SYNC_GAIN * (q - other)
+            if v > 0.0:
+                v = min(v, self.CUSHION * max(0.0, f.q_open - q))
+            elif v < 0.0:
+                v = max(v, -self.CUSHION * max(0.0, q - f.q_closed))
+            targets.append(v)
+        limit = self.RACK_STRENGTH * force
+        p.setJointMotorControlArray(robot, self.links, p.VELOCITY_CONTROL, targetVelocities=targets,
+                                    forces=[limit, limit], physicsClientId=cid)
+        # At rest: held still (on an end stop, or stalled on a part) by the motors as they are now set.
+        held = bool(targets[0] == 0.0 and targets[1] == 0.0 and abs(vr) < 1e-4 and abs(vl) < 1e-4)
+        if held and force > 1e-6:
+            for stop, toward in ((f.q_open, 1.0), (f.q_closed, -1.0)):
+                if velocity * toward > 0.0 and min(toward * (qr - stop), toward * (ql - stop)) > -self.STOP_BAND:
+                    self.lock(stop)  # both jaws pressed on this stop
+        return held
+
+
+def _halved(drive: tuple[float, float]) -> tuple[float, float]:
+    return 0.5 * drive[0], 0.5 * drive[1]
+
+
+class JawDrive:
+    """The pre-step hook through which the cylinder model drives physical jaws: ``model.drive`` at the world time
+    ``clock()`` + one step, `Jaws.drive` with what it gives.
+
+    One cylinder drives both jaws through the rack: half the rate and half the force each. Jaws at rest on an end
+    stop keep their motor settings; they are looked at again every `REST_STEPS` + 1 steps (the model then advanced
+    by that many steps at once), or at once when the valve is switched (`wake`).
+    """
+
+    def __init__(self, model: PneumaticGripperModel, jaws: Jaws, clock: Callable[[], float]) -> None:
+        self.model, self.jaws, self.clock = model, jaws, clock
+        self._rest = 0  # physics steps left before a jaw at rest is looked at again
+        self._woken = False
+        self._resting = False
+        model.opening = jaws.opening()
+
+    def wake(self) -> None:
+        """The valve was switched: look at the jaws before the next step."""
+        self._woken = True
+
+    def __call__(self) -> None:
+        if self._rest > 0 and not self._woken:
+            self._rest -= 1
+            return
+        self._woken = False
+        dt = TIME_STEP * (1 + REST_STEPS) if self._rest == 0 and self._resting else TIME_STEP
+        model, clock = self.model, self.clock
+        held = self.jaws.drive(lambda opening: _halved(model.drive(dt, clock() + TIME_STEP, opening)))
+        self._resting = held
+        self._rest = REST_STEPS if held else 0

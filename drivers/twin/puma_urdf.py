@@ -31,16 +31,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from drivers.arm import puma560
+from drivers.twin.lug import FingerGeometry
 from ftgrasp import spatial
-
-if TYPE_CHECKING:
-    from drivers.twin.lug import FingerGeometry
 
 Array = NDArray[np.float64]
 
@@ -60,7 +57,7 @@ LINK_INERTIA = ((0.2, 0.35, 0.2), (0.13, 0.524, 0.539), (0.066, 0.086, 0.021), (
 TORQUE_LIMITS = (97.6, 186.4, 89.4, 24.2, 20.1, 21.3)
 #: Rotor inertia reflected to each joint, Jm·G² (kg·m²), from rtb's Jm (2e-4, 2e-4, 2e-4, 3.3e-5, 3.3e-5, 3.3e-5)
 #: and gear ratios G. PyBullet has no joint armature, so the model's joints lack it; the servos use it to set
-#: each joint's stiffness as a real servo's would be (see `world.ArmServo`).
+#: each joint's stiffness as a real servo's would be (see `servo.ArmServo`).
 ARMATURE = tuple(jm * g * g for jm, g in zip((2e-4, 2e-4, 2e-4, 3.3e-5, 3.3e-5, 3.3e-5),
                                             (-62.6111, 107.815, -53.7063, 76.0364, 71.923, 76.686), strict=True))
 #: Viscous joint damping (N·m·s/rad), small: the servo, not friction, dominates the motion.

@@ -1,24 +1,25 @@
-"""The twin's scenes: what the tool meets: ``lug`` (`drivers.twin.lug`, with the fingers), ``pin`` and ``block``.
+"""The twin's scenes in PyBullet: what the tool meets: ``lug`` (the geometry of `drivers.twin.lug`, met by the
+fingers), ``pin`` and ``block``. Their options are `options.SceneOptions` (``drivers.ft.options.scene``).
 
-Every scene is placed where the controller believes its fixture is (its *nominal* pose, fixed by the tool's
-start pose) and then moved by the pose error of the profile's ``twin`` section: ``twin.error`` (dx, dy, dz in
-m; rx, ry, rz in rad), or, when ``twin.seed`` is set, an error drawn uniformly within ± ``error_fraction`` ×
-``error_bounds`` per axis. The error is applied in the nominal fixture frame: T_true = T_nominal ·
-Trans(dx, dy, dz) · Rz(rz) Ry(ry) Rx(rx). ``ground_truth()`` reports the true pose for the session summary.
+Every scene is built in a PyBullet client (``p``, ``client``) where the controller believes its fixture is (its
+*nominal* pose, fixed by the tool's start pose ``tool_start``) and then moved by the pose error
+(`SceneOptions.pose_error`: ``scene.error``, or drawn from ``scene.seed``), applied in the nominal fixture frame
+(`physics.error_transform`). ``ground_truth()`` reports the true pose for the session summary; ``seat_error``
+how far a tool pose is from the fixture's seat (the lug's; None for the others).
 
 Contacts: PyBullet models a contact with ``contactStiffness``/``contactDamping`` as a spring-damper *per
 contact point* (ERP and CFM derived from k, c and the step), so a flat face resting on the block, which
-PyBullet touches at four points, is four springs in parallel. `SceneOptions.stiffness` is the stiffness of a
-flat face contact (the levelled tool on the block); each point gets a quarter. An edge or corner contact is
-correspondingly softer, as a real one is. Friction is the product of both bodies' coefficients in Bullet; the
-tool's is 1, so ``friction`` is the coefficient of the pair.
+PyBullet touches at four points (`physics.POINTS_PER_FACE`), is four springs in parallel. `SceneOptions.stiffness`
+is the stiffness of a flat face contact (the levelled tool on the block); each point gets a quarter. An edge or
+corner contact is correspondingly softer, as a real one is. Friction is the product of both bodies' coefficients
+in Bullet; the tool's is 1, so ``friction`` is the coefficient of the pair.
 
 ``pin`` (thesis Table 6.1, Fig. 6-10): the flat plate tool meets an aluminium pin protruding from a block, its
 end tapered to a point contact. The pin is a 3 mm radius cylinder ending in a ball tip of ``pin_tip_radius``
 (1 mm): the end of the taper, the only part the plate can touch (its 3 mm rim lies 1 mm below the tip, so
 the plate would have to tilt by some 20° to reach it). One contact point, so ``pin_stiffness`` is the whole
 contact stiffness. The tip lies ``clearance`` below the plate's bottom face at the start, at
-``twin.pin_position`` (x, y in S at the start); the pose error moves the pin's nominal tip frame (base
+``scene.pin_position`` (x, y in S at the start); the pose error moves the pin's nominal tip frame (base
 orientation, Z up) as it moves the block's top frame. The plate is 160 × 60 mm (`puma_urdf.PLATE_SIZE`), so
 a pin position must lie inside ±(80 − tip radius) mm in x and ±(30 − tip radius) mm in y of S to be met by
 the face rather than its edge; Table 6.1's farthest point, C at (60, 0) mm, has 20 mm to spare.
@@ -27,45 +28,22 @@ the face rather than its edge; Table 6.1's farthest point, C at (60, 0) mm, has 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, Protocol
+import os
+import tempfile
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
 
-from drivers.twin.lug import LugOptions, LugScene
+from drivers.twin.lug import FingerGeometry, lug_pieces, prism_faces, seat_error, seat_transform
+from drivers.twin.options import SCENES, SceneOptions
+from drivers.twin.physics import COLLISION_MARGIN, POINTS_PER_FACE, error_transform, quaternion
 from ftgrasp import spatial
-from ftgrasp.errors import ConfigError
-from ftgrasp.quantities import Length, Number, Stiffness
-
-if TYPE_CHECKING:
-    from drivers.twin.world import TwinWorld
+from ftgrasp.errors import ConfigError, DriverError
 
 Array = NDArray[np.float64]
-POINTS_PER_FACE = 4  # contact points PyBullet creates for a flat box face on a box
-_AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
-
-
-class SceneOptions(BaseModel):
-    """Physical parameters of the scene (``drivers.ft.options.scene``)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    clearance: Length = Field(0.020, description="fixture top below the tool's bottom face at the start")
-    block_size: tuple[Length, Length, Length] = Field((0.300, 0.300, 0.100), description="block x, y, z size")
-    stiffness: Stiffness = Field(
-        2.0e5, description="flat-face contact stiffness: a steel block on a PUMA wrist and plate tool, 200 N/mm")
-    damping: float = Field(2.0e3, ge=0.0, description="flat-face contact damping (N·s/m)")
-    friction: Number = Field(0.4, description="friction coefficient of tool on fixture (dry steel)")
-    pin_radius: Length = Field(0.003, description="pin scene: radius of the pin's shank")
-    pin_tip_radius: Length = Field(0.001, description="pin scene: radius of the ball at the tapered tip")
-    pin_length: Length = Field(0.030, description="pin scene: how far the tip stands above the block")
-    pin_block_size: tuple[Length, Length, Length] = Field((0.080, 0.080, 0.050),
-                                                          description="pin scene: the block the pin stands in")
-    pin_stiffness: Stiffness = Field(
-        2.0e5, description="pin scene: stiffness of the point contact (pin, block and plate), 200 N/mm")
-    pin_damping: float = Field(2.0e3, ge=0.0, description="pin scene: contact damping (N·s/m)")
-    lug: LugOptions = Field(default_factory=LugOptions, description="lug scene: the lug's and fingers' dimensions")
+#: The most children PyBullet's shape arrays hold (its MAX_COMPOUND_COLLISION_SHAPES).
+COMPOUND_LIMIT = 16
 
 
 class Scene(Protocol):
@@ -77,35 +55,10 @@ class Scene(Protocol):
         """The true fixture pose and what else a test or summary needs (JSON-ready, SI, base frame)."""
         ...
 
-
-def pose_error(twin: dict[str, Any]) -> dict[str, float]:
-    """The fixture's pose error from the ``twin`` settings: drawn from ``seed`` when set, else ``error``."""
-    seed = twin.get("seed")
-    if seed is not None:
-        bounds = twin.get("error_bounds", {}) or {}
-        fraction = float(twin.get("error_fraction", 0.5))
-        rng = np.random.default_rng(int(seed))
-        return {k: float(rng.uniform(-1.0, 1.0) * fraction * float(bounds.get(k, 0.0))) for k in _AXES}
-    error = twin.get("error", {}) or {}
-    return {k: float(error.get(k, 0.0)) for k in _AXES}
-
-
-def error_transform(e: dict[str, float]) -> Array:
-    """Trans(dx, dy, dz) · Rz(rz) Ry(ry) Rx(rx) of a pose error."""
-    T: Array = spatial.transform(spatial.rpy(e["rx"], e["ry"], e["rz"]), (e["dx"], e["dy"], e["dz"]))
-    return T
-
-
-def _quaternion(R: Array) -> list[float]:
-    """(x, y, z, w) of rotation ``R``, for PyBullet."""
-    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
-    x = math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0
-    y = math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0
-    z = math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0
-    x = math.copysign(x, R[2, 1] - R[1, 2])
-    y = math.copysign(y, R[0, 2] - R[2, 0])
-    z = math.copysign(z, R[1, 0] - R[0, 1])
-    return [x, y, z, w]
+    def seat_error(self, tool_pose: Array) -> tuple[float, float] | None:
+        """How far the tool frame ``tool_pose`` (base) is from the fixture's true seat: (mm, deg); None when the
+        scene has no seat."""
+        ...
 
 
 class BlockScene:
@@ -117,10 +70,9 @@ class BlockScene:
 
     name = "block"
 
-    def __init__(self, world: TwinWorld, error: dict[str, float], options: SceneOptions) -> None:
-        p, cid = world.p, world.client
+    def __init__(self, p: Any, cid: int, tool_start: Array, error: dict[str, float], options: SceneOptions) -> None:
         self.error = error
-        start = world.tool_start[:3, 3]
+        start = tool_start[:3, 3]
         self.nominal_top = spatial.transform(None, (start[0], start[1], start[2] - options.clearance))
         self.top = self.nominal_top @ error_transform(error)
         half = [0.5 * s for s in options.block_size]
@@ -130,7 +82,7 @@ class BlockScene:
                                      physicsClientId=cid)
         self.body: int = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
                                            baseVisualShapeIndex=visual, basePosition=centre[:3].tolist(),
-                                           baseOrientation=_quaternion(self.top[:3, :3]), physicsClientId=cid)
+                                           baseOrientation=quaternion(self.top[:3, :3]), physicsClientId=cid)
         p.changeDynamics(self.body, -1, contactStiffness=options.stiffness / POINTS_PER_FACE,
                          contactDamping=options.damping / POINTS_PER_FACE, lateralFriction=options.friction,
                          physicsClientId=cid)
@@ -140,6 +92,9 @@ class BlockScene:
         return {"scene": self.name, "top_pose": self.top.tolist(), "top_normal": self.top[:3, 2].tolist(),
                 "nominal_top_pose": self.nominal_top.tolist(), "pose_error": dict(self.error),
                 "contact_stiffness": self.options.stiffness}
+
+    def seat_error(self, tool_pose: Array) -> None:
+        return None
 
 
 class PinScene:
@@ -154,18 +109,17 @@ class PinScene:
 
     name = "pin"
 
-    def __init__(self, world: TwinWorld, error: dict[str, float], options: SceneOptions,
-                 position: tuple[float, float]) -> None:
-        p, cid = world.p, world.client
+    def __init__(self, p: Any, cid: int, tool_start: Array, error: dict[str, float], options: SceneOptions) -> None:
         self.error = error
         self.options = options
-        self.tool_start = world.tool_start.copy()
+        self.tool_start = tool_start.copy()
+        position = options.pin_position
         x, y = (float(v) for v in position)
         tip = self.tool_start @ np.array([x, y, options.clearance, 1.0])
         self.nominal_tip = spatial.transform(None, tip[:3])
         self.tip = self.nominal_tip @ error_transform(error)
         R = self.tip[:3, :3]
-        quat = _quaternion(R)
+        quat = quaternion(R)
         r_tip, r_pin, length = options.pin_tip_radius, options.pin_radius, options.pin_length
         # The pin: its shank from the block's top up to the ball's centre, the ball on top (pin frame at the tip).
         shank = length - r_tip
@@ -207,17 +161,112 @@ class PinScene:
                 "nominal_pin_pose": self.nominal_tip.tolist(), "pose_error": dict(self.error),
                 "contact_stiffness": self.options.pin_stiffness}
 
+    def seat_error(self, tool_pose: Array) -> None:
+        return None
 
-def build_scene(world: TwinWorld, twin: dict[str, Any], options: SceneOptions) -> Scene:
-    """The scene the ``twin`` settings name, built in ``world``. Raises `ConfigError` for one not built yet."""
-    name = twin.get("scene", "block")
-    if name == "block":
-        return BlockScene(world, pose_error(twin), options)
-    if name == "pin":
-        position = twin.get("pin_position", (0.0, 0.0)) or (0.0, 0.0)
-        if len(position) != 2:
-            raise ConfigError(f"twin.pin_position must be (x, y) in m, got {position!r}")
-        return PinScene(world, pose_error(twin), options, (float(position[0]), float(position[1])))
-    if name == "lug":
-        return LugScene(world, pose_error(twin), options)
-    raise ConfigError(f"twin scene {name!r} is unknown: choose lug, pin or block (--set twin.scene=lug)")
+
+class LugScene:
+    """The lug, ``approach_height`` below S at the start (the approach point is 5 cm above the lug frame).
+
+    The nominal lug frame is S at the start · Trans(0, 0, approach_height) · Rx(π); the true one is it times
+    the pose error. Its pieces (`lug.lug_pieces`) and the fingers (``fingers``, their geometry when the world has
+    them) have the collision margin `physics.COLLISION_MARGIN`. ``ground_truth`` gives ``lug_pose`` (4x4, base),
+    ``top_normal``, the ideal seated S (``seat_pose``) and the seated opening the geometry gives; `seat_error`
+    measures a tool pose against ``seat_pose``.
+    """
+
+    name = "lug"
+
+    def __init__(self, p: Any, cid: int, tool_start: Array, error: dict[str, float], options: SceneOptions,
+                 fingers: FingerGeometry | None = None) -> None:
+        o = options.lug
+        self.p, self.client = p, cid
+        self.options = options
+        self.lug = o
+        self.fingers = fingers
+        self.error = error
+        self.nominal = tool_start @ spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, o.approach_height))
+        self.pose = self.nominal @ error_transform(error)
+        self.seat = self.pose @ seat_transform(o)
+        quat = quaternion(self.pose[:3, :3])
+        boxes, prisms = lug_pieces(o)
+        colour = [0.55, 0.58, 0.66, 1.0]
+        # Static bodies whose collision shapes are compounds of the pieces: 17 separate static bodies cost PyBullet
+        # about 5 µs a step (it visits each as a multibody), two compounds almost nothing. PyBullet's shape arrays
+        # hold at most `COMPOUND_LIMIT` children (more are dropped, or crash a visual array), and they take convex
+        # hulls only from files, so the prisms are written as OBJ files for the moment it takes to load them.
+        pieces: list[tuple[int, list[float], list[float], str]] = []  # (type, half extents, centre in L, file)
+        self.bodies: list[int] = []
+        with tempfile.TemporaryDirectory(prefix="ftgrasp_lug_") as folder:
+            for centre, half in boxes:
+                pieces.append((p.GEOM_BOX, half.tolist(), centre.tolist(), ""))
+            for k, vertices in enumerate(prisms):
+                centre = vertices.mean(axis=0)
+                local = (vertices - centre).tolist()  # plain floats: a numpy scalar's repr is not a number
+                path = os.path.join(folder, f"prism{k}.obj")
+                with open(path, "w", encoding="utf-8") as f:
+                    f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in local)
+                    f.writelines(f"f {i + 1} {j + 1} {m + 1}\n" for i, j, m in prism_faces(len(local) // 2))
+                pieces.append((p.GEOM_MESH, [0.0, 0.0, 0.0], centre.tolist(), path))
+            for first in range(0, len(pieces), COMPOUND_LIMIT):
+                self.bodies.append(self._compound(pieces[first:first + COMPOUND_LIMIT], colour, quat))
+        for body in self.bodies:
+            # Bullet pads a convex hull by its collision margin (1 mm here), which would fill the 0.15 mm fit and
+            # jam wedges and ridges millimetres short of the seat; boxes keep their margin inside. Set on a
+            # compound, the margin reaches every child (measured: a hull's distance to a probe grows by 0.98 mm).
+            p.changeDynamics(body, -1, collisionMargin=COLLISION_MARGIN, physicsClientId=cid)
+            p.changeDynamics(body, -1, contactStiffness=options.stiffness / POINTS_PER_FACE,
+                             contactDamping=options.damping / POINTS_PER_FACE, lateralFriction=options.friction,
+                             physicsClientId=cid)
+
+    def _compound(self, pieces: list[tuple[int, list[float], list[float], str]], colour: list[float],
+                  quat: list[float]) -> int:
+        """One static body at the lug frame made of ``pieces`` (at most `COMPOUND_LIMIT`)."""
+        p, cid = self.p, self.client
+        types = [piece[0] for piece in pieces]
+        halves = [piece[1] for piece in pieces]
+        positions = [piece[2] for piece in pieces]
+        files = [piece[3] for piece in pieces]
+        ones = [[1.0, 1.0, 1.0]] * len(pieces)
+        shape = p.createCollisionShapeArray(types, halfExtents=halves, fileNames=files, meshScales=ones,
+                                            collisionFramePositions=positions, physicsClientId=cid)
+        visual = p.createVisualShapeArray(types, halfExtents=halves, fileNames=files, meshScales=ones,
+                                          visualFramePositions=positions, rgbaColors=[colour] * len(pieces),
+                                          physicsClientId=cid)
+        if shape < 0 or visual < 0:
+            raise DriverError("twin: PyBullet could not build the lug's shape")
+        body: int = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, baseVisualShapeIndex=visual,
+                                      basePosition=self.pose[:3, 3].tolist(), baseOrientation=quat,
+                                      physicsClientId=cid)
+        if len(p.getCollisionShapeData(body, -1, physicsClientId=cid)) != len(pieces):
+            raise DriverError("twin: PyBullet dropped pieces of the lug's shape")
+        return body
+
+    def ground_truth(self) -> dict[str, Any]:
+        truth: dict[str, Any] = {
+            "scene": self.name, "lug_pose": self.pose.tolist(), "nominal_lug_pose": self.nominal.tolist(),
+            "top_normal": self.pose[:3, 2].tolist(), "seat_pose": self.seat.tolist(),
+            "pose_error": dict(self.error), "contact_stiffness": self.options.stiffness,
+        }
+        if self.fingers is not None:
+            truth["seated_opening"] = self.fingers.opening(self.fingers.q_seat)
+        return truth
+
+    def seat_error(self, tool_pose: Array) -> tuple[float, float]:
+        """How far the tool frame ``tool_pose`` (base) is from the ideal seat: (mm, deg)."""
+        return seat_error(self.seat, tool_pose)
+
+
+def build_scene(p: Any, cid: int, tool_start: Array, options: SceneOptions,
+                fingers: FingerGeometry | None = None) -> Scene:
+    """The scene ``options.name`` names, built in PyBullet client ``cid``, its fixture placed from the tool's start
+    pose ``tool_start`` and moved by the pose error. Raises `ConfigError` for an unknown name."""
+    error = options.pose_error()
+    if options.name == "block":
+        return BlockScene(p, cid, tool_start, error, options)
+    if options.name == "pin":
+        return PinScene(p, cid, tool_start, error, options)
+    if options.name == "lug":
+        return LugScene(p, cid, tool_start, error, options, fingers)
+    raise ConfigError(f"twin scene {options.name!r} is unknown: choose {', '.join(SCENES[:-1])} or {SCENES[-1]} "
+                      "(drivers.ft.options.scene.name, or --scene)")

@@ -11,9 +11,9 @@ steps (a ``post_step`` hook of the world, which it sees as a `SensedWorld`):
   so the sample handed over is up to one internal period + ``latency`` stale;
 - **noise**: white force/torque noise per internal sample (``force_noise``, ``torque_noise``), plus the arm's
   vibration: a narrow-band random process (`Vibration`: resonance ``vibration_frequency``, damping
-  ``vibration_damping``, unit RMS) scaled by ``vibration_gain`` × the tool's speed. Its band lies near the window's first notch
-  (83 Hz / 4 ≈ 21 Hz multiples), which is why the window filter cut the spikes by far more than the √4 of white
-  noise (Figs. 6-3/6-4, 6-5 vs 6-6);
+  ``vibration_damping``, unit RMS) scaled by ``vibration_gain`` × the tool's speed. Its band lies near the
+  window's first notch (83 Hz / 4 ≈ 21 Hz multiples), which is why the window filter cut the spikes by far more
+  than the √4 of white noise (Figs. 6-3/6-4, 6-5 vs 6-6);
 - **start-of-motion spike** (Fig. 6-6): PyBullet's reaction already holds the payload's inertial force m·a (the
   tool's COM, to 0.05 N, see `TwinWorld.read_reaction`), but with a 1 kg tool and the servos' smooth start that
   is well under 1 FTU. What the testbed showed is the arm's own vibration excited by the acceleration: it is added
@@ -259,11 +259,6 @@ class TestbedSensorModel:
         self._outputs.append(Output(t, y, self.samples))
 
     # --- what it shows ----------------------------------------------------------------------------------
-    @property
-    def speed(self) -> float:
-        """The tool speed (m/s) at the latest internal sample."""
-        return self._speed
-
     @property
     def outputs(self) -> tuple[Output, ...]:
         """The latest internal outputs (up to 64), oldest first."""

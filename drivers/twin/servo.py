@@ -84,22 +84,6 @@ class ArmServo:
         """The last commanded joint vector (rad)."""
         return np.array(self._target)
 
-    @property
-    def reference(self) -> Array:
-        """The ramped joint reference of the latest step (rad)."""
-        return np.array(self._reference)
-
-    @property
-    def integral(self) -> Array:
-        """The integral term's motor-target offsets (rad)."""
-        return np.array(self._integral)
-
-    @property
-    def frequencies(self) -> Array:
-        """Each joint's servo natural frequency ω_j / 2π (Hz) at the last command."""
-        hz: Array = np.sqrt(np.array(self._kp)) / TIME_STEP / (2.0 * math.pi)
-        return hz
-
     def command(self, q: Array, steps: int) -> None:
         """Move to joint vector ``q`` (rad) over the next ``steps`` physics steps (ramped, or at once)."""
         self._from = list(self._reference)
