@@ -2,7 +2,8 @@
 
 Every test gets its own virtual channel, so no test sees another's frames. Drivers wait 50 ms for a reply
 (not the default 5 ms) except where the timeout is what is tested: the emulator is a Python thread, and on a
-loaded machine the scheduler alone can delay it by several milliseconds.
+loaded machine the scheduler alone can delay it by several milliseconds. Where a reply must come late, the
+emulator holds it back until the test releases it, rather than the test racing a delay against the timeout.
 """
 
 from __future__ import annotations
@@ -21,16 +22,27 @@ import pytest
 
 import drivers
 from drivers.emulators import atican
-from drivers.emulators.atican import AtiCanEmulator, default_matrix, quantisation_tolerance
+from drivers.emulators.atican import (
+    COUNTS_PER_FORCE,
+    COUNTS_PER_TORQUE,
+    AtiCanEmulator,
+    default_matrix,
+    quantisation_tolerance,
+)
 from drivers.emulators.sources import ConstantWrench
 from drivers.ft import ati_netcanoem as ati
 from drivers.ft.ati_netcanoem import AtiNetCanOem, AtiNetCanOemOptions
 from ftgrasp import registry
 from ftgrasp.errors import ConfigError, DeviceTimeout, DriverError, ProfileError
 from ftgrasp.hal import Lifecycle
+from tests.fixtures.waiting import wait_until
 
 _channels = itertools.count()
 LOAD = np.array([12.5, -40.0, 250.0, 1.2, -0.7, 0.05])  # N, N·m: inside the emulator's ±300 N / ±12 N·m
+COUNTS = np.array([COUNTS_PER_FORCE] * 3 + [COUNTS_PER_TORQUE] * 3, dtype=float)  # per N, per N·m
+HOLD_S = 3600.0  # s: a reply delayed this long is held back until the test releases it (delay_reply(0))
+
+
 
 
 def frame(can_id: int, hex_data: str) -> can.Message:
@@ -99,6 +111,7 @@ def test_calibration_divides_force_rows_and_torque_rows_by_their_counts() -> Non
     matrix[0, 1] = 1.0
     wrench = ati.apply_calibration(matrix, np.array([110, 10, -90, 30, 0, 10]), np.array([10, 10, 10, 10, 0, 0]),
                                    counts_per_force=100.0, counts_per_torque=1000.0)
+    # by hand: row 0 is 2·(110 − 10) + 1·(10 − 10) = 200 counts / 100 = 2 N; row 3 is 4·(30 − 10) / 1000 = 0.08
     np.testing.assert_allclose(wrench, [2.0, 0.0, -2.0, 0.08, 0.0, 0.04])
 
 
@@ -116,10 +129,11 @@ def test_status_words_serious_and_advisory() -> None:
 def test_identity_reports_what_the_sensor_said(emulator: AtiCanEmulator,
                                                make_driver: Callable[..., AtiNetCanOem]) -> None:
     identity = make_driver().identity()
+    # the emulator's defaults: serial, firmware (1, 2, 37), counts per unit, unit codes 2 and 3 (N, N·m)
     assert identity == {"driver": "AtiNetCanOem", "model": "ATI Net CAN OEM", "bus": identity["bus"],
-                        "base_id": 0x0A, "serial": "FT-EMU01", "firmware": "1.2.37", "counts_per_force": 1_000_000,
-                        "counts_per_torque": 1_000_000, "force_unit": "N", "torque_unit": "N·m",
-                        "calibration": None}
+                        "base_id": 0x0A, "serial": "FT-EMU01", "firmware": "1.2.37",
+                        "counts_per_force": COUNTS_PER_FORCE, "counts_per_torque": COUNTS_PER_TORQUE,
+                        "force_unit": "N", "torque_unit": "N·m", "calibration": None}
     assert identity["bus"].startswith("virtual:ati-")
 
 
@@ -129,7 +143,10 @@ def test_wrench_is_the_source_to_within_gauge_quantisation(emulator: AtiCanEmula
     emulator.source = ConstantWrench(load)
     sample = make_driver().read()
     tolerance = quantisation_tolerance(emulator.matrix)  # half a gauge count through each row: ~6 mN, ~0.2 mN·m
-    assert np.all(tolerance < [0.007] * 3 + [0.0003] * 3)
+    # default_matrix: a gauge count is 11,000 (force rows) or 400 (torque rows) counts of 1e-6 N or N·m, and each
+    # row's five cross terms add at most 3 % each: half a count is at most 0.5 · gain · 1.15 / counts per unit
+    bound = 0.5 * np.array([11_000.0] * 3 + [400.0] * 3) * (1 + 5 * 0.03) / COUNTS
+    assert np.all(tolerance <= bound)
     assert np.all(np.abs(sample.wrench - load) <= tolerance + 1e-9), sample.wrench - load
     assert (sample.saturated, sample.status) == (False, 0)
 
@@ -143,7 +160,10 @@ def test_gauge_bias_option_is_subtracted_before_the_matrix(channel: str,
         biased = make_driver(gauge_bias=offset).read().wrench
     tolerance = quantisation_tolerance(emu.matrix)
     assert np.all(np.abs(biased - LOAD) <= tolerance + 1e-9)
-    assert abs(raw[0] - LOAD[0]) > 1.0  # without the bias the offset shows (the controller biases in software)
+    # without the bias the offset shows, as C · offset in counts (the controller biases in software)
+    shift = (emu.matrix @ np.asarray(offset, dtype=float)) / COUNTS
+    assert np.all(np.abs(raw - LOAD - shift) <= tolerance + 1e-9)
+    assert abs(shift[0]) > 10 * tolerance[0]  # ...and the shift is far more than a count
 
 
 def test_sequence_increases_and_stamp_is_arrival_time(emulator: AtiCanEmulator,
@@ -192,6 +212,8 @@ def test_a_poll_completes_within_3_ms_at_p99(emulator: AtiCanEmulator,
     runs = [ati.measure_polls(driver, 200) for _ in range(3)]
     best = min(runs, key=lambda r: r["poll_ms_p99"])
     assert set(best) == {"polls", "poll_ms_p50", "poll_ms_p99", "poll_ms_max"} and best["polls"] == 200
+    # 3 ms: a budget, under a sixth of the ~20 ms of each 28 ms sample that the thesis had free for F/T work
+    # (6.1.1), the rest left to filtering and control; past a 1 ms thread hand-off the host is the limit
     bound = 3.0
     if best["poll_ms_p99"] > bound and (handoff := thread_handoff_ms_p99()) > 1.0:
         bound += 3 * handoff
@@ -249,12 +271,14 @@ def test_calibration_option_selects_that_calibration(emulator: AtiCanEmulator,
     assert np.all(np.abs(driver.read().wrench - LOAD) <= quantisation_tolerance(emulator.matrix) + 1e-9)
 
 
-def test_selecting_a_missing_calibration_fails_configure(emulator: AtiCanEmulator,
+def test_selecting_a_missing_calibration_fails_configure(emulator: AtiCanEmulator, channel: str,
                                                          make_driver: Callable[..., AtiNetCanOem]) -> None:
     driver = make_driver(configure=False, calibration=7)
     with pytest.raises(DriverError, match=r"status 0x8040: bad active calibration \(bit 6\): select a valid"):
         driver.configure()
-    assert driver.state is Lifecycle.UNCONFIGURED and driver._bus is None
+    assert driver.state is Lifecycle.UNCONFIGURED
+    assert len(can.interfaces.virtual.channels[channel]) == 1  # the failed configure let go of its bus: only the
+    # emulator's is left on the channel
 
 
 # --- faults ---------------------------------------------------------------------------------------------
@@ -285,7 +309,7 @@ def test_saturated_gauge_gives_a_saturated_sample(emulator: AtiCanEmulator,
 def test_silence_is_a_timeout_naming_the_base_id(emulator: AtiCanEmulator,
                                                  make_driver: Callable[..., AtiNetCanOem]) -> None:
     driver = make_driver(timeout_s="5 ms")
-    emulator.silence(0.05)
+    emulator.silence(HOLD_S)  # nothing answers: the timeout is the driver's own 5 ms, not a race with a delay
     with pytest.raises(DeviceTimeout) as info:
         driver.read()
     assert str(info.value) == ("ATI Net CAN OEM base id 0x0A did not answer a strain-gauge poll within 5 ms: "
@@ -294,25 +318,29 @@ def test_silence_is_a_timeout_naming_the_base_id(emulator: AtiCanEmulator,
 
 def test_a_missing_second_frame_is_a_timeout_then_polls_recover(emulator: AtiCanEmulator,
                                                                 make_driver: Callable[..., AtiNetCanOem]) -> None:
-    driver = make_driver()
+    # 0.5 s: the first frame must come within the timeout for the message to say that only the second was missing
+    driver = make_driver(timeout_s=0.5)
     seq = driver.read().seq
     emulator.drop_second_frame(1)
     with pytest.raises(DeviceTimeout, match=r"^ATI Net CAN OEM base id 0x0A sent only the first of its two"):
         driver.read()
     sample = driver.read()
-    assert sample.seq == seq + 1 and np.all(np.abs(sample.wrench - LOAD) < 0.01)
+    tolerance = quantisation_tolerance(emulator.matrix) + 1e-9
+    assert sample.seq == seq + 1 and np.all(np.abs(sample.wrench - LOAD) <= tolerance)
 
 
 def test_a_late_reply_times_out_and_is_drained(emulator: AtiCanEmulator,
                                                make_driver: Callable[..., AtiNetCanOem]) -> None:
     driver = make_driver()
-    emulator.delay_reply(0.08)
+    answered = emulator.replies[ati.OP_GAUGES]
+    emulator.delay_reply(HOLD_S)  # the reply is held back: the poll times out after the driver's 50 ms
     with pytest.raises(DeviceTimeout):
         driver.read()
-    emulator.delay_reply(0.0)
-    time.sleep(0.1)  # the late reply arrives and waits in the queue
+    emulator.delay_reply(0.0)  # released: the late reply arrives and waits in the driver's queue
+    wait_until(lambda: emulator.replies[ati.OP_GAUGES] > answered, "the late reply to be sent")
     emulator.source = ConstantWrench(-LOAD)
-    assert np.all(np.abs(driver.read().wrench + LOAD) < 0.01)  # the fresh reply, not the stale one
+    tolerance = quantisation_tolerance(emulator.matrix) + 1e-9
+    assert np.all(np.abs(driver.read().wrench + LOAD) <= tolerance)  # the fresh reply, not the stale one
 
 
 def test_no_sensor_on_the_bus_fails_configure_and_frees_the_bus(channel: str,
@@ -377,9 +405,7 @@ def test_run_cli_prints_the_profile_line_and_serves_until_stopped(channel: str,
                               kwargs={"wrench": [1, 2, 3, 0.1, 0.2, 0.3], "echo": lines.append, "stop": stop})
     thread.start()
     try:
-        deadline = time.monotonic() + 2.0
-        while len(lines) < 4 and time.monotonic() < deadline:
-            time.sleep(0.005)
+        wait_until(lambda: len(lines) >= 4, "run_cli's four lines (printed once the emulator runs)")
         sample = make_driver().read()
     finally:
         stop.set()
@@ -387,6 +413,7 @@ def test_run_cli_prints_the_profile_line_and_serves_until_stopped(channel: str,
     assert not thread.is_alive()
     assert ("  drivers: {ft: {driver: ati-netcanoem, options: {interface: virtual, channel: " + channel
             + ", base_id: 10}}}") in lines
-    np.testing.assert_allclose(sample.wrench, [1, 2, 3, 0.1, 0.2, 0.3], atol=0.01)
+    tolerance = quantisation_tolerance(default_matrix()) + 1e-9  # run_cli's emulator has the default calibration
+    assert np.all(np.abs(sample.wrench - [1, 2, 3, 0.1, 0.2, 0.3]) <= tolerance)
     with pytest.raises(ConfigError, match="unknown source 'sprung'"):
         atican.run_cli("virtual", channel, source_kind="sprung")

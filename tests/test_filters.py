@@ -22,7 +22,30 @@ from ftgrasp.sensing.filters import (
 )
 from ftgrasp.sensing.pipeline import WrenchFilter
 
+try:
+    from scipy.linalg import solve_discrete_are
+except ImportError:  # scipy comes with filterpy, but the closed form needs nothing
+    solve_discrete_are = None
+
 Array = np.ndarray
+PERIOD = 0.028  # s, the thesis's control sample (6.1.1)
+
+
+def dare_gain(F: Array, H: Array, Q: Array, R: Array) -> Array:
+    """The steady Kalman gain K = P Hᵀ (H P Hᵀ + R)⁻¹, P the prior covariance solving the filter's discrete
+    algebraic Riccati equation P = F P Fᵀ − F P Hᵀ (H P Hᵀ + R)⁻¹ H P Fᵀ + Q (the control DARE of (Fᵀ, Hᵀ))."""
+    assert solve_discrete_are is not None
+    P = solve_discrete_are(F.T, H.T, Q, R)
+    gain: Array = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    return gain
+
+
+def constant_gain(q: float, r: float, period: float) -> float:
+    """The steady gain of the random-walk model in closed form: the scalar DARE P² − Q P − Q R = 0 with Q = qT,
+    R = r² gives the prior P = (Q + √(Q² + 4QR))/2, and K = P/(P + R)."""
+    Q, R = q * period, r * r
+    p_prior = (Q + math.sqrt(Q * Q + 4 * Q * R)) / 2
+    return p_prior / (p_prior + R)
 
 
 def step_response(filt: WrenchFilter, samples: int) -> Array:
@@ -49,9 +72,9 @@ def samples_to_90(filt: WrenchFilter, limit: int = 10_000) -> int:
 
 # --- delays --------------------------------------------------------------------------------------------------
 def test_window_of_four_reaches_90_percent_at_its_fourth_sample() -> None:
-    w = WindowAverage(4)
+    w = WindowAverage(4)  # the thesis's window filter: the average of the last 4 readings (6.1.1)
     y = step_response(w, 6)[:, 0]
-    assert y.tolist() == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
+    assert y.tolist() == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]  # k/4 ones in the window at sample k, then all four
     assert samples_to_90(w) == 4 == w.delay_samples
 
 
@@ -76,15 +99,15 @@ def test_low_pass_delay_matches_its_formula(cutoff: float, period: float) -> Non
 
 
 def test_low_pass_default_delay_is_three_samples() -> None:
-    assert LowPass(5.0, 0.028).delay_samples == 3  # 84 ms at 28 ms
+    cutoff = FilterSettings().cutoff  # the profile's default, 5 Hz
+    # α = 1 − e^(−2π·5·0.028) = 0.585; ln 0.1 / ln(1 − α) = 2.62, so the third sample: 84 ms at 28 ms
+    assert LowPass(cutoff, PERIOD).delay_samples == math.ceil(math.log(0.1) / (-2 * math.pi * cutoff * PERIOD)) == 3
 
 
 @pytest.mark.parametrize(("q", "r"), [(1.0, 1.0), (0.1, 2.0), (50.0, 0.5), (1e-3, 1.0)])
 def test_constant_kalman_delay_matches_the_steady_state_gain_formula(q: float, r: float) -> None:
-    period = 0.028
-    Q, R = q * period, r * r
-    p_prior = (Q + math.sqrt(Q * Q + 4 * Q * R)) / 2
-    gain = p_prior / (p_prior + R)
+    period = PERIOD
+    gain = constant_gain(q, r, period)
     kf = KalmanWrench(period, "constant", q, r)
     assert kf.gain[0] == pytest.approx(np.full(6, gain), rel=1e-12)
     expected = math.ceil(math.log(0.1) / math.log(1 - gain))
@@ -93,9 +116,33 @@ def test_constant_kalman_delay_matches_the_steady_state_gain_formula(q: float, r
 
 
 def test_default_kalman_settings_give_fourteen_samples() -> None:
-    kf = KalmanWrench(0.028)
-    assert float(kf.gain[0, 0]) == pytest.approx(0.15392, abs=1e-5)
-    assert kf.delay_samples == 14
+    defaults = KalmanSettings()  # the profile's: q = 1, r = 1 (SI)
+    q, r = defaults.process_noise, defaults.measurement_noise
+    kf = make_filter(FilterSettings(kind="kalman", kalman=defaults), PERIOD)
+    assert isinstance(kf, KalmanWrench) and kf.model == "constant"
+    assert kf.gain == pytest.approx(KalmanWrench(PERIOD).gain)  # KalmanWrench's own defaults are the profile's
+    # The expected gain from the Riccati equation itself (scipy's solver when there is scipy, else the closed
+    # form of the scalar one): Q = qT = 0.028, R = 1 → P⁻ = 0.1819, K = 0.1539.
+    if solve_discrete_are is not None:
+        F, H = np.eye(1), np.eye(1)
+        expected = float(dare_gain(F, H, np.array([[q * PERIOD]]), np.array([[r * r]]))[0, 0])
+        assert expected == pytest.approx(constant_gain(q, r, PERIOD), rel=1e-12)
+    else:
+        expected = constant_gain(q, r, PERIOD)
+    assert kf.gain[0] == pytest.approx(np.full(6, expected), rel=1e-9)  # the solvers agree to rounding
+    # ln 0.1 / ln(1 − 0.1539) = 13.8: the 14th sample, 392 ms at 28 ms (the KalmanWrench docstring's figure)
+    assert kf.delay_samples == math.ceil(math.log(0.1) / math.log(1 - expected)) == 14
+
+
+@pytest.mark.skipif(solve_discrete_are is None, reason="needs scipy's DARE solver")
+@pytest.mark.parametrize(("q", "r"), [(1.0, 1.0), (100.0, 1.0), (0.01, 0.5)])
+def test_rate_kalman_gain_solves_the_riccati_equation(q: float, r: float) -> None:
+    from ftgrasp.sensing.filters import kalman_model
+
+    F, H, Q, R = kalman_model("rate", PERIOD, q, r)
+    kf = KalmanWrench(PERIOD, "rate", q, r)
+    # rel 1e-9: the two solvers (doubling here, Schur vectors in scipy) agree to well inside this
+    assert kf.gain == pytest.approx(np.tile(dare_gain(F, H, Q, R), (1, 6)), rel=1e-9)
 
 
 @pytest.mark.parametrize(("q", "r"), [(1.0, 1.0), (100.0, 1.0), (0.01, 0.5)])
@@ -119,6 +166,7 @@ def test_kalman_equals_filterpy_on_noisy_data(model: str) -> None:
         ours.update(x, a)
         ref.update(x, b)
         worst = max(worst, float(np.max(np.abs(a - b))))
+    # the same arithmetic in another order: float64 rounding (2e-16 of values up to ~60) stays far below this
     assert worst < 1e-12
 
 
@@ -136,6 +184,7 @@ def test_steady_gain_is_the_limit_of_filterpy_from_a_large_covariance(model: str
         kf.predict()
         kf.update(np.array([[0.0]]))
     gain, cov = steady_state_gain(model, 0.028, 3.0, 0.7)  # type: ignore[arg-type]
+    # 3000 Riccati steps from P = 1e6 converge geometrically: what is left is rounding, far inside 1e-9
     assert np.asarray(kf.K) == pytest.approx(gain, rel=1e-9)
     assert np.asarray(kf.P) == pytest.approx(cov, rel=1e-9)
 
@@ -161,7 +210,7 @@ def test_fresh_window_averages_what_has_come() -> None:
     for v in (1.0, 2.0, 3.0, 4.0, 5.0):
         w.update(np.full(6, v), out)
         got.append(out[0])
-    assert got == [1.0, 1.5, 2.0, 2.5, 3.5]
+    assert got == [1.0, 1.5, 2.0, 2.5, 3.5]  # the mean of the k values so far, then of 2..5: 14 / 4
 
 
 @pytest.mark.parametrize("make", [lambda: LowPass(5, 0.028), lambda: KalmanWrench(0.028),
@@ -181,6 +230,8 @@ def test_window_running_sum_does_not_drift() -> None:
     xs = rng.normal(size=(20_003, 6)) * 1e3 + 5e4
     for x in xs:
         w.update(x, out)
+    # a running sum of 7 values near 5e4 (~3.5e5) has an ulp of 6e-11: abs 1e-10 is about two of them, after
+    # 20,000 additions and subtractions; a drifting sum would be off by thousands of ulps
     assert out == pytest.approx(xs[-7:].mean(axis=0), rel=1e-15, abs=1e-10)
 
 

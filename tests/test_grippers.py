@@ -4,6 +4,11 @@ emulators over the wire (``cia401-valve`` on python-can's virtual bus, ``modbus-
 The emulated cylinder has an 80 mm stroke in 0.1 s (a fast one, to keep the suite short); the drivers use
 close_time/open_time of 0.15 s so a full stroke ends just inside them, and the CAN node refreshes its inputs
 every 20 ms and watches the driver's heartbeat with a 0.15 s timeout. Every CAN test has its own virtual channel.
+
+No test sleeps for something to have happened: each waits for the state it then asserts (`wait_for`,
+`wait_until`, `read_until_it_fails`) and fails with a message only after a deadline meant for a loaded machine.
+What must *not* happen later is read from the state that decides it (the valve's spool, the node's consumer
+heartbeat object 0x1016), not waited out.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, cast
 
+import can
 import pytest
 
 import drivers
@@ -24,12 +30,16 @@ from drivers.gripper.modbus_valve import ModbusValveGripper, ModbusValveOptions
 from drivers.gripper.valve import ValveGripper, ValveOptions, ValveState, classify
 from ftgrasp.errors import DeviceTimeout, DriverError
 from ftgrasp.hal import GripperCommand, GripperState, Lifecycle
+from tests.fixtures.waiting import DEADLINE_S, wait_until
 
 OPEN, CLOSE = GripperCommand.OPEN, GripperCommand.CLOSE
+STROKE = PneumaticCylinder().stroke  # m, the emulated cylinder's (default) stroke: 80 mm
+SWITCH_BAND = PneumaticCylinder().switch_band  # m, a reed switch makes this far before its end stop: 1 mm
 STROKE_TIME = 0.1  # s, the emulated cylinder's full stroke
-CLOSE_TIME = OPEN_TIME = 0.15  # s
+CLOSE_TIME = OPEN_TIME = 0.15  # s: a full stroke ends inside them, half a stroke to spare for the threads
 BUS_TIMEOUT = 0.15  # s, the CAN node's consumer heartbeat timeout
-PART = 0.040  # m
+PART = 0.040  # m, half the stroke
+MASTER_NODE_ID = 0x7F  # Cia401ValveOptions' default master_node_id: the heartbeat the node watches
 KINDS = ["cia401", "modbus"]
 _channels = itertools.count()
 
@@ -108,32 +118,66 @@ def test_cylinder_model() -> None:
 
 
 # --- the drivers against their emulators ---------------------------------------------------------------
+class CanGateway:
+    """Two virtual CAN channels joined by a gateway: the controller's side and the node's side, every frame
+    forwarded both ways except those with an id in ``blocked`` (from the controller's side), so a test can cut one
+    of the controller's messages off the node's bus (python-can's public `can.Notifier` and `can.Listener`)."""
+
+    class _Forward(can.Listener):
+        def __init__(self, to: can.BusABC, blocked: set[int]) -> None:
+            self.to, self.blocked = to, blocked
+
+        def on_message_received(self, msg: can.Message) -> None:
+            if msg.arbitration_id not in self.blocked:
+                self.to.send(msg)
+
+    def __init__(self, controller_channel: str, node_channel: str) -> None:
+        self.blocked: set[int] = set()
+        self._buses = [can.Bus(interface="virtual", channel=c) for c in (controller_channel, node_channel)]
+        a, b = self._buses
+        self._notifiers = [can.Notifier(a, [self._Forward(b, self.blocked)], timeout=0.01),
+                           can.Notifier(b, [self._Forward(a, set())], timeout=0.01)]
+
+    def close(self) -> None:
+        for notifier in self._notifiers:
+            notifier.stop()
+        for bus in self._buses:
+            bus.shutdown()
+
+
 @dataclass
 class Rig:
     emulator: Any  # Cia401ValveEmulator | ModbusIOEmulator
     driver: ValveGripper
+    gateway: CanGateway | None = None
 
 
 @pytest.fixture
 def make_rig() -> Iterator[Callable[..., Rig]]:
     made: list[Rig] = []
 
-    def make(kind: str, valve: str = "single", rest: str = "closed", configure: bool = True, **options: Any) -> Rig:
+    def make(kind: str, valve: str = "single", rest: str = "closed", configure: bool = True, gateway: bool = False,
+             **options: Any) -> Rig:
+        """A driver and its emulator; ``gateway`` (CAN only): the node on a channel of its own behind a `CanGateway`."""
         cylinder = PneumaticCylinder(full_stroke_time=STROKE_TIME, valve=cast(ValveKind, valve),
                                      rest=cast(Position, rest))
         opts: dict[str, Any] = {"valve": valve, "pressure_input": 2, "close_time": CLOSE_TIME,
                                 "open_time": OPEN_TIME, **({"rest": rest} if valve == "single" else {}), **options}
         emulator: CylinderRig
         driver: ValveGripper
+        link: CanGateway | None = None
         if kind == "cia401":
             bus = {"interface": "virtual", "channel": f"grip-{next(_channels)}"}
-            emulator = Cia401ValveEmulator(bus, 1, cylinder).start()
+            node_bus = {**bus, "channel": f"{bus['channel']}-node"} if gateway else bus
+            if gateway:
+                link = CanGateway(bus["channel"], node_bus["channel"])
+            emulator = Cia401ValveEmulator(node_bus, 1, cylinder).start()
             can_opts = {"input_refresh": 0.02, "bus_timeout": BUS_TIMEOUT, **opts}
             driver = Cia401ValveGripper(Cia401ValveOptions(**bus, **can_opts))
         else:
             emulator = ModbusIOEmulator(1, cylinder).start()
             driver = ModbusValveGripper(ModbusValveOptions(port=emulator.port, **{"poll_period": 0.02, **opts}))
-        rig = Rig(emulator, driver)
+        rig = Rig(emulator, driver, link)
         made.append(rig)
         if configure:
             driver.configure()
@@ -144,25 +188,47 @@ def make_rig() -> Iterator[Callable[..., Rig]]:
     for rig in made:
         rig.driver.close()
         rig.emulator.stop()
+        if rig.gateway is not None:
+            rig.gateway.close()
 
 
-def wait_for(driver: ValveGripper, state: ValveState, timeout: float = 1.0, words: str = "") -> Any:
-    """Poll ``valve_state()`` until it is ``state`` with ``words`` in the reason, or ``timeout`` s passed."""
+
+
+def wait_for(driver: ValveGripper, state: ValveState, timeout: float = DEADLINE_S, words: str = "") -> Any:
+    """Poll ``valve_state()`` until it is ``state`` with ``words`` in the reason and return that status; fail the
+    test, with the last status seen, when that has not happened after ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while True:
         status = driver.valve_state()
-        if (status.state is state and words in status.reason) or time.monotonic() > deadline:
+        if status.state is state and words in status.reason:
             return status
-        time.sleep(0.005)
+        if time.monotonic() > deadline:
+            pytest.fail(f"valve_state() not {state.name} ({words!r}) after {timeout:g} s; last: {status}")
+        time.sleep(0.002)
 
 
-def read_until_it_fails(driver: ValveGripper, timeout: float = 1.0) -> None:
+def read_until_it_fails(driver: ValveGripper, timeout: float = DEADLINE_S) -> None:
     """Read until the driver raises (the exception propagates); fail the test if it never does."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         driver.read()
-        time.sleep(0.01)
-    pytest.fail(f"read() kept working for {timeout} s")
+        time.sleep(0.002)
+    pytest.fail(f"read() kept working for {timeout:g} s")
+
+
+def reads_again(driver: ValveGripper) -> bool:
+    """True when ``read()`` works (for `wait_until` after a fault has cleared)."""
+    try:
+        driver.read()
+    except DriverError:
+        return False
+    return True
+
+
+def watches_a_heartbeat(emu: Any) -> bool:
+    """True when a CAN node still watches a consumer heartbeat (0x1016 sub 1 not 0): when that heartbeat stops,
+    the node applies its error values to the outputs. A Modbus module watches nothing."""
+    return isinstance(emu, Cia401ValveEmulator) and emu.od_value(0x1016, 1) != 0
 
 
 @pytest.mark.parametrize("valve", ["single", "double"])
@@ -174,7 +240,7 @@ def test_open_close_empty_and_close_on_a_part(make_rig: Callable[..., Rig], kind
     assert wait_for(d, ValveState.OPEN).state is ValveState.OPEN
     state = d.read()
     assert state.open_switch and not state.closed_switch and state.pressure_ok and state.commanded is OPEN
-    assert emu.opening == pytest.approx(0.08, abs=0.001)  # the reed switch makes 1 mm before the end stop
+    assert emu.opening == pytest.approx(STROKE, abs=SWITCH_BAND)  # the reed switch makes 1 mm before the end stop
 
     d.write(CLOSE)  # nothing between the fingers
     status = wait_for(d, ValveState.CLOSED_EMPTY)
@@ -184,7 +250,8 @@ def test_open_close_empty_and_close_on_a_part(make_rig: Callable[..., Rig], kind
     wait_for(d, ValveState.OPEN)
     emu.set_part(PART)
     d.write(CLOSE)
-    assert d.valve_state().state is ValveState.MOVING  # the fingers leave the open stop
+    status = d.valve_state()  # the fingers leave the open stop: moving, for as long as close_time lasts
+    assert status.state is ValveState.MOVING or status.since_command_s >= CLOSE_TIME, status
     status = wait_for(d, ValveState.CLOSED_ON_PART)
     assert status.state is ValveState.CLOSED_ON_PART, status.reason
     assert status.since_command_s >= CLOSE_TIME  # only after close_time: before, it is still "closing"
@@ -194,11 +261,15 @@ def test_open_close_empty_and_close_on_a_part(make_rig: Callable[..., Rig], kind
 
 
 def test_double_solenoid_pulses_and_holds(make_rig: Callable[..., Rig]) -> None:
-    rig = make_rig("modbus", "double", pulse_time=0.05)
+    pulse_time = 0.05  # s
+    rig = make_rig("modbus", "double", pulse_time=pulse_time)
+    emu: ModbusIOEmulator = rig.emulator
     rig.driver.write(OPEN)
-    assert rig.emulator.coils[:2] == [False, True]  # the open coil is energised...
-    time.sleep(0.12)
-    assert rig.emulator.coils[:2] == [False, False]  # ...for pulse_time only; the valve holds
+    wait_until(lambda: len(emu.coil_writes) >= 2, "the write that ends the pulse")
+    (on_at, on), (off_at, off) = emu.coil_writes[:2]
+    assert on[:2] == [False, True]  # the open coil is energised...
+    assert off[:2] == [False, False]  # ...then switched off: the valve holds
+    assert off_at - on_at >= pulse_time  # ...after pulse_time: the driver's timer starts once the coil is on
     assert wait_for(rig.driver, ValveState.OPEN).state is ValveState.OPEN
 
 
@@ -209,7 +280,7 @@ def test_stuck_switch_is_a_fault_with_a_reason(make_rig: Callable[..., Rig], kin
     d.write(OPEN)
     wait_for(d, ValveState.OPEN)
     emu.stick_switch("closed", True)  # the closed reed welded shut while the fingers are open
-    status = wait_for(d, ValveState.FAULT, 0.3)
+    status = wait_for(d, ValveState.FAULT)
     assert status.state is ValveState.FAULT and "both reed switches" in status.reason
     emu.stick_switch("closed", None)
     emu.stick_switch("open", True)  # now the open switch sticks: closing on a part never clears it
@@ -229,7 +300,7 @@ def test_pressure_loss(make_rig: Callable[..., Rig], kind: str) -> None:
     rig.driver.write(CLOSE)
     wait_for(rig.driver, ValveState.CLOSED_ON_PART)
     rig.emulator.lose_pressure()
-    status = wait_for(rig.driver, ValveState.FAULT, 0.3)
+    status = wait_for(rig.driver, ValveState.FAULT)
     assert status.state is ValveState.FAULT and "pressure" in status.reason
     assert rig.driver.read().pressure_ok is False
     rig.emulator.restore_pressure()
@@ -249,8 +320,11 @@ def test_deactivate_and_close_leave_a_held_part_held(make_rig: Callable[..., Rig
     rig.driver.close()
     rig.driver.close()  # twice is fine
     assert rig.driver.state is Lifecycle.CLOSED
-    time.sleep(BUS_TIMEOUT + 0.1)  # a CAN node still watching our heartbeat would now apply its error values
+    # holding: the valve is closed on the part (the spool, not only the fingers), so it stays closed while the
+    # outputs stay; and a CAN node still watching our heartbeat would apply its error values BUS_TIMEOUT after
+    # close: close must have told it to stop watching
     assert rig.emulator.holding and rig.emulator.opening == pytest.approx(PART)
+    assert not watches_a_heartbeat(rig.emulator)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -259,8 +333,9 @@ def test_close_leaves_an_open_gripper_open(make_rig: Callable[..., Rig], kind: s
     rig.driver.write(OPEN)
     wait_for(rig.driver, ValveState.OPEN)
     rig.driver.close()
-    time.sleep(BUS_TIMEOUT + 0.1)  # a CAN node still watching our heartbeat would now close the gripper
-    assert rig.emulator.opening == pytest.approx(0.08, abs=0.001)
+    assert rig.emulator.opening == pytest.approx(STROKE, abs=SWITCH_BAND)
+    assert rig.emulator.cylinder.spool == "open"  # the valve stays open while the outputs stay
+    assert not watches_a_heartbeat(rig.emulator)  # a node watching ours would close the gripper once it stops
     if kind == "cia401":
         assert rig.emulator.comm_faults == 0 and rig.emulator.nmt_state == "OPERATIONAL"
 
@@ -319,9 +394,12 @@ def test_modbus_request_bytes(make_rig: Callable[..., Rig]) -> None:
 def test_modbus_double_solenoid_writes_both_coils_with_function_15(make_rig: Callable[..., Rig]) -> None:
     rig = make_rig("modbus", "double", pulse_time=0.03)
     rig.driver.write(CLOSE)
-    time.sleep(0.08)
-    writes = [r for r in rig.emulator.requests if r[1] in (5, 15)]
-    assert writes == [bytes.fromhex("01 0F 00 00 00 02 01 01 1F 57"),  # close coil on, open coil off
+
+    def writes() -> list[bytes]:
+        return [r for r in rig.emulator.requests if r[1] in (5, 15)]
+
+    wait_until(lambda: len(writes()) >= 2, "the write that ends the pulse")
+    assert writes() == [bytes.fromhex("01 0F 00 00 00 02 01 01 1F 57"),  # close coil on, open coil off
                       bytes.fromhex("01 05 00 00 00 00 CD CA")]  # the pulse's end
 
 
@@ -340,13 +418,14 @@ def test_modbus_no_answer_names_what_to_check(make_rig: Callable[..., Rig]) -> N
 
 
 def test_modbus_silence_after_configure_fails_read(make_rig: Callable[..., Rig]) -> None:
-    rig = make_rig("modbus", timeout_s=0.05, poll_period=0.02, stale_after=0.15)
-    rig.emulator.silence()
-    time.sleep(0.25)
+    # stale_after 0.3 s, four times poll_period + timeout_s: a poll has failed (and its error is in hand) well
+    # before the read gives up on the polls
+    rig = make_rig("modbus", timeout_s=0.05, poll_period=0.02, stale_after=0.3)
+    rig.emulator.silence()  # until speak(): the failure comes from the driver's stale_after alone
     with pytest.raises(DeviceTimeout, match=r"no input poll succeeded .*no answer from slave 1"):
-        rig.driver.read()
+        read_until_it_fails(rig.driver)
     rig.emulator.speak()
-    time.sleep(0.1)
+    wait_until(lambda: reads_again(rig.driver), "a successful poll after speak()")
     assert rig.driver.read().closed_switch
 
 
@@ -389,7 +468,7 @@ def test_cia401_fail_safe_objects_and_lost_bus(make_rig: Callable[..., Rig], val
     wait_for(rig.driver, ValveState.CLOSED_ON_PART)
     emu.lose_bus()
     assert emu.outputs & mask == value
-    time.sleep(STROKE_TIME + 0.05)  # an opening valve would have dropped the part by now
+    # holding is the spool closed on the part: a valve the error values opened would fail this at once
     assert emu.holding and emu.opening == pytest.approx(PART)
     with pytest.raises(DeviceTimeout, match="no heartbeat"):
         read_until_it_fails(rig.driver)
@@ -397,17 +476,20 @@ def test_cia401_fail_safe_objects_and_lost_bus(make_rig: Callable[..., Rig], val
 
 
 def test_cia401_controller_crash_trips_the_nodes_consumer_heartbeat(make_rig: Callable[..., Rig]) -> None:
-    rig = make_rig("cia401", rest="open")
+    rig = make_rig("cia401", rest="open", gateway=True)
     emu: Cia401ValveEmulator = rig.emulator
+    assert rig.gateway is not None
     emu.set_part(PART)
     rig.driver.write(CLOSE)
     wait_for(rig.driver, ValveState.CLOSED_ON_PART)
-    rig.driver._master_heartbeat.stop()  # type: ignore[attr-defined]  # the controller dies: no clean close
-    time.sleep(BUS_TIMEOUT + 0.1)
-    assert emu.comm_faults == 1 and emu.fault_reason == "heartbeat of node 127 lost"
+    # The controller dies, no clean close: its heartbeat stops reaching the node (the node's own frames still
+    # reach the driver, which is how the test sees what the node did).
+    rig.gateway.blocked.add(0x700 + MASTER_NODE_ID)
+    wait_until(lambda: emu.comm_faults > 0, f"the node's consumer heartbeat ({BUS_TIMEOUT:g} s) to trip")
+    assert emu.comm_faults == 1 and emu.fault_reason == f"heartbeat of node {MASTER_NODE_ID} lost"
     assert emu.nmt_state == "PRE-OPERATIONAL" and emu.holding  # error value ON holds a rest-open valve closed
     with pytest.raises(DriverError, match="PRE-OPERATIONAL, not OPERATIONAL: it saw a communication fault"):
-        rig.driver.read()
+        read_until_it_fails(rig.driver)  # once the node's next heartbeat has told the driver
 
 
 def test_cia401_power_loss_with_rest_open_drops_the_part(make_rig: Callable[..., Rig]) -> None:
@@ -417,8 +499,8 @@ def test_cia401_power_loss_with_rest_open_drops_the_part(make_rig: Callable[...,
     rig.driver.write(CLOSE)
     wait_for(rig.driver, ValveState.CLOSED_ON_PART)
     rig.emulator.lose_power()
-    time.sleep(STROKE_TIME + 0.05)
-    assert rig.emulator.opening == pytest.approx(0.08) and not rig.emulator.holding
+    wait_until(lambda: rig.emulator.opening >= STROKE, "the spring to open the fingers all the way")
+    assert rig.emulator.opening == pytest.approx(STROKE) and not rig.emulator.holding
     assert rig.emulator.comm_faults == 0  # a dead node applies no error values
 
 
@@ -435,7 +517,9 @@ def test_cia401_inputs_on_sync(make_rig: Callable[..., Rig]) -> None:
     rig.driver.write(OPEN)
     status = wait_for(rig.driver, ValveState.OPEN)
     assert status.state is ValveState.OPEN
-    assert time.monotonic() - rig.driver.read().stamp < 0.05  # a TPDO per SYNC
+    # a TPDO per SYNC: fresh inputs keep coming with nothing changing on them (no event timer in sync mode)
+    stamp = rig.driver.read().stamp
+    wait_until(lambda: rig.driver.read().stamp > stamp, "the next SYNC's input PDO")
 
 
 def test_registered_as_gripper_drivers() -> None:

@@ -3,12 +3,20 @@ the tapered pin at A, B, C = (0, 0), (30, 0), (60, 0) mm until 50 FTU through th
 window filter, 1 FTU / 1 LTU counts); the contact point from one static reading (the thesis's eq. 5.2/5.3) and
 from the static samples levelling uses (`estimate_contact`), against the pin's true contact point.
 
-Bounds. Over the bench's 10 trials per point (seed 1 + 100·i + k) the worst radial errors were 2.03 mm for
-the single reading (the thesis: 1.70-2.46 mm) and 1.12 mm for the averaged estimate; the trials here (k = 0)
-gave 0.6-1.7 mm and 0.2-0.6 mm. A single reading taken at any tick of the hold instead of the first reached
-3.8 mm (the bench's ``single_any_sample``): its error is the 1 FTU counts of the lateral force carried to S
-over the sensor's 0.16 m lever (±0.16 m · 0.7 N / 70 N ≈ ±1.6 mm per axis) plus the contact's slow settling.
-4 mm covers that worst reading; 2.5 mm for the average is twice the bench's worst.
+Bounds, from the thesis and the physics of the reading, not from runs:
+
+- single reading: Table 6.1's worst radial error, 2.46 mm (point C). The thesis notes the errors do not grow with
+  the distance from the plate's centre, so its worst row bounds every point. It is also what the sensor's
+  counts alone allow: the contact point is x = −Ty/Fz, y = Tx/Fz at the plate, and a lateral force read to
+  ±0.5 FTU carries ±0.5 FTU × 162.4 mm (the tool length, Appendix A) of torque to the plate; over the 50 FTU
+  contact force that is ±1.62 mm per axis, 2.30 mm radially, before any noise.
+- averaged estimate: Table 6.1's *mean* error at its worst point, hypot(0.80, 0.90) = 1.20 mm. Averaging the
+  hold's static samples removes the reading-to-reading scatter (noise, a count flickering) that makes a single
+  reading's worst case, so the average must do at least as well as a typical single reading did.
+- contact force: at least the 50 FTU threshold (FOR_THRESHOLD, Appendix A), which ends the approach; at most one
+  approach increment past it, plus a count: the law stops on the first reading over the threshold, having slowed
+  the arm below its 0.1 mm per sample (for_drive) long before, and 0.1 mm into the pin's 200 N/mm contact
+  stiffness (the twin's pin scene) is 20 N.
 """
 
 from __future__ import annotations
@@ -22,13 +30,29 @@ import pytest
 pytest.importorskip("pybullet")
 
 from ftgrasp.profile import load_profile
+from ftgrasp.report import ground_truth
 from ftgrasp.sensing.contact import estimate_contact, planar_contact, surface_from_settings
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.approach import approach
 
-POINTS = {"A": (0, (0.0, 0.0)), "B": (1, (0.030, 0.0)), "C": (2, (0.060, 0.0))}
+POINTS = {"A": (0, (0.0, 0.0)), "B": (1, (0.030, 0.0)), "C": (2, (0.060, 0.0))}  # Table 6.1's nominal points
 OFFSET, TILT = 0.3e-3, math.radians(0.5)  # the pin's pose error bounds: ±0.3 mm in x, y, z; ±0.5° about x, y
-SINGLE_BOUND, AVERAGED_BOUND = 0.004, 0.0025  # m radial; see the module doc
+FTU = 1.3901  # N: 1 FTU of the LORD sensor = 5 oz force
+THRESHOLD = 50 * FTU  # N, FOR_THRESHOLD (Appendix A)
+DRIVE = 0.1e-3  # m per sample, for_drive's default (Appendix A)
+PIN_STIFFNESS = 200e3  # N/m, the twin pin scene's contact stiffness (200 N/mm)
+TOOL_LENGTH = 0.1624  # m, flange to the plate tool's bottom surface (Appendix A)
+SINGLE_BOUND = 2.46e-3  # m radial, Table 6.1's worst (point C); see the module doc
+AVERAGED_BOUND = math.hypot(0.80e-3, 0.90e-3)  # m radial, Table 6.1's mean |x|, |y| at point C: 1.20 mm
+SKIP = 2  # levelling drops the first two samples of its hold
+
+
+def test_the_bounds_follow_from_the_sensors_counts() -> None:
+    """The single-reading bound is no tighter than what 1 FTU counts alone allow (module doc)."""
+    per_axis = 0.5 * FTU * TOOL_LENGTH / THRESHOLD  # half a lateral count over the lever, per unit contact force
+    assert per_axis == pytest.approx(1.62e-3, abs=0.01e-3)
+    assert math.sqrt(2) * per_axis <= SINGLE_BOUND
+    assert AVERAGED_BOUND < SINGLE_BOUND
 
 
 @pytest.mark.parametrize("point", sorted(POINTS))
@@ -38,19 +62,23 @@ def test_the_pin_contact_point_is_identified_within_table_6_1s_scatter(tmp_path:
     rng = np.random.default_rng(seed)
     error = {"dx": rng.uniform(-OFFSET, OFFSET), "dy": rng.uniform(-OFFSET, OFFSET),
              "dz": rng.uniform(-OFFSET, OFFSET), "rx": rng.uniform(-TILT, TILT), "ry": rng.uniform(-TILT, TILT)}
-    profile = load_profile("twin", ["drivers.ft.options.scene.name=pin", f"drivers.ft.options.scene.pin_position=[{x!r}, {y!r}]",
+    profile = load_profile("twin", ["drivers.ft.options.scene.name=pin",
+                                    f"drivers.ft.options.scene.pin_position=[{x!r}, {y!r}]",
                                     f"drivers.ft.options.seed={seed}",
                                     *(f"drivers.ft.options.scene.error.{k}={v!r}" for k, v in error.items())])
+    assert profile.motions.approach.force_threshold == pytest.approx(THRESHOLD, rel=1e-3)  # the thesis's 50 FTU
     level = profile.motions.level
     with Session(profile, "approach", out=tmp_path) as s:
         steps = approach(s, relieve=False)
         assert steps[0].ok and steps[0].reason == "contact", steps
         samples: list[np.ndarray] = []
         s.run(Hold(level.samples), on_sample=lambda w, f: samples.append(s.pipeline.tool.copy()))
-        truth = s.context.simulation.ground_truth()  # type: ignore[union-attr]
-    static = np.array(samples[2:])  # as levelling does: its first two samples dropped
+        # until ftgrasp.report.ground_truth(session) lands: the simulation's own truth
+        truth = ground_truth(s) or {}
+    static = np.array(samples[SKIP:])  # as levelling does
     true_xy = np.array(truth["pin_contact_tool"][:2])
-    assert 50 * 1.3901 <= -static[0][2] <= 60 * 1.3901  # pressed to the 50 FTU threshold, a little over
+    # pressed to the threshold, at most one approach increment into the pin past it, plus a count (module doc)
+    assert THRESHOLD <= -static[0][2] <= THRESHOLD + PIN_STIFFNESS * DRIVE + FTU
     single = planar_contact(static[0])[:2] - true_xy
     estimate = estimate_contact(static, surface_from_settings(profile.tool.surface), min_force=level.min_force)
     assert estimate.ok, estimate

@@ -1,5 +1,10 @@
-"""Robotiq FT 300: the bytes of reference/protocols.md, stream resynchronisation, and the driver against its
-pty emulator (identity, wrench, rate and latency, faults, the stop jam)."""
+"""Robotiq FT 300: the bytes of docs/protocols.md, stream resynchronisation, and the driver against its
+pty emulator (identity, wrench, rate and latency, faults, the stop jam).
+
+No test sleeps for a fault to have happened: each waits (`wait_until`, or an event the emulator sets once the
+injected frames are written) for what it then asserts, and fails with a message only after a deadline meant
+for a loaded machine.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,7 @@ import threading
 import time
 import tty
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +27,7 @@ import drivers
 from drivers.emulators.ft300 import FT300Emulator, run_cli
 from drivers.emulators.sources import ConstantWrench
 from drivers.ft.robotiq_ft300 import (
+    SCALE,
     FT300Modbus,
     FT300RateWarning,
     RobotiqFT300,
@@ -34,10 +40,11 @@ from drivers.ft.robotiq_ft300 import (
     send_jam,
 )
 from ftgrasp.errors import DeviceTimeout, DriverError
+from tests.fixtures.waiting import DEADLINE_S, wait_until
 
 # A wrench whose frame holds no 20 4E pair, so bad-CRC counts are exact.
 W = np.array([1.23, -4.56, 78.9, 0.123, -0.456, 1.789])
-HALF_COUNT = np.array([0.005, 0.005, 0.005, 0.0005, 0.0005, 0.0005]) + 1e-9
+HALF_COUNT = 0.5 / SCALE + 1e-9  # half a count of the stream: 0.01 N and 0.001 N·m counts (protocols.md)
 
 
 def reference_crc(data: bytes) -> int:
@@ -54,13 +61,35 @@ def with_crc(body: bytes) -> bytes:
     return body + reference_crc(body).to_bytes(2, "little")
 
 
-def wait_until(condition: Callable[[], bool], timeout: float = 1.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return condition()
+
+
+def wait_set(event: threading.Event, what: str, timeout: float = DEADLINE_S) -> None:
+    """Wait for an emulator's event; fail naming ``what`` when it is not set after ``timeout`` s."""
+    if not event.wait(timeout):
+        pytest.fail(f"still waiting after {timeout:g} s for {what}")
+
+
+def read_until_it_fails(d: RobotiqFT300, timeout: float = DEADLINE_S) -> None:
+    """Read until the driver raises (the exception propagates); fail the test if it never does."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        d.read()
+        time.sleep(0.002)
+    pytest.fail(f"read() kept working for {timeout:g} s")
+
+
+def frames_in_flight(emulator: FT300Emulator, sensor: RobotiqFT300) -> int:
+    """Valid frames the emulator wrote that the driver has not taken yet: read from the driver first, so never
+    negative; a frame lost for good keeps it above 0."""
+    got = sensor.stats().frames
+    return emulator.frames_sent - got
+
+
+def wait_for_marker(emulator: FT300Emulator, sensor: RobotiqFT300) -> None:
+    """Switch the emulated wrench to -W and wait until the driver reads it: every frame written before the
+    switch has then been parsed (the pty keeps them in order)."""
+    emulator.source = ConstantWrench(-W)
+    wait_until(lambda: np.all(np.abs(sensor.read().wrench + W) <= HALF_COUNT), "the -W frames to be read")
 
 
 @pytest.fixture
@@ -82,7 +111,7 @@ def sensor(emulator: FT300Emulator) -> Iterator[RobotiqFT300]:
 
 # --- bytes --------------------------------------------------------------------------------------------------
 def test_crc_check_value_and_the_documented_requests() -> None:
-    assert crc16_modbus(b"123456789") == 0x4B37
+    assert crc16_modbus(b"123456789") == 0x4B37  # CRC-16/MODBUS's catalogued check value
     assert with_crc(bytes.fromhex("09 03 00 B4 00 06")) == bytes.fromhex("09 03 00 B4 00 06 84 A6")
     assert with_crc(bytes.fromhex("09 10 01 9A 00 01 02 02 00")) == bytes.fromhex("09 10 01 9A 00 01 02 02 00 CD CA")
     rng = random.Random(1)
@@ -100,15 +129,16 @@ def test_poll_and_start_go_on_the_wire_as_documented(emulator: FT300Emulator) ->
         assert np.all(np.abs(wrench - W) <= HALF_COUNT)
         link.start_stream()  # raises unless the echo `09 10 01 9A 00 01` + CRC came back
         assert emulator.requests[-1] == bytes.fromhex("09 10 01 9A 00 01 02 02 00 CD CA")
-        assert wait_until(lambda: emulator.frames_sent > 0)
+        wait_until(lambda: emulator.frames_sent > 0, "the first stream frame")
         send_jam(port)
-        assert wait_until(lambda: not emulator.streaming)
+        wait_until(lambda: not emulator.streaming, "the jam to stop the stream")
     finally:
         port.close()
 
 
 def test_stream_frame_with_known_values() -> None:
     w = [200.0, -2.25, 300.0, 0.125, -0.001, 32.0]
+    # header, then little-endian int16 of w × SCALE: 20000, −225, 30000 counts of 0.01 N; 125, −1, 32000 of 1 mN·m
     body = bytes.fromhex("20 4E" "20 4E" "1F FF" "30 75" "7D 00" "FF FF" "00 7D")
     frame = encode_frame(w)
     assert frame == with_crc(body)
@@ -159,10 +189,13 @@ def test_wrench_is_the_sources_to_the_quantisation_and_seq_advances(sensor: Robo
     first = sensor.read()
     assert np.all(np.abs(first.wrench - W) <= HALF_COUNT)
     assert not first.saturated and first.status == 0
-    time.sleep(0.05)
+    wait_until(lambda: sensor.read().seq >= first.seq + 3, "three more frames")
+    before = time.monotonic()
     later = sensor.read()
+    after = time.monotonic()
     assert later.seq >= first.seq + 3 and later.stamp > first.stamp
-    assert 0.0 <= time.monotonic() - later.stamp < 0.05
+    # stamp is the arrival time on time.monotonic(), and a sample older than stale_after is never returned
+    assert before - sensor.opts.stale_after <= later.stamp <= after
 
 
 @pytest.mark.slow  # a timing statistic: it holds on an idle machine, a saturated CPU can stall a thread ~90 ms
@@ -172,15 +205,17 @@ def test_rate_and_sample_age_against_the_emulator(emulator: FT300Emulator) -> No
         with ft300(emulator.port, rate_check_s=0.3) as d:
             m = measure_stream(d, 1.0)
             start = d.stats().start_rate_hz
+    # 95 Hz: the nominal 100 Hz less 5 %, half of what the driver tolerates before it warns (0.9 × 100 Hz)
     assert start is not None and start >= 95.0
     assert m["rate_hz"] >= 95.0, m
+    # a sample is at most one frame period (10 ms at 100 Hz) old when read, plus 5 ms for the reader thread
     assert m["age_ms_p99"] <= 15.0, m
 
 
 def test_a_clipped_gauge_is_flagged_saturated() -> None:
     with FT300Emulator(ConstantWrench(np.array([400.0, 0, 0, 0, 0, 0]))) as emu, ft300(emu.port) as d:
         s = d.read()
-    assert s.saturated and s.wrench[0] == pytest.approx(327.67)
+    assert s.saturated and s.wrench[0] == pytest.approx(32767 / SCALE[0])  # int16's largest count, 327.67 N
 
 
 def test_a_socket_url_reaches_the_sensor_through_a_serial_server(emulator: FT300Emulator) -> None:
@@ -209,7 +244,7 @@ def test_a_socket_url_reaches_the_sensor_through_a_serial_server(emulator: FT300
     try:
         with ft300(f"socket://127.0.0.1:{server.getsockname()[1]}") as d:
             assert np.all(np.abs(d.read().wrench - W) <= HALF_COUNT)
-        assert wait_until(lambda: emulator.jams == 1)
+        wait_until(lambda: emulator.jams == 1, "the jam through the serial server")
     finally:
         stop.set()
         bridge.join(timeout=1.0)
@@ -217,50 +252,53 @@ def test_a_socket_url_reaches_the_sensor_through_a_serial_server(emulator: FT300
 
 
 # --- faults ---------------------------------------------------------------------------------------------
-def test_a_bad_crc_burst_is_counted_and_survived(emulator: FT300Emulator, sensor: RobotiqFT300) -> None:
-    before = sensor.read().seq
-    emulator.inject_bad_crc(5)
-    time.sleep(0.2)
-    assert sensor.stats().bad_crc == 5
-    assert sensor.read().seq > before + 5
+def test_a_bad_crc_burst_is_counted_and_survived(emulator: FT300Emulator) -> None:
+    # stale_after 1 s: the burst leaves a 50 ms gap in the valid frames, which must not count as a stall here
+    with ft300(emulator.port, stale_after=1.0) as sensor:
+        before = sensor.read().seq
+        wait_set(emulator.inject_bad_crc(5), "the five bad-CRC frames to be written")
+        wait_for_marker(emulator, sensor)  # frames written after the burst arrived: the burst has been parsed
+        assert sensor.stats().bad_crc == 5
+        assert sensor.read().seq > before  # the stream goes on
 
 
 def test_garbage_between_frames_loses_no_frame(emulator: FT300Emulator, sensor: RobotiqFT300) -> None:
-    sent0, got0 = emulator.frames_sent, sensor.stats().frames
-    emulator.garble(10)
-    time.sleep(0.3)
-    sent, stats = emulator.frames_sent - sent0, sensor.stats()
-    assert stats.bad_crc >= 10 and stats.discarded_bytes >= 40
-    assert abs((stats.frames - got0) - sent) <= 1  # one frame may be in flight
+    wait_set(emulator.garble(10), "the ten garbled frames to be written")
+    # Every frame the emulator wrote arrives, garbled or not: the driver catches up with it exactly (a frame
+    # lost for good would keep it one behind for ever).
+    wait_until(lambda: frames_in_flight(emulator, sensor) == 0, "the driver to have every frame written")
+    stats = sensor.stats()
+    # each garbage run holds a fake header (a bad CRC) and is 4–12 bytes long (FT300Emulator.garble)
+    assert stats.bad_crc >= 10 and stats.discarded_bytes >= 10 * 4
     sensor.read()
 
 
 def test_silence_longer_than_stale_after_is_a_stall(emulator: FT300Emulator, sensor: RobotiqFT300) -> None:
-    emulator.silence(0.3)
-    time.sleep(0.22)
+    emulator.silence(3600.0)  # silent until told otherwise: the stall comes from the driver's stale_after alone
     with pytest.raises(DeviceTimeout, match=r"robotiq-ft300: the stream stalled: no valid frame for \d+ ms "
-                                            r"\(limit 160 ms\)"):
-        sensor.read()
-    time.sleep(0.15)  # the stream is back, but the fault holds: the controller must not carry on unnoticed
-    with pytest.raises(DeviceTimeout, match="stalled"):
+                                            r"\(limit 160 ms\)"):  # the default stale_after
+        read_until_it_fails(sensor)
+    emulator.silence(0.0)  # the stream is back...
+    frames = sensor.stats().frames
+    wait_until(lambda: sensor.stats().frames > frames, "frames after the silence")
+    with pytest.raises(DeviceTimeout, match="stalled"):  # ...but the fault holds: no carrying on unnoticed
         sensor.read()
 
 
 def test_too_many_bad_crcs_is_a_fault(emulator: FT300Emulator) -> None:
-    with ft300(emulator.port, max_bad_crc_per_s=5) as d:
-        emulator.inject_bad_crc(10)
-        time.sleep(0.15)
+    # stale_after 1 s: the 100 ms without a valid frame must show as bad CRCs, not as a stall
+    with ft300(emulator.port, max_bad_crc_per_s=5, stale_after=1.0) as d:
+        wait_set(emulator.inject_bad_crc(10), "the ten bad-CRC frames to be written")  # 10 in 0.1 s: > 5 per s
         with pytest.raises(DriverError, match=r"bad CRCs within 1 s \(max 5\).*check the RS-485 wiring"):
-            d.read()
+            read_until_it_fails(d)
 
 
 def test_a_vanished_port_is_a_fault_and_close_still_works(emulator: FT300Emulator) -> None:
     d = ft300(emulator.port)
     d.configure()
     emulator.stop()  # the adapter is unplugged
-    time.sleep(0.2)
     with pytest.raises(DriverError, match=r"failed while streaming|stalled"):
-        d.read()
+        read_until_it_fails(d)
     d.close()
 
 
@@ -279,7 +317,9 @@ def test_a_wrong_slave_id_says_no_answer_quickly(emulator: FT300Emulator) -> Non
     with pytest.raises(DeviceTimeout, match=r"no answer from slave 9 at 19200 baud on .*: check the slave id, "
                                             r"the baud rate and the RS-485 wiring"):
         d.configure()
-    assert time.monotonic() - t0 < 0.5
+    # configure listens 50 ms for a running stream, then waits one timeout_s (50 ms) for the firmware read:
+    # 0.1 s, with five times that for a loaded machine; the 0.2 s default timeout alone would be 0.25 s
+    assert time.monotonic() - t0 < 5 * (0.05 + 0.05)
     emulator.set_slave_id(9)  # the failed configure released the port
     with ft300(emulator.port) as again:
         again.read()
@@ -287,14 +327,15 @@ def test_a_wrong_slave_id_says_no_answer_quickly(emulator: FT300Emulator) -> Non
 
 def test_a_62_hz_stream_gets_the_latency_timer_hint(emulator: FT300Emulator) -> None:
     emulator.set_rate(62.0)
+    # 62 Hz measured over rate_check_s = 0.5 s: ±1 frame in that window is ±2 Hz
     hint = (r"stream at 6[0-4] Hz, expected 100 Hz: set the FTDI latency timer to 1 ms "
             r"\(echo 1 > /sys/bus/usb-serial/devices/ttyUSB0/latency_timer\)")
     with pytest.warns(FT300RateWarning, match=hint), ft300(emulator.port, rate_check_s=0.5) as d:
         d.read()
-    assert emulator.jams == 1
+    wait_until(lambda: emulator.jams == 1, "close's jam")
     with pytest.raises(DriverError, match=hint + r".*below min_rate_hz 80"):
         ft300(emulator.port, rate_check_s=0.5, min_rate_hz=80).configure()
-    assert wait_until(lambda: emulator.jams == 2 and not emulator.streaming)  # the failed configure stopped it
+    wait_until(lambda: emulator.jams == 2 and not emulator.streaming, "the failed configure to stop the stream")
 
 
 def test_close_twice_sends_the_jam_and_a_second_driver_configures(emulator: FT300Emulator) -> None:
@@ -303,19 +344,23 @@ def test_close_twice_sends_the_jam_and_a_second_driver_configures(emulator: FT30
     assert emulator.streaming
     d.close()
     d.close()
-    assert (emulator.jams, emulator.streaming) == (1, False)
+    # the jam is on the wire when close returns; the emulator may still be counting it
+    wait_until(lambda: (emulator.jams, emulator.streaming) == (1, False), "one jam, stream stopped")
     with pytest.raises(DriverError, match="read while closed"):
         d.read()
     with ft300(emulator.port) as second:
         assert np.all(np.abs(second.read().wrench - W) <= HALF_COUNT)
-    assert emulator.jams == 2
+    wait_until(lambda: emulator.jams == 2, "the second driver's jam")
+    assert emulator.jams == 2  # and only one per driver: close twice sent one
 
 
 def test_a_sensor_streaming_since_power_up_is_stopped_then_configured() -> None:
     with FT300Emulator(ConstantWrench(W), streaming_at_boot=True) as emu:
-        assert wait_until(lambda: emu.frames_sent > 3)
+        wait_until(lambda: emu.frames_sent > 3, "the boot stream")
         with ft300(emu.port) as d:
-            assert emu.jams == 1  # configure stopped the boot stream before speaking Modbus
+            # configure stopped the boot stream before speaking Modbus: the emulator answers Modbus only once
+            # it has counted the jam, so this holds as soon as configure has returned
+            assert emu.jams == 1
             assert d.identity()["firmware"] == "FTS-3.0.5"
             d.read()
 

@@ -70,7 +70,9 @@ class AtiCanEmulator(ThreadedEmulator):
 
     ``source(t)`` gives the wrench (N, N·m, t in s since `start`); default zero. Fault injection:
     `set_status`, `saturate`, `silence`, `drop_second_frame`, `delay_reply`. ``requests`` counts the
-    requests answered per opcode. `start`/`stop` or ``with``.
+    requests answered per opcode (counted before a delayed reply goes out), ``replies`` the answers sent per
+    opcode (counted once all of a request's reply frames are on the bus), so a test can wait for a late reply
+    to have arrived instead of sleeping. `start`/`stop` or ``with``.
     """
 
     def __init__(self, bus_config: Mapping[str, Any], base_id: int = 0x0A, source: WrenchSource | None = None, *,
@@ -92,6 +94,7 @@ class AtiCanEmulator(ThreadedEmulator):
         self.calibrations: list[Array] = [base, (2 * base).astype(np.float32).astype(np.float64)]
         self.offset = np.asarray(gauge_offset, dtype=np.float64)
         self.requests: collections.Counter[int] = collections.Counter()
+        self.replies: collections.Counter[int] = collections.Counter()
         self._active = 0
         self._status = 0
         self._saturated: int | None = None
@@ -99,6 +102,7 @@ class AtiCanEmulator(ThreadedEmulator):
         self._drop_second = 0
         self._delay_s = 0.0
         self._lock = threading.Lock()
+        self._delay_changed = threading.Condition()  # wakes a reply waiting out its delay
         self._bus: can.BusABC | None = None
         self._t0 = 0.0
         # udp_multicast hands our own replies back; the set-calibration echo looks like a request
@@ -127,9 +131,13 @@ class AtiCanEmulator(ThreadedEmulator):
             self._drop_second = n
 
     def delay_reply(self, seconds: float) -> None:
-        """Wait ``seconds`` before every reply from now on (0 restores prompt replies)."""
-        with self._lock:
-            self._delay_s = seconds
+        """Wait ``seconds`` before every reply from now on (0 restores prompt replies). A reply already waiting
+        is timed anew: it goes out ``seconds`` after its request came, or at once when that is past, so
+        ``delay_reply(3600)`` holds the replies back until ``delay_reply(0)`` releases them."""
+        with self._delay_changed:
+            with self._lock:
+                self._delay_s = seconds
+            self._delay_changed.notify_all()
 
     # --- what the sensor measures --------------------------------------------------------------------
     @property
@@ -180,20 +188,31 @@ class AtiCanEmulator(ThreadedEmulator):
             return
         if REQUEST_LENGTH.get(opcode) != len(data):
             return  # a reply (ours looped back, or another sensor's), not a request
+        received = time.monotonic()
         with self._lock:
-            if time.monotonic() < self._silent_until:
+            if received < self._silent_until:
                 return
-            delay = self._delay_s
             replies = self._answer(opcode, data)
         self.requests[opcode] += 1
-        if delay > 0:
-            time.sleep(delay)
+        self._wait_delay(received)
         assert self._bus is not None
         for reply_op, payload in replies:
             reply = standard_frame((self.base_id << 4) | reply_op, payload)
             if self._loopback:
                 self._echoes[(reply.arbitration_id, payload)] += 1
             self._bus.send(reply)
+        if replies:
+            self.replies[opcode] += 1
+
+    def _wait_delay(self, received: float) -> None:
+        """Hold a reply until `delay_reply`'s delay has passed since ``received`` (re-read when it changes)."""
+        with self._delay_changed:
+            while not self._stop.is_set():
+                with self._lock:
+                    left = received + self._delay_s - time.monotonic()
+                if left <= 0:
+                    return
+                self._delay_changed.wait(min(left, _POLL_S))  # _POLL_S: stop() must not wait on a held reply
 
     def _answer(self, opcode: int, data: bytes) -> list[tuple[int, bytes]]:
         """The reply frames (opcode, payload) to one request; called with the lock held."""

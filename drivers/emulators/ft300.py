@@ -5,7 +5,9 @@ The driver opens `FT300Emulator.port` (the pty's slave, e.g. ``/dev/pts/7``) exa
 the firmware (500–502) and the serial number (510–513), echoes the function-16 write of 0x0200 to register 410
 and then streams frames from a wrench source until it sees a run of 0xFF bytes (the jam), after which it
 speaks Modbus again. Faults a real link shows can be injected: bad CRCs, silence, a slow rate (the FTDI latency
-timer), garbage between frames, and a different slave id.
+timer), garbage between frames, and a different slave id. `inject_bad_crc` and `garble` return a
+`threading.Event` that is set once the last of those frames has been written, so a test waits for the fault
+to have happened instead of sleeping.
 
 There is no baud-rate pacing: bytes arrive as fast as the pty moves them (19200 baud would take 8.3 ms per
 frame). Requests with a valid CRC are kept in `requests`, so a test can check the driver's bytes.
@@ -57,6 +59,11 @@ class FT300Emulator(PtyEmulator):
         self._registers = self._static_registers(firmware, serial_number)
         self._bad_crc_left = 0
         self._garble_left = 0
+        self._bad_crc_sent = 0
+        self._garbled_sent = 0
+        # (count of bad-CRC / garbled frames sent by then, event): set when the count is reached
+        self._bad_crc_waiters: list[tuple[int, threading.Event]] = []
+        self._garble_waiters: list[tuple[int, threading.Event]] = []
         self._silent_until = 0.0
         self._requests: list[bytes] = []
         self._jams = 0
@@ -100,15 +107,32 @@ class FT300Emulator(PtyEmulator):
         with self._lock:
             return self._frames_sent
 
-    def inject_bad_crc(self, n: int) -> None:
-        """The next ``n`` stream frames carry a wrong CRC."""
+    def inject_bad_crc(self, n: int) -> threading.Event:
+        """The next ``n`` stream frames carry a wrong CRC. The event returned is set once the last of them (and
+        of any still pending from an earlier call) has been written to the port."""
         with self._lock:
             self._bad_crc_left += n
+            return self._waiter(self._bad_crc_waiters, self._bad_crc_sent + self._bad_crc_left)
 
-    def garble(self, n: int) -> None:
-        """Put 4–12 random bytes, always holding a fake ``20 4E`` pair, before each of the next ``n`` frames."""
+    def garble(self, n: int) -> threading.Event:
+        """Put 4–12 random bytes, always holding a fake ``20 4E`` pair, before each of the next ``n`` frames. The
+        event returned is set once the last of those frames (and of any still pending) has been written."""
         with self._lock:
             self._garble_left += n
+            return self._waiter(self._garble_waiters, self._garbled_sent + self._garble_left)
+
+    @staticmethod
+    def _waiter(waiters: list[tuple[int, threading.Event]], target: int) -> threading.Event:
+        event = threading.Event()
+        waiters.append((target, event))
+        return event
+
+    @staticmethod
+    def _notify(waiters: list[tuple[int, threading.Event]], count: int) -> None:
+        """Set (and drop) the events whose count has been reached; call with the lock held."""
+        for target, event in [w for w in waiters if w[0] <= count]:
+            event.set()
+            waiters.remove((target, event))
 
     def silence(self, seconds: float) -> None:
         """Send no frames for ``seconds`` (the stream then resumes without catching up)."""
@@ -223,15 +247,21 @@ class FT300Emulator(PtyEmulator):
     def _send_frame(self, now: float) -> None:
         frame = bytearray(encode_frame(self.source(now - self._t0)))
         with self._lock:
-            if self._bad_crc_left:
+            bad = self._bad_crc_left > 0
+            if bad:
                 self._bad_crc_left -= 1
                 frame[14] ^= 0x5A
             garble = self._garble_left > 0
             self._garble_left -= int(garble)
         out = self._garbage() + bytes(frame) if garble else bytes(frame)
-        if self._write(out):
-            with self._lock:
-                self._frames_sent += 1
+        written = self._write(out)
+        with self._lock:
+            self._frames_sent += int(written)
+            # a frame dropped on a full port still counts as injected: the fault happened, nobody heard it
+            self._bad_crc_sent += int(bad)
+            self._garbled_sent += int(garble)
+            self._notify(self._bad_crc_waiters, self._bad_crc_sent)
+            self._notify(self._garble_waiters, self._garbled_sent)
 
     def _garbage(self) -> bytes:
         junk = bytearray(self._rng.randrange(256) for _ in range(self._rng.randint(4, 12)))

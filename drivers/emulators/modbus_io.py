@@ -9,8 +9,9 @@ other function, 02 for an address outside the module and 03 for a bad value or c
 `PneumaticCylinder`'s valve through a `Wiring`; the switches come back on the discrete inputs.
 
 There is no baud-rate pacing: bytes move as fast as the pty takes them. Requests with a valid CRC are kept in
-`requests` (any slave id), so a test can check the driver's bytes. Faults: `silence` (stop answering), a
-different slave id (`set_slave_id`), `lose_power` (coils off, silent), and the cylinder's faults.
+`requests` (any slave id), so a test can check the driver's bytes, and every coil write with the time it took
+effect in `coil_writes`, so a test can check how long a coil was on without sleeping. Faults: `silence` (stop
+answering), a different slave id (`set_slave_id`), `lose_power` (coils off, silent), and the cylinder's faults.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ class ModbusIOEmulator(CylinderRig, PtyEmulator):
         self._coils = [False] * n_coils
         self._registers = [0] * n_registers
         self._requests: list[bytes] = []
+        self._coil_writes: list[tuple[float, list[bool]]] = []
         self._silent = False
         self._silent_until = 0.0
         self.wiring.drive(self.cylinder, self._coil)
@@ -72,6 +74,13 @@ class ModbusIOEmulator(CylinderRig, PtyEmulator):
         """Every request with a valid CRC received so far (any slave id), raw bytes."""
         with self._lock:
             return list(self._requests)
+
+    @property
+    def coil_writes(self) -> list[tuple[float, list[bool]]]:
+        """Every coil write the module carried out (functions 05 and 15), in order: the ``time.monotonic()`` at
+        which it took effect and the coils after it (as `coils`)."""
+        with self._lock:
+            return [(t, list(c)) for t, c in self._coil_writes]
 
     @property
     def coils(self) -> list[bool]:
@@ -184,7 +193,7 @@ class ModbusIOEmulator(CylinderRig, PtyEmulator):
             if not self.coil_base <= first < self.coil_base + self.n_coils:
                 return error(ILLEGAL_ADDRESS)
             self._coils[first - self.coil_base] = count == 0xFF00
-            self.wiring.drive(self.cylinder, self._coil)
+            self._coils_written()
             return with_crc(frame[:6])
         if func == 6:
             if first >= self.n_registers:
@@ -199,9 +208,14 @@ class ModbusIOEmulator(CylinderRig, PtyEmulator):
             data = frame[7:7 + frame[6]]
             for i in range(count):
                 self._coils[first - self.coil_base + i] = bool(data[i // 8] >> (i % 8) & 1)
-            self.wiring.drive(self.cylinder, self._coil)
+            self._coils_written()
             return with_crc(frame[:6])
         return error(ILLEGAL_FUNCTION)
+
+    def _coils_written(self) -> None:
+        """The valve follows the coils just written, and the write is logged (call with the lock held)."""
+        self.wiring.drive(self.cylinder, self._coil)
+        self._coil_writes.append((time.monotonic(), list(self._coils)))
 
 
 def run_cli(slave_id: int = 1, valve: ValveKind = "single", rest: Position = "closed",
