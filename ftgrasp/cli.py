@@ -100,11 +100,26 @@ def profile_group() -> None:
 @click.argument("name", required=False, default=DEFAULT_PROFILE, metavar="[NAME|FILE]")
 @click.option("--set", "overrides", multiple=True, metavar="KEY.PATH=VALUE", help="override one value")
 @click.option("--si", is_flag=True, help="plain SI numbers instead of quantities with units")
-def profile_show(name: str, overrides: tuple[str, ...], si: bool) -> None:
+@click.option("--drivers", "with_drivers", is_flag=True,
+              help="also every driver option with its default, as each driver reads it (loads the drivers)")
+def profile_show(name: str, overrides: tuple[str, ...], si: bool, with_drivers: bool) -> None:
     """Print the fully resolved profile (extends and overrides applied), with units."""
     profile = _load(name, overrides)
-    click.echo(yaml.dump(profile.dump(units=not si), Dumper=_FlowListDumper, sort_keys=False,
-                         allow_unicode=True, width=110), nl=False)
+    data = profile.dump(units=not si)
+    if with_drivers:
+        from ftgrasp.registry import driver_class, validate_options
+
+        for role in ("ft", "arm", "gripper"):
+            settings = getattr(profile.drivers, role)
+            if settings is None:
+                continue
+            try:
+                cls = driver_class(settings.driver, role)
+            except FtgraspError as exc:
+                raise ProfileError(f"{name}: drivers.{role}.driver: {exc}") from None
+            options = validate_options(cls, settings.options, f"{name}: drivers.{role}.options")
+            data["drivers"][role]["options"] = options.model_dump(mode="json", context={"units": not si})
+    click.echo(yaml.dump(data, Dumper=_FlowListDumper, sort_keys=False, allow_unicode=True, width=110), nl=False)
 
 
 @profile_group.command("check")
@@ -143,8 +158,10 @@ def check_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float, as_
     from dataclasses import asdict
 
     from ftgrasp.check import check_profile
+    from ftgrasp.registry import require_consistent
 
     profile = _load(profile_name, overrides)
+    require_consistent(profile)
     reports = check_profile(profile, seconds=seconds)
     ok = all(r.ok for r in reports)
     if as_json:
@@ -261,6 +278,11 @@ def _run_profile(kw: dict[str, Any], seated: bool = False) -> Profile:
             return profile  # only the seated start: a real cell starts where the arm is
         raise ConfigError(f"the scene options stage a simulated cell, and profile {profile.name!r} drives {names}, "
                           "which stage none; use --profile twin")
+    if scenario.scene is not None or scenario.error or scenario.seed is not None:
+        scene_only = type(scenario)(scene=scenario.scene, error=scenario.error, seed=scenario.seed)
+        if not any(cls.scenario_overrides(scene_only) for cls in classes):
+            raise ConfigError(f"the scene options stage a simulated cell's scene, and no driver of profile "
+                              f"{profile.name!r} ({names}) stages one; use --profile twin")
     extra = [line for o in staged if o for line in o]
     return _load(kw["profile_name"], (*kw["overrides"], *extra))
 
@@ -420,6 +442,7 @@ def calibrate_cmd(output: str, **kw: Any) -> None:
 
     from ftgrasp.errors import SafetyFault
     from ftgrasp.record import write_json
+    from ftgrasp.report import Report
     from ftgrasp.session import Session
     from ftgrasp.strategy.calibrate import Calibration, calibrate, check_output
 
@@ -427,10 +450,11 @@ def calibrate_cmd(output: str, **kw: Any) -> None:
     as_json = kw["as_json"]
     check_output(Path(output))
     session = Session(profile, "calibrate", out=kw["out"], gui=kw["gui"])
+    report = Report(session)
     result: Calibration | None = None
     with contextlib.suppress(SafetyFault), session:
         result = calibrate(session, Path(output))
-    summary = session.summary()
+    summary = report.summary()
     lines: list[str] = []
     if result is not None:
         f = result.fit

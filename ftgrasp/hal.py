@@ -156,6 +156,8 @@ class Scenario:
                 continue
             unit = "mm" if axis[0] == "d" else "deg"
             raise ConfigError(f"--{axis} {text}: give a unit, e.g. --{axis} {text}{unit}")
+        if self.seed is not None and self.seed < 0:
+            raise ConfigError(f"--seed {self.seed}: a seed is a whole number from 0 up")
         if self.seed is not None and self.error:
             given = " ".join(f"--{a}" for a in self.AXES if a in self.error)
             raise ConfigError(f"--seed draws the whole pose error; drop {given} or --seed")

@@ -587,7 +587,8 @@ def load_profile(name_or_path: str | Path | None = None, overrides: list[str] | 
     if "twin" in data:
         raise ProfileError(f"{path}: twin: the twin's settings are its drivers' options now: the scene, its pose "
                            "error and seed under drivers.ft.options.scene (name, error, seed, error_fraction, "
-                           "pin_position), the seated start as drivers.arm.options.start (see `ftgrasp profile show`)")
+                           "pin_position), the seated start as drivers.arm.options.start (`ftgrasp profile show "
+                           "--drivers` lists them)")
     try:
         return Profile.model_validate(data)
     except ValidationError as exc:

@@ -101,7 +101,7 @@ def profile_problems(profile: Any, where: str | None = None) -> list[str]:
             continue
         seen.add(cls)
         problems += [f"{where}: {line}" for line in cls.profile_problems(profile, options)]
-    return problems
+    return list(dict.fromkeys(problems))  # a problem several drivers see is one problem
 
 
 def require_consistent(profile: Any, where: str | None = None) -> None:

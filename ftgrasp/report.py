@@ -126,7 +126,6 @@ class Report:
         self.true_contact: Array | None = None
         self.measured: dict[str, Any] = {}
         session.listeners.append(self._on_event)
-        session.summary_sources.append(self._summary_truth)
 
     @property
     def truth(self) -> GroundTruth | None:
@@ -137,9 +136,19 @@ class Report:
             truth = self.truth
             self.true_contact = truth.true_contact_centre() if truth is not None else None
 
-    def _summary_truth(self) -> dict[str, Any]:
-        gt = ground_truth(self.session)
-        return {} if gt is None else {"ground_truth": gt}
+    def summary(self) -> dict[str, Any]:
+        """The session's summary with the cell's truth beside it (``ground_truth``, on a simulated cell): what
+        every command writes to ``summary.json``. After the session has closed, the truth is the last state the
+        cell saw."""
+        summary = self.session.summary()
+        try:
+            gt = ground_truth(self.session)
+        except Exception as exc:  # the record must be written whatever the truth's driver raises
+            summary["ground_truth_error"] = f"{type(exc).__name__}: {exc}"
+        else:
+            if gt is not None:
+                summary["ground_truth"] = gt
+        return summary
 
     def measure(self) -> dict[str, Any]:
         """What the truth says of the run's end, while the drivers are still open: residual tilt, seat error."""
@@ -154,7 +163,7 @@ class Report:
                 if s.step == "identify":
                     s.evidence["true_point_mm"] = _mm(self.true_contact)
                     break
-        summary = self.session.summary()
+        summary = self.summary()
         summary["steps"] = [s.as_dict() for s in steps]
         ok = bool(steps) and all(s.ok for s in steps) and summary["fault"] is None
         summary["ok"] = ok and (goal is None or steps[-1].step == goal)

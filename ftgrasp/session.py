@@ -102,8 +102,6 @@ class Session:
         #: Called with (kind, data) for every event recorded (motion start/end, gripper, notes, the fault), e.g. by
         #: a report that notes what happened at a moment; one that raises is removed.
         self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
-        #: Each called by `summary` for more keys of the summary (e.g. a report's); one that raises adds nothing.
-        self.summary_sources: list[Callable[[], dict[str, Any]]] = []
 
     # --- opening and closing ------------------------------------------------------------------------------
     def open(self) -> Session:
@@ -399,9 +397,6 @@ class Session:
             "motions": self.results, "fault": self.fault, "loop": self.loop_summary(),
             "folder": str(self.folder) if self.folder else None,
         }
-        for source in self.summary_sources:
-            with contextlib.suppress(Exception):  # the summary must be written whatever a source raises
-                out.update(source())
         return out
 
 

@@ -316,3 +316,54 @@ def test_a_seated_start_needs_the_lug_scene() -> None:
     assert "drivers.arm.options.start" in checked.stderr and "lug" in checked.stderr
     released = run("release", "--scene", "pin")
     assert released.exit_code == 2 and "lug" in released.stderr
+
+
+def test_twin_drivers_beside_another_cells_are_a_profile_error() -> None:
+    # A twin arm over the kinematic cell's sensor: two worlds, neither of which feels the other's fixture.
+    checked = run("profile", "check", "twin", "--set", "drivers.ft.driver=sim-ft")
+    assert checked.exit_code == 2
+    assert "the twin's drivers (twin-ft, twin-arm, twin-gripper) make one cell, and drivers.ft: sim-ft" \
+        in checked.stderr
+    assert len(checked.stderr.strip().splitlines()) == 1  # seen by twin-arm and twin-gripper: reported once
+    staged = run("grasp", "--set", "drivers.ft.driver=sim-ft", "--scene", "pin")
+    assert staged.exit_code == 2 and "no driver of profile 'twin'" in staged.stderr
+
+
+@pytest.mark.parametrize(("overrides", "expect"), [
+    (["drivers.ft.options.scene.seed=1", "drivers.ft.options.scene.error.dx=3 mm"],
+     "seed draws the whole pose error; drop error (dx) or seed"),
+    (["drivers.ft.options.scene.seed=-1"], "scene.seed: Input should be greater than or equal to 0"),
+    (["drivers.ft.options.scene.name=pin", "drivers.ft.options.scene.pin_position=[30, 0]"],
+     "pin_position (30000 mm, 0 mm) is not under the plate's face"),  # 30 m: a plain number is SI
+    (["drivers.ft.options.scene.error.dz=50 mm"],  # the lug top is 50 mm below S at the start (thesis 5.2)
+     "error.dz 50 mm raises the fixture to or above the tool's face at the start (50 mm below it)"),
+    (["drivers.ft.options.scene.error.ry=25 deg"], "error.ry 25 deg is beyond ± 20 deg"),
+])
+def test_a_scene_the_twin_cannot_stage_is_a_profile_error(overrides: list[str], expect: str) -> None:
+    args = [a for o in overrides for a in ("--set", o)]
+    checked = run("profile", "check", "twin", *args)
+    assert checked.exit_code == 2 and expect in checked.stderr, checked.stderr
+
+
+def test_a_negative_seed_is_refused_in_one_line() -> None:
+    result = run("grasp", "--seed", "-5", "--json")
+    assert result.exit_code == 2 and result.stdout == ""
+    assert result.stderr.strip() == "ftgrasp: error: --seed -5: a seed is a whole number from 0 up"
+
+
+def test_check_refuses_a_profile_its_drivers_contradict() -> None:
+    result = run("check", "--set", "strategy.approach_height=6 cm", "--seconds", "0.05")
+    assert result.exit_code == 2 and "strategy.approach_height 60 mm" in result.stderr
+
+
+def test_profile_show_with_drivers_lists_every_driver_option_and_reloads(tmp_path: Path) -> None:
+    result = run("profile", "show", "twin", "--drivers")
+    assert result.exit_code == 0, result.output
+    shown = yaml.safe_load(result.stdout)
+    scene = shown["drivers"]["ft"]["options"]["scene"]
+    assert scene["name"] == "lug" and scene["seed"] is None and scene["error_fraction"] == 0.5
+    assert scene["error_bounds"]["rx"] == "11.1 deg"  # thesis Table 3.1, in the thesis's unit
+    assert shown["drivers"]["arm"]["options"]["start"] == "approach"
+    again = tmp_path / "again.yaml"
+    again.write_text(result.stdout, encoding="utf-8")
+    assert run("profile", "check", str(again)).exit_code == 0

@@ -5,7 +5,10 @@ A strategy that looks at the simulator can pass on the twin and fail on a real c
 may use a simulated world only as `ftgrasp.hal.Simulation` declares it — its ``time`` and ``advance`` — and never
 the optional `ftgrasp.hal.GroundTruth` protocol, which only the reporting layer (``ftgrasp/report.py``) reads.
 Beside the import rule of ``test_registry.py`` (``ftgrasp`` never imports ``drivers``), this is the rule that keeps
-a twin result meaningful on hardware.
+a twin result meaningful on hardware. It guards against a dependency on the simulator slipping in, not against
+code written to evade it: Python can reach any object. What it knows of the ways in (the drivers' shared context,
+their options, lookups by names made at run time, a driver asked for more than its role's API) is in the tests
+below, each a way that once worked.
 """
 
 from __future__ import annotations
@@ -21,9 +24,17 @@ CONTROLLER = [*(path for package in ("control", "sensing", "strategy")
 
 #: What a simulation may be asked for (`ftgrasp.hal.Simulation`).
 ALLOWED = {"time", "advance"}
-#: Names that only the truth has: the GroundTruth protocol, the twin's world and its scene.
+#: Names that only the truth has: the GroundTruth protocol, the twin's world and its scene; the drivers' shared
+#: resources (the twin's world lives there) and their options (the twin's scene and pose error are options).
 TRUTH = {"GroundTruth", "ground_truth", "true_contact_centre", "true_seat_error", "contact_centre", "seat_error",
-         "scene", "world", "lug", "fingers", "report"}
+         "scene", "world", "lug", "fingers", "report", "shared", "options", "summary_sources"}
+#: Ways around the names: an object's own dictionary, a bound method's object, a function's globals.
+DUNDERS = {"__self__", "__dict__", "__closure__", "__globals__", "__func__", "__wrapped__", "__code__"}
+#: Calls that look things up by a name made at run time, or run code made at run time.
+LOOKUPS = {"vars", "globals", "locals", "eval", "exec", "__import__", "import_module"}
+#: What the controller may ask of a driver: the role's API (`ftgrasp.hal.Driver` and its roles).
+ROLE_API = {"read", "write", "name", "state", "simulated", "role", "identity"}
+ROLES = {"ft", "arm", "gripper"}
 #: Calls that may be handed a simulation: the sim clock steps it.
 PASS_TO = {"SimClock"}
 
@@ -42,8 +53,14 @@ def _call_name(call: ast.Call) -> str:
     return f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
 
 
-def violations(source: str, filename: str = "<source>") -> list[str]:
-    """Every place in ``source`` that reaches past ``Simulation.time/advance`` or touches the truth."""
+def _mentions_self(node: ast.AST) -> bool:
+    return any(isinstance(n, ast.Name) and n.id == "self" for n in ast.walk(node))
+
+
+def violations(source: str, filename: str = "<source>", owns_drivers: bool = False) -> list[str]:
+    """Every place in ``source`` that reaches past ``Simulation.time/advance``, touches the truth, or asks a
+    driver for more than its role's API. ``owns_drivers``: the module that builds the cell (the session) may
+    hold the list of its drivers."""
     tree = ast.parse(source, filename)
     parents: dict[ast.AST, ast.AST] = {}
     for node in ast.walk(tree):
@@ -64,14 +81,29 @@ def violations(source: str, filename: str = "<source>") -> list[str]:
             for a in node.names:
                 if a.name.endswith(".report") or a.name.startswith("drivers"):
                     bad(node, f"imports {a.name}")
-        elif isinstance(node, ast.Attribute) and node.attr in TRUTH:
+        elif isinstance(node, ast.Attribute) and node.attr in TRUTH | DUNDERS:
             bad(node, f"reads .{node.attr}")
+        elif isinstance(node, ast.Attribute) and node.attr == "drivers" and not owns_drivers:
+            bad(node, "reads .drivers (the strategy has the session's ft, arm and gripper)")
+        elif (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Attribute)
+              and node.value.attr in ROLES and node.attr not in ROLE_API):
+            bad(node, f"asks the {node.value.attr} driver for .{node.attr} (the role's API: "
+                      f"{', '.join(sorted(ROLE_API))})")
+        elif (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Attribute)
+              and node.value.attr == "context" and node.attr != "simulation"):
+            bad(node, f"reads the drivers' context .{node.attr}")
+        elif isinstance(node, ast.Call) and _call_name(node) in LOOKUPS:
+            bad(node, f"calls {_call_name(node)}()")
         elif isinstance(node, ast.Name) and node.id == "GroundTruth":
             bad(node, "names GroundTruth")
         elif (isinstance(node, ast.Call) and _call_name(node) in {"getattr", "hasattr", "setattr"}
               and len(node.args) > 1 and isinstance(node.args[1], ast.Constant)
               and node.args[1].value in TRUTH | {"simulation"}):
             bad(node, f"{_call_name(node)}(..., {node.args[1].value!r})")
+        elif (isinstance(node, ast.Call) and _call_name(node) in {"getattr", "hasattr", "setattr"}
+              and len(node.args) > 1 and not isinstance(node.args[1], ast.Constant)
+              and not (_mentions_self(node.args[0]) or _mentions_self(node.args[1]))):
+            bad(node, f"{_call_name(node)}() with a name made at run time")
 
     # 2. A simulation, and whatever holds one, is used for time and advance only (or passed to the sim clock).
     tainted: set[str] = set()
@@ -108,7 +140,8 @@ def violations(source: str, filename: str = "<source>") -> list[str]:
 def test_no_controller_module_reads_the_truth_or_the_simulator_beyond_time_and_advance() -> None:
     assert len(CONTROLLER) > 15  # control, sensing, strategy, session, loop: the checker looked at them all
     found = [v for path in CONTROLLER
-             for v in violations(path.read_text(encoding="utf-8"), str(path.relative_to(ROOT)))]
+             for v in violations(path.read_text(encoding="utf-8"), str(path.relative_to(ROOT)),
+                                 owns_drivers=path.name == "session.py")]
     assert found == []
 
 
@@ -130,7 +163,28 @@ def test_the_checker_finds_each_way_of_peeking() -> None:
     text = "\n".join(found)
     for what in ("imports ftgrasp.hal: GroundTruth", "imports ftgrasp: report", "reads .scene", "reads .lug",
                  "getattr(..., 'ground_truth')", "reads .contact_centre", "a simulation used as List",
-                 "a simulation handed to isinstance()", "a simulation handed to vars()"):
+                 "a simulation handed to isinstance()", "calls vars()"):
+        assert what in text, what
+
+
+def test_the_checker_finds_the_ways_around_the_simulation() -> None:
+    # Each of these reached the twin's truth from a strategy's session once the simulation itself was guarded.
+    around = textwrap.dedent("""
+        def peek(session):
+            world = session.context.shared["twin.world"]
+            settings = session.context.settings
+            error = session.profile.drivers.ft.options["scene"]["error"]
+            own = vars(session.ft)
+            report = session.listeners[0].__self__
+            seat = getattr(session.ft, "_".join(["true", "seat", "error"]))
+            pose = session.arm.tool_pose()
+            truth = [d for d in session.drivers if hasattr(d, "ground_truth")]
+            return world, settings, error, own, report, seat, pose, truth
+    """)
+    text = "\n".join(violations(around))
+    for what in ("reads .shared", "reads the drivers' context .settings", "reads .options", "calls vars()", "reads .__self__",
+                 "getattr() with a name made at run time", "asks the arm driver for .tool_pose",
+                 "reads .drivers", "hasattr(..., 'ground_truth')"):
         assert what in text, what
 
 
@@ -148,5 +202,10 @@ def test_the_checker_lets_the_sim_clock_use_time_and_advance() -> None:
 
             def now(self):
                 return self.context.simulation.time
+
+            def tick(self, setpoint):
+                sample = self.ft.read()
+                self.arm.write(setpoint)
+                return sample, getattr(self, self.ring + "_count"), self.gripper.name
     """)
     assert violations(fine) == []

@@ -429,7 +429,9 @@ def test_the_seeded_error_bounds_are_table_3_1_in_the_thesis_units() -> None:
 
 
 def test_seeded_pose_error_is_reproducible_and_within_the_bounds() -> None:
-    seeded = SceneOptions(seed=3, error={"dx": "1 m"})  # the seed draws the whole error: dx is not 1 m
+    seeded = SceneOptions(seed=3)
+    with pytest.raises(ValueError, match="seed draws the whole pose error"):
+        SceneOptions(seed=3, error={"dx": "1 mm"})  # two sources of one error: refused, not one silently dropped
     a, b = seeded.pose_error(), seeded.pose_error()
     assert a == b and a != SceneOptions(seed=4).pose_error()
     bounds = seeded.error_bounds.model_dump()
@@ -448,7 +450,7 @@ def twin_block(*overrides: str) -> Any:
 
 def test_session_approach_finds_the_block_and_relieves(tmp_path: Path) -> None:
     session = Session(twin_block(), "approach", out=tmp_path)
-    Report(session)  # the reporting layer adds the drivers' ground truth to the summary
+    report = Report(session)  # the reporting layer adds the drivers' ground truth to the summary
     with session as s:
         steps = approach(s)
         world = s.context.simulation
@@ -460,7 +462,8 @@ def test_session_approach_finds_the_block_and_relieves(tmp_path: Path) -> None:
     assert 0.020 <= contact["distance"] <= 0.0215  # the block is 20 mm below; the arm and block yield a little
     assert -contact["delta_force"] >= 0.99 * threshold
     assert relieved_force <= 8 * 1.3900668 + 1.0
-    summary = s.summary()
+    assert "ground_truth" not in s.summary()  # the session itself knows nothing of the truth
+    summary = report.summary()
     assert summary["ground_truth"]["scene"] == "block" and world.closed
 
 

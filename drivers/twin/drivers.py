@@ -47,6 +47,18 @@ class _TwinDriver(SimulatedCellDriver):
     has_gui: ClassVar[bool] = True
     world: TwinWorld
 
+    @classmethod
+    def profile_problems(cls, profile: Any, options: Mapping[str, BaseModel]) -> list[str]:
+        """The twin's drivers make one cell together: beside another cell's driver each would simulate a world of
+        its own (a twin arm over a sim sensor feels nothing of the lug)."""
+        twin = (TwinSensorOptions, TwinArmOptions, TwinGripperOptions)
+        foreign = [role for role, o in options.items() if not isinstance(o, twin)]
+        if not foreign:
+            return []
+        names = ", ".join(f"drivers.{role}: {getattr(profile.drivers, role).driver}" for role in foreign)
+        return [f"the twin's drivers (twin-ft, twin-arm, twin-gripper) make one cell, and {names} is another's; "
+                "use the twin's for every role, or none"]
+
     def _attach(self) -> None:
         self.world = world_for(self.context)
         self.world.attach(self)
@@ -108,17 +120,17 @@ class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
     def profile_problems(cls, profile: Any, options: Mapping[str, BaseModel]) -> list[str]:
         """On the lug the strategy must believe the lug the twin builds: ``strategy.approach_height`` and
         ``strategy.seat_offset`` equal to ``scene.lug.approach_height`` and ``scene.lug.seat_gap`` (to 1 µm)."""
+        problems = super().profile_problems(profile, options)
         o = options.get(cls.role)
         strategy = getattr(profile, "strategy", None)
         if not isinstance(o, TwinSensorOptions) or o.scene.name != "lug" or strategy is None:
-            return []
-        problems = []
+            return problems
         for ours, theirs, key in (("approach_height", "approach_height", "approach_height"),
                                   ("seat_offset", "seat_gap", "seat_gap")):
             believed, built = float(getattr(strategy, ours)), float(getattr(o.scene.lug, theirs))
             if abs(believed - built) > 1e-6:
-                problems.append(f"strategy.{ours} {believed * 1e3:.2f} mm and drivers.{cls.role}.options.scene.lug."
-                                f"{key} {built * 1e3:.2f} mm disagree: the strategy must believe the lug the twin "
+                problems.append(f"strategy.{ours} {believed * 1e3:.6g} mm and drivers.{cls.role}.options.scene.lug."
+                                f"{key} {built * 1e3:.6g} mm disagree: the strategy must believe the lug the twin "
                                 "builds; set both")
         return problems
 
@@ -154,13 +166,14 @@ class TwinArm(_TwinDriver, Arm):
     @classmethod
     def profile_problems(cls, profile: Any, options: Mapping[str, BaseModel]) -> list[str]:
         """``start: seated`` needs the lug scene of the twin's sensor."""
+        problems = super().profile_problems(profile, options)
         ft_role = TwinForceTorqueSensor.role
         arm, ft = options.get(cls.role), options.get(ft_role)
         if (isinstance(arm, TwinArmOptions) and arm.start == "seated" and isinstance(ft, TwinSensorOptions)
                 and ft.scene.name != "lug"):
-            return [f"drivers.{cls.role}.options.start: seated needs the lug scene (drivers.{ft_role}.options."
-                    f"scene.name: lug, or --scene lug); the scene is {ft.scene.name}"]
-        return []
+            problems.append(f"drivers.{cls.role}.options.start: seated needs the lug scene (drivers.{ft_role}."
+                            f"options.scene.name: lug, or --scene lug); the scene is {ft.scene.name}")
+        return problems
 
     def _on_configure(self) -> None:
         super()._on_configure()

@@ -13,16 +13,21 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.twin.lug import LugOptions
 from drivers.twin.physics import AXES, draw_pose_error
+from drivers.twin.puma_urdf import PLATE_SIZE
 from drivers.twin.sensor_model import ModelName, TestbedSensorOptions
 from ftgrasp.quantities import Angle, Frequency, Length, Mass, Number, Stiffness
 
 INCH = 0.0254  # m
 SceneName = Literal["lug", "pin", "block"]
 SCENES: tuple[SceneName, ...] = ("lug", "pin", "block")
+#: The largest fixture rotation the twin stages (rad): the tool turns as far to level on it, and ± 20° about any
+#: axis stays clear of the PUMA's singularities from the default start (`TwinArmOptions`); Table 3.1's largest
+#: bound, rx 11.1°, is 0.56 of it.
+MAX_TILT = math.radians(20.0)
 
 
 class PoseError(BaseModel):
@@ -60,8 +65,9 @@ class SceneOptions(BaseModel):
     error: PoseError = Field(default_factory=PoseError, description="the fixture's pose error (unless seed)")
     error_bounds: PoseError = Field(default_factory=table_3_1,
                                     description="Table 3.1 tolerances; a seeded error is drawn within")
-    error_fraction: Number = Field(0.5, description="a seeded error is uniform within ± this × error_bounds")
-    seed: int | None = Field(None, description="draw the pose error at random (overrides error)")
+    error_fraction: Number = Field(0.5, ge=0.0, le=3.0,
+                                   description="a seeded error is uniform within ± this × error_bounds")
+    seed: int | None = Field(None, ge=0, description="draw the pose error at random (instead of error)")
     pin_position: tuple[Length, Length] = Field((0.0, 0.0), description="pin scene: the tip's x, y in S at start")
 
     clearance: Length = Field(0.020, description="fixture top below the tool's bottom face at the start")
@@ -79,6 +85,30 @@ class SceneOptions(BaseModel):
         2.0e5, description="pin scene: stiffness of the point contact (pin, block and plate), 200 N/mm")
     pin_damping: float = Field(2.0e3, ge=0.0, description="pin scene: contact damping (N·s/m)")
     lug: LugOptions = Field(default_factory=LugOptions, description="lug scene: the lug's and fingers' dimensions")
+
+    @model_validator(mode="after")
+    def _plausible(self) -> SceneOptions:
+        """A scene the twin can stage: one source of the pose error, a fixture below the tool at the start, a
+        tilt the arm can follow, a pin under the plate."""
+        error = self.error.model_dump()
+        if self.seed is not None and any(v != 0.0 for v in error.values()):
+            given = ", ".join(f"{k}" for k, v in error.items() if v != 0.0)
+            raise ValueError(f"seed draws the whole pose error; drop error ({given}) or seed")
+        gap = self.lug.approach_height if self.name == "lug" else self.clearance
+        if error["dz"] >= gap:
+            raise ValueError(f"error.dz {error['dz'] * 1e3:g} mm raises the fixture to or above the tool's face at "
+                             f"the start ({gap * 1e3:g} mm below it): the tool would start inside it")
+        for axis in ("rx", "ry", "rz"):
+            if abs(error[axis]) > MAX_TILT:
+                raise ValueError(f"error.{axis} {math.degrees(error[axis]):g} deg is beyond ± "
+                                 f"{math.degrees(MAX_TILT):g} deg, the tilts the twin arm's start keeps clear of "
+                                 "its singularities")
+        x, y = self.pin_position
+        reach_x, reach_y = 0.5 * PLATE_SIZE[0] - self.pin_tip_radius, 0.5 * PLATE_SIZE[1] - self.pin_tip_radius
+        if self.name == "pin" and not (abs(x) <= reach_x and abs(y) <= reach_y):
+            raise ValueError(f"pin_position ({x * 1e3:g} mm, {y * 1e3:g} mm) is not under the plate's face: within "
+                             f"± {reach_x * 1e3:g} mm in x and ± {reach_y * 1e3:g} mm in y of S")
+        return self
 
     def pose_error(self) -> dict[str, float]:
         """The fixture's pose error: drawn from ``seed`` when set, else ``error``."""
@@ -102,7 +132,7 @@ class TwinSensorOptions(BaseModel):
 
     model: ModelName = Field("testbed", description="sensor model: testbed (the LORD sensor) or ideal")
     testbed: TestbedSensorOptions = Field(default_factory=TestbedSensorOptions)
-    seed: int | None = Field(None, description="noise seed of the testbed model (default: scene.seed, else 0)")
+    seed: int | None = Field(None, ge=0, description="noise seed of the testbed model (default: scene.seed, else 0)")
 
     tool_mass: Mass = Field(1.0, ge=0.0, description="mass below the gauges: plate, stem and the sensor's tool side")
     tool_com: tuple[Length, Length, Length] = Field((0.0, 0.0, 0.09), description="tool COM, sensor frame")
