@@ -71,7 +71,7 @@ def guarded_overshoot(speed: float, threshold_ftu: float, extra: list[str]) -> d
     threshold = threshold_ftu * FTU
     with tempfile.TemporaryDirectory() as out, Session(_profile(extra), "bench", out=out) as s:
         bias = s.take_bias()
-        world = s.context.simulation
+        world = s.context.shared["twin.world"]
         state = {"f": 0.0, "peak": 0.0, "true": 0.0}
 
         def collect(w: Array, flange: Array) -> None:

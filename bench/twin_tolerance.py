@@ -119,7 +119,7 @@ def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
             if peak[0] > LANDED:  # a wedge or ridge came down on the lug: the fingers cannot get there
                 return {**result, "ok": False, "why": f"fingers landed on the lug ({peak[0]:.0f} N)"}
             closed = inward(session)
-            engagement = features_engaged(session.context.simulation)
+            engagement = features_engaged(session.context.shared["twin.world"])
             centred = center(session) if closed.ok else closed
             seat = seat_error(session)
             g = session.gripper.read() if session.gripper is not None else None

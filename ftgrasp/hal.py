@@ -103,6 +103,28 @@ class Simulation(Protocol):
         ...
 
 
+class SimulationClock:
+    """The face a simulated world shows the controller (``DriverContext.simulation``): its `time` and `advance`,
+    nothing else. A driver of a simulated cell registers its world through it, so no code given the context can
+    reach the world by duck typing (its scene, its truth); the drivers keep the world in ``DriverContext.shared``.
+    """
+
+    __slots__ = ("_advance", "_time")
+
+    def __init__(self, world: Simulation) -> None:
+        self._time: Callable[[], float] = lambda: world.time
+        self._advance: Callable[[float], None] = world.advance
+
+    @property
+    def time(self) -> float:
+        """Simulated time in s."""
+        return self._time()
+
+    def advance(self, dt: float) -> None:
+        """Advance the world by ``dt`` seconds."""
+        self._advance(dt)
+
+
 @runtime_checkable
 class GroundTruth(Protocol):
     """What really happened in a simulated cell: an optional protocol that only simulated drivers implement.

@@ -17,9 +17,11 @@ from ftgrasp.strategy.approach import approach
 def test_bias_is_the_mean_at_rest() -> None:
     rng = np.random.default_rng(0)
     true = np.array([1.0, -2.0, 11.8, 0.05, -0.03, 0.001])
-    samples = true + rng.normal(0, [0.3, 0.3, 0.3, 0.005, 0.005, 0.005], size=(200, 6))
+    sigma = np.array([0.3, 0.3, 0.3, 0.005, 0.005, 0.005])
+    samples = true + rng.normal(0, sigma, size=(200, 6))
     b = compute_bias(samples, max_force_spread=1.0, max_torque_spread=0.02)
-    assert np.allclose(b, true, atol=[0.07, 0.07, 0.07, 0.0012, 0.0012, 0.0012])
+    # the mean of 200 samples has standard error σ/√200; 3.29 is the normal distribution's two-sided 99.9 % point
+    assert np.allclose(b, true, rtol=0, atol=3.29 * sigma / np.sqrt(200))
 
 
 def test_bias_refused_when_moving_or_touching() -> None:
@@ -45,4 +47,4 @@ def test_an_out_of_range_sample_is_never_used(tmp_path: Path) -> None:
     s = Session(profile, "approach", out=tmp_path)
     with pytest.raises(SafetyFault, match="out of the sensor's range") as info, s:
         approach(s)
-    assert abs(info.value.evidence["wrench"][2]) > 40.0
+    assert abs(info.value.evidence["wrench"][2]) > 40.0  # the range set above

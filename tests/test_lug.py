@@ -23,6 +23,7 @@ from ftgrasp.profile import load_profile
 from ftgrasp.report import seat_error
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.grasp import grasp, release
+from tests.fixtures import world_of
 
 IDEAL = ["drivers.ft.options.model=ideal"]
 
@@ -64,7 +65,7 @@ def test_the_lug_pieces_fill_its_outline() -> None:
 
 def test_the_sensor_feels_the_gripper_weight_and_not_its_internal_forces(tmp_path: Path) -> None:
     with Session(load_profile("twin", IDEAL), "t", out=tmp_path) as s:
-        world = s.context.simulation
+        world = world_of(s)
         s.run(Hold(10))
         assert world.wrench[:3] == pytest.approx([0.0, 0.0, 9.80665], abs=0.098)  # 1 % of the weight
         s.gripper_command(GripperCommand.CLOSE)
@@ -90,7 +91,7 @@ def test_a_clamped_lug_reads_as_the_contact_forces_on_the_fingers(tmp_path: Path
     """The clamp's reading is the lug's push on tool and fingers: the rack and the cylinder do not leak."""
     profile = load_profile("twin", [*IDEAL, "drivers.arm.options.start=seated", "drivers.gripper.options.rest=closed"])
     with Session(profile, "t", out=tmp_path) as s:
-        world = s.context.simulation
+        world = world_of(s)
         # Seated: the tool at the lug's true seat (within the grasp's own seated criterion, 0.5 mm and 0.5°).
         ft = next(d for d in s.drivers if isinstance(d, TwinForceTorqueSensor))
         seated = ft.true_seat_error(world.link_pose(puma_urdf.TOOL_LINK))
@@ -233,7 +234,7 @@ def test_level_reports_the_identified_and_the_true_contact_point(tmp_path: Path)
 def test_jaws_on_an_end_stop_are_held_there_and_let_go_when_driven(tmp_path: Path) -> None:
     """Jaws pressed on a stop are held by their joint limits (motors off); the valve or a pressure loss frees them."""
     with Session(load_profile("twin", IDEAL), "t", out=tmp_path) as s:
-        world = s.context.simulation
+        world = world_of(s)
         jaws = world.jaws
         f = jaws.geometry
         assert jaws.locked
@@ -267,7 +268,7 @@ def test_jaws_on_an_end_stop_are_held_there_and_let_go_when_driven(tmp_path: Pat
 def test_the_lug_is_all_its_pieces_and_its_flanks_are_not_padded(tmp_path: Path) -> None:
     """The compound bodies hold every piece, and a groove flank is where the geometry puts it, not 1 mm out."""
     with Session(load_profile("twin", IDEAL), "t", out=tmp_path) as s:
-        world = s.context.simulation
+        world = world_of(s)
         p, cid = world.p, world.client
         boxes, prisms = lug_pieces(world.scene.lug)
         held = sum(len(p.getCollisionShapeData(b, -1, physicsClientId=cid)) for b in world.scene.bodies)
@@ -291,9 +292,9 @@ def test_the_strategy_must_believe_the_lug_the_twin_builds() -> None:
     problems = registry.profile_problems(load_profile("twin", ["strategy.seat_offset=0.3 mm",
                                                                "strategy.approach_height=4 cm"]))
     assert problems == [
-        "twin: strategy.approach_height 40.00 mm and drivers.ft.options.scene.lug.approach_height 50.00 mm disagree: "
+        "twin: strategy.approach_height 40 mm and drivers.ft.options.scene.lug.approach_height 50 mm disagree: "
         "the strategy must believe the lug the twin builds; set both",
-        "twin: strategy.seat_offset 0.30 mm and drivers.ft.options.scene.lug.seat_gap 0.50 mm disagree: "
+        "twin: strategy.seat_offset 0.3 mm and drivers.ft.options.scene.lug.seat_gap 0.5 mm disagree: "
         "the strategy must believe the lug the twin builds; set both"]
     both = load_profile("twin", ["strategy.seat_offset=0.3 mm", "drivers.ft.options.scene.lug.seat_gap=0.3 mm"])
     assert registry.profile_problems(both) == []

@@ -22,6 +22,7 @@ from ftgrasp.profile import load_profile
 from ftgrasp.record import COLUMNS, read_session
 from ftgrasp.session import Session
 from ftgrasp.strategy.approach import approach
+from tests.fixtures import world_of
 
 FTU = 1.3900668  # N
 
@@ -35,7 +36,7 @@ def test_approach_stops_at_contact_with_the_spring_and_relieves(tmp_path: Path) 
     profile = sim_profile()
     with Session(profile, "approach", out=tmp_path) as s:
         steps = approach(s)
-        world = s.context.simulation
+        world = world_of(s)
     assert [st.step for st in steps] == ["approach", "relieve"]
     assert all(st.ok for st in steps)
     contact = steps[0].evidence
@@ -66,7 +67,7 @@ def test_force_ceiling_stops_the_motion_where_it_is(tmp_path: Path) -> None:
     assert "exceeds the ceiling limits.max_force" in str(fault)
     assert fault.evidence["force_N"] > 30.0
     log = read_session(s.folder)
-    world = s.context.simulation
+    world = world_of(s)
     # Nothing was written after the fault: the arm's last command is the last logged setpoint.
     last_sp_z = log.columns["sp_z"][-1]
     assert world is not None
@@ -101,7 +102,7 @@ def test_a_fault_keeps_the_gripper_closed(tmp_path: Path) -> None:
     with pytest.raises(SafetyFault), s:
         s.gripper_command(GripperCommand.CLOSE)
         approach(s)
-    world = s.context.simulation
+    world = world_of(s)
     assert world is not None and world.gripper_closed is True
 
 
@@ -190,7 +191,7 @@ def test_a_driver_exception_is_a_fault_that_names_the_driver(tmp_path: Path) -> 
     summary = json.loads((s.folder / "summary.json").read_text())
     assert summary["fault"]["evidence"]["driver_error"].startswith("sim-arm")
     log = read_session(s.folder)
-    world = s.context.simulation
+    world = world_of(s)
     assert world is not None
     # The failed tick is not logged as done: the last logged setpoint is the arm's last accepted command.
     assert (world.command @ s.E)[2, 3] == pytest.approx(0.02 - log.columns["sp_z"][-1], abs=1e-12)

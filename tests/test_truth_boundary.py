@@ -17,6 +17,8 @@ import ast
 import textwrap
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLER = [*(path for package in ("control", "sensing", "strategy")
                 for path in sorted((ROOT / "ftgrasp" / package).glob("*.py"))),
@@ -182,8 +184,8 @@ def test_the_checker_finds_the_ways_around_the_simulation() -> None:
             return world, settings, error, own, report, seat, pose, truth
     """)
     text = "\n".join(violations(around))
-    for what in ("reads .shared", "reads the drivers' context .settings", "reads .options", "calls vars()", "reads .__self__",
-                 "getattr() with a name made at run time", "asks the arm driver for .tool_pose",
+    for what in ("reads .shared", "reads the drivers' context .settings", "reads .options", "calls vars()",
+                 "reads .__self__", "getattr() with a name made at run time", "asks the arm driver for .tool_pose",
                  "reads .drivers", "hasattr(..., 'ground_truth')"):
         assert what in text, what
 
@@ -209,3 +211,23 @@ def test_the_checker_lets_the_sim_clock_use_time_and_advance() -> None:
                 return sample, getattr(self, self.ring + "_count"), self.gripper.name
     """)
     assert violations(fine) == []
+
+
+def test_a_simulated_cell_shows_the_controller_only_its_clock(tmp_path: Path) -> None:
+    # At run time too: what the session is given as the simulation has a time and an advance, and nothing of the
+    # world behind it (its scene, its truth) to duck-type on.
+    from ftgrasp.hal import SimulationClock
+    from ftgrasp.profile import load_profile
+    from ftgrasp.session import Session
+    from tests.fixtures import world_of
+
+    with Session(load_profile("sim"), "approach", out=tmp_path) as s:
+        clock = s.context.simulation
+        assert isinstance(clock, SimulationClock)
+        assert {n for n in dir(clock) if not n.startswith("_")} == {"time", "advance"}
+        world = world_of(s)
+        t0 = clock.time
+        clock.advance(0.028)  # one testbed period
+        assert clock.time == world.time == pytest.approx(t0 + 0.028)
+        with pytest.raises(AttributeError):
+            clock.extra = 1  # type: ignore[attr-defined]

@@ -39,6 +39,7 @@ from ftgrasp.profile import load_profile
 from ftgrasp.report import Report
 from ftgrasp.session import Session
 from ftgrasp.strategy.approach import approach
+from tests.fixtures import world_of
 
 G = np.array([0.0, 0.0, -9.80665])
 PERIOD = 0.028
@@ -453,7 +454,7 @@ def test_session_approach_finds_the_block_and_relieves(tmp_path: Path) -> None:
     report = Report(session)  # the reporting layer adds the drivers' ground truth to the summary
     with session as s:
         steps = approach(s)
-        world = s.context.simulation
+        world = world_of(s)
         assert isinstance(world, TwinWorld)
         relieved_force = float(np.linalg.norm(world.tool_contact_force()))
     assert [st.step for st in steps] == ["approach", "relieve"] and all(st.ok for st in steps), steps

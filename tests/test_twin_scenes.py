@@ -24,10 +24,12 @@ from drivers.twin.world import TwinWorld
 from ftgrasp.cli import cli
 from ftgrasp.control.base import Tick
 from ftgrasp.profile import load_profile
+from ftgrasp.report import ground_truth
 from ftgrasp.sensing.contact import estimate_contact, planar_contact
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.approach import approach
 from ftgrasp.units import ureg
+from tests.fixtures import world_of
 
 SCENE = "drivers.ft.options.scene"  # the twin's scene: the sensor driver's options
 POINTS = {"A": (0.0, 0.0), "B": (0.030, 0.0), "C": (0.060, 0.0)}
@@ -61,7 +63,7 @@ def identify(tmp_path: Path, *overrides: str) -> tuple[dict[str, Any], np.ndarra
         s.run(Hold(SETTLE_TICKS))
         hold = Record(SAMPLES)
         s.run(hold)
-        world = s.context.simulation
+        world = world_of(s)
         assert isinstance(world, TwinWorld)
         truth = world.ground_truth()
     return steps[0].evidence, np.array(hold.wrenches), truth
@@ -71,7 +73,7 @@ def test_pin_tip_lies_clearance_below_the_plate_at_pin_position_with_the_pose_er
     overrides = [f"{SCENE}.name=pin", f"{SCENE}.pin_position=[30 mm, -10 mm]", f"{SCENE}.error.dx=2 mm",
                  f"{SCENE}.error.dz=1 mm"]
     with Session(load_profile("twin", overrides), "approach", out=tmp_path) as s:
-        truth = s.context.simulation.ground_truth()  # type: ignore[union-attr]
+        truth = ground_truth(s) or {}
         start = np.array(truth["tool_pose"])
     assert truth["scene"] == "pin"
     # S at the start points down (x along base x, y against base y): the error (base axes) shows accordingly.

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from ftgrasp import spatial
-from ftgrasp.hal import DriverContext
+from ftgrasp.hal import DriverContext, SimulationClock
 from ftgrasp.quantities import Angle, Force, Length, Mass, Stiffness, Time, Torque
 
 Array = NDArray[np.float64]
@@ -146,5 +146,5 @@ def world_for(context: DriverContext) -> SimWorld:
         arm = context.shared.get("sim.options.arm", SimArmOptions())
         return SimWorld(ft, arm, context)
     world: SimWorld = context.get_or_create("sim.world", make)
-    context.simulation = world
+    context.simulation = SimulationClock(world)  # time and advance only: the world stays the drivers'
     return world

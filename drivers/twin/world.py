@@ -41,7 +41,7 @@ from drivers.twin.scenes import LugScene, Scene, build_scene
 from drivers.twin.servo import ArmServo
 from ftgrasp import spatial
 from ftgrasp.errors import ConfigError, DriverError
-from ftgrasp.hal import DriverContext
+from ftgrasp.hal import DriverContext, SimulationClock
 
 Array = NDArray[np.float64]
 SETTLE_TIME = 1.0  # s of physics run before time 0, so a session starts with the arm at rest on its servos
@@ -344,5 +344,5 @@ def world_for(context: DriverContext) -> TwinWorld:
         gripper = context.shared.get("twin.options.gripper", TwinGripperOptions())
         world = TwinWorld(sensor, arm, gripper, context)
         context.shared["twin.world"] = world
-    context.simulation = world
+    context.simulation = SimulationClock(world)  # time and advance only: the world stays the drivers'
     return world
