@@ -7,8 +7,8 @@ Two units of the original testbed are defined here (``docs/thesis-numbers.md``):
 
 - ``FTU``: the LORD wrist sensor's force unit, 5 ounce-force = 1.3901 N.
 - ``LTU``: the torque unit of the thesis's appendix code, where contact points are computed as
-  ``x = -(Ty * 4) / Fz`` in inches; one unit is FTU·in / 4 = 8.828e-3 N·m, so ``ROT_THRESHOLD 200`` is
-  ``200 LTU`` = 1.766 N·m.
+  ``x = -(Ty * 4) / Fz`` in inches; one unit is FTU·in / 4 = 8.8270e-3 N·m, so ``ROT_THRESHOLD 200`` is
+  ``200 LTU`` = 1.7654 N·m (the profiles' 1.766 N·m rounds it up).
 """
 
 from __future__ import annotations

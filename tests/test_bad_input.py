@@ -20,10 +20,10 @@ from ftgrasp.session import Session
     ("motions.approach.direction=[0, 0, 0]", "must not be zero"),
     ("motions.approach.speed=0", "motions.approach.speed"),
     ("limits.max_speed=-1", "limits.max_speed"),
-    ("loop.spin=30 ms", "must not exceed loop.period"),
+    ("loop.spin=30 ms", "must not exceed loop.period"),        # sim's period: the thesis's 28 ms (§6.1.1)
     ("filter.cutoff=0", "filter.cutoff"),
-    ("calibrate.cone=0 deg", "calibrate.cone"),
-    ("calibrate.cone=100 deg", "calibrate.cone"),
+    ("calibrate.cone=0 deg", "calibrate.cone"),                  # the cone must be > 0 ...
+    ("calibrate.cone=100 deg", "calibrate.cone"),                # ... and at most 90° (CalibrateSettings.cone)
 ])
 def test_refused_at_load_with_the_key(override: str, message: str) -> None:
     result = CliRunner().invoke(cli, ["approach", "--profile", "sim", "--set", override])

@@ -14,6 +14,8 @@ from drivers.emulators.sources import ConstantWrench
 from ftgrasp.cli import cli
 
 WRENCH = [2.0, -1.0, 25.0, 0.1, -0.2, 0.03]
+#: FT 300 resolution: 0.01 N per force count, 0.001 N·m per torque count (docs/protocols.md); WRENCH is whole counts
+FT300_COUNT = np.array([0.01] * 3 + [0.001] * 3)
 
 
 def _profile(tmp_path: Path, ft: str) -> str:
@@ -29,9 +31,12 @@ def test_check_reports_identity_rate_and_noise_of_the_ft300(tmp_path: Path) -> N
     assert result.exit_code == 0, result.output
     ft = json.loads(result.output)["roles"][0]
     assert ft["identity"]["firmware"].startswith("F")
-    assert 80.0 <= ft["measured"]["rate_hz"] <= 110.0
-    assert np.allclose(ft["measured"]["mean"], WRENCH, atol=0.011)
-    assert max(ft["measured"]["noise_std"]) < 0.01
+    # The stream is 100 Hz (docs/protocols.md); below 90 Hz the driver itself warns (FT300RateWarning, same place).
+    # The emulator keeps its frames on a 10 ms grid with at most one catch-up frame (later than a period it skips),
+    # so 0.6 s hold at most 100·0.6 + 3 of them: (n − 1) / 0.6 s ≤ 100 + 2 / 0.6 Hz, + 0.05 for check's 0.1 Hz.
+    assert 90.0 <= ft["measured"]["rate_hz"] <= 100.0 + 2 / 0.6 + 0.05
+    assert np.allclose(ft["measured"]["mean"], WRENCH, rtol=0, atol=FT300_COUNT)  # within one count
+    assert np.all(np.array(ft["measured"]["noise_std"]) < FT300_COUNT)  # a constant wrench: not a count of noise
 
 
 def test_check_on_the_ati_node_and_a_failure_with_its_hint(tmp_path: Path) -> None:

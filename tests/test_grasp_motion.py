@@ -8,27 +8,30 @@ import pytest
 from ftgrasp.control.base import Finished, Step, Tick
 from ftgrasp.control.grasp import FingerClose
 
+KF, KT = 1e-6, 1e-4  # the law's gains: m/N and rad/(N·m) per tick
+MAX_STEP = 3e-4       # m per tick
+
 
 def law(**kw: float) -> FingerClose:
     args = {"settle_force": 10.0, "settle_torque": 0.3, "settle_ticks": 5, "stopped": 2e-5, "engage_force": 5.0,
-            "follow": 1.0, "max_step": 3e-4, "max_turn": 3e-3, "max_ticks": 200}
+            "follow": 1.0, "max_step": MAX_STEP, "max_turn": 3e-3, "max_ticks": 200}
     args.update(kw)
-    return FingerClose((1e-6, 1e-6, 1e-6), (1e-4, 1e-4, 1e-4), (True,) * 6, reference_wrench=np.zeros(6),
+    return FingerClose((KF, KF, KF), (KT, KT, KT), (True,) * 6, reference_wrench=np.zeros(6),
                        **args)  # type: ignore[arg-type]
 
 
 def tick(i: int, wrench: list[float], opening: float | None) -> Tick:
-    return Tick(i, 0.028, np.asarray(wrench, dtype=float), np.zeros(3), np.zeros(3), opening)
+    return Tick(i, 0.028, np.asarray(wrench, dtype=float), np.zeros(3), np.zeros(3), opening)  # 28 ms (§6.1.1)
 
 
 def test_gives_way_along_the_force_and_clips_to_the_safe_step() -> None:
     m = law()
     out = m.step(tick(0, [0, 50.0, 0, 0, 0, 0.2], 0.06))
     assert isinstance(out, Step)
-    assert out.dp.tolist() == pytest.approx([0.0, 5e-5, 0.0])
-    assert out.dr.tolist() == pytest.approx([0.0, 0.0, 2e-5])
+    assert out.dp.tolist() == pytest.approx([0.0, KF * 50.0, 0.0])  # along the force, K_f·f
+    assert out.dr.tolist() == pytest.approx([0.0, 0.0, KT * 0.2])
     out = m.step(tick(1, [1000.0, 0, 0, 0, 0, 0], 0.06))  # 1 mm asked for: clipped to 0.3 mm
-    assert isinstance(out, Step) and np.linalg.norm(out.dp) == pytest.approx(3e-4)
+    assert isinstance(out, Step) and np.linalg.norm(out.dp) == pytest.approx(MAX_STEP)
 
 
 def test_z_tracks_the_fingers_only_while_they_close_on_a_flank() -> None:
@@ -36,8 +39,8 @@ def test_z_tracks_the_fingers_only_while_they_close_on_a_flank() -> None:
     m.step(tick(0, [0, 0, -40.0, 0, 0, 0], 0.060))
     out = m.step(tick(1, [0, 0, -40.0, 0, 0, 0], 0.059))  # the opening closed 1 mm: each finger 0.5 mm
     assert isinstance(out, Step)
-    assert out.dp[2] == pytest.approx(-3e-4)  # 0.04 mm of feedback + 0.5 mm of tracking, clipped to 0.3 mm
-    assert m.followed == pytest.approx(-0.5e-3)
+    assert out.dp[2] == pytest.approx(-MAX_STEP)  # 0.04 mm of feedback + 0.5 mm of tracking, clipped to 0.3 mm
+    assert m.followed == pytest.approx(-(0.060 - 0.059) / 2)  # follow = 1: each finger's travel
     before = m.followed
     m.step(tick(2, [0, 0, -40.0, 0, 0, 0], 0.059))  # stopped: no tracking
     m.step(tick(3, [0, 0, -2.0, 0, 0, 0], 0.058))   # closing, but no flank force: no tracking
@@ -52,9 +55,9 @@ def test_z_does_not_track_a_finger_pressed_sideways_into_its_groove() -> None:
     out = m.step(tick(1, [-150.0, 0, -40.0, 0, 0, 0], 0.059))
     assert isinstance(out, Step)
     assert m.followed == 0.0
-    assert out.dp[2] == pytest.approx(-4e-5)  # the feedback alone
+    assert out.dp[2] == pytest.approx(KF * -40.0)  # the feedback alone
     out = m.step(tick(2, [-30.0, 0, -40.0, 0, 0, 0], 0.058))  # the Z force dominates: a wedge on a flank
-    assert m.followed == pytest.approx(-0.5e-3)
+    assert m.followed == pytest.approx(-(0.059 - 0.058) / 2)
 
 
 def test_closed_once_the_fingers_stop_and_the_mean_residual_settles() -> None:
@@ -68,8 +71,8 @@ def test_closed_once_the_fingers_stop_and_the_mean_residual_settles() -> None:
             ends.append((i, out))
             break
     assert ends and ends[0][1].reason == "closed" and ends[0][1].ok
-    assert ends[0][0] == 5  # settle_ticks still ticks after the first
-    assert abs(ends[0][1].data["residual"][1]) <= 10.0
+    assert ends[0][0] == 5  # settle_ticks (5) still ticks after the first
+    assert abs(ends[0][1].data["residual"][1]) <= 10.0  # settle_force
 
 
 def test_moving_fingers_or_a_standing_force_do_not_count_as_closed() -> None:

@@ -26,7 +26,7 @@ from ftgrasp.sensing.gravity import (
 from ftgrasp.sensing.pipeline import WrenchPipeline
 from tests.fixtures import MINIMAL
 
-G = np.array([0.0, 0.0, -9.80665])
+G = np.array([0.0, 0.0, -9.80665])  # standard gravity (3rd CGPM, 1901)
 PAYLOAD = Payload(1.5, np.array([0.004, -0.003, 0.055]), np.array([1.2, -2.5, 0.7]), np.array([0.11, -0.05, 0.02]))
 TOOL_DOWN = spatial.rot_x(math.pi)
 
@@ -38,6 +38,36 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
 def readings(payload: Payload, Rs: np.ndarray) -> np.ndarray:
     offsets = np.concatenate([payload.force_offset, payload.torque_offset])
     return np.array([gravity_wrench(payload, R) + offsets for R in Rs])
+
+
+def gravity_in_sensor(Rs: np.ndarray) -> np.ndarray:
+    """u_i = R_iᵀ g, gravity in the sensor frame at each pose (N×3, m/s²)."""
+    return np.array([R.T @ G for R in Rs])
+
+
+def scaled_condition(Rs: np.ndarray) -> float:
+    """The condition number of the identification's regressor, built here from the statics: per pose the force
+    is m·u + f0 and the torque (m·c) × u + t0 = −[u]×·(m·c) + t0, unknowns (m, m·c, f0, t0); columns scaled to
+    unit norm, as `PayloadFit.condition` documents."""
+    rows = []
+    for u in gravity_in_sensor(Rs):
+        rows.append(np.hstack([u[:, None], np.zeros((3, 3)), np.eye(3), np.zeros((3, 3))]))
+        rows.append(np.hstack([np.zeros((3, 1)), -spatial.skew(u), np.zeros((3, 3)), np.eye(3)]))
+    A = np.vstack(rows)
+    sv = np.linalg.svd(A / np.linalg.norm(A, axis=0), compute_uv=False)
+    return float(sv[0] / sv[-1])
+
+
+def expected_std(Rs: np.ndarray, sigma_f: float, sigma_t: float, payload: Payload) -> tuple[float, np.ndarray]:
+    """Standard errors of the least-squares mass and centre of mass for readings of noise σ_f, σ_t (N, N·m) per
+    component: the offsets are intercepts, so with d_i = u_i − ū, var(m) = σ_f² / Σ|d_i|² and
+    cov(m·c) = σ_t² (Σ [d_i]×ᵀ[d_i]×)⁻¹ = σ_t² (Σ |d_i|² I − d_i d_iᵀ)⁻¹; c = (m·c)/m to first order."""
+    d = gravity_in_sensor(Rs)
+    d = d - d.mean(axis=0)
+    var_m = sigma_f**2 / float(np.sum(d**2))
+    cov_mc = sigma_t**2 * np.linalg.inv(sum(float(x @ x) * np.eye(3) - np.outer(x, x) for x in d))
+    var_c = (np.diag(cov_mc) + payload.com**2 * var_m) / payload.mass**2
+    return math.sqrt(var_m), np.sqrt(var_c)
 
 
 # --- the gravity wrench -----------------------------------------------------------------------------------
@@ -94,10 +124,10 @@ def test_rebias_follows_a_new_bias_and_the_pipeline_uses_the_compensator() -> No
     comp.rebias(R2)
     contact = np.array([0.0, 0.0, -20.0, 0.5, -0.2, 0.0])
     assert pipe.process(contact + offsets + gravity_wrench(PAYLOAD, R), R) == pytest.approx(contact, abs=1e-12)
-    # Without a bias the pipe sees the uncompensated weight change: ~|Δ(m g)| of several newtons.
+    # Rebiased to R1 while the bias holds the weight at R2: the pipe is off by the weight's change between them.
     comp.rebias(R1)
     stale = pipe.process(contact + offsets + gravity_wrench(PAYLOAD, R), R) - contact
-    assert float(np.linalg.norm(stale[:3])) > 1.0
+    assert stale == pytest.approx(gravity_wrench(PAYLOAD, R1) - gravity_wrench(PAYLOAD, R2), abs=1e-12)
 
 
 def test_from_settings_honours_compensate_off() -> None:
@@ -135,7 +165,7 @@ def test_noiseless_identification_is_exact() -> None:
     assert fit.force_offset == pytest.approx(PAYLOAD.force_offset, abs=1e-10)
     assert fit.torque_offset == pytest.approx(PAYLOAD.torque_offset, abs=1e-12)
     assert fit.force_rms < 1e-12 and fit.torque_rms < 1e-12
-    assert fit.n_poses == 6 and 5 < fit.condition < 8
+    assert fit.n_poses == 6 and fit.condition == pytest.approx(scaled_condition(Rs), rel=1e-9)
 
 
 @pytest.mark.parametrize("seed", [3, 17, 2024])
@@ -146,12 +176,18 @@ def test_noisy_identification_meets_1_percent_and_2_mm(seed: int) -> None:
     sigma = np.array([0.5] * 3 + [0.02] * 3)
     noisy = readings(PAYLOAD, Rs) + rng.normal(size=(6, 150, 6)).mean(axis=1) * sigma
     fit = identify_payload(Rs, noisy)
-    mass_err, com_err = abs(fit.mass - PAYLOAD.mass), float(np.linalg.norm(fit.com - PAYLOAD.com))
+    mass_err = abs(fit.mass - PAYLOAD.mass)
+    sigma_m, sigma_c = expected_std(Rs, 0.5 / math.sqrt(150), 0.02 / math.sqrt(150), PAYLOAD)
+    # calibrate's 1 % target (CalibrateSettings.samples: 6 poses × 150 samples): 15 g, about 4 σ_m (σ_m = 3.8 g)
     assert mass_err / PAYLOAD.mass < 0.01
-    assert com_err < 0.002
-    # The reported uncertainties are honest: the errors are within a few standard errors.
+    assert mass_err < 4 * sigma_m  # within 4 of the standard errors expected from the poses and the noise
+    # each axis within 3.29 σ_c (the normal distribution's two-sided 99.9 % point): a box of diagonal < 1 mm
+    assert np.all(np.abs(fit.com - PAYLOAD.com) < 3.29 * sigma_c)
+    # The reported uncertainties are honest: the errors are within 4 standard errors (a normal deviate: p < 1e-4).
     assert mass_err < 4 * fit.mass_std
     assert np.all(np.abs(fit.com - PAYLOAD.com) < 4 * fit.com_std + 1e-12)
+    # RMS of the force residuals: σ/√150 per reading times √(14/18) (18 force rows, 4 unknowns m, f0), and a χ
+    # with 14 degrees of freedom spreads by 1/√28 = 19 %: rel 0.5 is over two of those either way
     assert fit.force_rms == pytest.approx(0.5 / math.sqrt(150), rel=0.5)
 
 
@@ -223,8 +259,12 @@ def test_generated_poses_stay_in_the_cone_and_spread(n: int) -> None:
         assert np.abs(R.T @ R - np.eye(3)).max() < 1e-12
         assert spatial.rotation_angle(base.T @ R) <= cone + 1e-12  # so every tool axis tilts ≤ 30°
     angles = [spatial.rotation_angle(Rs[i].T @ Rs[j]) for i in range(n) for j in range(i)]
-    assert min(angles) > math.radians(2)
-    assert identify_payload(Rs, readings(PAYLOAD, Rs)).condition < 15  # 3 poses: 11.7; 6: 6.3
+    # no two poses closer than the gravity spread identify_payload needs (min_spread, 3° by default)
+    assert min(angles) > math.radians(3)
+    condition = identify_payload(Rs, readings(PAYLOAD, Rs)).condition
+    assert condition == pytest.approx(scaled_condition(Rs), rel=1e-9)
+    # more poses are never conditioned worse than the three the fit needs at least, in the same cone
+    assert condition <= scaled_condition(generate_poses(3, cone, base)) * (1 + 1e-12)
 
 
 def test_six_poses_are_the_start_the_four_tilts_and_a_diagonal() -> None:
@@ -248,6 +288,7 @@ def test_payload_file_round_trips_through_a_profile(tmp_path: Path) -> None:
     profile_path = tmp_path / "p.yaml"
     profile_path.write_text(MINIMAL + "payload: {file: cal/payload.yaml}\n", encoding="utf-8")
     p = load_profile(str(profile_path))
+    # save_payload writes 6 significant digits: a relative error of at most 5e-6
     assert p.payload.mass == pytest.approx(fit.mass, rel=1e-5)
     assert p.payload.com == pytest.approx(tuple(fit.com), rel=1e-5, abs=1e-9)
     assert p.payload.force_offset == pytest.approx(tuple(fit.force_offset), rel=1e-5, abs=1e-9)

@@ -34,7 +34,7 @@ def test_full_lifecycle_calls_each_hook_once_in_order() -> None:
     assert arm.state is Lifecycle.INACTIVE
     arm.activate()
     arm.write(SETPOINT)
-    assert arm.read().flange[0, 3] == 0.5
+    assert arm.read().flange[0, 3] == 0.5  # SETPOINT's x
     arm.deactivate()
     assert arm.state is Lifecycle.INACTIVE
     arm.close()
@@ -54,7 +54,7 @@ def test_sensor_reads_once_configured() -> None:
     ft = FakeFT()
     ft.configure()
     first, second = ft.read(), ft.read()
-    assert first.wrench[2] == 1.0
+    assert first.wrench[2] == 1.0  # FakeFT reads a constant 1 N along Z (tests/fixtures/fake_drivers.py)
     assert second.seq == first.seq + 1
 
 
@@ -63,7 +63,7 @@ def test_write_before_activate_is_refused() -> None:
     arm.configure()
     with pytest.raises(DriverError, match=r"^cia402-puma: command while inactive; call activate\(\) first$"):
         arm.write(SETPOINT)
-    assert arm.read().flange[0, 3] == 0.0  # nothing was commanded
+    assert arm.read().flange[0, 3] == 0.0  # nothing was commanded: still FakeArm's start, the identity
 
 
 def test_gripper_command_before_activate_is_refused() -> None:
@@ -176,7 +176,7 @@ def test_roles_and_the_sensor_cannot_be_written() -> None:
 
 def test_options_default_and_name() -> None:
     ft = FakeFT()
-    assert isinstance(ft.options, FakeFTOptions) and ft.options.rate == 100.0
+    assert isinstance(ft.options, FakeFTOptions) and ft.options.rate == 100.0  # FakeFTOptions.rate's default
     assert ft.name == "FakeFT"
     assert isinstance(FakeArm().options, NoOptions)
     assert repr(FakeArm(name="puma")) == "<FakeArm 'puma' unconfigured>"

@@ -21,6 +21,19 @@ from ftgrasp.control.rotational import FlushAccommodation
 # The plate's corner in S (mm): half its length in x, half its width in y (160 × 60 mm: 80, 30).
 HALF_X, HALF_Y = 500.0 * PLATE_SIZE[0], 500.0 * PLATE_SIZE[1]
 TURNED = ["approach", "identify", "relieve", "turn", "level"]
+#: the thesis's worst contact-point error on the testbed, mm (§6.5.3, Table 6.1)
+THESIS_WORST_MM = 2.05
+
+
+def flush_tilt_deg(data: dict) -> float:
+    """The largest tilt at which the plate still rests on all four corners, whatever the axis: the block's face
+    contact is four corner springs of k/4 (drivers/twin/scenes.py), k = the scene's contact stiffness, so the
+    pressing force F_n compresses them F_n/k on average, and a tilt θ lifts a corner by at most r·sin θ relative
+    to that, r the plate's half-diagonal."""
+    k = data["ground_truth"]["contact_stiffness"]  # N/m
+    f_n = _steps(data)["level"]["evidence"]["normal_force"]  # N, at the end of the settle stage
+    r = 0.5 * math.hypot(PLATE_SIZE[0], PLATE_SIZE[1])  # m
+    return math.degrees(math.asin(f_n / k / r))
 
 
 def _level(tmp_path: Path, rx: float, ry: float, *extra: str) -> dict:
@@ -49,10 +62,11 @@ def test_a_tilted_block_is_levelled_about_the_corner_that_touched(tmp_path: Path
     assert [s["step"] for s in data["steps"]] == TURNED
     assert steps["identify"]["reason"] == "point contact"
     point = steps["identify"]["evidence"]["point_mm"]
-    # The plate (`PLATE_SIZE`) first touches at a corner; the estimate lands within 2 mm of it.
-    assert abs(point[0] - corner[0]) < 2.0 and abs(point[1] - corner[1]) < 2.0, point
+    # The plate (`PLATE_SIZE`) first touches at a corner; the estimate lands within the thesis's worst error.
+    assert math.hypot(point[0] - corner[0], point[1] - corner[1]) < THESIS_WORST_MM, point
     assert steps["turn"]["reason"] == "level" and steps["level"]["reason"] == "level"
-    assert data["residual_tilt_deg"] <= 0.2  # from up to 80 % of Table 3.1's rotation bounds
+    # from up to 80 % of Table 3.1's rotation bounds to flush: resting on all four corners
+    assert data["residual_tilt_deg"] <= flush_tilt_deg(data)
 
 
 @pytest.mark.parametrize(("rx", "ry", "edge"), [
@@ -67,11 +81,14 @@ def test_an_edge_contact_is_levelled_flush(tmp_path: Path, rx: float, ry: float,
     data = _level(tmp_path, rx, ry)
     steps = _steps(data)
     assert [s["step"] for s in data["steps"]] == TURNED
-    point = steps["identify"]["evidence"]["point_mm"]
+    evidence = steps["identify"]["evidence"]
+    point = evidence["point_mm"]
+    # A line gives its centre of pressure (5.3.1), which the thesis's point-contact figure does not cover: across
+    # the edge the estimate is within 3 of its own standard errors (std_mm is the RMS radial one, over 2 axes).
     for got, want in zip(point[:2], edge, strict=True):
-        assert want is None or abs(got - want) < 5.0, point
+        assert want is None or abs(got - want) < 3 * evidence["std_mm"] / math.sqrt(2), evidence
     assert steps["level"]["reason"] == "level"
-    assert data["residual_tilt_deg"] <= 0.2
+    assert data["residual_tilt_deg"] <= flush_tilt_deg(data)
 
 
 @pytest.mark.parametrize("seed", [None, 5])
@@ -80,10 +97,13 @@ def test_a_level_block_needs_no_turn_and_stays_flush(tmp_path: Path, seed: int |
     data = _level(tmp_path, 0.0, 0.0, *([f"drivers.ft.options.seed={seed}"] if seed is not None else []))
     assert [s["step"] for s in data["steps"]] == ["approach", "identify", "relieve", "level"]
     assert _steps(data)["identify"]["reason"].endswith("no turn needed")
-    assert data["residual_tilt_deg"] < 0.05
+    assert data["residual_tilt_deg"] < flush_tilt_deg(data)
 
 
 # --- the settle stage's law (FlushAccommodation) on synthetic wrenches -----------------------------------------
+# Inputs after the profiles: ΔR = 1 deg/s × 28 ms (twin.yaml), ROT_THRESHOLD (the schema's 1.766 N·m), the band
+# T_thr/16 (LevelSettings.flush_band), 10 ticks (flush_window), |BACK_THRESHOLD| = 8 FTU, the approach's gain
+# 3.6 mm/s × 28 ms / 50 FTU = 1.45e-6 m/N, for_drive's 0.1 mm, LevelSettings.min_force.
 DR, T_THR, BAND, N, F_HOLD, K_F, DP, F_MIN = 4.9e-4, 1.766, 0.11, 10, 11.12, 1.45e-6, 1.0e-4, 5.0
 
 
@@ -136,8 +156,9 @@ def test_flush_ends_when_the_mean_torque_is_in_the_band_with_contact() -> None:
 
 
 def test_flush_closed_loop_settles_a_tilted_face_and_gives_up_at_max_angle() -> None:
-    # A face on springs: torque about its centre −K_c·(r − r_flush), K_c = 180 N·m/rad (the twin's plate about X)
-    k_c, flush = 180.0, np.array([-0.008, 0.004, 0.0])
+    # A face on springs: torque about its centre −K_c·(r − r_flush), K_c = the twin's plate about X: four corner
+    # springs of k/4 at ±30 mm, k = 200 N/mm (scene.stiffness), k·(0.03 m)² = 180 N·m/rad
+    k_c, flush = 2e5 * (HALF_Y * 1e-3) ** 2, np.array([-0.008, 0.004, 0.0])
     m = _flush()
     r = np.zeros(3)
     for i in range(5000):

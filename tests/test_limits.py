@@ -12,7 +12,7 @@ from ftgrasp.control.limits import SafetyLimits
 from ftgrasp.errors import SafetyFault
 from ftgrasp.profile import LimitSettings
 
-PERIOD = 0.028
+PERIOD = 0.028  # s, the testbed's control period (thesis §6.1.1)
 START = spatial.transform(spatial.rot_x(math.pi), [0.5, 0.0, 0.3])  # tool Z pointing down
 
 
@@ -41,7 +41,7 @@ def test_step_per_tick_is_speed_times_period() -> None:
     with pytest.raises(SafetyFault) as f:
         lim.check_setpoint(moved((0.0, 0.0, step * 1.001)), START)
     assert f.value.evidence["limit_m"] == pytest.approx(step, rel=1e-6)
-    assert "1.401 mm in one tick" in str(f.value)
+    assert f"{step * 1.001 * 1e3:.3f} mm in one tick" in str(f.value)  # 1.4014 mm
 
 
 def test_rotation_per_tick() -> None:
@@ -58,7 +58,7 @@ def test_workspace_box_in_the_start_tool_frame() -> None:
     # +Z of the tool is down in the base frame: 49 mm along tool Z is inside.
     inside = moved((0.0, 0.0, 0.049))
     lim.check_setpoint(inside, inside)
-    assert inside[2, 3] == pytest.approx(0.3 - 0.049)
+    assert inside[2, 3] == pytest.approx(0.3 - 0.049)  # START's height less the 49 mm
     with pytest.raises(SafetyFault, match="along y") as f:
         outside = moved((0.0, 0.0061, 0.0))
         lim.check_setpoint(outside, outside)
@@ -72,6 +72,7 @@ def test_tilt_cone_about_the_start_pose() -> None:
     # A spin about the tool's own Z axis is no tilt at all.
     spin = moved((0, 0, 0), (0.0, 0.0, math.radians(45)))
     lim.check_setpoint(spin, spin)
-    bad = moved((0, 0, 0), (math.radians(7.2), math.radians(7.2), 0.0))  # 10.18 deg about a diagonal
-    with pytest.raises(SafetyFault, match=r"tilts 10\.18 deg"):
+    # 7.2° about X and about Y: one turn of 7.2°·√2 = 10.18° about the diagonal, which tilts Z by all of it
+    bad = moved((0, 0, 0), (math.radians(7.2), math.radians(7.2), 0.0))
+    with pytest.raises(SafetyFault, match=rf"tilts {7.2 * math.sqrt(2):.2f} deg"):
         lim.check_setpoint(bad, bad)

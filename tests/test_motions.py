@@ -26,12 +26,14 @@ from ftgrasp.profile import (
 from ftgrasp.spatial import exp_so3
 
 Arr = NDArray[np.float64]
-PERIOD = 0.028
-FTU = 1.3901                       # N (thesis-numbers.md)
-F_THR = 50 * FTU                   # FOR_THRESHOLD
-T_THR = 1.766                      # ROT_THRESHOLD, N·m
-BACK_THR = -8 * FTU                # BACK_THRESHOLD
-DP = 1e-4                          # for_drive, 0.1 mm per tick
+PERIOD = 0.028                     # s, SMPL (thesis §6.1.1)
+FTU = 5 * 0.028349523125 * 9.80665  # N: 5 ounce-force (§6.1.3), 1.3901 N
+F_THR = 50 * FTU                   # FOR_THRESHOLD (App. A), 69.50 N
+T_THR = 200 * FTU * 0.0254 / 4     # ROT_THRESHOLD, 200 torque units of FTU·in/4 (App. A): 1.765 N·m
+BACK_THR = -8 * FTU                # BACK_THRESHOLD (App. A)
+DP = 1e-4                          # for_drive, 0.1 mm per tick (App. A)
+# Tolerances of 1e-18…1e-9 are float64 round-off (ε = 2.2e-16) on the numbers compared: steps of 1e-4 m, sums
+# over up to thousands of ticks, forces of tens of newtons.
 
 
 # --- helpers ------------------------------------------------------------------------------------------------
@@ -141,7 +143,7 @@ def test_approach_speed_falls_linearly_to_zero_at_minus_threshold() -> None:
 def test_approach_declares_contact_at_exact_tick_of_scripted_ramp() -> None:
     offset = np.array([1.5, -0.5, 4.0])
     ramp = 7.0                                          # N per tick of reaction force along −Z
-    expected_tick = math.ceil(F_THR / ramp)             # 69.505 / 7 → 10
+    expected_tick = math.ceil(F_THR / ramp)             # 69.50 N / 7 N → 10
     m = approach()
 
     def fn(i: int, p: Arr, r: Arr) -> Arr:
@@ -200,7 +202,9 @@ def test_approach_spring_closed_loop_converges_to_threshold_penetration() -> Non
     assert forces.max() <= F_THR                         # never above the threshold without latency
     penetration = sum(s.dp[2] for s in steps) - d
     assert abs(penetration - F_THR / k) < 1e-9
-    assert steps[-1].dp[2] < 1e-12                       # speed → 0
+    # speed → 0: in contact each step is (1 − K·k) = (1 − ΔP·k/F_thr) ≈ 0.971 of the last, so ~3000 ticks shrink it
+    # by e^−80 or so
+    assert steps[-1].dp[2] < 1e-12
     # geometric approach: δF → −F_thr but never reaches it, so only the budget ends the thesis's law
     assert fin.reason == "budget" and not fin.ok
     assert abs(fin.data["delta_force"] + F_THR) < 1e-6
@@ -224,7 +228,8 @@ def test_approach_from_settings_and_validation() -> None:
     assert abs(m.increment - s.speed * PERIOD) < 1e-18
     assert m.force_threshold == s.force_threshold and m.max_ticks == s.max_ticks
     out = m.step(tick(0))
-    assert isinstance(out, Step) and abs(out.dp[2] - 0.0036 * 0.028) < 1e-15
+    # ApproachSettings' default speed, the thesis's 3.6 mm/s (§6.5.1), over one period
+    assert isinstance(out, Step) and abs(out.dp[2] - 3.6e-3 * PERIOD) < 1e-15
     with pytest.raises(ValueError):
         approach(direction=(0, 0, 0))
     with pytest.raises(ValueError):
@@ -341,7 +346,7 @@ def test_rotation_stall_ends_a_remaining_axis_with_a_tiny_component() -> None:
 
 def test_rotation_max_angle_and_budget() -> None:
     fin, steps, _ = run(level(increment=0.01, max_angle=0.045), zero_wrench)
-    assert fin.reason == "max angle" and not fin.ok and len(steps) == 5
+    assert fin.reason == "max angle" and not fin.ok and len(steps) == math.ceil(0.045 / 0.01)
     assert fin.data["angle"] >= 0.045
     fin, steps, _ = run(level(max_ticks=7), zero_wrench)
     assert fin.reason == "budget" and not fin.ok and fin.data["ticks"] == 7 and len(steps) == 7
@@ -407,7 +412,9 @@ def plate_wrench(frame: Arr, r: Arr, k_point: float) -> Arr:
 def test_about_contact_sign_brings_far_side_down_and_levels() -> None:
     m = RotationalAccommodation.about_contact(C, DR, T_THR, 0.35, 100)
     far = -C
-    assert surface_gap(far) > 0.004 and abs(surface_gap(C)) < 1e-15
+    # the far side, a diameter from c, is 2·R·sin(atan α) above the surface
+    assert surface_gap(far) == pytest.approx(2 * PLATE_R * ALPHA / math.sqrt(1 + ALPHA**2), abs=1e-15)
+    assert abs(surface_gap(C)) < 1e-15
     theta = math.atan(ALPHA)
     T_plus = pose_about(m.frame, theta * m.axis)
     T_minus = pose_about(m.frame, -theta * m.axis)
@@ -416,7 +423,10 @@ def test_about_contact_sign_brings_far_side_down_and_levels() -> None:
     gaps = [surface_gap(T_plus[:3, :3] @ q + T_plus[:3, 3]) for q in PLATE]
     assert max(abs(g) for g in gaps) < 1e-15               # flush after turning atan(α) about +u
     gaps_minus = [surface_gap(T_minus[:3, :3] @ q + T_minus[:3, 3]) for q in PLATE]
-    assert min(gaps_minus) >= -1e-15 and max(gaps_minus) > 1.9 * max(surface_gap(q) for q in PLATE)
+    # turned the other way the tilt doubles: a point at distance l = R − ĉ·q from the contact line has the gap
+    # l·sin θ level, l·sin 2θ turned, so every gap grows by sin 2θ / sin θ = 2·cos θ
+    assert min(gaps_minus) >= -1e-15
+    assert max(gaps_minus) == pytest.approx(2 * math.cos(theta) * max(surface_gap(q) for q in PLATE), rel=1e-12)
     # pressed beyond flush, the surface's torque about the contact point opposes u
     over = plate_wrench(m.frame, 1.1 * theta * m.axis, 1e4)
     assert float(over[3:] @ m.axis) < 0
@@ -429,7 +439,12 @@ def test_about_contact_closed_loop_levels_the_plate() -> None:
     r = sum(s.dr for s in steps)
     normal = exp_so3(r) @ np.array([0.0, 0.0, 1.0])
     residual_tilt = math.atan2(np.linalg.norm(np.cross(normal, SURF_N)), normal @ SURF_N)
-    assert residual_tilt < 0.02 * math.atan(ALPHA)
+    # The stop is on torque, so the plate ends turned past flush by δ: every point at distance l = R − ĉ·q from
+    # the contact line is pressed in l·sin δ and pushes back with k·l·sin δ on a lever l·cos δ, a torque
+    # k·Σl²·sin 2δ / 2, and the law stops between (1 − stall_fraction)·T_thr and T_thr (its step vanishes there).
+    k_sum = 1e4 * sum((PLATE_R - float(C_DIR @ q)) ** 2 for q in PLATE)
+    past_flush = [0.5 * math.asin(2 * t / k_sum) for t in (T_THR * (1 - 1e-6), T_THR)]
+    assert past_flush[0] * (1 - 1e-9) <= residual_tilt <= past_flush[1] * (1 + 1e-9)  # 1e-9: round-off
     assert float(-ws[-1][3:] @ m.axis) >= T_THR * (1 - 1e-6) - 1e-12
     # the wrong way round lifts the whole plate off: nothing resists, the angle limit ends it
     wrong = RotationalAccommodation(-m.axis, DR, T_THR, 0.1, 2000, m.frame)
@@ -467,7 +482,7 @@ def test_backdrive_relieves_spring_contact_at_threshold() -> None:
     # contact force after n backed steps: k·(pen0 − n·inc); relieved at the first n with −k(pen0 − n·inc) ≥ −8 FTU
     n = next(n for n in range(1000) if -k * max(0.0, pen0 - n * BACK_INC) >= BACK_THR)
     assert fin.reason == "relieved" and fin.ok
-    assert fin.data["ticks"] == n == len(steps) == 30
+    assert fin.data["ticks"] == n == len(steps) == math.ceil((F_THR + BACK_THR) / (k * BACK_INC))  # 29.2 → 30
     assert BACK_THR <= fin.data["delta_force"] < 0.0       # relieved but still in contact
     assert -ws[n - 1][2] + ref[2] > -BACK_THR              # the tick before was not yet relieved
     assert all(s.dp[2] == -BACK_INC for s in steps)
@@ -546,7 +561,8 @@ def test_dff_settles_on_residual_from_reference() -> None:
     contact = wrench((0.0, 0.0, -60.0), (0.0, 0.3, 0.0))
     # first-tick reference: a steady contact wrench is a zero residual → settled after settle_ticks
     fin, steps, _ = run(dff(settle_ticks=4), lambda i, p, r: contact)
-    assert fin.reason == "settled" and fin.data["ticks"] == 3 and all(np.all(s.dp == 0) for s in steps)
+    # ticks 0..3: the 4 settle_ticks, the reference tick included
+    assert fin.reason == "settled" and fin.data["ticks"] == 4 - 1 and all(np.all(s.dp == 0) for s in steps)
     # contact-free reference: the same wrench is a residual contact force → it keeps relieving, never settles
     fin, steps, _ = run(dff(settle_ticks=4, max_ticks=50, reference_wrench=np.zeros(6)), lambda i, p, r: contact)
     assert fin.reason == "budget" and not fin.ok and len(steps) == 50
@@ -555,7 +571,7 @@ def test_dff_settles_on_residual_from_reference() -> None:
     seq = [0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 0.0, 0.0]
     fin, steps, _ = run(dff(settle_ticks=4, reference_wrench=np.zeros(6)),
                         lambda i, p, r: wrench((0, 0, seq[i])))
-    assert fin.reason == "settled" and fin.data["ticks"] == 7
+    assert fin.reason == "settled" and fin.data["ticks"] == 3 + 4  # 4 quiet ticks after the one at tick 3
 
 
 def test_dff_from_settings_and_feedforward() -> None:
@@ -607,8 +623,10 @@ def test_move_arrives_within_limits(shape: str) -> None:
         T = max(Lp / 0.02 + 0.02 / 0.1 if Lp >= 0.02**2 / 0.1 else 2 * math.sqrt(Lp / 0.1),
                 Lr / 0.2 + 0.2 / 0.1 if Lr >= 0.2**2 / 0.1 else 2 * math.sqrt(Lr / 0.1))
     else:
-        T = max(1.875 * Lp / 0.02, math.sqrt(5.7735027 * Lp / 0.1), 1.875 * Lr / 0.2, math.sqrt(5.7735027 * Lr / 0.1))
-    assert abs(m.duration - T) < 1e-6
+        # minimum jerk (Flash & Hogan 1985): peak speed 15/8·L/T, peak acceleration 10/√3·L/T²
+        v, a = 15 / 8, 10 / math.sqrt(3)
+        T = max(v * Lp / 0.02, math.sqrt(a * Lp / 0.1), v * Lr / 0.2, math.sqrt(a * Lr / 0.1))
+    assert abs(m.duration - T) < 1e-12
     assert fin.data["ticks"] == len(steps) == math.ceil(T / PERIOD)
     cross = np.cross(np.array([s.dp for s in steps]), tp - p0)
     assert np.max(np.linalg.norm(cross, axis=1)) < 1e-15
@@ -625,7 +643,9 @@ def test_move_peak_step_reaches_but_never_exceeds_speed() -> None:
     m = move((0.0, 0.0, 0.1), shape="minimum_jerk")
     _, steps, _ = run(m, zero_wrench)
     dp = np.array([np.linalg.norm(s.dp) for s in steps])
-    assert 0.99 * 0.02 * PERIOD < dp.max() <= 0.02 * PERIOD
+    # The speed profile is (4s(1 − s))² of its peak, 1 − 8e² at e from the middle: the tick nearest the peak,
+    # at most half a tick (Δs = period/T) off it, averages to at least 1 − 8·(Δs²/4 + Δs²/12) = 1 − 8/3·Δs².
+    assert (1 - 8 / 3 * (PERIOD / m.duration) ** 2) * 0.02 * PERIOD < dp.max() <= 0.02 * PERIOD
 
 
 def test_move_catches_up_after_clipped_setpoints_without_exceeding_speed() -> None:
@@ -647,7 +667,8 @@ def test_move_zero_length_finishes_immediately_and_budget() -> None:
     out = move((0.01, 0.0, 0.0)).step(tick(0, p=(0.01, 0.0, 0.0)))
     assert isinstance(out, Finished) and out.reason == "arrived" and out.ok and out.data["ticks"] == 0
     fin, steps, _ = run(move((0.0, 0.0, 0.1), max_ticks=4), zero_wrench)
-    assert fin.reason == "budget" and not fin.ok and len(steps) == 4 and fin.data["error_p"] > 0.09
+    # 4 ticks of at most speed × period each leave at least 0.1 m − 4·0.56 mm
+    assert fin.reason == "budget" and not fin.ok and len(steps) == 4 and fin.data["error_p"] > 0.1 - 4 * 0.02 * PERIOD
     s = MoveSettings()
     m = PositionMove.from_settings(s, PERIOD, (0.0, 0.0, 0.01))
     assert m.shape == s.shape and m.speed == s.speed and m.max_ticks == s.max_ticks

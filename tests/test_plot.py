@@ -14,7 +14,17 @@ from click.testing import CliRunner
 
 from ftgrasp.cli import cli
 from ftgrasp.errors import ConfigError
-from ftgrasp.plot import FIGURES, Segment, motion_segments, read_thresholds, tilt_deg, write_figures
+from ftgrasp.plot import (
+    DPI,
+    FIGSIZE,
+    FIGURES,
+    PATH_FIGSIZE,
+    Segment,
+    motion_segments,
+    read_thresholds,
+    tilt_deg,
+    write_figures,
+)
 from ftgrasp.profile import load_profile
 from ftgrasp.record import Recorder, read_session
 
@@ -80,11 +90,15 @@ def test_four_figures_are_written_as_readable_pngs(session: Path) -> None:
     paths = [Path(line) for line in result.stdout.splitlines()]
     assert paths == [session / name for name in FIGURES]
     for path in paths:
+        # the size ftgrasp.plot declares: FIGSIZE (PATH_FIGSIZE for the three stacked axes of path.png) at DPI
+        size = PATH_FIGSIZE if path.name == "path.png" else FIGSIZE
         width, height = _png_size(path)
-        assert width >= 600 and height >= 600, (path.name, width, height)
+        assert (width, height) == (round(size[0] * DPI), round(size[1] * DPI)), path.name
         image = imread(path)
         assert image.shape[:2] == (height, width)
-        assert float(np.std(image)) > 0.01  # not a blank canvas
+        # not a blank canvas: both matplotlib's white figure and its black text and axes (rcParams defaults)
+        rgb = image[..., :3]
+        assert rgb.max() == 1.0 and rgb.min() == 0.0, path.name
 
 
 def test_motion_boundaries_are_the_motion_changes_in_the_ticks(session: Path) -> None:
@@ -124,7 +138,7 @@ def test_thresholds_are_the_profiles_values(session: Path) -> None:
 
 def test_tilt_is_the_angle_of_tool_z() -> None:
     assert tilt_deg([0.1], [0.0], [0.0])[0] == pytest.approx(math.degrees(0.1))
-    assert tilt_deg([0.03], [0.04])[0] == pytest.approx(math.degrees(0.05))
+    assert tilt_deg([0.03], [0.04])[0] == pytest.approx(math.degrees(0.05))  # |(0.03, 0.04)| = 0.05 rad
     assert tilt_deg([0.0], [0.0], [0.7])[0] == pytest.approx(0.0, abs=1e-9)  # a turn about Z does not tilt Z
     # exact for a combined rotation: tilt = acos(R_zz)
     r = np.array([0.2, -0.1, 0.5])

@@ -23,9 +23,9 @@ def test_rows_are_on_disk_before_close(tmp_path: Path) -> None:
     rec = _write(tmp_path, 5)
     log = read_session(tmp_path)  # not closed yet: everything written so far is readable
     assert len(log) == 5
-    assert log.columns["sp_x"][4] == pytest.approx(4e-4)
-    assert log.columns["lateness_ms"][3] == pytest.approx(0.3)
-    assert np.isnan(log.columns["opening"][1]) and log.columns["opening"][2] == pytest.approx(0.04)
+    assert log.columns["sp_x"][4] == pytest.approx(4 * 1e-4)  # row 4's setpoint, i·1e-4
+    assert log.columns["lateness_ms"][3] == pytest.approx(0.0001 * 3 * 1e3)  # row 3: written in s, read in ms
+    assert np.isnan(log.columns["opening"][1]) and log.columns["opening"][2] == pytest.approx(0.04)  # odd rows: None
     rec.event("fault", 0.14, message="x", evidence={"force_N": np.float64(412.0)})
     rec.close({"ok": False})
     rec.close()

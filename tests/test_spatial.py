@@ -37,6 +37,9 @@ from ftgrasp.spatial import (
 F64 = NDArray[np.float64]
 FAST = settings(max_examples=200, deadline=None)
 POSES = settings(max_examples=100, deadline=None)  # two random poses per example: half the count, same time
+# Tolerances are float64 round-off (ε = 2.2e-16): 1e-15…1e-12 on a few products of O(1) numbers, 1e-9 where
+# wrenches of up to 200 N go through 0.5 m levers and two or three transforms (200·0.5·ε·10³ ≈ 2e-11), 1e-6 on
+# the power, a sum of six products of up to 200 × 200.
 E_TOOL = transform(p=[0.0, 0.0, 0.1624])  # flange → finger-bottom frame S of the testbed (m)
 
 
@@ -158,7 +161,7 @@ def test_angles_hand_cases() -> None:
     assert tilt(np.eye(3), rot_z(1.0)) == pytest.approx(0.0, abs=1e-15)  # spinning about z does not tilt
     assert tilt(np.eye(3), rot_y(1e-8)) == pytest.approx(1e-8, rel=1e-6)
     d, a = pose_error(transform(rot_z(0.5), [0.0, 0.0, 0.1]), transform(rot_z(0.8), [0.03, 0.04, 0.1]))
-    assert (d, a) == pytest.approx((0.05, 0.3))
+    assert (d, a) == pytest.approx((0.05, 0.3))  # |(0.03, 0.04)| and 0.8 − 0.5
 
 
 def test_log_so3_at_and_near_pi() -> None:
@@ -294,7 +297,11 @@ def test_first_order_delta_agrees_to_second_order(pu: F64, ru: F64, scale: float
     p, r = 0.01 * pu, scale * ru
     size = float(np.linalg.norm(p) + np.linalg.norm(r))
     diff = float(np.linalg.norm(delta_exact(p, r) - delta_first_order(p, r)))
-    assert diff <= 1.0 * size**2 + 4e-16  # + a few ulps of the unit entries
+    # the second-order remainder: [r]×²/2 in the rotation (Frobenius norm |r|²/√2) and [r]×·p/2 in the
+    # translation (≤ |r||p|/2), together ≤ size²/√2 < size²; + a few ulps of the unit entries
+    assert diff <= 1.0 * size**2 + 4e-16
     assume(float(np.linalg.norm(r)) > 1e-4)  # the ratio needs a difference well above rounding
     half = float(np.linalg.norm(delta_exact(p / 2, r / 2) - delta_first_order(p / 2, r / 2)))
-    assert half / diff == pytest.approx(0.25, abs=0.01)  # halving the arguments quarters the error
+    # halving the arguments quarters the error; the third-order terms ([r]×³/6, |r|/3 of the second-order ones)
+    # move the ratio by about |r|/24, under 0.01 for |r| ≤ 0.1·√3
+    assert half / diff == pytest.approx(0.25, abs=0.01)

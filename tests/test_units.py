@@ -12,18 +12,24 @@ from ftgrasp.errors import ConfigError, UnitError
 from ftgrasp.quantities import Angle, Force, Speed, Time
 from ftgrasp.units import KINDS, format_si, to_si
 
+#: 1 FTU = 5 ounce-force (thesis §6.1.3): the avoirdupois ounce is 28.349523125 g and the inch 0.0254 m exactly
+#: (international yard and pound, 1959), standard gravity 9.80665 m/s² (3rd CGPM, 1901).
+FTU = 5 * 0.028349523125 * 9.80665  # N, 1.3901
+INCH = 0.0254  # m
+
 
 # --- the thesis's own units --------------------------------------------------------------------------------
 def test_ftu_is_five_ounce_force() -> None:
-    assert to_si("1 FTU", "force") == pytest.approx(1.3901, abs=1e-4)
-    assert to_si("50 FTU", "force") == pytest.approx(69.503, abs=1e-3)  # FOR_THRESHOLD
-    assert to_si("-8 FTU", "force") == pytest.approx(-11.121, abs=1e-3)  # BACK_THRESHOLD
+    assert to_si("1 FTU", "force") == pytest.approx(FTU, rel=1e-12)
+    assert to_si("1 FTU", "force") == pytest.approx(1.3901, abs=5e-5)  # as thesis-numbers.md rounds it
+    assert to_si("50 FTU", "force") == pytest.approx(50 * FTU, rel=1e-12)  # FOR_THRESHOLD, 69.50 N
+    assert to_si("-8 FTU", "force") == pytest.approx(-8 * FTU, rel=1e-12)  # BACK_THRESHOLD, −11.12 N
 
 
 def test_ltu_is_a_quarter_ftu_inch() -> None:
-    assert to_si("1 LTU", "torque") == pytest.approx(1.3901 * 0.0254 / 4, rel=1e-4)
-    assert to_si("200 LTU", "torque") == pytest.approx(1.766, abs=1e-3)  # ROT_THRESHOLD
-    assert to_si("200 LTU", "torque") == pytest.approx(to_si("50 FTU", "force") * 0.0254, rel=1e-12)
+    assert to_si("1 LTU", "torque") == pytest.approx(FTU * INCH / 4, rel=1e-12)  # x = −(Ty·4)/Fz in inches
+    assert to_si("200 LTU", "torque") == pytest.approx(200 * FTU * INCH / 4, rel=1e-12)  # ROT_THRESHOLD, 1.765 N·m
+    assert to_si("200 LTU", "torque") == pytest.approx(to_si("50 FTU", "force") * INCH, rel=1e-12)
 
 
 # --- quantity strings ---------------------------------------------------------------------------------------
@@ -33,11 +39,11 @@ def test_ltu_is_a_quarter_ftu_inch() -> None:
         ("3.6 mm/s", "speed", 0.0036),
         ("11.1 deg", "angle", math.radians(11.1)),
         ("28 ms", "time", 0.028),
-        ("0.37 in", "length", 0.009398),
-        ("5 lb", "mass", 2.26796185),
+        ("0.37 in", "length", 0.37 * INCH),  # Table 3.1 case I
+        ("5 lb", "mass", 5 * 0.45359237),     # the PUMA's payload (§3.2); 1 lb = 0.45359237 kg exactly
         ("20 N/mm", "stiffness", 20_000.0),
         ("104 Hz", "frequency", 104.0),
-        ("5 bar", "pressure", 5e5),
+        ("5 bar", "pressure", 5e5),            # 1 bar = 1e5 Pa
         ("1 deg/s", "angular_speed", math.radians(1.0)),
         ("  28 ms  ", "time", 0.028),
     ],
@@ -159,8 +165,8 @@ class _Motion(BaseModel):
 
 def test_quantity_fields_store_si_and_dump_with_units() -> None:
     m = _Motion(speed="0.1 mm/(28 ms)", threshold="50 FTU", tilt="11.1 deg")
-    assert m.speed == pytest.approx(0.0035714285714, rel=1e-9)
-    assert m.threshold == pytest.approx(69.5035, abs=1e-4)
+    assert m.speed == pytest.approx(0.1e-3 / 0.028, rel=1e-12)
+    assert m.threshold == pytest.approx(50 * FTU, rel=1e-12)
     shown = m.model_dump(context={"units": True})
     assert shown["period"] == "28 ms"
     assert shown["tilt"] == "11.1 deg"
