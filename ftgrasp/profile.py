@@ -31,6 +31,7 @@ from ftgrasp.quantities import (
     Length,
     Mass,
     Number,
+    PoseError,
     Speed,
     Time,
     Torque,
@@ -310,15 +311,8 @@ class MotionSettings(Section):
 
 
 # --- the strategy --------------------------------------------------------------------------------------
-class PoseErrorSettings(Section):
+class PoseErrorSettings(PoseError, Section):
     """A pose error of the fixture on each axis: dx, dy, dz (m) and rx, ry, rz (rad)."""
-
-    dx: Length = 0.0
-    dy: Length = 0.0
-    dz: Length = 0.0
-    rx: Angle = 0.0
-    ry: Angle = 0.0
-    rz: Angle = 0.0
 
 
 def _table_3_1() -> PoseErrorSettings:

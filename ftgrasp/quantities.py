@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any
 
-from pydantic import BeforeValidator, PlainSerializer, SerializationInfo
+from pydantic import BaseModel, BeforeValidator, ConfigDict, PlainSerializer, SerializationInfo
 from pydantic_core import PydanticCustomError
 
 from ftgrasp.errors import UnitError
@@ -73,3 +73,17 @@ Number = Annotated[float, BeforeValidator(_parser("dimensionless")), PlainSerial
 Vec3Length = tuple[Length, Length, Length]
 Vec3Angle = tuple[Angle, Angle, Angle]
 Vec3 = tuple[Number, Number, Number]
+
+
+class PoseError(BaseModel):
+    """A pose error on each axis: translations dx, dy, dz (m), then rotations rx, ry, rz (rad), each accepting a
+    quantity with its unit. The strategy's tolerances and a simulated fixture's error are both one."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    dx: Length = 0.0
+    dy: Length = 0.0
+    dz: Length = 0.0
+    rx: Angle = 0.0
+    ry: Angle = 0.0
+    rz: Angle = 0.0

@@ -19,7 +19,7 @@ from drivers.twin.lug import LugOptions
 from drivers.twin.physics import AXES, draw_pose_error
 from drivers.twin.puma_urdf import PLATE_SIZE
 from drivers.twin.sensor_model import ModelName, TestbedSensorOptions
-from ftgrasp.quantities import Angle, Frequency, Length, Mass, Number, Stiffness
+from ftgrasp.quantities import Frequency, Length, Mass, Number, PoseError, Stiffness
 
 INCH = 0.0254  # m
 SceneName = Literal["lug", "pin", "block"]
@@ -28,19 +28,6 @@ SCENES: tuple[SceneName, ...] = ("lug", "pin", "block")
 #: axis stays clear of the PUMA's singularities from the default start (`TwinArmOptions`); Table 3.1's largest
 #: bound, rx 11.1°, is 0.56 of it.
 MAX_TILT = math.radians(20.0)
-
-
-class PoseError(BaseModel):
-    """A fixture's pose error in its nominal frame: translation (m) then rotations (rad), see `physics`."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    dx: Length = 0.0
-    dy: Length = 0.0
-    dz: Length = 0.0
-    rx: Angle = 0.0
-    ry: Angle = 0.0
-    rz: Angle = 0.0
 
 
 def table_3_1() -> PoseError:
