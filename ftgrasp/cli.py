@@ -307,7 +307,8 @@ def _run(command: str, kw: dict[str, Any], body: Callable[[Any], list[Any]], goa
         with view if view is not None else contextlib.nullcontext():
             steps = body(session)
         report.measure()
-    summary, lines = report.finish(steps, goal)
+    # After a fault the body returned nothing: the steps it finished before it, with their evidence, are kept.
+    summary, lines = report.finish(steps or list(session.steps), goal)
     if session.folder is not None:
         if profile.record.figures:
             summary["figures"] = _figures(session.folder, lines)

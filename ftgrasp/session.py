@@ -89,6 +89,8 @@ class Session:
         self.recorder: Recorder | None = None
         self.folder: Path | None = None
         self.results: list[dict[str, Any]] = []
+        #: The strategy's step results so far, in order (`ftgrasp.strategy.approach.finished` records them).
+        self.steps: list[Any] = []
         self.stats: list[LoopStats] = []
         self.fault: dict[str, Any] | None = None
         self.sim_time0 = 0.0
@@ -329,6 +331,11 @@ class Session:
                     self.observers.remove(observer)
                 self._event("observer error", error=str(exc))
 
+    def record_step(self, result: Any) -> None:
+        """Keep a strategy step's result (a `StepResult`) as it ends, and log it as a ``step`` event."""
+        self.steps.append(result)
+        self._event("step", step=result.step, ok=result.ok, reason=result.reason)
+
     def note(self, event: str, **data: Any) -> None:
         """Record an event of the strategy's (e.g. the contact identified) in the session log."""
         self._event(event, **data)
@@ -394,7 +401,8 @@ class Session:
         out: dict[str, Any] = {
             "command": self.command, "profile": self.profile.name, "ok": self.fault is None and all(
                 r["ok"] for r in self.results if r["motion"] != "hold"),
-            "motions": self.results, "fault": self.fault, "loop": self.loop_summary(),
+            "motions": self.results, "steps": [step.as_dict() for step in self.steps], "fault": self.fault,
+            "loop": self.loop_summary(),
             "folder": str(self.folder) if self.folder else None,
         }
         return out

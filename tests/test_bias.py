@@ -31,6 +31,17 @@ def test_bias_refused_when_moving_or_touching() -> None:
         compute_bias(ramp, max_force_spread=2.0, max_torque_spread=0.05)
     assert "not at rest" in str(info.value)
     assert info.value.evidence["force_spread_N"] == pytest.approx(np.std(ramp[:, 2]), rel=1e-9)
+    # The message names the quantity that failed and the key that governs it, and only that one.
+    assert f"force spread {np.std(ramp[:, 2]):.3g} N" in str(info.value)  # a 0-30 N ramp's std: 9.1 N
+    assert "raise bias.max_force_spread" in str(info.value)
+    assert "torque" not in str(info.value) and info.value.evidence["failed"] == ["bias.max_force_spread"]
+    twisted = np.zeros((20, 6))
+    twisted[:, 5] = np.linspace(0.0, 1.0, 20)  # a torque that changes: the tool turning against something
+    with pytest.raises(BiasRefused) as info:
+        compute_bias(twisted, max_force_spread=2.0, max_torque_spread=0.05)
+    assert f"torque spread {np.std(twisted[:, 5]):.3g} N*m" in str(info.value)
+    assert str(info.value).endswith("raise bias.max_torque_spread")
+    assert "force spread" not in str(info.value)
     with pytest.raises(BiasRefused, match="NaN"):
         compute_bias(np.full((3, 6), np.nan), 2.0, 0.05)
 

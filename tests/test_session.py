@@ -199,3 +199,27 @@ def test_a_driver_exception_is_a_fault_that_names_the_driver(tmp_path: Path) -> 
     # (which finishes it), then the approach writes once a tick from tick 0; the write that fails is not logged.
     bias_writes = profile.bias.samples - 1
     assert log.motion[-1] == "approach" and log.ticks[-1] == fail_at - bias_writes - 2
+
+
+def test_a_fault_keeps_the_steps_finished_before_it_with_their_evidence(tmp_path: Path) -> None:
+    # A clean level on the kinematic cell, then the same with the arm's bus failing in the relieve after identify:
+    # the JSON and summary.json still list open, approach and identify with the identified point, then the fault.
+    from click.testing import CliRunner
+
+    from ftgrasp.cli import cli
+
+    args = ["level", "--profile", "sim", "--json"]
+    clean = json.loads(CliRunner().invoke(cli, [*args, "--out", str(tmp_path / "clean")]).output)
+    # A motion writes a setpoint on every tick but its last (which finishes it): count the writes up to the relieve.
+    before = sum(m["ticks"] - 1 for m in clean["motions"][:clean["motions"].index(
+        next(m for m in clean["motions"] if m["motion"] == "backdrive"))])
+    result = CliRunner().invoke(cli, [*args, "--out", str(tmp_path / "fault"),
+                                      "--set", f"drivers.arm.options.fail_write_at={before + 10}"])
+    assert result.exit_code == 1
+    faulted = json.loads(result.output)
+    assert [s["step"] for s in faulted["steps"]] == ["open", "approach", "identify"]
+    assert faulted["fault"]["message"].startswith("driver fault: sim-arm: bus off")
+    identify = {s["step"]: s for s in clean["steps"]}["identify"]
+    assert faulted["steps"][-1] == identify and faulted["contact_point_mm"] == clean["contact_point_mm"]
+    written = json.loads((Path(faulted["folder"]) / "summary.json").read_text())
+    assert written["steps"] == faulted["steps"] and written["fault"] == faulted["fault"]

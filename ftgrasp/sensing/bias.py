@@ -31,11 +31,18 @@ def compute_bias(samples: Array, max_force_spread: float, max_torque_spread: flo
         raise BiasRefused("bias refused: a sample contains NaN or inf", {"samples": int(data.shape[0])})
     spread = data.std(axis=0) if data.shape[0] > 1 else np.zeros(6)
     f_spread, t_spread = float(spread[:3].max()), float(spread[3:].max())
-    if f_spread > max_force_spread or t_spread > max_torque_spread:
+    failed = []
+    if f_spread > max_force_spread:
+        failed.append((f"force spread {f_spread:.3g} N over the limit {max_force_spread:.3g} N",
+                       "bias.max_force_spread"))
+    if t_spread > max_torque_spread:
+        failed.append((f"torque spread {t_spread:.3g} N*m over the limit {max_torque_spread:.3g} N*m",
+                       "bias.max_torque_spread"))
+    if failed:
         raise BiasRefused(
-            f"bias refused: the sensor is not at rest (force spread {f_spread:.3g} N, limit {max_force_spread:.3g} N;"
-            f" torque spread {t_spread:.3g} N*m, limit {max_torque_spread:.3g} N*m); stop the arm and move it out"
-            " of contact, or raise bias.max_force_spread",
-            {"force_spread_N": f_spread, "torque_spread_Nm": t_spread, "samples": int(data.shape[0])})
+            f"bias refused: the sensor is not at rest ({'; '.join(what for what, _ in failed)}); stop the arm and "
+            f"move it out of contact, or raise {' and '.join(key for _, key in failed)}",
+            {"force_spread_N": f_spread, "torque_spread_Nm": t_spread, "samples": int(data.shape[0]),
+             "failed": [key for _, key in failed]})
     mean: Array = data.mean(axis=0)
     return mean

@@ -28,6 +28,14 @@ class StepResult:
         return {"step": self.step, "ok": self.ok, "reason": self.reason, "evidence": self.evidence}
 
 
+def finished(session: Session, step: str, ok: bool, reason: str, evidence: dict[str, Any] | None = None) -> StepResult:
+    """The result of a step that has just ended, recorded on the session (`Session.steps`) as it ends: a fault
+    later in the sequence then still reports every step finished before it, with its evidence."""
+    result = StepResult(step, ok, reason, evidence if evidence is not None else {})
+    session.record_step(result)
+    return result
+
+
 def approach_motions(profile: Profile) -> tuple[TranslationalAccommodation, Backdrive]:
     """The approach and the backdrive of ``profile``, built together before either runs: a parameter a law
     refuses must not stop a sequence half-way, with the tool pressing on the part."""
@@ -42,9 +50,9 @@ def approach(session: Session, relieve: bool = True) -> list[StepResult]:
     forward, back = approach_motions(session.profile)
     session.take_bias()
     contact = session.run(forward)
-    results = [StepResult("approach", contact.ok, contact.reason, dict(contact.data))]
+    results = [finished(session, "approach", contact.ok, contact.reason, dict(contact.data))]
     if not contact.ok or not relieve:
         return results
     relief = session.run(back)
-    results.append(StepResult("relieve", relief.ok, relief.reason, dict(relief.data)))
+    results.append(finished(session, "relieve", relief.ok, relief.reason, dict(relief.data)))
     return results

@@ -38,7 +38,7 @@ from ftgrasp.control.grasp import FingerClose
 from ftgrasp.control.move import PositionMove
 from ftgrasp.hal import GripperCommand
 from ftgrasp.session import Hold, Session
-from ftgrasp.strategy.approach import StepResult
+from ftgrasp.strategy.approach import StepResult, finished
 from ftgrasp.strategy.level import level
 
 AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
@@ -83,7 +83,7 @@ def _evidence_change(change: dict[str, float]) -> dict[str, Any]:
 def wait_gripper(session: Session, command: GripperCommand, step: str) -> StepResult:
     """Command the gripper and wait for its end switch (open) or for the fingers to stop (close)."""
     if session.gripper is None:
-        return StepResult(step, False, "no gripper", {"note": "this profile has no drivers.gripper"})
+        return finished(session, step, False, "no gripper", {"note": "this profile has no drivers.gripper"})
     p = session.profile
     session.gripper_command(command)
     period = p.loop.period
@@ -97,25 +97,26 @@ def wait_gripper(session: Session, command: GripperCommand, step: str) -> StepRe
         ticks += chunk
         g = session.gripper.read()
         if not g.pressure_ok:
-            return StepResult(step, False, "supply pressure lost", {"opening": g.opening,
-                                                                    "after_s": round(ticks * period, 3)})
+            return finished(session, step, False, "supply pressure lost", {"opening": g.opening,
+                            "after_s": round(ticks * period, 3)})
         if command is GripperCommand.OPEN and g.open_switch:
-            return StepResult(step, True, "open", {"opening": g.opening, "after_s": round(ticks * period, 3)})
+            return finished(session, step, True, "open", {"opening": g.opening, "after_s": round(ticks * period, 3)})
         if command is GripperCommand.CLOSE:
             if g.closed_switch:
-                return StepResult(step, True, "closed", {"opening": g.opening, "after_s": round(ticks * period, 3)})
+                return finished(session, step, True, "closed",
+                                {"opening": g.opening, "after_s": round(ticks * period, 3)})
             if g.opening is not None and last is not None and abs(g.opening - last) < 1e-5:
                 still += 1
                 if still >= 2:
-                    return StepResult(step, True, "stopped", {"opening": g.opening,
-                                                              "after_s": round(ticks * period, 3)})
+                    return finished(session, step, True, "stopped", {"opening": g.opening,
+                                    "after_s": round(ticks * period, 3)})
             else:
                 still = 0
             last = g.opening
     g = session.gripper.read()
-    return StepResult(step, False, "timeout", {"opening": g.opening, "open_switch": g.open_switch,
-                                               "closed_switch": g.closed_switch,
-                                               "timeout_s": p.strategy.gripper_timeout})
+    return finished(session, step, False, "timeout", {"opening": g.opening, "open_switch": g.open_switch,
+                    "closed_switch": g.closed_switch,
+                    "timeout_s": p.strategy.gripper_timeout})
 
 
 def open_for_approach(session: Session) -> list[StepResult]:
@@ -139,9 +140,9 @@ def _check(session: Session, step: str, axes: tuple[str, ...], tol: dict[str, fl
     beyond = _beyond(change, tol, axes)
     evidence = _evidence_change(change)
     if beyond:
-        return StepResult(step, False, "the lug is not where it should be: " + _describe(change, tol, beyond),
-                          evidence)
-    return StepResult(step, True, "within the design's tolerances", evidence)
+        return finished(session, step, False, "the lug is not where it should be: " + _describe(change, tol, beyond),
+                        evidence)
+    return finished(session, step, True, "within the design's tolerances", evidence)
 
 
 def check_height(session: Session) -> StepResult:
@@ -184,11 +185,11 @@ def inward(session: Session) -> StepResult:
     evidence = {k: v for k, v in end.data.items() if k in ("opening", "residual", "z_followed", "ticks", "note")}
     lost = _pressure_lost(session)
     if lost is not None:
-        return StepResult("inward finger motion", False, lost, evidence)
+        return finished(session, "inward finger motion", False, lost, evidence)
     if end.reason == "budget":
-        return StepResult("inward finger motion", False, "the fingers did not come to rest on the lug",
-                          {**evidence, "max_ticks": g.max_ticks})
-    return StepResult("inward finger motion", end.ok, end.reason, evidence)
+        return finished(session, "inward finger motion", False, "the fingers did not come to rest on the lug",
+                        {**evidence, "max_ticks": g.max_ticks})
+    return finished(session, "inward finger motion", end.ok, end.reason, evidence)
 
 
 def center(session: Session) -> StepResult:
@@ -198,9 +199,9 @@ def center(session: Session) -> StepResult:
     end = session.run(_finger_motion(session, follow=False, settle=ff, name="center"))
     evidence = {k: v for k, v in end.data.items() if k in ("residual", "ticks")}
     if not end.ok:
-        return StepResult("center", False, "the residual wrench did not settle",
-                          {**evidence, "max_ticks": ff.max_ticks})
-    return StepResult("center", True, "settled", evidence)
+        return finished(session, "center", False, "the residual wrench did not settle",
+                        {**evidence, "max_ticks": ff.max_ticks})
+    return finished(session, "center", True, "settled", evidence)
 
 
 def verify(session: Session, centred: StepResult) -> StepResult:
@@ -216,32 +217,34 @@ def verify(session: Session, centred: StepResult) -> StepResult:
     lo, hi = s.opening_window
     lost = _pressure_lost(session)
     if lost is not None:
-        return StepResult("verify", False, lost, evidence)
+        return finished(session, "verify", False, lost, evidence)
     if opening is None:
-        return StepResult("verify", False, "the gripper reports no opening: the finger positions cannot be checked",
-                          evidence)
+        return finished(session, "verify", False,
+                        "the gripper reports no opening: the finger positions cannot be checked", evidence)
     if not lo <= opening <= hi:
         why = ("a wedge or ridge is not in its groove" if opening > hi else
                "the fingers closed past the seat: the lug is not between them")
         where = "wider" if opening > hi else "narrower"
-        return StepResult("verify", False, f"finger opening {opening * 1e3:.2f} mm is {where} than a seated lug "
-                          f"gives ({lo * 1e3:.2f}–{hi * 1e3:.2f} mm): {why}", evidence)
+        return finished(session, "verify", False, f"finger opening {opening * 1e3:.2f} mm is {where} than a seated lug "
+                        f"gives ({lo * 1e3:.2f}–{hi * 1e3:.2f} mm): {why}", evidence)
     if not centred.ok:
-        return StepResult("verify", False, "the wrench did not settle", evidence)
+        return finished(session, "verify", False, "the wrench did not settle", evidence)
     beyond = _beyond(change, tol, AXES)
     if beyond:
-        return StepResult("verify", False, "implausible pose change: " + _describe(change, tol, beyond), evidence)
-    return StepResult("verify", True, "seated", evidence)
+        return finished(session, "verify", False, "implausible pose change: " + _describe(change, tol, beyond),
+                        evidence)
+    return finished(session, "verify", True, "seated", evidence)
 
 
 def _ready(session: Session) -> StepResult | None:
     """A failed "prepare" step when the grasp cannot be done here, before anything moves."""
     if session.gripper is None:
-        return StepResult("prepare", False, "no gripper", {"note": "this profile has no drivers.gripper"})
+        return finished(session, "prepare", False, "no gripper", {"note": "this profile has no drivers.gripper"})
     if session.gripper.read().opening is None:
-        return StepResult("prepare", False, "the gripper reports no finger opening: the grasp needs it to follow "
-                          "the fingers as they close and to verify the seat (3.3); use a gripper with an opening "
-                          "readout", {"driver": session.gripper.name})
+        return finished(session, "prepare", False,
+                        "the gripper reports no finger opening: the grasp needs it to follow the fingers as they "
+                        "close and to verify the seat (3.3); use a gripper with an opening readout",
+                        {"driver": session.gripper.name})
     return None
 
 
@@ -280,11 +283,11 @@ def release(session: Session) -> list[StepResult]:
         return steps
     back = PositionMove.from_settings(p.motions.move, period, (0.0, 0.0, -s.back_off))
     end = session.run(back)
-    steps.append(StepResult("back off", end.ok, end.reason, {"distance_mm": round(s.back_off * 1e3, 3)}))
+    steps.append(finished(session, "back off", end.ok, end.reason, {"distance_mm": round(s.back_off * 1e3, 3)}))
     if not end.ok:
         return steps
     rest = max(0.0, s.approach_height - s.seat_offset - s.back_off)
     depart = PositionMove.from_settings(p.motions.move, period, (0.0, 0.0, -rest))
     end = session.run(depart)
-    steps.append(StepResult("depart", end.ok, end.reason, {"distance_mm": round(rest * 1e3, 3)}))
+    steps.append(finished(session, "depart", end.ok, end.reason, {"distance_mm": round(rest * 1e3, 3)}))
     return steps

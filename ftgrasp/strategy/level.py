@@ -55,7 +55,7 @@ import numpy as np
 from ftgrasp.control.rotational import FlushAccommodation, RotationalAccommodation
 from ftgrasp.sensing.contact import estimate_contact, surface_from_settings
 from ftgrasp.session import Hold, Session
-from ftgrasp.strategy.approach import StepResult, approach_motions
+from ftgrasp.strategy.approach import StepResult, approach_motions, finished
 
 #: The event `level` records when the held samples have identified the contact (whatever the estimate said).
 CONTACT_IDENTIFIED = "contact identified"
@@ -91,14 +91,14 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     settle = flush_motion(session)  # built before anything moves: a refused parameter must not stop half-way
     session.take_bias()
     contact = session.run(forward)
-    results = [StepResult("approach", contact.ok, contact.reason, dict(contact.data))]
+    results = [finished(session, "approach", contact.ok, contact.reason, dict(contact.data))]
     if contact.ok and after_contact is not None:
         checked = after_contact(session)
         if checked is not None:
             results.append(checked)
             if not checked.ok:  # back off first: the tool must not be left pressing on the part
                 relief = session.run(back)
-                results.append(StepResult("relieve", relief.ok, relief.reason, dict(relief.data)))
+                results.append(finished(session, "relieve", relief.ok, relief.reason, dict(relief.data)))
                 return results
     if not contact.ok:
         return results
@@ -114,7 +114,7 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     session.note(CONTACT_IDENTIFIED, contact=estimate.kind.value, ok=estimate.ok, point_mm=evidence["point_mm"])
     line = estimate.kind.line
     if not estimate.ok and not (line and bool(np.all(np.isfinite(estimate.point)))):
-        results.append(StepResult("identify", False, estimate.reason or "no contact point", evidence))
+        results.append(finished(session, "identify", False, estimate.reason or "no contact point", evidence))
         return results
     turn = None
     if bool(np.all(np.abs(torque) < m.level.torque_threshold)):
@@ -130,17 +130,17 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
                                                      stall_fraction=m.level.turn_stall)
     if line:
         evidence["contact"] = estimate.kind.value
-    results.append(StepResult("identify", True, reason, evidence))
+    results.append(finished(session, "identify", True, reason, evidence))
 
     relief = session.run(back)
-    results.append(StepResult("relieve", relief.ok, relief.reason, dict(relief.data)))
+    results.append(finished(session, "relieve", relief.ok, relief.reason, dict(relief.data)))
     if not relief.ok:
         return results
     if turn is not None:
         turned = session.run(turn)
-        results.append(StepResult("turn", turned.ok, turned.reason, dict(turned.data)))
+        results.append(finished(session, "turn", turned.ok, turned.reason, dict(turned.data)))
         if not turned.ok:
             return results
     flush = session.run(settle)
-    results.append(StepResult("level", flush.ok, flush.reason, dict(flush.data)))
+    results.append(finished(session, "level", flush.ok, flush.reason, dict(flush.data)))
     return results
