@@ -82,6 +82,28 @@ class GripperState:
     commanded: GripperCommand | None = None
 
 
+@dataclass(frozen=True)
+class GripperCapabilities:
+    """What a gripper measures, so the strategy uses the evidence that exists and never needs what does not.
+
+    ``end_switches``: reed switches at the open and closed end of the stroke (most pneumatic grippers: a closed
+    switch not reached on a close means the fingers stopped on a part); ``opening``: an analog finger opening
+    (a position sensor on the cylinder: `GripperState.opening` is then a number, else None); ``opening_source``:
+    where the opening comes from, for people (e.g. "CiA 401 analog input 0x6401 sub 1, two-point calibration").
+    """
+
+    end_switches: bool = True
+    opening: bool = False
+    opening_source: str = ""
+
+    def describe(self) -> str:
+        """One line for ``ftgrasp check``."""
+        parts = ["end switches" if self.end_switches else "no end switches"]
+        parts.append(f"finger opening ({self.opening_source})" if self.opening and self.opening_source
+                     else "finger opening" if self.opening else "no opening readout")
+        return ", ".join(parts)
+
+
 class Lifecycle(enum.Enum):
     UNCONFIGURED = "unconfigured"
     INACTIVE = "inactive"
@@ -369,6 +391,11 @@ class Gripper(Driver):
     """A gripper commanded open or closed."""
 
     role: ClassVar[str] = "gripper"
+
+    def capabilities(self) -> GripperCapabilities:
+        """What this gripper measures (from its options: an opening readout is configured or not). The default is
+        a valve gripper with end switches and no opening readout; a driver that measures more says so."""
+        return GripperCapabilities()
 
     def read(self) -> GripperState:
         self._require_readable()

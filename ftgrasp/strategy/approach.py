@@ -45,6 +45,12 @@ def approach_motions(profile: Profile) -> tuple[TranslationalAccommodation, Back
     return forward, back
 
 
+def relieve_contact(session: Session, back: Backdrive) -> StepResult:
+    """The "relieve" step: backdrive along the approach until the contact force has relieved."""
+    relief = session.run(back)
+    return finished(session, "relieve", relief.ok, relief.reason, dict(relief.data))
+
+
 def approach(session: Session, relieve: bool = True) -> list[StepResult]:
     """Bias, approach until contact, and (``relieve``) back off until the contact force has relieved."""
     forward, back = approach_motions(session.profile)
@@ -53,6 +59,5 @@ def approach(session: Session, relieve: bool = True) -> list[StepResult]:
     results = [finished(session, "approach", contact.ok, contact.reason, dict(contact.data))]
     if not contact.ok or not relieve:
         return results
-    relief = session.run(back)
-    results.append(finished(session, "relieve", relief.ok, relief.reason, dict(relief.data)))
+    results.append(relieve_contact(session, back))
     return results

@@ -55,7 +55,7 @@ import numpy as np
 from ftgrasp.control.rotational import FlushAccommodation, RotationalAccommodation
 from ftgrasp.sensing.contact import estimate_contact, surface_from_settings
 from ftgrasp.session import Hold, Session
-from ftgrasp.strategy.approach import StepResult, approach_motions, finished
+from ftgrasp.strategy.approach import StepResult, approach_motions, finished, relieve_contact
 
 #: The event `level` records when the held samples have identified the contact (whatever the estimate said).
 CONTACT_IDENTIFIED = "contact identified"
@@ -97,8 +97,7 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
         if checked is not None:
             results.append(checked)
             if not checked.ok:  # back off first: the tool must not be left pressing on the part
-                relief = session.run(back)
-                results.append(finished(session, "relieve", relief.ok, relief.reason, dict(relief.data)))
+                results.append(relieve_contact(session, back))
                 return results
     if not contact.ok:
         return results
@@ -132,9 +131,8 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
         evidence["contact"] = estimate.kind.value
     results.append(finished(session, "identify", True, reason, evidence))
 
-    relief = session.run(back)
-    results.append(finished(session, "relieve", relief.ok, relief.reason, dict(relief.data)))
-    if not relief.ok:
+    results.append(relieve_contact(session, back))
+    if not results[-1].ok:
         return results
     if turn is not None:
         turned = session.run(turn)
