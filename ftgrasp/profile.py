@@ -227,6 +227,14 @@ class ApproachSettings(Bounded):
     stall_fraction: Number = Field(
         0.01, description="contact is also declared at (1 − this)·threshold: the law slows to zero exactly at the"
                           " threshold, so without overshoot it would only approach it")
+    # 50 FTU, FOR_THRESHOLD itself: until contact the force along the approach stays below 50 FTU, so a sideways
+    # force of 50 FTU means a contact normal more than 45° off the approach axis (a side face, not the part ahead).
+    # The top tilted by Table 3.1's largest bound, 11.1°, leans only tan 11.1° = 0.2 of the axial force sideways.
+    max_lateral_force: Force = Field(
+        69.5, gt=0, description="a force across the approach direction at which the approach fails (a face met"
+                                " sideways). 50 FTU, FOR_THRESHOLD: below contact the axial force is under 50 FTU,"
+                                " so this much sideways is a contact normal over 45° off the axis, where Table 3.1's"
+                                " largest tilt (11.1°) leans only 0.2 of the axial force sideways")
 
 
 class BackdriveSettings(Bounded):
@@ -235,6 +243,21 @@ class BackdriveSettings(Bounded):
     speed: Speed = Field(0.0036, gt=0, description="back_drive per period = speed × period")
     force_threshold: Force = Field(-11.12, le=0, description="BACK_THRESHOLD, −8 FTU: stop when δF relieves to this")
     max_distance: Length = Field(0.01, gt=0)
+    # 100 FTU, twice FOR_THRESHOLD: the backdrive starts from the contact's overshoot, about 500 % of 50 FTU on the
+    # testbed (6.5.2); on a top tilted by Table 3.1's 11.1° that leans 250·tan 11.1° = 49 FTU sideways. Twice
+    # that margin lets a relieving contact pass and stops a finger dragged along a face as the tool backs off.
+    max_lateral_force: Force = Field(
+        139.0, gt=0, description="a force across the approach direction at which the backdrive fails (a finger"
+                                 " dragged along a face). 100 FTU: the testbed's 500 % overshoot of 50 FTU on a top"
+                                 " tilted by Table 3.1's 11.1° leans 49 FTU sideways; this is about twice that")
+    # The relieve step's fallback (ftgrasp.strategy.approach.relieve_contact): a backdrive that ends without relief
+    # leaves the tool pressing; a position move then backs it off along −approach until the force is below
+    # |force_threshold|. 10 mm, the backdrive's own max_distance default: at the twin's 200 N/mm contact stiffness
+    # the 400 N force ceiling (limits.max_force) is 2 mm deep, so 10 mm clears any contact the limits allow.
+    back_off_distance: Length = Field(
+        0.01, gt=0, description="relieve: a backdrive that ends without relief is followed by a position move back"
+                                " along −approach (motions.move speed) up to this far, until the force is at most"
+                                " |force_threshold|")
 
 
 class LevelSettings(Bounded):
@@ -245,6 +268,12 @@ class LevelSettings(Bounded):
     max_angle: Angle = Field(0.35, gt=0)
     min_force: Force = Field(5.0, description="contact force below which no contact point is identified")
     samples: int = Field(40, ge=1, description="static samples averaged for contact identification")
+    max_friction: Number | None = Field(
+        None, gt=0, description="refuse a contact whose force leans from the finger-bottom plane's normal by more "
+                                "than atan(max_friction): a contact off the plane (a 45° finger flank) leans at "
+                                "least 45° − atan(μ); null (the default): no such check, because on the twin a "
+                                "corner of the plate on a block tilted 10° already leans 24° (the arm yields "
+                                "sideways and friction takes the load), inside a flank's range for steel's μ 0.4")
     flush_window: int = Field(
         10, ge=1, description="ticks over which the settle stage averages the torques before it calls the face flush"
                               " (0.28 s at 28 ms: force readings come in whole FTU, 0.23 N·m about the face at the"

@@ -233,3 +233,21 @@ def test_surfaces_from_profile_settings() -> None:
     assert isinstance(c, Cylinder) and c.axis == pytest.approx([0, 1, 0])
     plane = surface_from_settings(SurfaceSettings())
     assert isinstance(plane, Plane) and plane.extent is None and plane.normal == pytest.approx([0, 0, 1])
+
+
+def test_a_force_leaning_beyond_the_friction_cone_is_not_a_contact_on_the_face() -> None:
+    # 50 FTU (69.5 N) pressing on the face at (20, 10) mm of S, leaning by `lean` from the face's inward normal. A
+    # contact on the face can lean at most its friction angle; with max_friction 0.35 that is atan(0.35) = 19.3°.
+    def pressing(lean_deg: float) -> np.ndarray:
+        f = 69.5 * np.array([math.sin(math.radians(lean_deg)), 0.0, -math.cos(math.radians(lean_deg))])
+        p = np.array([0.020, 0.010, 0.0])
+        return np.tile(np.concatenate([f, np.cross(p, f)]), (20, 1))
+
+    on_face = estimate_contact(pressing(12.0), max_friction=0.35)  # a 12° tilted top: Table 3.1's corner tilt
+    assert on_face.ok and on_face.kind is ContactKind.POINT
+    np.testing.assert_allclose(on_face.point, [0.020, 0.010, 0.0], atol=1e-9)
+    flank = estimate_contact(pressing(45.0), max_friction=0.35)  # a 45° wedge flank (the lug's groove A)
+    assert not flank.ok and flank.kind is ContactKind.LEANS and not flank.kind.line
+    assert flank.reason.startswith("leans: the force leans 45.0 deg from the surface's normal")
+    assert "19.3 deg" in flank.reason
+    assert estimate_contact(pressing(45.0)).ok  # without max_friction the check does not run

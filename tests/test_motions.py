@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from ftgrasp.control.backdrive import Backdrive
+from ftgrasp.control.backdrive import Backdrive, BackOff
 from ftgrasp.control.base import Finished, Motion, Step, Tick
 from ftgrasp.control.force_feedback import DirectForceFeedback
 from ftgrasp.control.move import PositionMove
@@ -160,12 +160,49 @@ def test_approach_declares_contact_at_exact_tick_of_scripted_ramp() -> None:
     assert abs(steps[9].dp[2] - (DP - DP / F_THR * ramp * 9)) < 1e-15
 
 
-def test_approach_contact_at_exactly_the_threshold_and_on_a_pull() -> None:
-    for dF, reason in ((-F_THR, "contact"), (F_THR + 0.1, "contact"), (-np.nextafter(F_THR, 0.0), None)):
+def test_approach_contact_at_exactly_the_threshold_and_a_pull_is_a_failure() -> None:
+    for dF, reason in ((-F_THR, "contact"), (-np.nextafter(F_THR, 0.0), None)):
         m = approach()
         m.step(tick(0))
         out = m.step(tick(1, wrench((0, 0, dF))))
         assert (out.reason if isinstance(out, Finished) else None) == reason
+    # The appendix's FABS(fdiff) counted a pull as contact; here a pull of FOR_THRESHOLD along +u is a failure
+    # (the twin's sideways run ended on +73.7 N along the approach, the tool being pulled).
+    for dF in (F_THR, 73.7):
+        m = approach()
+        m.step(tick(0))
+        out = m.step(tick(1, wrench((0, 0, dF))))
+        assert isinstance(out, Finished) and not out.ok and out.data["failure"] == "pull"
+        assert out.reason.startswith("pulled") and f"{dF:+.1f} N" in out.reason
+    m = approach()
+    m.step(tick(0))
+    assert isinstance(m.step(tick(1, wrench((0, 0, np.nextafter(F_THR, 0.0))))), Step)  # just below: speeds up
+
+
+def test_approach_lateral_force_is_a_named_failure_not_a_contact() -> None:
+    # The twin's finger running down a side face: a sideways force growing by 5 N a tick (75–190 N over about
+    # 20 mm, i.e. 200 ticks of ΔP) while the force along the approach stays 0; the limit is 50 FTU (FOR_THRESHOLD).
+    offset = np.array([2.0, -1.0, 4.0])                 # gravity loading at tick 0, not a lateral force
+    ramp = 5.0
+    m = approach(max_lateral_force=F_THR, lateral_key="motions.approach.max_lateral_force")
+    fin, steps, _ = run(m, lambda i, p, r: wrench(offset + np.array([0.6, 0.8, 0.0]) * ramp * i))
+    n = math.ceil(F_THR / ramp)                         # 69.50 N / 5 N → tick 14
+    assert not fin.ok and fin.data["failure"] == "lateral" and fin.data["ticks"] == n == len(steps)
+    assert abs(fin.data["lateral_force"] - ramp * n) < 1e-9 and fin.data["limit"] == F_THR
+    assert "lateral force 70.0 N" in fin.reason and "motions.approach.max_lateral_force 69.5 N" in fin.reason
+    # lateral is measured across u: a force along an oblique u is no lateral force at all
+    u = np.array([0.0, 0.6, 0.8])
+    m = approach(direction=u, max_lateral_force=F_THR)
+    m.step(tick(0))
+    out = m.step(tick(1, wrench(-0.9 * F_THR * u)))
+    assert isinstance(out, Step) and m.lateral_force < 1e-12
+    # a lateral force and a contact on the same tick: the failure wins (a face met sideways is not the top)
+    m = approach(max_lateral_force=F_THR)
+    m.step(tick(0))
+    out = m.step(tick(1, wrench((F_THR, 0.0, -F_THR))))
+    assert isinstance(out, Finished) and out.data["failure"] == "lateral"
+    with pytest.raises(ValueError):
+        approach(max_lateral_force=0.0)
 
 
 def test_approach_no_contact_shrinks_last_step_onto_max_distance() -> None:
@@ -236,6 +273,9 @@ def test_approach_from_settings_and_validation() -> None:
         approach(force_threshold=-1.0)
     with pytest.raises(ValueError):
         approach(increment=0.0)
+    # ApproachSettings' default lateral limit: 50 FTU, FOR_THRESHOLD (its description says why)
+    assert m.max_lateral_force == s.max_lateral_force and abs(s.max_lateral_force - F_THR) < 0.01
+    assert m.lateral_key == "motions.approach.max_lateral_force"
 
 
 # --- rotational accommodation (4.3, 5.3.2, ROTATE_MODE) -----------------------------------------------------
@@ -508,6 +548,54 @@ def test_backdrive_budget_from_settings_and_validation() -> None:
         backdrive(force_threshold=5.0)                     # a positive threshold can never mean "relieved"
     with pytest.raises(ValueError):
         backdrive(reference_wrench=(0.0, 1.0))
+    # BackdriveSettings' default lateral limit: 100 FTU, twice FOR_THRESHOLD (its description says why)
+    assert m.max_lateral_force == s.max_lateral_force and abs(s.max_lateral_force - 2 * F_THR) < 0.01
+    with pytest.raises(ValueError):
+        backdrive(max_lateral_force=-1.0)
+
+
+def test_backdrive_lateral_force_and_pull_are_named_failures() -> None:
+    # Backing off while pressing 60 N along −u, a sideways force growing by 10 N a tick: fails at 2 × 50 FTU
+    lim = 2 * F_THR
+    m = backdrive(max_lateral_force=lim, lateral_key="motions.backdrive.max_lateral_force")
+    fin, steps, _ = run(m, lambda i, p, r: wrench((10.0 * i, 0.0, -60.0)))
+    n = math.ceil(lim / 10.0)                            # 139.0 N / 10 N → tick 14
+    assert not fin.ok and fin.data["failure"] == "lateral" and fin.data["ticks"] == n == len(steps)
+    assert "lateral force 140.0 N" in fin.reason and "motions.backdrive.max_lateral_force 139.0 N" in fin.reason
+    # A pull along +u would pass the relief test δF ≥ −8 FTU; as large as FOR_THRESHOLD it is a failure.
+    m = backdrive(max_pull_force=F_THR)
+    out = m.step(tick(0, wrench((0.0, 0.0, F_THR))))
+    assert isinstance(out, Finished) and not out.ok and out.data["failure"] == "pull"
+    assert "+69.5 N" in out.reason
+    out = backdrive(max_pull_force=F_THR).step(tick(0, wrench((0.0, 0.0, F_THR / 2))))
+    assert isinstance(out, Finished) and out.ok and out.reason == "relieved"
+
+
+def backoff(distance: float = 0.01, force: float = -BACK_THR) -> BackOff:
+    # motions.move's defaults: 20 mm/s, 0.1 m/s², minimum jerk (MoveSettings)
+    mv = PositionMove((0.0, 0.0, -distance), (0.0, 0.0, 0.0), 0.02, 0.2, 0.1, PERIOD, "minimum_jerk", 10_000)
+    return BackOff((0.0, 0.0, 1.0), distance, force, mv)
+
+
+def test_back_off_moves_minus_u_until_the_force_is_below_the_relieve_threshold() -> None:
+    k = 200e3                                              # 200 N/mm, the twin's contact stiffness
+    pen0 = 216.0 / k                                       # the thesis profile's relieve left 216 N pressing
+    fin, steps, ws = run(backoff(), lambda i, p, r: spring_contact(p, -pen0, k))
+    assert fin.ok and fin.reason == "relieved" and fin.data["force"] <= -BACK_THR
+    assert all(s.dp[2] <= 0.0 and np.all(s.dr == 0.0) for s in steps)   # only ever away along −u
+    assert np.linalg.norm(ws[-2][:3]) > -BACK_THR                        # the tick before still pressed
+    # relieved once the penetration is at most 8 FTU / k
+    assert pen0 - fin.data["distance"] <= -BACK_THR / k + 1e-12 < pen0 - fin.data["distance"] + 1e-3
+    # a contact that does not relieve: the move arrives at its bounded distance and says so
+    fin, steps, _ = run(backoff(distance=0.002), lambda i, p, r: wrench((0.0, 0.0, -60.0)))
+    assert not fin.ok and fin.reason == "still pressing" and abs(fin.data["distance"] - 0.002) < 1e-9
+    # the whole force counts, not only along u: 20 N sideways is still pressing
+    out = backoff().step(tick(0, wrench((20.0, 0.0, 0.0))))
+    assert isinstance(out, Step)
+    s, mv = BackdriveSettings(), MoveSettings()
+    m = BackOff.from_settings(s, mv, PERIOD, (0.0, 0.0, 2.0))
+    assert m.force == -s.force_threshold and m.distance == s.back_off_distance
+    assert m.move.speed == mv.speed and tuple(m.move.target_p) == (0.0, 0.0, -s.back_off_distance)
 
 
 # --- direct force feedback (4.5) ----------------------------------------------------------------------------

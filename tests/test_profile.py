@@ -78,8 +78,10 @@ def test_twin_extends_thesis() -> None:
         (math.radians(11.1), math.radians(6.3), math.radians(8.6)), rel=1e-12)
     # Set by twin.yaml over thesis.yaml, key by key:
     assert twin.loop.clock == "sim"
-    assert twin.motions.backdrive.speed == pytest.approx(0.0018)
-    assert thesis.motions.backdrive.speed == pytest.approx(1e-7 / 0.028)
+    assert twin.motions.backdrive.speed == pytest.approx(0.0018)  # inherited from thesis.yaml
+    # thesis.yaml: the appendix's back_drive (0.0001 mm per 28 ms sample) backs off 0.054 mm in its 536 samples,
+    # which relieves nothing on the twin's stiff lug; both profiles run the twin's 1.8 mm/s
+    assert thesis.motions.backdrive.speed == pytest.approx(0.0018)
     assert twin.motions.backdrive.force_threshold == thesis.motions.backdrive.force_threshold
     assert twin.motions.level.angular_speed == pytest.approx(math.radians(1.0))
     assert (twin.motions.approach.max_ticks, thesis.motions.approach.max_ticks) == (20000, 536)

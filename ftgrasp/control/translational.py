@@ -10,9 +10,18 @@ reaction on the tool points along −u, so δF is negative in contact and the sp
 linearly to exactly zero at δF = −F_thr. The thesis prints the update as ``ΔP·u − K·δF·u``, which slows down
 only for a δF that grows positive with contact (a sensor that reports the force the tool exerts); its own
 appendix code writes ``t->p += (for_drive + fdiff*gain)*dir``, the form used here. A force pulling the tool
-along +u (δF > 0) speeds it up, to at most 2ΔP per tick just before |δF| reaches F_thr.
+along +u (δF > 0) speeds it up, to at most 2ΔP per tick just before δF reaches F_thr, where it is a failure.
 
-Stopping (appendix order): contact first — |δF| ≥ F_thr ends the motion with ``Finished("contact")`` and the
+The whole wrench is watched, not only δF. The appendix tests ``FABS(fdiff)``, so a pull along +u also counted
+as contact, and a force across u was never looked at: a finger running down a side face pushed sideways with
+up to 190 N on the twin while the approach went on, and then stopped on the tool being pulled. Here, before
+the contact test, two forces end the motion as a named failure (``ok`` false, the reason saying what and how
+much, ``data["failure"]`` "lateral" or "pull" for a strategy to branch on):
+
+* lateral: ‖δf − (δf·u)·u‖ ≥ ``max_lateral_force`` (N; δf = f − f_init): the tool meets something sideways;
+* pull: δF ≥ F_thr: the tool is being pulled along the approach, which no surface ahead of it does.
+
+Stopping (appendix order, after those): contact — δF ≤ −F_thr ends the motion with ``Finished("contact")`` and the
 wrench at contact in ``data`` (the thesis saves it for the next step: contact-point identification and
 backdrive). Then distance: with remaining = max_distance − |p|, remaining < position_tolerance ends it with
 ``Finished("no contact")``; a remaining distance below ΔP shrinks the increment to the remainder, and the gain
@@ -55,7 +64,8 @@ class TranslationalAccommodation(Motion):
 
     def __init__(self, direction: ArrayLike, increment: float, force_threshold: float, max_distance: float,
                  position_tolerance: float, max_ticks: int, frame: Array | None = None, *,
-                 stall_fraction: float = 0.0) -> None:
+                 stall_fraction: float = 0.0, max_lateral_force: float = math.inf,
+                 lateral_key: str = "max_lateral_force") -> None:
         super().__init__(max_ticks, frame)
         self.direction = unit_vector(direction, "direction")
         self.increment = positive(increment, "increment")
@@ -65,6 +75,11 @@ class TranslationalAccommodation(Motion):
         if not (math.isfinite(self.position_tolerance) and self.position_tolerance >= 0.0):
             raise ValueError(f"position_tolerance must be ≥ 0, got {position_tolerance!r}")
         self.stall_fraction = fraction(stall_fraction, "stall_fraction")
+        self.max_lateral_force = float(max_lateral_force)
+        if not (self.max_lateral_force > 0.0):
+            raise ValueError(f"{lateral_key} must be positive, got {max_lateral_force!r}")
+        self.lateral_key = lateral_key
+        self.lateral_force = 0.0
         self._u = tuple(self.direction.tolist())
         self._slow_limit = -(1.0 - self.stall_fraction) * self.force_threshold
         self._f_init = (0.0, 0.0, 0.0)
@@ -85,7 +100,8 @@ class TranslationalAccommodation(Motion):
         """From the profile's ``motions.approach``: ΔP = speed × period."""
         return cls(settings.direction, settings.speed * positive(period, "period"), settings.force_threshold,
                    settings.max_distance, settings.position_tolerance, settings.max_ticks, frame,
-                   stall_fraction=stall_fraction)
+                   stall_fraction=stall_fraction, max_lateral_force=settings.max_lateral_force,
+                   lateral_key="motions.approach.max_lateral_force")
 
     def _step(self, tick: Tick) -> Step | Finished:
         w = tick.wrench.tolist()
@@ -95,13 +111,29 @@ class TranslationalAccommodation(Motion):
             self._reset()
         ux, uy, uz = self._u
         f0 = self._f_init
-        dF = (w[0] - f0[0]) * ux + (w[1] - f0[1]) * uy + (w[2] - f0[2]) * uz
+        dfx, dfy, dfz = w[0] - f0[0], w[1] - f0[1], w[2] - f0[2]
+        dF = dfx * ux + dfy * uy + dfz * uz
+        lx, ly, lz = dfx - dF * ux, dfy - dF * uy, dfz - dF * uz
+        lateral = math.sqrt(lx * lx + ly * ly + lz * lz)
         self.delta_force = dF
+        self.lateral_force = lateral
         px, py, pz = tick.p.tolist()
         dist = math.sqrt(px * px + py * py + pz * pz)
-        if abs(dF) >= self.force_threshold or dF <= self._slow_limit:
-            return Finished("contact", True, {"wrench": w, "delta_force": dF, "distance": dist,
-                                              "ticks": tick.index, "p": [px, py, pz]})
+        if lateral >= self.max_lateral_force:
+            return Finished(
+                f"lateral force {lateral:.1f} N across the approach, beyond {self.lateral_key} "
+                f"{self.max_lateral_force:.1f} N (a face met sideways, not a contact ahead)", False,
+                {"failure": "lateral", "lateral_force": lateral, "limit": self.max_lateral_force, "wrench": w,
+                 "delta_force": dF, "distance": dist, "ticks": tick.index, "p": [px, py, pz]})
+        if dF >= self.force_threshold:
+            return Finished(
+                f"pulled: force along the approach {dF:+.1f} N, beyond the contact threshold "
+                f"{self.force_threshold:.1f} N the other way (the tool is being pulled, not pressing)", False,
+                {"failure": "pull", "lateral_force": lateral, "limit": self.force_threshold, "wrench": w,
+                 "delta_force": dF, "distance": dist, "ticks": tick.index, "p": [px, py, pz]})
+        if dF <= -self.force_threshold or dF <= self._slow_limit:
+            return Finished("contact", True, {"wrench": w, "delta_force": dF, "lateral_force": lateral,
+                                              "distance": dist, "ticks": tick.index, "p": [px, py, pz]})
         remaining = self.max_distance - dist
         if remaining < self.position_tolerance:
             return Finished("no contact", False, {"distance": dist, "delta_force": dF, "ticks": tick.index,
@@ -115,5 +147,5 @@ class TranslationalAccommodation(Motion):
         return self._out
 
     def evidence(self, tick: Tick) -> dict[str, Any]:
-        return {**super().evidence(tick), "delta_force": self.delta_force,
+        return {**super().evidence(tick), "delta_force": self.delta_force, "lateral_force": self.lateral_force,
                 "distance": float(np.linalg.norm(tick.p))}

@@ -290,7 +290,8 @@ class ContactKind(enum.Enum):
     about the force axis (``LINE_COUPLE``: friction twisting the edge) or as a centre of pressure that moved while
     the load settled (``LINE_MOVES``); either way the fitted point is its centre of pressure. The others are
     refusals with no usable point: the force too small (``TOO_SMALL``), pulling away (``PULLS``), its axis missing
-    the surface (``MISSES``), the point off the face (``OUTSIDE``). Whether a line contact is in fact the whole
+    the surface (``MISSES``), leaning outside the surface's friction cone (``LEANS``: the contact is elsewhere),
+    the point off the face (``OUTSIDE``). Whether a line contact is in fact the whole
     face (a plane contact) is for the caller to judge from the torque it leaves.
     """
 
@@ -300,6 +301,7 @@ class ContactKind(enum.Enum):
     TOO_SMALL = "too small"
     PULLS = "pulls"
     MISSES = "misses"
+    LEANS = "leans"
     OUTSIDE = "outside"
 
     @property
@@ -369,7 +371,8 @@ def _inflation(x: Array, lag: int) -> float:
 
 def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min_force: float = 5.0,
                      noise: tuple[float, float] | None = None, k_sigma: float = 5.0,
-                     min_couple: float = 0.02, residual_ratio: float = 2.0, noise_lag: int = 5) -> ContactEstimate:
+                     min_couple: float = 0.02, residual_ratio: float = 2.0, noise_lag: int = 5,
+                     max_friction: float | None = None) -> ContactEstimate:
     """The contact point on ``surface`` (default: the face z = 0 of S) from N static samples (N×6, time order).
 
     Fit: minimise Σ|t_i − p × f_i|² over p on the surface — linear for the plane (p = q + B s, s ∈ R²: the
@@ -381,6 +384,9 @@ def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min
       - the mean force pressing into the surface is below ``min_force`` (N) — "too small", or "pulls" when it
         pulls away;
       - the wrench axis misses the surface — "misses";
+      - (``max_friction`` given) the force leans further from the surface's normal than friction allows a force
+        on the surface to lean, |f_t| > ``max_friction`` · f_n — "leans": the contact is not on the surface (a
+        finger's flank, the side of an edge), and the point where the force's line meets it means nothing;
       - the point lies off the face extent — "outside";
       - the mean couple about the force axis exceeds both ``k_sigma`` standard errors and ``min_couple`` (N·m)
         — "couple". The floor (about two of the thesis's torque units) leaves alone couples too small to matter:
@@ -421,6 +427,14 @@ def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min
         return _rejected(ContactKind.TOO_SMALL,
                          f"too small: normal force {f_n:.3g} N, below min_force {min_force:.3g} N", n, p,
                          normal_force=f_n)
+    f_t = float(np.linalg.norm(f_mean + f_n * normal))  # the force's part along the surface
+    if max_friction is not None and f_t > max_friction * f_n:
+        lean = math.degrees(math.atan2(f_t, f_n))
+        return _rejected(ContactKind.LEANS,
+                         f"leans: the force leans {lean:.1f} deg from the surface's normal, beyond the friction "
+                         f"cone of a contact on it ({math.degrees(math.atan(max_friction)):.1f} deg, max_friction "
+                         f"{max_friction:g}): the tool touches elsewhere (a finger's flank, an edge side-on)", n,
+                         p, normal_force=f_n)
 
     # Least squares on the surface: J(p) = pᵀMp − 2bᵀp + const with t_i = −[f_i]× p.
     M = np.zeros((3, 3))

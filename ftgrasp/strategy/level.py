@@ -61,6 +61,15 @@ from ftgrasp.strategy.approach import StepResult, approach_motions, finished, re
 CONTACT_IDENTIFIED = "contact identified"
 
 
+def lean_deg(force: np.ndarray, surface: object) -> float:
+    """How far the force on the tool leans from the face's inward normal (deg): 0 pressing straight on the face,
+    90 along it; a contact on the face leans at most its friction angle."""
+    normal = np.asarray(getattr(surface, "normal", (0.0, 0.0, 1.0)), dtype=float)
+    f_n = -float(force @ normal)
+    f_t = float(np.linalg.norm(force + f_n * normal))
+    return math.degrees(math.atan2(f_t, f_n))
+
+
 def flush_motion(session: Session) -> FlushAccommodation:
     """The settle stage for ``session``'s profile: about the tool face's centre, from the levelling,
     approach and relieve parameters (see the module docstring)."""
@@ -92,6 +101,9 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     session.take_bias()
     contact = session.run(forward)
     results = [finished(session, "approach", contact.ok, contact.reason, dict(contact.data))]
+    if not contact.ok and contact.data.get("failure") == "lateral":  # it ended pressing on a face: back off
+        results.append(relieve_contact(session, back))
+        return results
     if contact.ok and after_contact is not None:
         checked = after_contact(session)
         if checked is not None:
@@ -106,14 +118,18 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     samples: list[np.ndarray] = []
     session.run(Hold(m.level.samples), on_sample=lambda w, f: samples.append(session.pipeline.tool.copy()))
     held = np.array(samples[2:])
-    estimate = estimate_contact(held, surface_from_settings(p.tool.surface), min_force=m.level.min_force)
+    surface = surface_from_settings(p.tool.surface)
+    estimate = estimate_contact(held, surface, min_force=m.level.min_force, max_friction=m.level.max_friction)
     torque = np.mean(held, axis=0)[3:5]
+    force = np.mean(held, axis=0)[:3]
     evidence = {"point_mm": [round(float(v) * 1e3, 3) for v in estimate.point], "std_mm": estimate.std_mm,
-                "samples": estimate.n_samples, "torque_xy_Nm": [round(float(v), 4) for v in torque]}
+                "samples": estimate.n_samples, "torque_xy_Nm": [round(float(v), 4) for v in torque],
+                "lean_deg": round(lean_deg(force, surface), 2)}
     session.note(CONTACT_IDENTIFIED, contact=estimate.kind.value, ok=estimate.ok, point_mm=evidence["point_mm"])
     line = estimate.kind.line
     if not estimate.ok and not (line and bool(np.all(np.isfinite(estimate.point)))):
         results.append(finished(session, "identify", False, estimate.reason or "no contact point", evidence))
+        results.append(relieve_contact(session, back))  # the tool must not be left pressing on the part
         return results
     turn = None
     if bool(np.all(np.abs(torque) < m.level.torque_threshold)):
