@@ -11,7 +11,9 @@ printed: which step caught each axis's errors, and how many of the trials the tw
 (the approach and levelling take up Z and tilt errors, so those can be physically seated and are still beyond
 what the design promises).
 
-    python bench/grasp_failures.py [--trials 20] [--factor 1.5] [--jobs 2] [--axes dx,dy,...]
+    python bench/grasp_failures.py [--trials 20] [--factor 1.5] [--jobs 2] [--axes dx,dy,...] [--switches-only]
+
+``--switches-only``: the twin gripper without its opening readout (reed switches only; see grasp_success.py).
 
 Prints one JSON object: ``{"false_success": 0, "detected_rate": ..., "per_axis": {...}}``.
 """
@@ -29,7 +31,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from grasp_success import run_trials
+from grasp_success import SWITCHES_ONLY, run_trials
 
 BOUNDS = {"dx": 0.0094, "dy": 0.0086, "dz": 0.00635, "rx": math.radians(11.1), "ry": math.radians(6.3),
           "rz": math.radians(8.6)}
@@ -42,7 +44,9 @@ def main() -> None:
     ap.add_argument("--axes", default="dx,dy,dz,rx,ry,rz")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--switches-only", action="store_true", help="the twin gripper without its opening readout")
     args = ap.parse_args()
+    mode = [SWITCHES_ONLY] if args.switches_only else []
     axes = args.axes.split(",")
     overrides = []
     for axis in axes:
@@ -51,7 +55,7 @@ def main() -> None:
             sign = 1.0 if k % 2 == 0 else -1.0
             value = sign * args.factor * BOUNDS[axis]
             overrides.append([f"drivers.ft.options.scene.error.{axis}={value!r} {unit}",
-                              f"drivers.ft.options.seed={args.seed + k}"])
+                              f"drivers.ft.options.seed={args.seed + k}", *mode])
     t0 = time.perf_counter()
     results = run_trials(overrides, args.jobs)
     per_axis: dict[str, Any] = {}
@@ -64,6 +68,7 @@ def main() -> None:
             "reported_seated": sum(r["ok"] for r in rs),
             "detected": sum(not r["ok"] for r in rs),
             "physically_seated": sum(r["seated"] for r in rs),
+            "seat_lift_mm": sorted(r["seat_lift_mm"] for r in rs if r["seat_lift_mm"] is not None),
             "caught_by": dict(Counter((f"{r['failed_step']}: {r['reason']}" if r["failed_step"] else
                                        f"fault: {r['fault']}")[:90] for r in rs if not r["ok"])),
         }
@@ -71,7 +76,8 @@ def main() -> None:
     false_success = sum(r["ok"] for r in results)
     print(json.dumps({"false_success": false_success,
                       "detected_rate": round(sum(not r["ok"] for r in results) / total, 4) if total else None,
-                      "factor": args.factor, "trials": total, "per_axis": per_axis,
+                      "factor": args.factor, "trials": total,
+                      "gripper": "switches only" if args.switches_only else "opening readout", "per_axis": per_axis,
                       "wall_s": round(time.perf_counter() - t0, 1)}))
 
 

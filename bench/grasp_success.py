@@ -5,7 +5,11 @@ Trial k draws the lug's pose error with ``drivers.ft.options.scene.seed = seed +
 with the default twin profile (28 ms, the testbed's parameters, the LORD sensor model). A success is a grasp the
 controller reports seated; each success's seat is measured against the twin's true lug.
 
-    python bench/grasp_success.py [--trials 50] [--seed 1] [--jobs 2] [--fraction 0.5]
+    python bench/grasp_success.py [--trials 50] [--seed 1] [--jobs 2] [--fraction 0.5] [--switches-only]
+
+``--switches-only`` sets the twin gripper's ``opening_readout: false``: a valve gripper with reed switches only,
+so the inward motion ends on the cylinder's stall and verify decides from the switches, the seat lift, the wrench
+and the pose (the same seeds as without it, for a like-for-like success rate).
 
 Prints one JSON object: ``trials``, ``success_rate``, ``seated_pos_mm_max`` and ``seated_rot_deg_max`` over the
 successes, ``false_success`` (reported seated but not within 0.5 mm and 0.5° of the true seat), the failures
@@ -29,6 +33,8 @@ from ftgrasp.session import Session
 from ftgrasp.strategy.grasp import grasp
 
 SEATED_MM, SEATED_DEG = 0.5, 0.5
+#: The override that makes the twin gripper a reed-switches-only valve gripper (``--switches-only``).
+SWITCHES_ONLY = "drivers.gripper.options.opening_readout=false"
 
 
 def trial(overrides: list[str], out: str) -> dict[str, Any]:
@@ -50,7 +56,9 @@ def trial(overrides: list[str], out: str) -> dict[str, Any]:
     ok = bool(steps) and steps[-1].step == "verify" and all(s.ok for s in steps) and fault is None
     failed = next((s for s in steps if not s.ok), None)
     seated = seat is not None and seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG
+    lift = steps[-1].evidence.get("seat_lift_mm") if steps and steps[-1].step == "verify" else None
     return {"overrides": overrides, "ok": ok, "seated": bool(seated), "seat": seat, "fault": fault,
+            "seat_lift_mm": lift,
             "error": {k: round(v * 1e3, 3) if k[0] == "d" else round(math.degrees(v), 3) for k, v in error.items()},
             "failed_step": None if failed is None else failed.step,
             "reason": None if failed is None else failed.reason, "wall_s": round(time.perf_counter() - t0, 2)}
@@ -70,10 +78,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1, help="trial k uses drivers.ft.options.scene.seed = seed + k")
     ap.add_argument("--fraction", type=float, default=0.5, help="errors within ± this × Table 3.1")
     ap.add_argument("--jobs", type=int, default=2, help="trials run in this many processes")
+    ap.add_argument("--switches-only", action="store_true", help="the twin gripper without its opening readout")
     args = ap.parse_args()
+    mode = [SWITCHES_ONLY] if args.switches_only else []
     overrides = [[f"drivers.ft.options.scene.seed={args.seed + k}",
                   f"drivers.ft.options.scene.error_fraction={args.fraction}",
-                  f"drivers.ft.options.seed={args.seed + k}"] for k in range(args.trials)]
+                  f"drivers.ft.options.seed={args.seed + k}", *mode] for k in range(args.trials)]
     t0 = time.perf_counter()
     results = run_trials(overrides, args.jobs)
     wins = [r for r in results if r["ok"]]
@@ -83,8 +93,11 @@ def main() -> None:
         "seated_pos_mm_max": max((r["seat"]["position_mm"] for r in wins), default=None),
         "seated_rot_deg_max": max((r["seat"]["rotation_deg"] for r in wins), default=None),
         "false_success": sum(1 for r in wins if not r["seated"]),
+        "seat_lift_mm_range": [min((r["seat_lift_mm"] for r in wins if r["seat_lift_mm"] is not None), default=None),
+                               max((r["seat_lift_mm"] for r in wins if r["seat_lift_mm"] is not None), default=None)],
         "error_fraction": args.fraction,
-        "failures": [{k: r[k] for k in ("overrides", "error", "failed_step", "reason", "fault", "seat")}
+        "gripper": "switches only" if args.switches_only else "opening readout",
+        "failures": [{k: r[k] for k in ("overrides", "error", "failed_step", "reason", "fault", "seat", "seat_lift_mm")}
                      for r in results if not r["ok"]],
         "wall_s_per_trial": round(sum(r["wall_s"] for r in results) / max(1, len(results)), 2),
         "wall_s": round(time.perf_counter() - t0, 1),

@@ -1,7 +1,8 @@
 """``ftgrasp check``: open every driver of a profile and report what it is and how it behaves, moving nothing.
 
 For the F/T sensor: its identity, the measured rate of new samples and the noise (standard deviation per axis)
-over a short window. For the arm and the gripper: their identity and the state they report. Actuators are
+over a short window. For the arm and the gripper: their identity and the state they report; for the gripper also
+what it measures (`GripperCapabilities.describe`: end switches, and an opening readout or none). Actuators are
 configured but never activated, so no command can reach them. A simulated cell is advanced in real time while
 it is measured.
 """
@@ -108,7 +109,8 @@ def _check_one(role: str, name: str, driver: Driver, context: DriverContext, sec
                                [round(float(np.degrees(v)), 2) for v in state.joints]}
         elif isinstance(driver, Gripper):
             g = driver.read()
-            report.measured = {"opening_mm": None if g.opening is None else round(g.opening * 1e3, 2),
+            report.measured = {"capabilities": driver.capabilities().describe(),
+                               "opening_mm": None if g.opening is None else round(g.opening * 1e3, 2),
                                "open_switch": g.open_switch, "closed_switch": g.closed_switch,
                                "pressure_ok": g.pressure_ok}
     except FtgraspError as exc:

@@ -363,6 +363,11 @@ class StrategySettings(Section):
     tolerances: PoseErrorSettings = Field(default_factory=_table_3_1,
                                           description="Table 3.1: beyond these the grasp is reported failed")
     seat_offset: Length = Field(0.0, description="seated finger bottoms above the lug top (the grooves set it)")
+    seat_lift_tolerance: Length = Field(
+        0.15e-3, gt=0, description="with end switches only, verify wants the tool lifted seat_offset ± this off the "
+                                   "lug top by the closing jaws (at most half seat_offset): the lug's 0.15 mm fit "
+                                   "of wedges and ridges in their grooves; a jaw further than the fit from its seat "
+                                   "has a 45° flank off the lug's, as much in Z")
     contact_reach: tuple[Length, Length] = Field(
         (0.057, 0.033), description="how far along X and Y from S's axis the finger bottoms meet the lug top: a "
                                     "lug tilted within rx, ry is met up to this far out, higher or lower")

@@ -92,7 +92,14 @@ def fixture_tilt_deg(summary: Any, rotation_end: Array) -> float | None:
 
 
 def steps_lines(steps: list[StepResult]) -> list[str]:
-    """One line per step for people: its outcome, its reason and the figure that matters for it."""
+    """One line per step for people: its outcome, its reason and the figure that matters for it (the checks: the
+    lug's estimated error per axis in the frame they name; verify: what decided it)."""
+
+    def axes(ev: dict[str, Any], names: list[str]) -> str:
+        parts = [f"{a} {ev[a + '_mm']:+.2f} mm" if a[0] == "d" else f"{a} {ev[a + '_deg']:+.2f} deg" for a in names
+                 if ev.get(a + ("_mm" if a[0] == "d" else "_deg")) is not None]
+        return ", ".join(parts)
+
     lines = []
     for s in steps:
         ev = s.evidence
@@ -105,10 +112,17 @@ def steps_lines(steps: list[StepResult]) -> list[str]:
             extra = f", contact point {ev['point_mm'][:2]} mm ± {ev.get('std_mm', 0.0):.2f}"
             if "true_point_mm" in ev:
                 extra += f" (true {ev['true_point_mm'][:2]} mm)"
+        elif s.step in ("check height", "check contact") and s.ok and ev.get("checked"):
+            extra = f", lug error {axes(ev, list(ev['checked']))} in the nominal lug frame"
         elif s.step in ("inward finger motion", "open", "close") and ev.get("opening") is not None:
             extra = f", opening {ev['opening'] * 1e3:.2f} mm"
-        elif s.step == "verify" and ev.get("opening_mm") is not None:
-            extra = f", opening {ev['opening_mm']:.2f} mm"
+        elif s.step == "verify":
+            if ev.get("opening_mm") is not None:
+                extra = f", opening {ev['opening_mm']:.2f} mm"
+            elif ev.get("seat_lift_mm") is not None:
+                extra = f", seat lift {ev['seat_lift_mm']:.2f} mm"
+            if ev.get("decided_by"):
+                extra += f"; decided by {', '.join(ev['decided_by'])}"
         lines.append(f"{s.step}: {'ok' if s.ok else 'FAILED'} ({s.reason}{extra})")
     return lines
 

@@ -22,6 +22,11 @@ drivers:
       interface: socketcan
       channel: can0
       node_id: 10
+      # A position sensor on the cylinder, wired to the node's first analog input (0x6401 sub 1, INTEGER16), gives
+      # the finger opening: read its counts closed and fully open and put them here. Without it the gripper has
+      # reed switches only (`ftgrasp check` says which), and the grasp decides from the switches, the wrench and
+      # the arm's pose instead of the opening window.
+      # opening: {counts: [1200, 29800], mm: [0 mm, 80 mm]}
 loop:
   clock: wall
   realtime: true

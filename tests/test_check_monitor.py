@@ -66,3 +66,17 @@ def test_emulate_prints_how_to_point_a_profile_at_it() -> None:
     assert "driver: robotiq-ft300, options: {port: /dev/pts/" in result.output
     unknown = CliRunner().invoke(cli, ["emulate", "nope"])
     assert unknown.exit_code == 2 and "unknown emulator" in unknown.output and "ft300" in unknown.output
+
+
+def test_check_prints_what_the_gripper_measures(tmp_path: Path) -> None:
+    """The twin gripper plays a gripper with an opening readout (its default, `opening_readout: true`) or a valve
+    gripper with reed switches only; `ftgrasp check` names which (hal.GripperCapabilities.describe's words)."""
+    with_readout = CliRunner().invoke(cli, ["check", "--profile", "twin", "--seconds", "0.1", "--json"])
+    assert with_readout.exit_code == 0, with_readout.output
+    gripper = json.loads(with_readout.output)["roles"][2]
+    assert gripper["measured"]["capabilities"] == "end switches, finger opening (the twin's jaw joints)"
+    switches = CliRunner().invoke(cli, ["check", "--profile", "twin", "--seconds", "0.1",
+                                        "--set", "drivers.gripper.options.opening_readout=false"])
+    assert switches.exit_code == 0, switches.output
+    assert "capabilities: end switches, no opening readout" in switches.output
+    assert "opening_mm: None" in switches.output

@@ -88,9 +88,36 @@ def test_moving_fingers_or_a_standing_force_do_not_count_as_closed() -> None:
         assert isinstance(out, Step)
 
 
-def test_a_gripper_without_an_opening_readout_is_refused() -> None:
+def test_without_an_opening_and_without_a_stroke_time_the_law_refuses() -> None:
     out = law().step(tick(0, [0] * 6, None))
     assert isinstance(out, Finished) and not out.ok and out.reason == "no opening"
+
+
+STALL = 12  # ticks: the stroke time given to the law, chosen for the test (more than settle_ticks, 5)
+
+
+def test_switches_only_the_law_gives_way_and_stalls_after_the_stroke_time_once_settled() -> None:
+    m = law(stall_ticks=STALL)
+    out = m.step(tick(0, [0, 0, -40.0, 0, 0, 0], None))
+    assert isinstance(out, Step)
+    assert out.dp.tolist() == pytest.approx([0.0, 0.0, -40.0 * KF])  # K_f·f alone: no Z tracking without an opening
+    assert m.followed == 0.0
+    ends = []
+    for i in range(1, 40):
+        out = m.step(tick(i, [0, 12.0 * (-1) ** i, 0, 0, 0, 0], None))  # a clamp chattering ±12 N about zero
+        if isinstance(out, Finished):
+            ends.append((i, out))
+            break
+    assert ends and ends[0][1].reason == "stalled" and ends[0][1].ok
+    assert ends[0][0] == STALL  # not before the stroke time, and at once after it with the mean settled
+    assert ends[0][1].data["opening"] is None
+
+
+def test_switches_only_a_standing_force_never_counts_as_stalled() -> None:
+    m = law(stall_ticks=STALL, max_ticks=40)
+    outs = [m.step(tick(i, [0, 30.0, 0, 0, 0, 0], None)) for i in range(40)]  # pressed 30 N aside (> 10 N)
+    assert all(isinstance(o, Step) for o in outs)
+    assert isinstance(m.step(tick(40, [0, 30.0, 0, 0, 0, 0], None)), Finished)  # the budget
 
 
 def test_negative_gains_are_refused() -> None:

@@ -24,10 +24,11 @@ import pytest
 
 import drivers
 from drivers.emulators.cia401 import Cia401ValveEmulator, CylinderRig, PneumaticCylinder, Position, ValveKind
+from drivers.emulators.cylinder import AnalogScaling
 from drivers.emulators.modbus_io import ModbusIOEmulator
 from drivers.gripper.cia401_valve import Cia401ValveGripper, Cia401ValveOptions
 from drivers.gripper.modbus_valve import ModbusValveGripper, ModbusValveOptions
-from drivers.gripper.valve import ValveGripper, ValveOptions, ValveState, classify
+from drivers.gripper.valve import OpeningCalibration, ValveGripper, ValveOptions, ValveState, classify
 from ftgrasp.errors import DeviceTimeout, DriverError
 from ftgrasp.hal import GripperCommand, GripperState, Lifecycle
 from tests.fixtures.waiting import DEADLINE_S, wait_until
@@ -157,7 +158,7 @@ def make_rig() -> Iterator[Callable[..., Rig]]:
     made: list[Rig] = []
 
     def make(kind: str, valve: str = "single", rest: str = "closed", configure: bool = True, gateway: bool = False,
-             **options: Any) -> Rig:
+             scaling: AnalogScaling | None = None, **options: Any) -> Rig:
         """A driver and its emulator; ``gateway`` (CAN only): the node on a channel of its own behind a `CanGateway`."""
         cylinder = PneumaticCylinder(full_stroke_time=STROKE_TIME, valve=cast(ValveKind, valve),
                                      rest=cast(Position, rest))
@@ -171,11 +172,11 @@ def make_rig() -> Iterator[Callable[..., Rig]]:
             node_bus = {**bus, "channel": f"{bus['channel']}-node"} if gateway else bus
             if gateway:
                 link = CanGateway(bus["channel"], node_bus["channel"])
-            emulator = Cia401ValveEmulator(node_bus, 1, cylinder).start()
+            emulator = Cia401ValveEmulator(node_bus, 1, cylinder, opening_scaling=scaling).start()
             can_opts = {"input_refresh": 0.02, "bus_timeout": BUS_TIMEOUT, **opts}
             driver = Cia401ValveGripper(Cia401ValveOptions(**bus, **can_opts))
         else:
-            emulator = ModbusIOEmulator(1, cylinder).start()
+            emulator = ModbusIOEmulator(1, cylinder, opening_scaling=scaling).start()
             driver = ModbusValveGripper(ModbusValveOptions(port=emulator.port, **{"poll_period": 0.02, **opts}))
         rig = Rig(emulator, driver, link)
         made.append(rig)
@@ -190,7 +191,6 @@ def make_rig() -> Iterator[Callable[..., Rig]]:
         rig.emulator.stop()
         if rig.gateway is not None:
             rig.gateway.close()
-
 
 
 
@@ -525,3 +525,57 @@ def test_cia401_inputs_on_sync(make_rig: Callable[..., Rig]) -> None:
 def test_registered_as_gripper_drivers() -> None:
     assert drivers.load("cia401-valve", "gripper") is Cia401ValveGripper
     assert drivers.load("modbus-valve", "gripper") is ModbusValveGripper
+
+
+# --- the analog finger opening ------------------------------------------------------------------------
+#: A position sensor's two points, chosen here (not a default of either side): 2000 counts closed, 30000 at the
+#: full 80 mm stroke (350 counts/mm); the Modbus register is unsigned, 0–65535.
+COUNTS = (2000, 30000)
+COUNT_MM = (STROKE * 1e3) / (COUNTS[1] - COUNTS[0])  # mm per count: one count is the readout's resolution
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_an_analog_opening_is_read_through_its_two_point_calibration(make_rig: Callable[..., Rig], kind: str) -> None:
+    limits = (-32768, 32767) if kind == "cia401" else (0, 0xFFFF)  # CiA 401 0x6401 is INTEGER16; a Modbus register
+    scaling = AnalogScaling(counts=COUNTS, opening=(0.0, STROKE), limits=limits)
+    rig = make_rig(kind, scaling=scaling, opening={"counts": list(COUNTS), "mm": ["0 mm", f"{STROKE * 1e3:g} mm"]})
+    d, emu = rig.driver, rig.emulator
+    caps = d.capabilities()
+    assert caps.end_switches and caps.opening
+    assert ("0x6401 sub 1" if kind == "cia401" else "input register 0") in caps.describe()
+    d.write(OPEN)
+    wait_for(d, ValveState.OPEN)
+    emu.set_part(PART)
+    d.write(CLOSE)
+    wait_for(d, ValveState.CLOSED_ON_PART)
+    # The fingers rest on the 40 mm part: the readout is the part's width to one count (plus the input's rounding).
+    wait_until(lambda: abs((d.read().opening or 0.0) - PART) * 1e3 <= COUNT_MM, "the opening to read the part")
+    d.write(OPEN)
+    wait_for(d, ValveState.OPEN)
+    wait_until(lambda: abs((d.read().opening or 0.0) - STROKE) * 1e3 <= COUNT_MM, "the opening to read the stroke")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_without_a_calibration_there_is_no_opening_readout(make_rig: Callable[..., Rig], kind: str) -> None:
+    d = make_rig(kind).driver
+    caps = d.capabilities()
+    assert caps.end_switches and not caps.opening
+    assert caps.describe() == "end switches, no opening readout"  # hal.GripperCapabilities.describe's words
+    assert d.read().opening is None
+
+
+def test_the_opening_calibration_is_a_line_through_its_two_points_and_refuses_one_point() -> None:
+    cal = OpeningCalibration(counts=(2000, 30000), mm=("0 mm", "80 mm"))  # type: ignore[arg-type]
+    assert cal.opening(2000) == pytest.approx(0.0)
+    assert cal.opening(30000) == pytest.approx(0.080)
+    assert cal.opening(16000) == pytest.approx(0.040)  # half way between the points
+    with pytest.raises(ValueError, match="two different openings"):
+        OpeningCalibration(counts=(5, 5), mm=(0.0, 0.08))
+    with pytest.raises(ValueError, match="same opening twice"):
+        ValveOptions(opening={"counts": [0, 100], "mm": ["10 mm", "10 mm"]})  # type: ignore[arg-type]
+
+
+def test_the_emulated_analog_input_scales_and_saturates_like_a_16_bit_input() -> None:
+    scaling = AnalogScaling(counts=COUNTS, opening=(0.0, STROKE))
+    assert scaling.counts_of(0.0) == COUNTS[0] and scaling.counts_of(STROKE) == COUNTS[1]
+    assert scaling.counts_of(1.0) == 32767  # INTEGER16's largest value: a reading beyond holds there

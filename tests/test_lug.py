@@ -127,7 +127,7 @@ def test_grasp_from_zero_error_on_the_command_line(tmp_path: Path) -> None:
     assert json.loads((folder / "summary.json").read_text())["ok"] is True
 
 
-@pytest.mark.parametrize(("error", "seated_dy_mm"), [("drivers.ft.options.scene.error.dy=4 mm", -4.0),
+@pytest.mark.parametrize(("error", "seated_dy_mm"), [("drivers.ft.options.scene.error.dy=4 mm", 4.0),
                                                      ("drivers.ft.options.scene.error.rz=4 deg", 0.0)])
 def test_the_grasp_takes_up_a_y_or_z_turn_error_and_seats_within_half_a_millimetre(
         tmp_path: Path, error: str, seated_dy_mm: float) -> None:
@@ -137,7 +137,9 @@ def test_the_grasp_takes_up_a_y_or_z_turn_error_and_seats_within_half_a_millimet
     assert [x.ok for x in steps] == [True] * len(steps) and steps[-1].step == "verify", steps[-1]
     assert seat is not None and seat["position_mm"] < 0.5 and seat["rotation_deg"] < 0.5
     change = steps[-1].evidence["pose_change"]
-    assert change["dy_mm"] == pytest.approx(seated_dy_mm, abs=0.3)  # S's Y is the lug's −Y
+    # The lug's estimated error in the nominal lug frame, the frame the scene's error is given in.
+    assert change["dy_mm"] == pytest.approx(seated_dy_mm, abs=0.3)
+    assert steps[-1].evidence["decided_by"] == ["switches", "opening window", "wrench settled", "pose change"]
 
 
 def test_a_ridge_beside_its_notch_is_a_failed_grasp_not_a_seated_one(tmp_path: Path) -> None:
@@ -150,23 +152,84 @@ def test_a_ridge_beside_its_notch_is_a_failed_grasp_not_a_seated_one(tmp_path: P
     assert last.evidence["opening_mm"] > 55.0
 
 
+def test_check_contact_reports_the_lug_error_per_axis_and_passes_one_within_its_bounds(tmp_path: Path) -> None:
+    """dz, rx, ry at 0.8 × Table 3.1 (5.08 mm, 8.88°, 5.04°), the lug also off by half the bounds on dx, dy and rz
+    (4.7 mm, 4.3 mm, 4.3°): the check reports the lug's own dz, rx, ry (not the tool's displacement) and passes."""
+    e = "drivers.ft.options.scene.error"
+    profile = load_profile("twin", [f"{e}.dx=4.7 mm", f"{e}.dy=4.3 mm", f"{e}.dz=5.08 mm", f"{e}.rx=8.88 deg",
+                                    f"{e}.ry=5.04 deg", f"{e}.rz=4.3 deg"])
+    with Session(profile, "grasp", out=tmp_path) as s:
+        steps = grasp(s)
+    check = next(x for x in steps if x.step == "check contact")
+    assert check.ok, check.reason
+    ev = check.evidence
+    assert "nominal lug frame" in ev["frame"] and ev["unobserved"] == ["dx", "dy", "rz"]
+    # dz is the top's height on the lug's nominal axis: the lug's dx, dy tilted by ry, rx add dx·tan ry + dy·tan rx
+    # (0.41 + 0.67 mm), the other sign of which lowers it.
+    assert ev["dz_mm"] == pytest.approx(5.08, abs=4.7 * math.tan(math.radians(5.04)) + 4.3 * math.tan(math.radians(
+        8.88)))
+    # The tilt is read from the top's normal with rz taken as 0: rz turns the tilt's axis, so each estimate is off
+    # by at most the other tilt × sin rz (plus the tilt × (1 − cos rz)).
+    spill = math.sin(math.radians(4.3))
+    assert ev["rx_deg"] == pytest.approx(8.88, abs=5.04 * spill + 8.88 * (1 - math.cos(math.radians(4.3))) + 0.1)
+    assert ev["ry_deg"] == pytest.approx(5.04, abs=8.88 * spill + 5.04 * (1 - math.cos(math.radians(4.3))) + 0.1)
+
+
 def test_a_lug_beyond_the_z_tolerance_fails_the_contact_check(tmp_path: Path) -> None:
     with Session(load_profile("twin", ["drivers.ft.options.scene.error.dz=-9.5 mm"]), "grasp", out=tmp_path) as s:
         steps = grasp(s)
     last = steps[-1]
     assert last.step == "check contact" and not last.ok
     assert "dz" in last.reason and "6.35 mm" in last.reason
-    # 9.5 mm beyond, plus the seat offset (the contact is on the top, the seat 0.5 mm above it)
-    assert last.evidence["dz_mm"] == pytest.approx(10.0, abs=0.5)
+    # The lug's dz in the nominal lug frame (the frame of the scene's error): the 9.5 mm given, lower (−Z)
+    assert last.evidence["dz_mm"] == pytest.approx(-9.5, abs=0.5)
+    assert last.evidence["unobserved"] == ["dx", "dy", "rz"]
 
 
 def test_a_finger_landed_on_the_lug_top_fails_before_anything_turns(tmp_path: Path) -> None:
     """1.5 × Table 3.1's X bound: a wedge comes down on the lug's top, 26 mm higher than the feet would."""
     with Session(load_profile("twin", ["drivers.ft.options.scene.error.dx=14.1 mm"]), "grasp", out=tmp_path) as s:
         steps = grasp(s)
-    assert [x.step for x in steps] == ["open", "approach", "check height", "relieve"]
-    assert not steps[2].ok and steps[2].evidence["dz_mm"] < -20.0
+    names = [x.step for x in steps]
+    assert "turn" not in names and "level" not in names and not all(x.ok for x in steps)
+    failed = next(x for x in steps if not x.ok)
+    if failed.step == "approach":  # the wedge's flank met sideways: the approach's lateral-force refusal caught it
+        assert "lateral force" in failed.reason
+        return
+    assert names == ["open", "approach", "check height", "relieve"]
+    assert not steps[2].ok and steps[2].evidence["dz_mm"] > 20.0  # met 26 mm higher: towards the tool, the lug's +Z
     assert steps[3].ok  # backed off: the tool is not left pressing on the lug
+
+
+SWITCHES_ONLY = "drivers.gripper.options.opening_readout=false"  # the twin gripper as a reed-switch valve gripper
+
+
+def test_switches_only_the_grasp_seats_and_says_what_decided_it(tmp_path: Path) -> None:
+    with Session(load_profile("twin", [SWITCHES_ONLY]), "grasp", out=tmp_path) as s:
+        assert s.gripper is not None and not s.gripper.capabilities().opening
+        steps = grasp(s)
+        seat = seat_error(s)
+    assert [x.ok for x in steps] == [True] * len(steps) and steps[-1].step == "verify", steps[-1]
+    assert seat is not None and seat["position_mm"] < 0.5 and seat["rotation_deg"] < 0.5
+    inward = next(x for x in steps if x.step == "inward finger motion")
+    assert not inward.evidence["closed_switch"] and not inward.evidence["open_switch"]  # stalled on the lug
+    ev = steps[-1].evidence
+    assert ev["opening_mm"] is None
+    assert ev["decided_by"] == ["switches", "seat lift", "wrench settled", "pose change"]
+    # Seated, the grooves hold the feet the lug's seat_gap (0.5 mm, drivers.twin.lug) off the top.
+    assert ev["seat_lift_mm"] == pytest.approx(0.5, abs=0.25)
+
+
+def test_switches_only_a_ridge_beside_its_notch_is_a_failed_grasp(tmp_path: Path) -> None:
+    """1.5 × Table 3.1's Y bound (12.9 mm): the ridges rest on the faces; with no opening to show it, nothing has
+    lifted the feet off the top, and verify says so."""
+    profile = load_profile("twin", [SWITCHES_ONLY, "drivers.ft.options.scene.error.dy=12.9 mm"])
+    with Session(profile, "grasp", out=tmp_path) as s:
+        steps = grasp(s)
+    last = steps[-1]
+    assert last.step == "verify" and not last.ok
+    assert "seat lift" in last.reason and "not in its groove" in last.reason
+    assert last.evidence["seat_lift_mm"] < 0.25  # half the seat gap: less than a seated lug lifts the feet
 
 
 def test_release_opens_backs_off_and_departs_to_the_approach_point(tmp_path: Path) -> None:

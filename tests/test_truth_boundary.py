@@ -35,7 +35,7 @@ DUNDERS = {"__self__", "__dict__", "__closure__", "__globals__", "__func__", "__
 #: Calls that look things up by a name made at run time, or run code made at run time.
 LOOKUPS = {"vars", "globals", "locals", "eval", "exec", "__import__", "import_module"}
 #: What the controller may ask of a driver: the role's API (`ftgrasp.hal.Driver` and its roles).
-ROLE_API = {"read", "write", "name", "state", "simulated", "role", "identity"}
+ROLE_API = {"read", "write", "name", "state", "simulated", "role", "identity", "capabilities"}
 ROLES = {"ft", "arm", "gripper"}
 #: Calls that may be handed a simulation: the sim clock steps it.
 PASS_TO = {"SimClock"}

@@ -7,11 +7,13 @@ The node is a canopen `LocalNode` serving the objects of `drivers.gripper.cia401
 SDO, NMT (boot-up, then pre-operational), the producer heartbeat (0x1017), RPDO1 → outputs 0x6200 and inputs
 0x6000 → TPDO1 with the mapping and transmission type found in 0x1400/0x1600/0x1800/0x1A00 (255/254: on
 change and on the event timer, and once on entering operational; 1–240: every n-th SYNC; inhibit times are
-ignored), the consumer heartbeat (0x1016: monitoring starts at the first heartbeat heard) and the error
-behaviour (0x1029 sub 1: 0 → pre-operational, 1 → no change, 2 → stopped). On a communication fault — the
-consumer heartbeat times out, or `lose_bus` — the outputs whose bit is set in 0x6206 take their value from
-0x6207, and the valve follows. Use python-can's ``virtual`` bus inside one process (tests) or
-``udp_multicast`` across processes (``python -m drivers.emulators.cia401``; python-can needs ``msgpack``).
+ignored), the analog input 0x6401 sub 1 (INTEGER16: the cylinder's opening through ``opening_scaling``, an
+`AnalogScaling`; mappable into TPDO1 after the input byte), the consumer heartbeat (0x1016: monitoring starts
+at the first heartbeat heard) and the error behaviour (0x1029 sub 1: 0 → pre-operational,
+1 → no change, 2 → stopped). On a communication fault — the consumer heartbeat times out, or `lose_bus` — the
+outputs whose bit is set in 0x6206 take their value from 0x6207, and the valve follows. Use python-can's
+``virtual`` bus inside one process (tests) or ``udp_multicast`` across processes
+(``python -m drivers.emulators.cia401``; python-can needs ``msgpack``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import canopen
 
 from drivers.can_link import connect_network, open_bus
 from drivers.emulators.base import point_profile, serve_until_stopped
+from drivers.emulators.cylinder import AnalogScaling as AnalogScaling
 from drivers.emulators.cylinder import CylinderRig as CylinderRig
 from drivers.emulators.cylinder import PneumaticCylinder as PneumaticCylinder
 from drivers.emulators.cylinder import Position as Position
@@ -81,7 +84,7 @@ class _Tpdo:
     """TPDO1's transmission bookkeeping."""
 
     last_sent: float = -math.inf
-    last_inputs: int | None = None
+    last_inputs: bytes | None = None
     syncs: int = 0
 
 
@@ -97,8 +100,11 @@ class Cia401ValveEmulator(CylinderRig):
 
     def __init__(self, bus_config: Mapping[str, Any], node_id: int = 1, cylinder: PneumaticCylinder | None = None,
                  wiring: Wiring | None = None, *, vendor_id: int = 0x00F7_6A00, product_code: int = 0x0401_0808,
-                 revision: int = 0x0001_0000, serial: int = 2718) -> None:
+                 revision: int = 0x0001_0000, serial: int = 2718,
+                 opening_scaling: AnalogScaling | None = None) -> None:
         super().__init__(cylinder, wiring)
+        #: How the cylinder's opening shows on the analog input 0x6401 sub 1.
+        self.opening_scaling = opening_scaling if opening_scaling is not None else AnalogScaling()
         if not 1 <= node_id <= 127:
             raise ValueError(f"node id {node_id} out of range 1–127")
         self.bus_config = dict(bus_config)
@@ -139,6 +145,13 @@ class Cia401ValveEmulator(CylinderRig):
         with self._lock:
             self._step()
             return self._input_byte()
+
+    @property
+    def analog(self) -> int:
+        """The analog input (0x6401 sub 1, counts) now: the opening through `opening_scaling`."""
+        with self._lock:
+            self._step()
+            return self.opening_scaling.counts_of(self.cylinder.opening)
 
     @property
     def nmt_state(self) -> str:
@@ -259,6 +272,9 @@ class Cia401ValveEmulator(CylinderRig):
                 return self._input_byte()
             if (index, subindex) == (0x6200, 1):
                 return self._outputs
+            if (index, subindex) == (0x6401, 1):
+                self._step()
+                return self.opening_scaling.counts_of(self.cylinder.opening)
             return None
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
@@ -318,9 +334,13 @@ class Cia401ValveEmulator(CylinderRig):
         if cob is None or self._network is None:
             return
         self._step()
-        data = b"".join(self._node.get_data(index, sub)[:n_bits // 8] for index, sub, n_bits in self._mapping(0x1A00))
+        data = self._tpdo_data()
         self._network.send_message(cob, data)
-        self._tpdo.last_sent, self._tpdo.last_inputs = time.monotonic(), self._input_byte()
+        self._tpdo.last_sent, self._tpdo.last_inputs = time.monotonic(), data
+
+    def _tpdo_data(self) -> bytes:
+        """TPDO1's payload now, as mapped in 0x1A00 (call with the lock held)."""
+        return b"".join(self._node.get_data(index, sub)[:n_bits // 8] for index, sub, n_bits in self._mapping(0x1A00))
 
     def _tick(self) -> None:
         with self._lock:
@@ -336,7 +356,7 @@ class Cia401ValveEmulator(CylinderRig):
                 return
             timer_s = self._u(0x1800, 5) / 1000
             due = timer_s > 0 and now - self._tpdo.last_sent >= timer_s
-            if due or self._input_byte() != self._tpdo.last_inputs:
+            if due or self._tpdo_data() != self._tpdo.last_inputs:
                 self._send_tpdo()
 
 

@@ -1,7 +1,7 @@
 """The pneumatic gripper both I/O emulators wrap: `PneumaticCylinder` (two fingers on a cylinder behind a 5/2
-valve, with reed switches and a pressure switch), its `Wiring` to the module's outputs and inputs, and
-`CylinderRig`, the base of `drivers.emulators.cia401.Cia401ValveEmulator` and
-`drivers.emulators.modbus_io.ModbusIOEmulator`.
+valve, with reed switches and a pressure switch), its `Wiring` to the module's outputs and inputs,
+`AnalogScaling` (the opening as an analog input's counts), and `CylinderRig`, the base of
+`drivers.emulators.cia401.Cia401ValveEmulator` and `drivers.emulators.modbus_io.ModbusIOEmulator`.
 """
 
 from __future__ import annotations
@@ -133,6 +133,28 @@ class Wiring:
         if self.pressure_input is not None:
             made[self.pressure_input] = cylinder.pressure_ok
         return {channel: on != self.active_low for channel, on in made.items()}
+
+
+@dataclass(frozen=True)
+class AnalogScaling:
+    """How a position sensor on the cylinder shows the opening on an analog input: ``counts[0]`` at the opening
+    ``opening[0]`` (m), ``counts[1]`` at ``opening[1]``, linear between and beyond, rounded to whole counts and
+    held within the input's range ``limits`` (INTEGER16 by default; a Modbus register is 0–65535)."""
+
+    counts: tuple[int, int] = (0, 16000)
+    opening: tuple[float, float] = (0.0, 0.08)
+    limits: tuple[int, int] = (-32768, 32767)
+
+    def __post_init__(self) -> None:
+        if self.counts[0] == self.counts[1] or self.opening[0] == self.opening[1]:
+            raise ValueError(f"an analog scaling needs two different points, got counts {self.counts} at openings "
+                             f"{self.opening} m")
+
+    def counts_of(self, opening: float) -> int:
+        """The input's counts at ``opening`` (m)."""
+        (c0, c1), (m0, m1) = self.counts, self.opening
+        value = round(c0 + (opening - m0) * (c1 - c0) / (m1 - m0))
+        return max(self.limits[0], min(self.limits[1], value))
 
 
 class CylinderRig(ThreadedEmulator):

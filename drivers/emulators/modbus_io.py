@@ -3,7 +3,9 @@
 The driver opens `ModbusIOEmulator.port` (the pty's slave, e.g. ``/dev/pts/7``) as it would ``/dev/ttyUSB0``.
 The module has ``n_coils`` coils from ``coil_base`` and ``n_inputs`` discrete inputs from ``input_base``
 (addresses are vendor-specific, so both are parameters), plus ``n_registers`` plain holding registers. It
-answers functions 01 (read coils), 02 (read discrete inputs), 03 (read holding registers), 05 (write single
+answers functions 01 (read coils), 02 (read discrete inputs), 03 (read holding registers), 04 (read input
+registers: ``n_input_registers`` from 0, register ``opening_register`` the cylinder's opening through
+``opening_scaling``, an `AnalogScaling` of 0–65535 counts; the others read 0), 05 (write single
 coil: FF00 on, 0000 off), 06 (write single register) and 15 (write multiple coils), with exception 01 for any
 other function, 02 for an address outside the module and 03 for a bad value or count. The coils drive the
 `PneumaticCylinder`'s valve through a `Wiring`; the switches come back on the discrete inputs.
@@ -25,7 +27,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from drivers.emulators.base import PtyEmulator, profile_line, serve_until_stopped
-from drivers.emulators.cylinder import CylinderRig, PneumaticCylinder, Position, ValveKind, Wiring
+from drivers.emulators.cylinder import AnalogScaling, CylinderRig, PneumaticCylinder, Position, ValveKind, Wiring
 from drivers.serial_link import crc16_modbus as crc16_modbus
 from drivers.serial_link import with_crc as with_crc
 
@@ -51,8 +53,15 @@ class ModbusIOEmulator(CylinderRig, PtyEmulator):
 
     def __init__(self, slave_id: int = 1, cylinder: PneumaticCylinder | None = None, wiring: Wiring | None = None,
                  *, n_coils: int = 8, n_inputs: int = 8, n_registers: int = 8, coil_base: int = 0,
-                 input_base: int = 0) -> None:
+                 input_base: int = 0, n_input_registers: int = 8, opening_register: int = 0,
+                 opening_scaling: AnalogScaling | None = None) -> None:
         super().__init__(cylinder, wiring)
+        if not 0 <= opening_register < n_input_registers:
+            raise ValueError(f"opening_register {opening_register} is outside the {n_input_registers} input registers")
+        self.n_input_registers, self.opening_register = n_input_registers, opening_register
+        #: How the cylinder's opening shows on the input register ``opening_register``.
+        self.opening_scaling = (opening_scaling if opening_scaling is not None
+                                else AnalogScaling(counts=(0, 16000), limits=(0, 0xFFFF)))
         self._slave_id = slave_id
         self.n_coils, self.n_inputs, self.n_registers = n_coils, n_inputs, n_registers
         self.coil_base, self.input_base = coil_base, input_base
@@ -186,6 +195,15 @@ class ModbusIOEmulator(CylinderRig, PtyEmulator):
             if first + count > self.n_registers:
                 return error(ILLEGAL_ADDRESS)
             data = b"".join(r.to_bytes(2, "big") for r in self._registers[first:first + count])
+            return with_crc(bytes([addr, func, len(data)]) + data)
+        if func == 4:
+            if not 1 <= count <= 125:
+                return error(ILLEGAL_VALUE)
+            if first + count > self.n_input_registers:
+                return error(ILLEGAL_ADDRESS)
+            counts = self.opening_scaling.counts_of(self.cylinder.opening) & 0xFFFF
+            registers = [counts if a == self.opening_register else 0 for a in range(first, first + count)]
+            data = b"".join(v.to_bytes(2, "big") for v in registers)
             return with_crc(bytes([addr, func, len(data)]) + data)
         if func == 5:
             if count not in (0xFF00, 0x0000):

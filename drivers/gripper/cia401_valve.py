@@ -21,6 +21,10 @@ value) and 0x6207 sub 1 (the error values). The driver talks to the node through
    other bits of the output byte are kept as found in every RPDO;
 7. starts the node (NMT operational) and waits for an operational heartbeat and the first input PDO.
 
+With ``opening`` (its two-point calibration) set, the finger opening is the analog input 0x6401 sub 1
+(INTEGER16, CiA 401's "read analogue input 16-bit"), read once by SDO at configure (a node without it is refused
+there) and then mapped into TPDO1 after the input byte (3 bytes), so it arrives with the switches.
+
 ``write`` sends RPDO1. ``read`` returns the newest inputs without waiting; it raises `DeviceTimeout` when the
 node's heartbeat or input PDO is older than ``stale_after``, and `DriverError` when the node left operational
 (it saw a communication fault: its outputs are at the fail-safe values) or the bus went off. ``deactivate``
@@ -43,6 +47,7 @@ import can
 import canopen
 from canopen import SdoAbortedError, SdoCommunicationError
 from canopen.objectdictionary import (
+    INTEGER16,
     UNSIGNED8,
     UNSIGNED16,
     UNSIGNED32,
@@ -69,7 +74,8 @@ _NOTIFIER_CYCLE_S = 0.05  # canopen's default (1 s) makes every close wait up to
 def object_dictionary(node_id: int) -> ObjectDictionary:
     """The CiA 301/401 objects this driver uses (and `drivers.emulators.cia401` serves), with their defaults.
 
-    One byte of inputs (0x6000 sub 1) and of outputs (0x6200 sub 1); RPDO1/TPDO1 at their predefined COB-IDs;
+    One byte of inputs (0x6000 sub 1) and of outputs (0x6200 sub 1), one analog input (0x6401 sub 1, INTEGER16,
+    the optional finger opening); RPDO1/TPDO1 at their predefined COB-IDs;
     0x6206 defaults to 0xFF and 0x6207 to 0x00, as in CiA 401 (all outputs off on a communication fault).
     """
     od = ObjectDictionary()  # type: ignore[no-untyped-call]
@@ -109,6 +115,7 @@ def object_dictionary(node_id: int) -> ObjectDictionary:
     record("TPDO1 mapping parameter", 0x1A00, [(f"Mapped object {i}", i, UNSIGNED32, 0x6000_0108 if i == 1 else 0,
                                                 "rw") for i in range(1, 9)], count_access="rw")
     record("Read input 8-bit", 0x6000, [("Read input 1h to 8h", 1, UNSIGNED8, 0, "ro")], mappable=True)
+    record("Read analogue input 16-bit", 0x6401, [("Analogue input 1", 1, INTEGER16, 0, "ro")], mappable=True)
     record("Write output 8-bit", 0x6200, [("Write output 1h to 8h", 1, UNSIGNED8, 0, "rw")], mappable=True)
     record("Error mode output 8-bit", 0x6206, [("Error mode output 1h to 8h", 1, UNSIGNED8, 0xFF, "rw")])
     record("Error value output 8-bit", 0x6207, [("Error value output 1h to 8h", 1, UNSIGNED8, 0x00, "rw")])
@@ -195,6 +202,7 @@ class Cia401ValveGripper(ValveGripper):
         self._lock = threading.Lock()  # the notifier thread writes the fields below
         self._out_byte = 0
         self._in_byte = 0
+        self._in_analog: int | None = None
         self._in_stamp = -math.inf
         self._hb_state: int | None = None
         self._hb_stamp = -math.inf
@@ -271,14 +279,30 @@ class Cia401ValveGripper(ValveGripper):
         self._rpdo.data = bytearray([out])
         self._adopt_outputs({b: bool(out >> b & 1) for b in v.outputs})
         inputs = self._upload(0x6000, 1, "the inputs")
+        analog = self._upload_analog() if v.opening is not None else None
         with self._lock:
-            self._in_byte, self._in_stamp = inputs, time.monotonic()
+            self._in_byte, self._in_analog, self._in_stamp = inputs, analog, time.monotonic()
         started = time.monotonic()
         self._call("the NMT start command", lambda: nmt("OPERATIONAL"))
         if o.inputs_on == "sync":
             self._call("SYNC", lambda: network.sync.start(o.sync_period))
             self._sync_running = True
         self._wait_started(started)
+
+    def _upload_analog(self) -> int:
+        """The analog opening input 0x6401 sub 1 (INTEGER16), read by SDO; refused when the node has none."""
+        node = self._node
+        assert node is not None
+        try:
+            raw = self._call("an SDO read of the analog opening input, 0x6401 sub 1",
+                             lambda: node.sdo.upload(0x6401, 1))
+        except DriverError as exc:
+            if isinstance(exc, DeviceTimeout):
+                raise
+            raise DriverError(f"{self.label} has no analog input 0x6401 sub 1 for the finger opening: wire the "
+                              "position sensor to its first analog input, or drop `opening` from the options "
+                              "(switches only)") from exc
+        return int.from_bytes(raw[:2], "little", signed=True)
 
     def _set_fail_safe(self) -> None:
         mask, value = bits(self.valve.fault_levels())
@@ -304,6 +328,8 @@ class Cia401ValveGripper(ValveGripper):
         self._call("the RPDO1 mapping", rpdo.save)
         tpdo.clear()
         tpdo.add_variable(0x6000, 1)
+        if self.valve.opening is not None:
+            tpdo.add_variable(0x6401, 1)
         tpdo.cob_id, tpdo.enabled = 0x180 + o.node_id, True
         if o.inputs_on == "change":
             tpdo.trans_type, tpdo.event_timer = 255, round(o.input_refresh * 1000)
@@ -341,8 +367,11 @@ class Cia401ValveGripper(ValveGripper):
     def _on_inputs(self, pdo: Any) -> None:
         data = bytes(pdo.data)
         if data:
+            analog = int.from_bytes(data[1:3], "little", signed=True) if len(data) >= 3 else None
             with self._lock:
                 self._in_byte, self._in_stamp = data[0], time.monotonic()
+                if analog is not None:
+                    self._in_analog = analog
 
     def _note_bus_off(self) -> None:
         with self._lock:
@@ -377,6 +406,17 @@ class Cia401ValveGripper(ValveGripper):
     def _get_inputs(self) -> tuple[Mapping[int, bool], float]:
         byte, stamp = self._check_link()
         return {b: bool(byte >> b & 1) for b in self.valve.inputs}, stamp
+
+    def _get_opening_counts(self) -> int | None:
+        """The newest analog opening counts (0x6401 sub 1, from TPDO1), checked fresh like the inputs."""
+        if self.valve.opening is None:
+            return None
+        self._check_link()
+        with self._lock:
+            return self._in_analog
+
+    def _opening_source(self) -> str:
+        return "CiA 401 analog input 0x6401 sub 1, two-point calibration"
 
     def _set_outputs(self, levels: Mapping[int, bool]) -> None:
         self._check_link(inputs=False)  # an RPDO is ignored by a node that is not operational: say so

@@ -14,6 +14,10 @@ last error when no poll has succeeded for ``stale_after``. ``deactivate`` and ``
 (except to end a double-solenoid pulse in progress). The module has no fail-safe this driver can set: if the
 controller dies, the coils keep their state (many modules have a vendor-specific communication watchdog that
 switches them off; with a single-solenoid valve at ``rest: closed`` that still holds the part).
+
+With ``opening`` (its two-point calibration) set, the finger opening is the input register ``opening_register``
+(function 04; ``opening_signed`` for a module that sends it as a signed 16-bit value), read in the same poll as
+the switches.
 """
 
 from __future__ import annotations
@@ -49,6 +53,9 @@ class ModbusValveOptions(ValveOptions):
     timeout_s: Time = Field(0.1, gt=0, description="s to wait for each answer")
     poll_period: Time = Field(0.05, gt=0, description="how often the inputs are read in the background (s)")
     stale_after: Time = Field(0.3, gt=0, description="read() fails when no poll has succeeded for this long (s)")
+    opening_register: int = Field(0, ge=0, le=0xFFFF, description="with `opening`: the input register (function "
+                                                                  "04, protocol address from 0) of the opening")
+    opening_signed: bool = Field(False, description="with `opening`: the register is a signed 16-bit value")
 
     @model_validator(mode="after")
     def _times(self) -> ModbusValveOptions:
@@ -77,6 +84,7 @@ class ModbusValveGripper(ValveGripper):
         self._instrument: minimalmodbus.Instrument | None = None
         self._poll_lock = threading.Lock()  # guards the poll results below
         self._inputs: dict[int, bool] = {}
+        self._counts: int | None = None
         self._stamp = -math.inf
         self._poll_error: DriverError | None = None
         self._stop = threading.Event()
@@ -129,8 +137,19 @@ class ModbusValveGripper(ValveGripper):
                 self._poll_error = exc
             return
         levels = {a: bool(bits[a - first]) for a in inputs}
+        counts = None
+        if self.valve.opening is not None:
+            o = self.opts
+            try:
+                counts = self._call(f"the opening's input register {o.opening_register} read (function 04)",
+                                    lambda i: int(i.read_register(o.opening_register, 0, functioncode=4,
+                                                                  signed=o.opening_signed)))
+            except DriverError as exc:
+                with self._poll_lock:
+                    self._poll_error = exc
+                return
         with self._poll_lock:
-            self._inputs, self._stamp, self._poll_error = levels, time.monotonic(), None
+            self._inputs, self._counts, self._stamp, self._poll_error = levels, counts, time.monotonic(), None
 
     def _poller(self) -> None:
         next_poll = time.monotonic()
@@ -152,6 +171,15 @@ class ModbusValveGripper(ValveGripper):
             raise cls(f"{self.name}: no input poll succeeded for {age * 1e3:.0f} ms (limit "
                       f"{self.opts.stale_after * 1e3:.0f} ms){detail}") from error
         return levels, stamp
+
+    def _get_opening_counts(self) -> int | None:
+        if self.valve.opening is None:
+            return None
+        with self._poll_lock:
+            return self._counts  # as fresh as the inputs, which `_get_inputs` has just checked
+
+    def _opening_source(self) -> str:
+        return f"Modbus input register {self.opts.opening_register}, two-point calibration"
 
     # --- outputs -------------------------------------------------------------------------------------
     def _set_outputs(self, levels: Mapping[int, bool]) -> None:

@@ -11,10 +11,15 @@ a magnetic (reed or PNP) switch at each end stop and, optionally, a pressure swi
 - **double**: two solenoid outputs (``close_output``, ``open_output``), each pulsed for ``pulse_time``; the valve
   holds its last position with both off, through a power or bus loss too.
 
-The switches are classified by `classify` (there is no finger-position sensor, so ``GripperState.opening`` is
-None): a close command with neither switch on after ``close_time`` means the fingers stopped on a part; the
-closed switch on means they went all the way (nothing held); neither switch ``open_time`` after an open command,
-both switches at once (a stuck switch) and a lost supply pressure are faults.
+The switches are classified by `classify`: a close command with neither switch on after ``close_time`` means
+the fingers stopped on a part; the closed switch on means they went all the way (nothing held); neither switch
+``open_time`` after an open command, both switches at once (a stuck switch) and a lost supply pressure are
+faults.
+
+An analog finger opening (a position sensor on the cylinder, wired to an analog input of the module) is optional:
+``opening: {counts: [c_closed, c_open], mm: [0 mm, 80 mm]}`` (`OpeningCalibration`, a two-point line from the
+input's counts to the opening) turns it on, and ``GripperState.opening`` is then that line at the newest counts;
+absent, there is no readout and ``opening`` is None. `ValveGripper.capabilities` says which.
 """
 
 from __future__ import annotations
@@ -32,8 +37,8 @@ from typing import Any, ClassVar, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ftgrasp.errors import DriverError
-from ftgrasp.hal import DriverContext, Gripper, GripperCommand, GripperState
-from ftgrasp.quantities import Time
+from ftgrasp.hal import DriverContext, Gripper, GripperCapabilities, GripperCommand, GripperState
+from ftgrasp.quantities import Length, Time
 
 ValveKind = Literal["single", "double"]
 Rest = Literal["closed", "open"]
@@ -107,6 +112,31 @@ def classify(reading: GripperState, since_command_s: float, close_time: float, o
                                              f"{close_time:g} s): the fingers stopped on a part")
 
 
+class OpeningCalibration(BaseModel):
+    """A two-point calibration of the analog opening: the input reads ``counts[0]`` at the opening ``mm[0]`` and
+    ``counts[1]`` at ``mm[1]`` (lengths with units, ``[0 mm, 80 mm]``; plain numbers are metres), linear between
+    and beyond (a reading past a point is reported as it is, not clipped)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    counts: tuple[int, int] = Field(description="the input's counts at the two calibration openings")
+    mm: tuple[Length, Length] = Field(description="the two calibration openings (lengths: [0 mm, 80 mm])")
+
+    @model_validator(mode="after")
+    def _two_points(self) -> Self:
+        if self.counts[0] == self.counts[1]:
+            raise ValueError(f"opening.counts are both {self.counts[0]}: measure the input at two different "
+                             "openings (e.g. closed and open)")
+        if self.mm[0] == self.mm[1]:
+            raise ValueError("opening.mm are the same opening twice: give the two openings the counts were read at")
+        return self
+
+    def opening(self, counts: int) -> float:
+        """The opening (m) for ``counts``."""
+        (c0, c1), (m0, m1) = self.counts, self.mm
+        return m0 + (counts - c0) * (m1 - m0) / (c1 - c0)
+
+
 class ValveOptions(BaseModel):
     """The valve and its switches; outputs and inputs are bit numbers (CiA 401) or coil / discrete-input
     addresses (Modbus). Times accept units (``"300 ms"``); plain numbers are seconds."""
@@ -130,6 +160,8 @@ class ValveOptions(BaseModel):
     close_time: Time = Field(0.5, gt=0, description="closing without the closed switch for this long means a "
                                                     "part stopped the fingers (s)")
     open_time: Time = Field(0.5, gt=0, description="opening without the open switch for this long is a fault (s)")
+    opening: OpeningCalibration | None = Field(None, description="an analog finger opening and its two-point "
+                                                                 "calibration; None: switches only, no readout")
 
     @model_validator(mode="after")
     def _wiring(self) -> Self:
@@ -247,6 +279,21 @@ class ValveGripper(Gripper):
         """The newest electrical level of every input in ``valve.inputs`` and the monotonic time (s) it was
         sampled, without waiting on the bus. Raises `DriverError`/`DeviceTimeout` when the link is down."""
 
+    def _get_opening_counts(self) -> int | None:
+        """The newest counts of the analog opening input (read with the inputs, without waiting on the bus), or
+        None when the module has none configured. A subclass that can read one overrides this."""
+        return None
+
+    def _opening_source(self) -> str:
+        """Where the analog opening comes from, for people (`GripperCapabilities.opening_source`)."""
+        return "analog input, two-point calibration"
+
+    def capabilities(self) -> GripperCapabilities:
+        """End switches always; an opening readout when ``opening`` (its calibration) is configured."""
+        if self.valve.opening is None:
+            return GripperCapabilities(end_switches=True, opening=False)
+        return GripperCapabilities(end_switches=True, opening=True, opening_source=self._opening_source())
+
     def _adopt_outputs(self, levels: Mapping[int, bool]) -> None:
         """Take the command the outputs already stand for (read back at configure) as the last command, settled
         long ago: reconnecting to a gripper that holds a part reports it as closed on the part at once."""
@@ -268,7 +315,11 @@ class ValveGripper(Gripper):
                 self._commanded_at = max(self._commanded_at, stamp)  # the air is back: the stroke starts now
             self._pressure_was_ok = pressure_ok
             commanded = self._commanded
-        return GripperState(None, open_switch=made(v.open_input), closed_switch=made(v.closed_input),
+        opening = None
+        if v.opening is not None:
+            counts = self._get_opening_counts()
+            opening = None if counts is None else v.opening.opening(counts)
+        return GripperState(opening, open_switch=made(v.open_input), closed_switch=made(v.closed_input),
                             pressure_ok=pressure_ok, stamp=stamp, commanded=commanded)
 
     def valve_state(self) -> ValveStatus:

@@ -14,6 +14,7 @@ from ftgrasp.hal import (
     ArmState,
     ForceTorqueSensor,
     Gripper,
+    GripperCapabilities,
     GripperCommand,
     GripperState,
     NoOptions,
@@ -76,6 +77,10 @@ class SimGripper(_SimDriver, Gripper):
     def _on_configure(self) -> None:
         self._attach()
         self._commanded: GripperCommand | None = None
+
+    def capabilities(self) -> GripperCapabilities:
+        """End switches and an opening: the kinematic cell knows exactly where its fingers are."""
+        return GripperCapabilities(end_switches=True, opening=True, opening_source="the kinematic cell's fingers")
 
     def _read(self) -> GripperState:
         closed = self.world.gripper_closed

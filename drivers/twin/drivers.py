@@ -31,6 +31,7 @@ from ftgrasp.hal import (
     ArmState,
     ForceTorqueSensor,
     Gripper,
+    GripperCapabilities,
     GripperCommand,
     GripperState,
     Scenario,
@@ -218,6 +219,7 @@ class TwinGripper(_TwinDriver, Gripper):
         super()._on_configure()
         self._commanded: GripperCommand | None = None
         self.model = PneumaticGripperModel(self.options)
+        self._readout = self.capabilities().opening
         world = self.world
         self._jaws: JawDrive | None = None
         self._hook: Callable[[], None]
@@ -239,9 +241,16 @@ class TwinGripper(_TwinDriver, Gripper):
         """Inject a supply pressure loss now (the ``pressure_loss_at`` option injects one at a set time)."""
         self.model.lose_pressure()
 
+    def capabilities(self) -> GripperCapabilities:
+        """End switches always; the opening readout unless ``opening_readout: false`` (switches only)."""
+        readout = bool(self.options.opening_readout) if isinstance(self.options, TwinGripperOptions) else True
+        return GripperCapabilities(end_switches=True, opening=readout,
+                                   opening_source="the twin's jaw joints" if readout else "")
+
     def _read(self) -> GripperState:
         m = self.model
-        return GripperState(m.opening, open_switch=m.open_switch, closed_switch=m.closed_switch,
+        opening = m.opening if self._readout else None
+        return GripperState(opening, open_switch=m.open_switch, closed_switch=m.closed_switch,
                             pressure_ok=m.supply_ok, stamp=self.world.time, commanded=self._commanded)
 
     def _write(self, command: GripperCommand) -> None:

@@ -19,7 +19,8 @@ what the controller sees of a pneumatic gripper (protocols "Pneumatic gripper"):
   between them), where they press with F;
 - two reed switches: open at opening ≥ stroke − ``switch_band``, closed at opening ≤ ``switch_band``, so a
   gripped part leaves both off;
-- an opening readout (m);
+- an opening readout (m), or none (``opening_readout: false``: a valve gripper with reed switches only, whose
+  `GripperState.opening` is None);
 - supply pressure loss, an injectable fault (``pressure_loss_at`` s, or `lose_pressure`): pressure_ok falls
   at once (the supply's pressure switch), the cylinder's pressure and with it the force decays with τ, and
   the fingers stop where they are.
@@ -59,6 +60,8 @@ class TwinGripperOptions(BaseModel):
     part_width: Length | None = Field(None, ge=0.0, description="part between the fingers (None: nothing)")
     rest: Literal["open", "closed"] = Field("closed", description="the spring-return valve's rest state")
     pressure_loss_at: Time | None = Field(None, ge=0.0, description="inject a supply pressure loss at this time")
+    opening_readout: bool = Field(True, description="report the finger opening (false: reed switches only, as a "
+                                                    "plain valve gripper)")
 
 
 class PneumaticGripperModel:

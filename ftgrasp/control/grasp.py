@@ -24,8 +24,15 @@ tick for ``settle_ticks`` ticks) and the residual wrench averaged over those tic
 ``settle_torque`` on the selected axes; ``Finished("budget")`` otherwise. The average, not each tick: a jaw
 pressed by a constant-force cylinder into a 45° flank is a relay (its force does not shrink with the offset),
 so a clamped lug chatters by a few newtons about the seat on top of the sensor's noise, and a tick-by-tick test
-would never pass. A motion on a gripper without an opening readout
-cannot tell that the fingers stopped, so it is refused.
+would never pass.
+
+A gripper without an opening readout (reed switches only): the fingers cannot be followed or seen to stop, so
+with ``stall_ticks`` set the law runs without Z tracking (the Z gain alone gives way to the flanks, and the
+cylinder slows under that load) and ends ``Finished("stalled")`` once ``stall_ticks`` have passed — the stroke
+time: a cylinder that has not reached its closed switch by then stopped on something — and the residual averaged
+over the last ``settle_ticks`` ticks is within the tolerances (the arm has given way to the clamp). Whether it
+stopped on the lug or closed empty is the closed switch's to say, which the strategy reads next. Without
+``stall_ticks`` a missing opening is refused (``Finished("no opening")``).
 
 Sign: the wrench is the one on the tool; a positive gain gives way to it (see `force_feedback`).
 """
@@ -56,7 +63,7 @@ class FingerClose(Motion):
     def __init__(self, force_gain: ArrayLike, torque_gain: ArrayLike, select: Sequence[bool], *, settle_force: float,
                  settle_torque: float, settle_ticks: int, stopped: float, engage_force: float, follow: float,
                  max_step: float, max_turn: float, max_ticks: int, reference_wrench: ArrayLike | None = None,
-                 frame: Array | None = None) -> None:
+                 frame: Array | None = None, stall_ticks: int | None = None) -> None:
         super().__init__(max_ticks, frame)
         sel = tuple(bool(s) for s in select)
         if len(sel) != 6:
@@ -77,6 +84,9 @@ class FingerClose(Motion):
         self.max_step = positive(max_step, "max_step")
         self.max_turn = positive(max_turn, "max_turn")
         self._ref = _wrench6(reference_wrench, "reference_wrench")
+        if stall_ticks is not None and int(stall_ticks) < 1:
+            raise ValueError(f"stall_ticks must be at least 1 (the stroke time in ticks), got {stall_ticks!r}")
+        self.stall_ticks = None if stall_ticks is None else int(stall_ticks)
         self._last_opening: float | None = None
         self._window: deque[list[float]] = deque(maxlen=self.settle_ticks)
         self.still = 0
@@ -88,7 +98,9 @@ class FingerClose(Motion):
     def _step(self, tick: Tick) -> Step | Finished:
         opening = tick.gripper_opening
         if opening is None or not math.isfinite(opening):
-            return Finished("no opening", False, {"note": "the gripper reports no finger opening"})
+            if self.stall_ticks is None:
+                return Finished("no opening", False, {"note": "the gripper reports no finger opening"})
+            return self._step_blind(tick)
         moved = 0.0 if self._last_opening is None else self._last_opening - opening  # + closing
         self._last_opening = opening
         w = tick.wrench.tolist()
@@ -112,7 +124,27 @@ class FingerClose(Motion):
             dz = math.copysign(self.follow * 0.5 * moved, e[2])
             dp[2] += dz
             self.followed += dz
-        dr = [g[3] * e[3], g[4] * e[4], g[5] * e[5]]
+        return self._clipped(dp, [g[3] * e[3], g[4] * e[4], g[5] * e[5]])
+
+    def _step_blind(self, tick: Tick) -> Step | Finished:
+        """Switches only: force feedback without Z tracking; stalled after ``stall_ticks`` with a settled mean."""
+        assert self.stall_ticks is not None
+        w = tick.wrench.tolist()
+        e = [a - b for a, b in zip(w, self._ref, strict=True)]
+        window = self._window
+        window.append(e)
+        if tick.index >= self.stall_ticks and len(window) >= self.settle_ticks:
+            mean = [sum(col) / len(window) for col in zip(*window, strict=True)]
+            if all(abs(v) <= t for v, t in zip(mean, self._tol, strict=True)):
+                return Finished("stalled", True, {"opening": None, "residual": mean, "wrench": w,
+                                                  "p": tick.p.tolist(), "r": tick.r.tolist(),
+                                                  "z_followed": 0.0, "ticks": tick.index,
+                                                  "note": f"no closed switch expected before {self.stall_ticks} "
+                                                          "ticks: the cylinder stopped; the switches say where"})
+        g = self._g
+        return self._clipped([g[0] * e[0], g[1] * e[1], g[2] * e[2]], [g[3] * e[3], g[4] * e[4], g[5] * e[5]])
+
+    def _clipped(self, dp: list[float], dr: list[float]) -> Step:
         n = math.sqrt(dp[0] ** 2 + dp[1] ** 2 + dp[2] ** 2)
         if n > self.max_step:
             dp = [v * self.max_step / n for v in dp]

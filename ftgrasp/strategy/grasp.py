@@ -49,19 +49,49 @@ def measured_tool(session: Session) -> np.ndarray:
     return session.arm.read().flange @ session.E
 
 
-def pose_change(session: Session) -> dict[str, float]:
-    """The measured tool pose against the nominal seat (``approach_height`` − ``seat_offset`` along the start's
-    tool Z), in the start tool frame: dx, dy, dz (m) and the rotation vector rx, ry, rz (rad)."""
+def nominal_lug(session: Session) -> np.ndarray:
+    """Where the strategy believes the lug frame L is (4x4, base): ``approach_height`` below the start tool frame,
+    X the start tool's X, Y and Z its −Y and −Z (S = L · Trans(0, 0, gap) · Rx(π), `drivers.twin.lug`'s seat)."""
     s = session.profile.strategy
-    nominal = spatial.transform(None, (0.0, 0.0, s.approach_height - s.seat_offset))
-    rel = spatial.inverse(session.tool_start @ nominal) @ measured_tool(session)
-    r = spatial.log_so3(rel[:3, :3])
-    return {"dx": float(rel[0, 3]), "dy": float(rel[1, 3]), "dz": float(rel[2, 3]),
-            "rx": float(r[0]), "ry": float(r[1]), "rz": float(r[2])}
+    L0: np.ndarray = session.tool_start @ spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, s.approach_height))
+    return L0
+
+
+LUG_FRAME = "the nominal lug frame L0 (approach_height below the start: X the tool's X, Y and Z its −Y and −Z)"
+
+
+def lug_error(session: Session, gap: float = 0.0, seated: bool = False) -> dict[str, float]:
+    """The lug's pose error estimated from the measured tool pose, in the nominal lug frame L0, in the scene's
+    convention L = L0 · Trans(dx, dy, dz) · Rz(rz) Ry(ry) Rx(rx): m and rad.
+
+    The tool's XY plane is taken to lie ``gap`` above the lug's top (0 with the feet on it, after the approach or
+    levelling; ``seat_offset`` when ``seated``), its Z being the lug's −Z. Seated, the whole pose is known. Before
+    the fingers close only the top plane is: its normal gives rx and ry (rz taken as 0: a turn about the lug's Z
+    leaves the top where it is) and dz is the plane's height along L0's Z on L0's Z axis (dx, dy taken as 0: a
+    lug off sideways by d and tilted by θ adds d·tan θ); dx, dy and rz are then returned as NaN (unobserved).
+    """
+    T = spatial.inverse(nominal_lug(session)) @ measured_tool(session)
+    L = T @ spatial.inverse(spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, gap)))
+    R, p = L[:3, :3], L[:3, 3]
+    if seated:
+        return {"dx": float(p[0]), "dy": float(p[1]), "dz": float(p[2]),
+                "rx": math.atan2(float(R[2, 1]), float(R[2, 2])),
+                "ry": math.asin(max(-1.0, min(1.0, -float(R[2, 0])))),
+                "rz": math.atan2(float(R[1, 0]), float(R[0, 0]))}
+    n = R[:, 2]
+    nan = math.nan
+    return {"dx": nan, "dy": nan, "dz": float(n @ p) / float(n[2]),
+            "rx": math.asin(max(-1.0, min(1.0, -float(n[1])))), "ry": math.atan2(float(n[0]), float(n[2])),
+            "rz": nan}
+
+
+def pose_change(session: Session) -> dict[str, float]:
+    """The seated lug's pose error (`lug_error` with the feet ``seat_offset`` above its top), in L0."""
+    return lug_error(session, gap=session.profile.strategy.seat_offset, seated=True)
 
 
 def _beyond(change: dict[str, float], tolerances: dict[str, float], axes: tuple[str, ...]) -> list[str]:
-    return [a for a in axes if abs(change[a]) > tolerances[a]]
+    return [a for a in axes if math.isfinite(change[a]) and abs(change[a]) > tolerances[a]]
 
 
 def _describe(change: dict[str, float], tolerances: dict[str, float], axes: list[str]) -> str:
@@ -75,9 +105,13 @@ def _describe(change: dict[str, float], tolerances: dict[str, float], axes: list
 
 
 def _evidence_change(change: dict[str, float]) -> dict[str, Any]:
-    return {**{f"{a}_mm": round(change[a] * 1e3, 3) for a in AXES[:3]},
-            **{f"{a}_deg": round(math.degrees(change[a]), 3) for a in AXES[3:]},
-            "frame": "tool frame S at the approach point (X the lug's X; Y and Z the lug's −Y and −Z)"}
+    def value(a: str) -> float | None:
+        v = change[a]
+        return None if not math.isfinite(v) else round(v * 1e3, 3) if a[0] == "d" else round(math.degrees(v), 3)
+
+    unobserved = [a for a in AXES if not math.isfinite(change[a])]
+    return {**{f"{a}_mm": value(a) for a in AXES[:3]}, **{f"{a}_deg": value(a) for a in AXES[3:]},
+            "frame": LUG_FRAME, **({"unobserved": unobserved} if unobserved else {})}
 
 
 def wait_gripper(session: Session, command: GripperCommand, step: str) -> StepResult:
@@ -134,11 +168,12 @@ def _pressure_lost(session: Session) -> str | None:
 
 
 def _check(session: Session, step: str, axes: tuple[str, ...], tol: dict[str, float] | None = None) -> StepResult:
+    """The lug's estimated error (`lug_error`, feet on its top) on ``axes`` against the tolerances, per axis."""
     s = session.profile.strategy
     tol = s.tolerances.model_dump() if tol is None else tol
-    change = pose_change(session)
+    change = lug_error(session)
     beyond = _beyond(change, tol, axes)
-    evidence = _evidence_change(change)
+    evidence = {**_evidence_change(change), "checked": list(axes)}
     if beyond:
         return finished(session, step, False, "the lug is not where it should be: " + _describe(change, tol, beyond),
                         evidence)
@@ -161,7 +196,8 @@ def check_contact(session: Session) -> StepResult:
     return _check(session, "check contact", ("dz", "rx", "ry"))
 
 
-def _finger_motion(session: Session, *, follow: bool, settle: Any, name: str) -> FingerClose:
+def _finger_motion(session: Session, *, follow: bool, settle: Any, name: str,
+                   stall_ticks: int | None = None) -> FingerClose:
     """The grasp's law with the grasp's gains, on ``settle``'s axes (``select``) and to its tolerances."""
     p = session.profile
     g, period = p.motions.grasp, p.loop.period
@@ -171,15 +207,27 @@ def _finger_motion(session: Session, *, follow: bool, settle: Any, name: str) ->
                          follow=g.follow if follow else 0.0,
                          max_step=min(g.max_speed, p.limits.max_speed) * period,
                          max_turn=min(g.max_angular_speed, p.limits.max_angular_speed) * period,
-                         max_ticks=settle.max_ticks, reference_wrench=np.zeros(6))
+                         max_ticks=settle.max_ticks, reference_wrench=np.zeros(6), stall_ticks=stall_ticks)
     motion.name = name
     return motion
 
 
+def _has_opening(session: Session) -> bool:
+    """Whether the gripper reads a finger opening (`GripperState.opening` a number; None: reed switches only)."""
+    return session.gripper is not None and session.gripper.read().opening is not None
+
+
 def inward(session: Session) -> StepResult:
-    """Close the fingers while direct force feedback lets the arm follow the grooves (thesis 5.4)."""
-    g = session.profile.motions.grasp
-    motion = _finger_motion(session, follow=True, settle=g, name="inward finger motion")
+    """Close the fingers while direct force feedback lets the arm follow the grooves (thesis 5.4).
+
+    With an opening readout the motion ends when the opening settles. With reed switches only it ends when the
+    stroke time (``strategy.gripper_timeout``, the longest a close may take) has passed with the wrench settled;
+    the closed switch then tells a part (not made: the cylinder stalled on the lug) from an empty close (made)."""
+    p = session.profile
+    g = p.motions.grasp
+    readout = _has_opening(session)
+    stall = None if readout else math.ceil(p.strategy.gripper_timeout / p.loop.period)
+    motion = _finger_motion(session, follow=True, settle=g, name="inward finger motion", stall_ticks=stall)
     session.gripper_command(GripperCommand.CLOSE)
     end = session.run(motion)
     evidence = {k: v for k, v in end.data.items() if k in ("opening", "residual", "z_followed", "ticks", "note")}
@@ -189,6 +237,18 @@ def inward(session: Session) -> StepResult:
     if end.reason == "budget":
         return finished(session, "inward finger motion", False, "the fingers did not come to rest on the lug",
                         {**evidence, "max_ticks": g.max_ticks})
+    if not readout and end.ok and session.gripper is not None:
+        sw = session.gripper.read()
+        evidence = {**evidence, "open_switch": sw.open_switch, "closed_switch": sw.closed_switch,
+                    "stroke_time_s": p.strategy.gripper_timeout}
+        if sw.closed_switch:
+            return finished(session, "inward finger motion", False, "the closed switch is made: the fingers closed "
+                            "empty, the lug is not between them", evidence)
+        if sw.open_switch:
+            return finished(session, "inward finger motion", False, "the open switch is still made after the stroke "
+                            "time: the valve did not switch (air, solenoid) or the switch is stuck", evidence)
+        return finished(session, "inward finger motion", True, "stalled on the lug (neither switch made after the "
+                        "stroke time)", evidence)
     return finished(session, "inward finger motion", end.ok, end.reason, evidence)
 
 
@@ -196,7 +256,8 @@ def center(session: Session) -> StepResult:
     """Null the residual wrench with the fingers closed: the same direct force feedback, settled to the tighter
     ``motions.force_feedback`` tolerances, no Z tracking."""
     ff = session.profile.motions.force_feedback
-    end = session.run(_finger_motion(session, follow=False, settle=ff, name="center"))
+    stall = None if _has_opening(session) else ff.settle_ticks  # switches only: the fingers are already closed
+    end = session.run(_finger_motion(session, follow=False, settle=ff, name="center", stall_ticks=stall))
     evidence = {k: v for k, v in end.data.items() if k in ("residual", "ticks")}
     if not end.ok:
         return finished(session, "center", False, "the residual wrench did not settle",
@@ -204,31 +265,97 @@ def center(session: Session) -> StepResult:
     return finished(session, "center", True, "settled", evidence)
 
 
-def verify(session: Session, centred: StepResult) -> StepResult:
-    """Opening in the window, wrench settled, pose change within Table 3.1's bounds."""
+def unload(session: Session) -> StepResult:
+    """Switches only, before the fingers close: null the wrench with the fingers still open (the center law,
+    settled to ``motions.force_feedback``), so that the feet rest on the lug's top without pressing into it. The
+    tool pose then is where `seat_lift` measures from: levelling leaves the feet pressed with tens of newtons,
+    which the contact's compliance turns into tenths of a millimetre that the close would release (200 N/mm: 44 N
+    is 0.22 mm, half the seat lift a seated lug gives)."""
+    ff = session.profile.motions.force_feedback
+    end = session.run(_finger_motion(session, follow=False, settle=ff, name="unload", stall_ticks=ff.settle_ticks))
+    evidence = {k: v for k, v in end.data.items() if k in ("residual", "ticks")}
+    if not end.ok:
+        return finished(session, "unload", False, "the wrench on the open fingers did not settle",
+                        {**evidence, "max_ticks": ff.max_ticks})
+    return finished(session, "unload", True, "settled", evidence)
+
+
+def seat_lift_tolerance(strategy: Any) -> float:
+    """How far the seated tool's lift off the top (from where the feet rested on it unloaded, along the lug's Z)
+    may stray from ``seat_offset``: ``strategy.seat_lift_tolerance``, and never more than half the offset (so that
+    a tool nothing lifted, lift 0, is always outside the window). The lug's design sets it: its wedges and ridges
+    are 0.15 mm (the fit) larger than the grooves and notches, so that seated both sets of flanks lie on the lug's
+    at once and hold the feet ``seat_offset`` off the top; a jaw more than the fit from its seat has a flank off the
+    lug's, and on a 45° flank that is as much in Z. Measured on the twin (bench/grasp_success.py --switches-only,
+    20 trials): seated lifts 0.46–0.55 mm; a ridge resting on a face instead of in its notch lifts the feet
+    0.1–0.3 mm (friction of the clamped ridges on the faces), which half the seat gap did not always split."""
+    return float(min(strategy.seat_lift_tolerance, 0.5 * strategy.seat_offset))
+
+
+def seat_lift(session: Session, contact: np.ndarray) -> float:
+    """How far (m) the tool has moved off the lug's top since ``contact`` (the tool pose, base, with the feet
+    flush and unloaded on the top, `unload`), along the top's normal (the contact tool's −Z)."""
+    now = measured_tool(session)
+    n = -contact[:3, 2]
+    return float(n @ (now[:3, 3] - contact[:3, 3]))
+
+
+def verify(session: Session, centred: StepResult, contact: np.ndarray | None = None) -> StepResult:
+    """Seated or not, from the evidence there is: the switches (closed on a part, not empty), the opening window
+    when the gripper reads an opening, else the seat lift (`seat_lift`, with ``contact`` the tool pose after
+    levelling); the wrench settled; the lug's estimated pose within Table 3.1's bounds. The evidence's
+    ``decided_by`` lists what was used."""
     s = session.profile.strategy
     tol = s.tolerances.model_dump()
     g = session.gripper.read() if session.gripper is not None else None
     opening = g.opening if g is not None else None
     change = pose_change(session)
+    decided: list[str] = []
     evidence: dict[str, Any] = {"opening_mm": None if opening is None else round(opening * 1e3, 3),
                                 "opening_window_mm": [round(v * 1e3, 3) for v in s.opening_window],
-                                "pose_change": _evidence_change(change)}
+                                "pose_change": _evidence_change(change), "decided_by": decided}
+    if g is not None:
+        evidence["switches"] = {"open": g.open_switch, "closed": g.closed_switch}
+    lift = None if contact is None else seat_lift(session, contact)
+    lift_tol = seat_lift_tolerance(s)
+    if lift is not None:
+        evidence["seat_lift_mm"] = round(lift * 1e3, 3)
+        evidence["seat_lift_expected_mm"] = [round((s.seat_offset - lift_tol) * 1e3, 3),
+                                             round((s.seat_offset + lift_tol) * 1e3, 3)]
     lo, hi = s.opening_window
     lost = _pressure_lost(session)
     if lost is not None:
         return finished(session, "verify", False, lost, evidence)
-    if opening is None:
-        return finished(session, "verify", False,
-                        "the gripper reports no opening: the finger positions cannot be checked", evidence)
-    if not lo <= opening <= hi:
-        why = ("a wedge or ridge is not in its groove" if opening > hi else
-               "the fingers closed past the seat: the lug is not between them")
-        where = "wider" if opening > hi else "narrower"
-        return finished(session, "verify", False, f"finger opening {opening * 1e3:.2f} mm is {where} than a seated lug "
-                        f"gives ({lo * 1e3:.2f}–{hi * 1e3:.2f} mm): {why}", evidence)
+    if g is not None:
+        decided.append("switches")
+        if g.closed_switch:
+            return finished(session, "verify", False, "the closed switch is made: the fingers closed empty, the lug "
+                            "is not between them", evidence)
+        if g.open_switch:
+            return finished(session, "verify", False, "the open switch is made: the fingers are not closed on the "
+                            "lug", evidence)
+    if opening is not None:
+        decided.append("opening window")
+        if not lo <= opening <= hi:
+            why = ("a wedge or ridge is not in its groove" if opening > hi else
+                   "the fingers closed past the seat: the lug is not between them")
+            where = "wider" if opening > hi else "narrower"
+            return finished(session, "verify", False, f"finger opening {opening * 1e3:.2f} mm is {where} than a "
+                            f"seated lug gives ({lo * 1e3:.2f}–{hi * 1e3:.2f} mm): {why}", evidence)
+    else:
+        if lift is None:
+            return finished(session, "verify", False, "no finger opening and no contact height to check the seat "
+                            "against: the finger positions cannot be checked", evidence)
+        decided.append("seat lift")
+        if abs(lift - s.seat_offset) > lift_tol:
+            why = ("nothing lifted the feet off the top: a wedge or ridge rests on a face, not in its groove"
+                   if lift < s.seat_offset else "the feet stand too far off the top: a wedge rides a groove's lip")
+            return finished(session, "verify", False, f"seat lift {lift * 1e3:+.2f} mm off the lug's top, not "
+                            f"{s.seat_offset * 1e3:.2f} ± {lift_tol * 1e3:.2f} mm: {why}", evidence)
+    decided.append("wrench settled")
     if not centred.ok:
         return finished(session, "verify", False, "the wrench did not settle", evidence)
+    decided.append("pose change")
     beyond = _beyond(change, tol, AXES)
     if beyond:
         return finished(session, "verify", False, "implausible pose change: " + _describe(change, tol, beyond),
@@ -237,14 +364,10 @@ def verify(session: Session, centred: StepResult) -> StepResult:
 
 
 def _ready(session: Session) -> StepResult | None:
-    """A failed "prepare" step when the grasp cannot be done here, before anything moves."""
+    """A failed "prepare" step when the grasp cannot be done here, before anything moves: only without a gripper
+    (one with reed switches only is used with the evidence it gives)."""
     if session.gripper is None:
         return finished(session, "prepare", False, "no gripper", {"note": "this profile has no drivers.gripper"})
-    if session.gripper.read().opening is None:
-        return finished(session, "prepare", False,
-                        "the gripper reports no finger opening: the grasp needs it to follow the fingers as they "
-                        "close and to verify the seat (3.3); use a gripper with an opening readout",
-                        {"driver": session.gripper.name})
     return None
 
 
@@ -264,13 +387,19 @@ def grasp(session: Session) -> list[StepResult]:
     steps.append(checked)
     if not checked.ok:
         return steps
+    if not _has_opening(session):  # the seat lift is then the evidence: measure it from an unloaded contact
+        unloaded = unload(session)
+        steps.append(unloaded)
+        if not unloaded.ok:
+            return steps
+    contact = measured_tool(session)
     closed = inward(session)
     steps.append(closed)
     if not closed.ok:
-        steps.append(verify(session, closed))
+        steps.append(verify(session, closed, contact))
         return steps
     centred = center(session)
-    steps += [centred, verify(session, centred)]
+    steps += [centred, verify(session, centred, contact)]
     return steps
 
 

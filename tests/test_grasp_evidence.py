@@ -1,0 +1,77 @@
+"""The grasp's evidence without physics: the lug's error estimated from a tool pose, and the lines for people."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from drivers.twin.physics import error_transform
+from ftgrasp import spatial
+from ftgrasp.profile import load_profile
+from ftgrasp.report import steps_lines
+from ftgrasp.strategy.approach import StepResult
+from ftgrasp.strategy.grasp import lug_error, seat_lift_tolerance
+
+STRATEGY = load_profile("twin").strategy  # approach_height 5 cm (thesis 5.2), seat_offset 0.5 mm (the lug's gap)
+START = spatial.transform(spatial.rot_x(math.pi), (0.3, 0.1, 0.4))  # any start pose of the tool frame S
+
+
+def session_at(tool: np.ndarray) -> Any:
+    """What `lug_error` reads of a session: the strategy, the start tool pose, E and the arm's flange."""
+    E = spatial.transform(None, (0.0, 0.0, 0.16))
+    flange = tool @ spatial.inverse(E)
+    return SimpleNamespace(profile=SimpleNamespace(strategy=STRATEGY), tool_start=START, E=E,
+                           arm=SimpleNamespace(read=lambda: SimpleNamespace(flange=flange)))
+
+
+def true_lug(error: dict[str, float]) -> np.ndarray:
+    """The scene's lug: the nominal lug frame (approach_height below S at the start, Z towards the tool) times the
+    pose error, in the twin's convention (drivers.twin.physics.error_transform)."""
+    nominal = START @ spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, STRATEGY.approach_height))
+    T: np.ndarray = nominal @ error_transform(error)
+    return T
+
+
+def test_seated_the_whole_pose_error_is_read_back_exactly() -> None:
+    error = {"dx": 0.004, "dy": -0.003, "dz": 0.002, "rx": math.radians(5), "ry": math.radians(-3),
+             "rz": math.radians(4)}
+    seated = true_lug(error) @ spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, STRATEGY.seat_offset))
+    est = lug_error(session_at(seated), gap=STRATEGY.seat_offset, seated=True)
+    assert [est[a] for a in error] == pytest.approx(list(error.values()), abs=1e-9)
+
+
+def test_levelled_on_the_top_dz_rx_ry_are_the_lugs_and_dx_dy_rz_unobserved() -> None:
+    """The tool flush on the top at the lug's own axis (the lug not off sideways, not turned about Z): the
+    estimate is exact; the tool's own displacement from the start is not what is reported."""
+    error = {"dx": 0.0, "dy": 0.0, "dz": 0.005, "rx": math.radians(8.88), "ry": math.radians(5.04), "rz": 0.0}
+    # Flush on the top 30 mm out along the lug's X (levelling turns about the contact point, not S's origin).
+    on_top = true_lug(error) @ spatial.transform(spatial.rot_x(math.pi), (0.03, 0.0, 0.0))
+    est = lug_error(session_at(on_top))
+    assert est["rx"] == pytest.approx(error["rx"], abs=1e-9) and est["ry"] == pytest.approx(error["ry"], abs=1e-9)
+    # Reported is the top's height on the nominal axis, dz, not the height where the tool stands on it (30 mm out
+    # along the tilted X, 30 mm · sin ry = 2.6 mm different).
+    assert est["dz"] == pytest.approx(error["dz"], abs=1e-9)
+    assert all(math.isnan(est[a]) for a in ("dx", "dy", "rz"))
+
+
+def test_the_seat_lift_window_splits_a_seated_lift_from_none() -> None:
+    tol = seat_lift_tolerance(STRATEGY)
+    assert tol == pytest.approx(0.15e-3)  # the twin lug's fit (drivers.twin.lug.LugOptions.fit): 0.15 mm
+    assert STRATEGY.seat_offset - tol > 0.0  # an unlifted tool (0) is outside the window
+    small_gap = STRATEGY.model_copy(update={"seat_offset": 0.2e-3})
+    assert seat_lift_tolerance(small_gap) == pytest.approx(0.1e-3)  # a smaller gap: never more than half of it
+
+
+def test_the_lines_for_people_name_the_lug_error_and_what_decided_verify() -> None:
+    steps = [StepResult("check contact", True, "within the design's tolerances",
+                        {"dz_mm": 4.87, "rx_deg": 8.49, "ry_deg": 5.69, "dx_mm": None, "checked": ["dz", "rx", "ry"]}),
+             StepResult("verify", True, "seated", {"opening_mm": None, "seat_lift_mm": 0.51,
+                                                   "decided_by": ["switches", "seat lift", "wrench settled"]})]
+    lines = steps_lines(steps)
+    assert lines[0] == ("check contact: ok (within the design's tolerances, lug error dz +4.87 mm, rx +8.49 deg, "
+                        "ry +5.69 deg in the nominal lug frame)")
+    assert lines[1] == "verify: ok (seated, seat lift 0.51 mm; decided by switches, seat lift, wrench settled)"
