@@ -1,23 +1,36 @@
 """Hardware-in-the-loop dry run: the real drivers over their wire formats against the emulated cell, in the
-wall-clock 28 ms loop, to contact and stop; `ftgrasp check` passes on the same profile."""
+wall-clock 28 ms loop, to contact and stop; `ftgrasp check` passes on the same profile. Then the same drivers
+against the PyBullet twin behind the wires (`ftgrasp emulate cell --physics twin`): check, level, grasp."""
 
 from __future__ import annotations
 
 import itertools
 import json
+import math
+import os
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from drivers.emulators.cell import EmulatedCell
+from drivers.emulators.twin_cell import TwinCell
 from ftgrasp.cli import cli
 
 _channel = itertools.count()
 
 
+# A loaded test machine (2 cores under pytest-xdist) delays an emulator thread's replies by milliseconds: wider
+# reply timeouts than the profile's, as drivers/emulators/factories.py gives the contract tests.
+_RELAXED = ["--set", "drivers.ft.options.timeout_s=50 ms", "--set", "drivers.arm.options.pdo_timeout_s=0.1"]
+
+
 def _on_virtual(channel: str) -> list[str]:
-    out = []
+    out = list(_RELAXED)
     for role in ("ft", "arm", "gripper"):
         out += ["--set", f"drivers.{role}.options.interface=virtual",
                 "--set", f"drivers.{role}.options.channel={channel}"]
@@ -54,15 +67,118 @@ def test_approach_over_the_wire_to_contact_and_stop(tmp_path: Path) -> None:
     assert summary["loop"]["ticks"] > 100
 
 
-def test_grasp_is_refused_before_anything_moves_without_an_opening_readout(tmp_path: Path) -> None:
-    """The lab's valve gripper has reed switches but no opening: the grasp cannot follow or verify the fingers."""
+def test_grasp_on_the_spring_plane_is_a_failed_grasp_before_the_fingers_close(tmp_path: Path) -> None:
+    """The lab's valve gripper has reed switches only, and the grasp works with them; but the spring plane is no
+    lug: the contact is found 45 mm above where the lug should be, and the grasp ends there, fingers open."""
     channel = f"hil-{next(_channel)}"
-    with EmulatedCell({"interface": "virtual", "channel": channel}, surface_below=0.002) as cell:
-        before = cell.probe_height(0.0)
+    with EmulatedCell({"interface": "virtual", "channel": channel}, surface_below=0.002):
         result = CliRunner().invoke(cli, ["grasp", "--profile", "lab-emulated", "--out", str(tmp_path), "--json",
                                           "--set", "loop.realtime=false", *_on_virtual(channel)])
-        after = cell.probe_height(0.0)
     assert result.exit_code == 1, result.output
-    steps = json.loads(result.output)["steps"]
-    assert [s["step"] for s in steps] == ["prepare"] and "no finger opening" in steps[0]["reason"]
-    assert after == pytest.approx(before, abs=1e-5)  # nothing moved (an approach would travel millimetres)
+    summary = json.loads(result.output)
+    steps = summary["steps"]
+    assert [s["step"] for s in steps][:2] == ["open", "approach"]
+    height = next(s for s in steps if s["step"] == "check height")
+    assert not height["ok"] and "not where it should be" in height["reason"]
+    events = [json.loads(line) for line in (Path(summary["folder"]) / "events.jsonl").read_text().splitlines()]
+    assert [e["command"] for e in events if e["kind"] == "gripper"] == ["open"]  # never told to close
+
+
+# --- the twin behind the wires ----------------------------------------------------------------------------------
+# `ftgrasp emulate cell --physics twin` in a process of its own (its physics steps with the wall clock), on UDP
+# multicast CAN; the controller in this one, in the wall-clock 28 ms loop. The lug is put 10 mm below the tool
+# (not 50 mm) so that the approach takes 3 s; the strategy is told the same, as it must be. So close, the fingers
+# must start open (their wedges hang below the feet): the valve rests open, and the driver is told so.
+_TWIN_HEIGHT = "10mm"
+
+
+def _twin_cell(tmp_path: Path, *error: str) -> tuple[subprocess.Popen[str], str, Path]:
+    """The twin-backed cell in another process on a multicast group of its own: (process, group, truth file)."""
+    group = f"239.74.{180 + os.getpid() % 20}.{next(_channel) % 250 + 1}"
+    truth = tmp_path / "truth.json"
+    proc = subprocess.Popen([sys.executable, "-m", "ftgrasp.cli", "emulate", "cell", "--physics", "twin",
+                             "--scene", "lug", "--approach-height", _TWIN_HEIGHT, "--valve-rest", "open",
+                             "--channel", group,
+                             "--truth", str(truth), "--for", "120", "--realtime", *error],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    lines = []
+    for line in proc.stdout:  # pybullet may print a line first
+        lines.append(line)
+        if "emulated cell" in line:
+            break
+    else:
+        proc.wait()
+        pytest.fail("the twin cell did not start: " + "".join(lines))
+    return proc, group, truth
+
+
+def _stop(proc: subprocess.Popen[str], truth: Path) -> dict[str, Any]:
+    proc.terminate()
+    proc.wait(timeout=20)
+    result: dict[str, Any] = json.loads(truth.read_text())
+    return result
+
+
+def _on_group(group: str) -> list[str]:
+    # SCHED_FIFO for the loop (the profile's realtime: true) where permitted: the emulator's process competes
+    out = ["--set", f"strategy.approach_height={_TWIN_HEIGHT}",
+           "--set", "drivers.gripper.options.rest=open", *_RELAXED]
+    for role in ("ft", "arm", "gripper"):
+        out += ["--set", f"drivers.{role}.options.channel={group}"]
+    return out
+
+
+def _tilt_deg(truth: dict[str, Any]) -> float:
+    """The tool's Z against the lug top's true inward normal (deg), from the emulator's truth."""
+    z = np.asarray(truth["tool_pose"])[:3, 2]
+    n = -np.asarray(truth["top_normal"])
+    return math.degrees(math.acos(min(1.0, float(z @ n / (np.linalg.norm(z) * np.linalg.norm(n))))))
+
+
+def test_check_passes_on_the_twin_cell() -> None:
+    """The drives start at the twin's start joints and report them; the sensor serves the twin's tool weight."""
+    channel = f"hil-{next(_channel)}"
+    with TwinCell({"interface": "virtual", "channel": channel}, scene={"name": "lug"}) as cell:
+        result = CliRunner().invoke(cli, ["check", "--profile", "lab-emulated", "--seconds", "0.3", "--json",
+                                          *_on_virtual(channel)])
+        start = np.degrees(cell.physics.q_start)
+    assert result.exit_code == 0, result.output
+    roles = {r["role"]: r for r in json.loads(result.output)["roles"]}
+    assert roles["arm"]["measured"]["joints_deg"] == pytest.approx(start, abs=0.01)
+    assert roles["ft"]["measured"]["mean"][2] == pytest.approx(7 * 1.3901, abs=0.01)  # 1 kg in whole FTU
+    assert roles["gripper"]["measured"]["closed_switch"] is True  # the valve at rest: closed
+
+
+@pytest.mark.slow  # wall-clock physics in another process: on a loaded two-core host it falls behind real time
+def test_level_over_the_wire_against_the_twin(tmp_path: Path) -> None:
+    """approach + level over the real drivers against the twin: the tool ends flush on the lug's true top."""
+    proc, group, truth_file = _twin_cell(tmp_path, "--rx=3deg", "--ry=-2deg")
+    try:
+        result = CliRunner().invoke(cli, ["level", "--profile", "lab-emulated", "--out", str(tmp_path / "s"),
+                                          "--json", *_on_group(group)])
+    finally:
+        truth = _stop(proc, truth_file)
+    assert result.exit_code == 0, (result.output[-1500:], {k: truth.get(k) for k in ("lag_max_ms", "lag_by_second")})
+    summary = json.loads(result.output)
+    assert [s["step"] for s in summary["steps"]][:2] == ["open", "approach"]
+    assert all(s["ok"] for s in summary["steps"])
+    assert summary["residual_tilt_deg"] is None  # the controller has no truth to report over the wires
+    assert truth["arm_commands"] > 100  # the drives' targets drove the twin's joints
+    assert _tilt_deg(truth) < 0.5  # from a 3.6° tilt
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="the twin falls behind the wall clock while the jaws clamp the lug (0.5 s), "
+                                        "and the delayed force feedback trips limits.max_torque (bench/hil_grasp.py)")
+def test_grasp_over_the_wire_against_the_twin(tmp_path: Path) -> None:
+    """The whole grasp over the real drivers against the twin, seated on the lug's true seat."""
+    proc, group, truth_file = _twin_cell(tmp_path, "--dx=2mm", "--rz=2deg")
+    try:
+        result = CliRunner().invoke(cli, ["grasp", "--profile", "lab-emulated", "--out", str(tmp_path / "s"),
+                                          "--json", *_on_group(group)])
+    finally:
+        truth = _stop(proc, truth_file)
+    assert result.exit_code == 0, result.output
+    seat = truth["seat_error"]
+    assert seat["position_mm"] <= 0.5 and seat["rotation_deg"] <= 0.5

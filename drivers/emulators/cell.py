@@ -6,11 +6,18 @@ the tool that moves with the emulated arm: the tool pose is the forward kinemati
 the real drivers, over their real frames, see contact where the arm really pushes.
 
 ``ftgrasp emulate cell`` runs it on ``udp_multicast`` (other processes can join); tests run it on ``virtual``.
+With ``--physics twin`` (`drivers.emulators.twin_cell.TwinCell`) the PyBullet twin is the physics instead of the
+spring plane: its joints follow the drives, its wrist sensor model feeds the ATI node, its gripper model is the
+valve node's cylinder, and ``--scene``, ``--dx`` … ``--rz``, ``--seed`` stage its scene.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
+import os
+import signal
+import sys
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Self
@@ -66,27 +73,104 @@ class EmulatedCell(EmulatorContext):
             emulator.stop()
 
 
-def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
-    """``ftgrasp emulate cell [--interface udp_multicast] [--channel GROUP] [--for S]``"""
+_AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
+
+
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ftgrasp emulate cell", description=__doc__.splitlines()[0])
     ap.add_argument("--interface", default="udp_multicast", help="python-can interface")
     ap.add_argument("--channel", default=DEFAULT_UDP_GROUP, help="python-can channel")
-    ap.add_argument("--surface-below", type=float, default=0.02, help="spring plane below the tool at start, m")
+    ap.add_argument("--physics", choices=["spring", "twin"], default="spring",
+                    help="spring: a spring plane under the tool (default); twin: the PyBullet twin of the cell")
+    ap.add_argument("--surface-below", type=float, default=0.02, help="spring: plane below the tool at start, m")
+    ap.add_argument("--scene", choices=["lug", "pin", "block"], default="lug", help="twin: the scene")
+    for axis in _AXES:
+        ap.add_argument(f"--{axis}", metavar="QTY", help=f"twin: the fixture's pose error {axis}, with a unit "
+                                                         f"(e.g. {'3mm' if axis[0] == 'd' else '2deg'})")
+    ap.add_argument("--seed", type=int, help="twin: draw the pose error (± error-fraction × Table 3.1 per axis)")
+    ap.add_argument("--error-fraction", type=float, help="twin: with --seed, the fraction of Table 3.1 (0.5)")
+    ap.add_argument("--approach-height", metavar="QTY", help="twin lug: lug top below the tool at start (50 mm); "
+                    "the profile's strategy.approach_height must be the same")
+    ap.add_argument("--stroke-time", metavar="QTY", default="2 s",
+                    help="twin: the gripper's full stroke time (2 s, twin.yaml's slow close)")
+    ap.add_argument("--valve-rest", choices=["closed", "open"], default="closed",
+                    help="twin: the single-solenoid valve's rest (the fingers start there); the profile's "
+                         "drivers.gripper.options.rest must be the same")
+    ap.add_argument("--sensor-model", choices=["testbed", "ideal"], default="testbed", help="twin: sensor model")
+    ap.add_argument("--truth", metavar="FILE", help="twin: write what really happened (JSON) here on exit")
+    ap.add_argument("--realtime", action="store_true",
+                    help="run the emulators under SCHED_FIFO (priority 10, below the control loop's) when permitted")
     ap.add_argument("--for", dest="duration", type=float, help="stop after this many seconds")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def twin_cell_from_args(a: argparse.Namespace) -> Any:
+    """The `TwinCell` the command line asks for; a bad scene is pydantic's `ValueError`, naming the field."""
+    from drivers.emulators.twin_cell import TwinCell
+
+    scene: dict[str, Any] = {"name": a.scene}
+    error = {axis: getattr(a, axis) for axis in _AXES if getattr(a, axis) is not None}
+    if error:
+        scene["error"] = error
+    if a.seed is not None:
+        scene["seed"] = a.seed
+    if a.error_fraction is not None:
+        scene["error_fraction"] = a.error_fraction
+    if a.approach_height is not None:
+        scene["lug"] = {"approach_height": a.approach_height}
+    return TwinCell({"interface": a.interface, "channel": a.channel}, scene=scene,
+                    gripper={"stroke_time": a.stroke_time, "rest": a.valve_rest}, sensor_model=a.sensor_model,
+                    truth_path=a.truth)
+
+
+def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
+    """``ftgrasp emulate cell [--interface udp_multicast] [--channel GROUP] [--physics twin --scene lug --dx 3mm]
+    [--for S]``"""
+    a = _parser().parse_args(argv)
     stop = threading.Event()
     if a.duration is not None:
-        threading.Timer(a.duration, stop.set).start()
-    with EmulatedCell({"interface": a.interface, "channel": a.channel}, surface_below=a.surface_below) as cell:
+        timer = threading.Timer(a.duration, stop.set)
+        timer.daemon = True
+        timer.start()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())  # a bench's terminate(): stop cleanly, write truth
+    if a.realtime:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))  # threads started from here inherit it
+        except (OSError, AttributeError) as exc:
+            echo(f"warning: could not switch to SCHED_FIFO ({exc}); running without")
+    if a.physics == "twin":
+        from drivers.emulators.twin_cell import describe
+
+        # The physics thread holds the GIL for a few physics steps at a time; let the bus threads in sooner.
+        sys.setswitchinterval(0.0005)
+        try:
+            cell: Any = twin_cell_from_args(a)
+        except ValueError as exc:
+            echo(f"error: {exc}")
+            return 2
+        what = describe(cell)
+    else:
+        cell = EmulatedCell({"interface": a.interface, "channel": a.channel}, surface_below=a.surface_below)
+        what = f"spring plane {a.surface_below * 1e3:g} mm under the tool"
+    with cell:
+        # What is alive now lives as long as the emulators: out of the collector's way, so that a full collection
+        # (tens of ms with every thread stopped) does not hold up a reply the drivers wait 10-20 ms for.
+        gc.collect()
+        gc.freeze()
         echo(f"emulated cell on {a.interface} {a.channel}: CiA 402 drives 1-6, CiA 401 valve node 10, "
-             f"ATI Net CAN OEM base id 0x0A; spring plane {a.surface_below * 1e3:g} mm under the tool")
+             f"ATI Net CAN OEM base id 0x0A; {what}")
         echo("run against it:  ftgrasp approach --profile lab-emulated"
              + ("" if a.interface == "udp_multicast" and a.channel == DEFAULT_UDP_GROUP else
-                f" --set drivers.ft.options.interface={a.interface} ... (match interface and channel)"))
+                f" --set drivers.ft.options.interface={a.interface} ... (match interface and channel)")
+             + ("" if a.approach_height is None or a.physics != "twin"
+                else f" --set strategy.approach_height='{a.approach_height}'")
+             + ("" if a.valve_rest == "closed" or a.physics != "twin" else " --set drivers.gripper.options.rest=open"))
         echo("Ctrl-C to stop")
         try:
             while not stop.wait(0.2):
-                for emu in (cell.arm, cell.valve, cell.ft):
+                parts = [cell] if a.physics == "twin" else [cell.arm, cell.valve, cell.ft]
+                for emu in parts:
                     err = getattr(emu, "error", None)
                     if err is not None:
                         echo(f"emulator stopped: {err}")

@@ -19,6 +19,11 @@ dictionary of `drivers.emulators.cia402_od`; this module adds what canopen leave
   EMCY 0x8130 and faults a drive that is enabled (operation enabled or quick stop active). `lose_master_heartbeat`
   makes the drives stop hearing it, as when the controller hangs.
 
+A ``plant`` (`JointPlant`: ``command(q, period_s)`` and ``joints()``, e.g. the PyBullet twin's servoed joints)
+replaces the first-order lag: on each SYNC the targets of the drives in operation enabled (CSP) are handed to
+it (a drive not enabled keeps its last target there), and every drive's actual position is the plant's measured
+joint, so the drives report what the physics did.
+
 Joints are converted with the driver's `JointScaling`, so `joints()` is in the driver's radians. The default
 start pose `START_JOINTS` is (0, 45°, −180°, 0, −45°, 180°): the nominal pose QN with the wrist turned so that
 the flange's z axis points straight down (QN's points forward, along base x). It is 45° from the wrist
@@ -38,7 +43,7 @@ import struct
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import canopen
 import numpy as np
@@ -60,6 +65,15 @@ EMCY_FOLLOWING_ERROR, EMCY_HEARTBEAT = 0x8611, 0x8130
 _POLL_S = 0.005  # how often the consumer thread looks at the heartbeats
 S = DriveState
 Entry = tuple[int, int, int]  # mapped (index, subindex, bits)
+
+
+class JointPlant(Protocol):
+    """What moves the joints when the emulated drives do not: ``command`` the six joint targets (rad, the
+    driver's convention = `drivers.arm.puma560`'s) to reach over ``period_s``, ``joints`` the measured angles."""
+
+    def command(self, q: Array, period_s: float) -> None: ...
+
+    def joints(self) -> Array: ...
 
 
 def _error_register(code: int) -> int:
@@ -123,7 +137,8 @@ class Cia402ArmEmulator(ThreadedEmulator):
                  counts_per_rev: int = 16384, gear_ratios: Sequence[float] = tuple(puma560.GEAR_RATIOS),
                  joint_offsets: Sequence[float] = (0.0,) * 6, directions: Sequence[int] = (1,) * 6,
                  start_joints: Sequence[float] = START_JOINTS, time_constant_s: float = 0.015,
-                 following_error_limit: float = 0.05, quick_stop_option: int = 6) -> None:
+                 following_error_limit: float = 0.05, quick_stop_option: int = 6,
+                 plant: JointPlant | None = None) -> None:
         if len(node_ids) != 6 or len(set(node_ids)) != 6:
             raise ValueError(f"need six distinct node ids, got {list(node_ids)}")
         super().__init__()
@@ -134,7 +149,11 @@ class Cia402ArmEmulator(ThreadedEmulator):
         self._start = self.scaling.to_counts_float(np.asarray(start_joints, dtype=np.float64))
         self._windows = [round(abs(c) * following_error_limit) for c in self.scaling.counts_per_rad]
         self.quick_stop_option = quick_stop_option
+        self.plant = plant
+        self._plant_target: Array | None = None  # counts (6,) last handed to the plant
         self.syncs = 0
+        self.sync_gap_max_s = 0.0  # the longest time between two SYNCs heard (a starved or lossy bus shows here)
+        self._last_sync: float | None = None
         self.drives: list[_Drive] = []
         self._routes: dict[int, tuple[_Drive, int, list[Entry]]] = {}  # RPDO COB-ID → (drive, type, entries)
         self._lock = threading.RLock()
@@ -379,9 +398,16 @@ class Cia402ArmEmulator(ThreadedEmulator):
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         frames: list[tuple[int, bytes]] = []
         emcys: list[_Drive] = []
+        now = time.monotonic()
         with self._lock:
+            if self._last_sync is not None:
+                self.sync_gap_max_s = max(self.sync_gap_max_s, now - self._last_sync)
+            self._last_sync = now
             self.syncs += 1
+            measured = None if self.plant is None else self.scaling.to_counts_float(self.plant.joints())
             for d in self.drives:
+                if measured is not None:
+                    d.actual = float(measured[d.joint])  # the physical joint, whatever the drive's state
                 if not d.operational:
                     continue
                 if d.pdo_dirty:
@@ -395,16 +421,30 @@ class Cia402ArmEmulator(ThreadedEmulator):
                     emcys.append(d)
                 frames += [(cob, self._pack(d, entries)) for cob, every, entries in d.tpdos
                            if 1 <= every <= 240 and self.syncs % every == 0]
+            if self.plant is not None and self.drives:
+                self._command_plant()
         for cob, payload in frames:
             self._net.send_message(cob, payload)
         for d in emcys:
             d.node.emcy.send(d.error_code, d.error_register)
 
+    def _command_plant(self) -> None:
+        """Hand the plant the targets of the drives that follow them (the others hold their last); lock held."""
+        assert self.plant is not None
+        if self._plant_target is None:
+            self._plant_target = self.scaling.to_counts_float(self.plant.joints())
+        following = [d for d in self.drives if d.state is S.OPERATION_ENABLED and d.mode == MODE_CSP and not d.stalled]
+        if not following:
+            return
+        for d in following:
+            self._plant_target[d.joint] = float(d.target)
+        self.plant.command(self.scaling.to_joints(self._plant_target), following[0].dt)
+
     def _follow(self, d: _Drive) -> bool:
         """One SYNC of the position loop; True when the following error window tripped a fault."""
         if d.state is not S.OPERATION_ENABLED or d.mode != MODE_CSP:
             return False
-        if not d.stalled:
+        if self.plant is None and not d.stalled:
             d.actual += (d.target - d.actual) * (1.0 - math.exp(-d.dt / self.time_constant_s))
         if abs(d.target - d.actual) > d.window:
             d.following_error = True
