@@ -95,12 +95,17 @@ class GripperCapabilities:
     end_switches: bool = True
     opening: bool = False
     opening_source: str = ""
+    #: the longest a full close takes (s), when the gripper knows it (its valve and flow settings): with end
+    #: switches only, a close whose closed switch is not made by then stopped on a part
+    stroke_time: float | None = None
 
     def describe(self) -> str:
         """One line for ``ftgrasp check``."""
         parts = ["end switches" if self.end_switches else "no end switches"]
         parts.append(f"finger opening ({self.opening_source})" if self.opening and self.opening_source
                      else "finger opening" if self.opening else "no opening readout")
+        if self.stroke_time is not None:
+            parts.append(f"full stroke within {self.stroke_time:g} s")
         return ", ".join(parts)
 
 

@@ -38,3 +38,15 @@ def write_profile(tmp_path: Path) -> Callable[..., Path]:
         return path
 
     return write
+
+
+@pytest.fixture(autouse=True)
+def _no_figures_after_runs(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A command that moves draws its session's figures at the end (about 2 s of matplotlib per run). Tests that
+    are not about the figures skip that; `tests/test_plot.py` draws them directly, and a test marked
+    ``figures`` gets them from the command as a user does."""
+    if request.node.get_closest_marker("figures") is None:
+        import ftgrasp.cli
+
+        monkeypatch.setattr(ftgrasp.cli, "_figures", lambda folder, lines: [])
+

@@ -74,9 +74,11 @@ def test_check_prints_what_the_gripper_measures(tmp_path: Path) -> None:
     with_readout = CliRunner().invoke(cli, ["check", "--profile", "twin", "--seconds", "0.1", "--json"])
     assert with_readout.exit_code == 0, with_readout.output
     gripper = json.loads(with_readout.output)["roles"][2]
-    assert gripper["measured"]["capabilities"] == "end switches, finger opening (the twin's jaw joints)"
+    # the stroke time is twin.yaml's drivers.gripper.options.stroke_time, 2 s (jaws at 20 mm/s over the stroke)
+    assert gripper["measured"]["capabilities"] == ("end switches, finger opening (the twin's jaw joints), "
+                                                   "full stroke within 2 s")
     switches = CliRunner().invoke(cli, ["check", "--profile", "twin", "--seconds", "0.1",
                                         "--set", "drivers.gripper.options.opening_readout=false"])
     assert switches.exit_code == 0, switches.output
-    assert "capabilities: end switches, no opening readout" in switches.output
+    assert "capabilities: end switches, no opening readout, full stroke within 2 s" in switches.output
     assert "opening_mm: None" in switches.output

@@ -560,7 +560,9 @@ def test_without_a_calibration_there_is_no_opening_readout(make_rig: Callable[..
     d = make_rig(kind).driver
     caps = d.capabilities()
     assert caps.end_switches and not caps.opening
-    assert caps.describe() == "end switches, no opening readout"  # hal.GripperCapabilities.describe's words
+    # hal.GripperCapabilities.describe's words; the stroke time is the rig's close_time option (CLOSE_TIME)
+    assert caps.describe() == f"end switches, no opening readout, full stroke within {CLOSE_TIME:g} s"
+    assert caps.stroke_time == pytest.approx(CLOSE_TIME)
     assert d.read().opening is None
 
 

@@ -22,7 +22,8 @@ from ftgrasp.hal import GripperCommand
 from ftgrasp.profile import load_profile
 from ftgrasp.report import seat_error
 from ftgrasp.session import Hold, Session
-from ftgrasp.strategy.grasp import grasp, release
+from ftgrasp.strategy.grasp import check_contact, check_height, grasp, open_for_approach, release
+from ftgrasp.strategy.level import level
 from tests.fixtures import world_of
 
 IDEAL = ["drivers.ft.options.model=ideal"]
@@ -114,6 +115,7 @@ def test_a_clamped_lug_reads_as_the_contact_forces_on_the_fingers(tmp_path: Path
         assert world.wrench[3:] == pytest.approx(np.cross(com, weight) + contact[3:], abs=0.02 * scale * 0.16 + 0.05)
 
 
+@pytest.mark.figures
 def test_grasp_from_zero_error_on_the_command_line(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, ["grasp", "--out", str(tmp_path), "--json"])
     assert result.exit_code == 0, result.output
@@ -158,9 +160,10 @@ def test_check_contact_reports_the_lug_error_per_axis_and_passes_one_within_its_
     e = "drivers.ft.options.scene.error"
     profile = load_profile("twin", [f"{e}.dx=4.7 mm", f"{e}.dy=4.3 mm", f"{e}.dz=5.08 mm", f"{e}.rx=8.88 deg",
                                     f"{e}.ry=5.04 deg", f"{e}.rz=4.3 deg"])
-    with Session(profile, "grasp", out=tmp_path) as s:
-        steps = grasp(s)
-    check = next(x for x in steps if x.step == "check contact")
+    with Session(profile, "grasp", out=tmp_path) as s:  # the grasp's steps up to the check, nothing after it
+        steps = open_for_approach(s) + level(s, after_contact=check_height)
+        assert all(x.ok for x in steps), steps
+        check = check_contact(s)
     assert check.ok, check.reason
     ev = check.evidence
     assert "nominal lug frame" in ev["frame"] and ev["unobserved"] == ["dx", "dy", "rz"]

@@ -208,7 +208,9 @@ def test_a_fault_keeps_the_steps_finished_before_it_with_their_evidence(tmp_path
 
     from ftgrasp.cli import cli
 
-    args = ["level", "--profile", "sim", "--json"]
+    # The kinematic cell's 20 N/mm plane stops a 20 mm/s approach within its ceilings: the test needs a fault after
+    # identify, not the thesis's 3.6 mm/s.
+    args = ["level", "--profile", "sim", "--json", "--set", "motions.approach.speed=20 mm/s"]
     clean = json.loads(CliRunner().invoke(cli, [*args, "--out", str(tmp_path / "clean")]).output)
     # A motion writes a setpoint on every tick but its last (which finishes it): count the writes up to the relieve.
     before = sum(m["ticks"] - 1 for m in clean["motions"][:clean["motions"].index(

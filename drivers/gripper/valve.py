@@ -290,9 +290,11 @@ class ValveGripper(Gripper):
 
     def capabilities(self) -> GripperCapabilities:
         """End switches always; an opening readout when ``opening`` (its calibration) is configured."""
+        stroke = float(self.valve.close_time)
         if self.valve.opening is None:
-            return GripperCapabilities(end_switches=True, opening=False)
-        return GripperCapabilities(end_switches=True, opening=True, opening_source=self._opening_source())
+            return GripperCapabilities(end_switches=True, opening=False, stroke_time=stroke)
+        return GripperCapabilities(end_switches=True, opening=True, opening_source=self._opening_source(),
+                                   stroke_time=stroke)
 
     def _adopt_outputs(self, levels: Mapping[int, bool]) -> None:
         """Take the command the outputs already stand for (read back at configure) as the last command, settled

@@ -243,9 +243,11 @@ class TwinGripper(_TwinDriver, Gripper):
 
     def capabilities(self) -> GripperCapabilities:
         """End switches always; the opening readout unless ``opening_readout: false`` (switches only)."""
-        readout = bool(self.options.opening_readout) if isinstance(self.options, TwinGripperOptions) else True
+        o = self.options
+        readout = bool(o.opening_readout) if isinstance(o, TwinGripperOptions) else True
+        stroke = float(o.stroke_time) if isinstance(o, TwinGripperOptions) else None
         return GripperCapabilities(end_switches=True, opening=readout,
-                                   opening_source="the twin's jaw joints" if readout else "")
+                                   opening_source="the twin's jaw joints" if readout else "", stroke_time=stroke)
 
     def _read(self) -> GripperState:
         m = self.model

@@ -217,16 +217,26 @@ def _has_opening(session: Session) -> bool:
     return session.gripper is not None and session.gripper.read().opening is not None
 
 
+def stroke_time(session: Session) -> float:
+    """How long a full close may take (s): the gripper's stroke time when it declares one (at most
+    ``strategy.gripper_timeout``), else that timeout."""
+    timeout = float(session.profile.strategy.gripper_timeout)
+    declared = session.gripper.capabilities().stroke_time if session.gripper is not None else None
+    return timeout if declared is None else min(float(declared), timeout)
+
+
 def inward(session: Session) -> StepResult:
     """Close the fingers while direct force feedback lets the arm follow the grooves (thesis 5.4).
 
     With an opening readout the motion ends when the opening settles. With reed switches only it ends when the
-    stroke time (``strategy.gripper_timeout``, the longest a close may take) has passed with the wrench settled;
-    the closed switch then tells a part (not made: the cylinder stalled on the lug) from an empty close (made)."""
+    stroke time has passed with the wrench settled (the gripper's own, `GripperCapabilities.stroke_time`, else
+    ``strategy.gripper_timeout``, the longest any close may take); the closed switch then tells a part (not made:
+    the cylinder stalled on the lug) from an empty close (made)."""
     p = session.profile
     g = p.motions.grasp
     readout = _has_opening(session)
-    stall = None if readout else math.ceil(p.strategy.gripper_timeout / p.loop.period)
+    stroke = stroke_time(session)
+    stall = None if readout else math.ceil(stroke / p.loop.period)
     motion = _finger_motion(session, follow=True, settle=g, name="inward finger motion", stall_ticks=stall)
     session.gripper_command(GripperCommand.CLOSE)
     end = session.run(motion)
@@ -240,7 +250,7 @@ def inward(session: Session) -> StepResult:
     if not readout and end.ok and session.gripper is not None:
         sw = session.gripper.read()
         evidence = {**evidence, "open_switch": sw.open_switch, "closed_switch": sw.closed_switch,
-                    "stroke_time_s": p.strategy.gripper_timeout}
+                    "stroke_time_s": stroke}
         if sw.closed_switch:
             return finished(session, "inward finger motion", False, "the closed switch is made: the fingers closed "
                             "empty, the lug is not between them", evidence)
