@@ -129,6 +129,7 @@ def test_grasp_from_zero_error_on_the_command_line(tmp_path: Path) -> None:
     assert json.loads((folder / "summary.json").read_text())["ok"] is True
 
 
+@pytest.mark.long
 @pytest.mark.parametrize(("error", "seated_dy_mm"), [("drivers.ft.options.scene.error.dy=4 mm", 4.0),
                                                      ("drivers.ft.options.scene.error.rz=4 deg", 0.0)])
 def test_the_grasp_takes_up_a_y_or_z_turn_error_and_seats_within_half_a_millimetre(
@@ -154,6 +155,7 @@ def test_a_ridge_beside_its_notch_is_a_failed_grasp_not_a_seated_one(tmp_path: P
     assert last.evidence["opening_mm"] > 55.0
 
 
+@pytest.mark.long
 def test_check_contact_reports_the_lug_error_per_axis_and_passes_one_within_its_bounds(tmp_path: Path) -> None:
     """dz, rx, ry at 0.8 × Table 3.1 (5.08 mm, 8.88°, 5.04°), the lug also off by half the bounds on dx, dy and rz
     (4.7 mm, 4.3 mm, 4.3°): the check reports the lug's own dz, rx, ry (not the tool's displacement) and passes."""
@@ -207,6 +209,7 @@ def test_a_finger_landed_on_the_lug_top_fails_before_anything_turns(tmp_path: Pa
 SWITCHES_ONLY = "drivers.gripper.options.opening_readout=false"  # the twin gripper as a reed-switch valve gripper
 
 
+@pytest.mark.long
 def test_switches_only_the_grasp_seats_and_says_what_decided_it(tmp_path: Path) -> None:
     with Session(load_profile("twin", [SWITCHES_ONLY]), "grasp", out=tmp_path) as s:
         assert s.gripper is not None and not s.gripper.capabilities().opening
@@ -223,6 +226,7 @@ def test_switches_only_the_grasp_seats_and_says_what_decided_it(tmp_path: Path) 
     assert ev["seat_lift_mm"] == pytest.approx(0.5, abs=0.25)
 
 
+@pytest.mark.long
 def test_switches_only_a_ridge_beside_its_notch_is_a_failed_grasp(tmp_path: Path) -> None:
     """1.5 × Table 3.1's Y bound (12.9 mm): the ridges rest on the faces; with no opening to show it, nothing has
     lifted the feet off the top, and verify says so."""

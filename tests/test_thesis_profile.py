@@ -36,6 +36,7 @@ def test_a_thesis_profile_whose_seat_disagrees_with_the_lug_names_the_key(tmp_pa
     assert r.exit_code == 2 and "strategy.seat_offset" in r.output and "seat_gap" in r.output
 
 
+@pytest.mark.long
 def test_ftgrasp_grasp_profile_thesis_seats_the_lug(tmp_path: Path) -> None:
     r = CliRunner().invoke(cli, ["grasp", "--profile", "thesis", "--json", "--out", str(tmp_path)])
     assert r.exit_code == 0, r.output
