@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ from ftgrasp.record import COLUMNS, read_session
 from ftgrasp.session import Session
 from ftgrasp.strategy.approach import approach
 from tests.fixtures import world_of
+from tests.fixtures.waiting import wait_until
 
 FTU = 1.3900668  # N
 
@@ -155,15 +155,12 @@ def test_sigkill_loses_at_most_the_last_tick(tmp_path: Path) -> None:
            "--set", "loop.clock=wall", "--set", "loop.period=10 ms", "--set", "motions.approach.speed=2 mm/s"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 20
-        folder = None
-        while time.monotonic() < deadline:
+        def logging() -> bool:
             found = [p for p in tmp_path.iterdir() if (p / "ticks.csv").is_file()]
-            if found and _rows(found[0]) > 60:
-                folder = found[0]
-                break
-            time.sleep(0.05)
-        assert folder is not None, "the session never started logging"
+            return bool(found) and _rows(found[0]) > 60
+
+        wait_until(logging, "the session to log 60 ticks", timeout=20.0)
+        folder = next(p for p in tmp_path.iterdir() if (p / "ticks.csv").is_file())
         os.kill(proc.pid, signal.SIGKILL)
         killed_at_rows = _rows(folder) - 1
     finally:

@@ -18,7 +18,46 @@ Position = Literal["open", "closed"]  # a valve position, an end stop, a reed sw
 ValveKind = Literal["single", "double"]
 
 
-class PneumaticCylinder:
+class ValveSpool:
+    """The 5/2 valve's spool and the reed switches a test can stick: what every cylinder model shares.
+
+    ``single`` follows `set_solenoid` (energised = not ``rest``; off = the spring returns it to ``rest``);
+    ``double`` follows `set_coils` (one coil on switches it, none or both hold). `_spool_moved` is called after each
+    command that may have moved the spool (a model that drives something else with it overrides it)."""
+
+    valve: ValveKind
+    rest: Position
+    spool: Position
+    stuck: dict[Position, bool]
+
+    def _spool_moved(self) -> None:
+        """Hook: the spool may have moved."""
+
+    def set_solenoid(self, on: bool) -> None:
+        """Single-solenoid valve: energised → the position that is not ``rest``; off → ``rest`` (spring)."""
+        if self.valve != "single":
+            raise ValueError("set_solenoid is for a single-solenoid valve; use set_coils")
+        other: Position = "open" if self.rest == "closed" else "closed"
+        self.spool = other if on else self.rest
+        self._spool_moved()
+
+    def set_coils(self, close: bool, open: bool) -> None:
+        """Double-solenoid valve: the close coil alone closes, the open coil alone opens, none or both hold."""
+        if self.valve != "double":
+            raise ValueError("set_coils is for a double-solenoid valve; use set_solenoid")
+        if close != open:
+            self.spool = "closed" if close else "open"
+            self._spool_moved()
+
+    def stick_switch(self, which: Position, value: bool | None) -> None:
+        """Hold the ``open`` or ``closed`` reed switch at ``value`` whatever the fingers do; None frees it."""
+        if value is None:
+            self.stuck.pop(which, None)
+        else:
+            self.stuck[which] = value
+
+
+class PneumaticCylinder(ValveSpool):
     """Two fingers on a double-acting cylinder behind a 5/2 valve, with reed switches and a pressure switch.
 
     ``opening`` runs from ``stroke`` (m, fully open) to 0 (closed); with air the fingers move towards the
@@ -44,21 +83,6 @@ class PneumaticCylinder:
         self.pressure = True
         self.stuck: dict[Position, bool] = {}
 
-    # --- the valve -----------------------------------------------------------------------------------
-    def set_solenoid(self, on: bool) -> None:
-        """Single-solenoid valve: energised → the position that is not ``rest``; off → ``rest`` (spring)."""
-        if self.valve != "single":
-            raise ValueError("set_solenoid is for a single-solenoid valve; use set_coils")
-        other: Position = "open" if self.rest == "closed" else "closed"
-        self.spool = other if on else self.rest
-
-    def set_coils(self, close: bool, open: bool) -> None:
-        """Double-solenoid valve: the close coil alone closes, the open coil alone opens, none or both hold."""
-        if self.valve != "double":
-            raise ValueError("set_coils is for a double-solenoid valve; use set_solenoid")
-        if close != open:
-            self.spool = "closed" if close else "open"
-
     # --- the world -----------------------------------------------------------------------------------
     def advance(self, dt: float) -> None:
         """Move the fingers for ``dt`` seconds."""
@@ -78,13 +102,6 @@ class PneumaticCylinder:
         if width is not None and not 0 < width < self.stroke:
             raise ValueError(f"a part must be narrower than the stroke ({self.stroke * 1e3:g} mm), got {width}")
         self.part_width = width
-
-    def stick_switch(self, which: Position, value: bool | None) -> None:
-        """Hold the ``open`` or ``closed`` reed switch at ``value`` whatever the fingers do; None frees it."""
-        if value is None:
-            self.stuck.pop(which, None)
-        else:
-            self.stuck[which] = value
 
     @property
     def open_switch(self) -> bool:

@@ -42,7 +42,7 @@ from drivers.emulators.atican import AtiCanEmulator, default_matrix
 from drivers.emulators.base import EmulatorContext
 from drivers.emulators.cia401 import Cia401ValveEmulator
 from drivers.emulators.cia402 import Cia402ArmEmulator
-from drivers.emulators.cylinder import Position, ValveKind
+from drivers.emulators.cylinder import Position, ValveKind, ValveSpool
 from drivers.twin import puma_urdf
 from drivers.twin.gripper import JawDrive, PneumaticGripperModel, TwinGripperOptions
 from drivers.twin.options import TwinArmOptions, TwinSensorOptions
@@ -287,7 +287,7 @@ class TwinPhysics:
             return self._read_truth()
 
 
-class TwinCylinder:
+class TwinCylinder(ValveSpool):
     """`drivers.emulators.cylinder.PneumaticCylinder`'s interface over the twin's gripper model, for
     `Cia401ValveEmulator`: the valve (``set_solenoid`` / ``set_coils``) commands the model, the switches and the
     opening are the model's after the latest physics step. The twin steps itself: `advance` does nothing."""
@@ -306,25 +306,10 @@ class TwinCylinder:
         self.switch_band = float(o.switch_band)
         self.part_width: float | None = None
         self.stuck: dict[Position, bool] = {}
-        self._send()
+        self._spool_moved()
 
-    def _send(self) -> None:
+    def _spool_moved(self) -> None:
         self.physics.command_gripper(GripperCommand.OPEN if self.spool == "open" else GripperCommand.CLOSE)
-
-    # --- the valve ---------------------------------------------------------------------------------------
-    def set_solenoid(self, on: bool) -> None:
-        if self.valve != "single":
-            raise ValueError("set_solenoid is for a single-solenoid valve; use set_coils")
-        other: Position = "open" if self.rest == "closed" else "closed"
-        self.spool = other if on else self.rest
-        self._send()
-
-    def set_coils(self, close: bool, open: bool) -> None:
-        if self.valve != "double":
-            raise ValueError("set_coils is for a double-solenoid valve; use set_solenoid")
-        if close != open:
-            self.spool = "closed" if close else "open"
-            self._send()
 
     # --- the world ---------------------------------------------------------------------------------------
     def advance(self, dt: float) -> None:
@@ -332,12 +317,6 @@ class TwinCylinder:
 
     def set_part(self, width: float | None) -> None:
         raise ValueError("the twin's gripper closes on the scene's lug, not on a part of a given width")
-
-    def stick_switch(self, which: Position, value: bool | None) -> None:
-        if value is None:
-            self.stuck.pop(which, None)
-        else:
-            self.stuck[which] = value
 
     @property
     def pressure(self) -> bool:

@@ -262,17 +262,22 @@ def inward(session: Session) -> StepResult:
     return finished(session, "inward finger motion", end.ok, end.reason, evidence)
 
 
+def _settle(session: Session, name: str, stall_ticks: int | None, unsettled: str) -> StepResult:
+    """Null the residual wrench (the grasp's law without Z tracking, settled to ``motions.force_feedback``)."""
+    ff = session.profile.motions.force_feedback
+    end = session.run(_finger_motion(session, follow=False, settle=ff, name=name, stall_ticks=stall_ticks))
+    evidence = {k: v for k, v in end.data.items() if k in ("residual", "ticks")}
+    if not end.ok:
+        return finished(session, name, False, unsettled, {**evidence, "max_ticks": ff.max_ticks})
+    return finished(session, name, True, "settled", evidence)
+
+
 def center(session: Session) -> StepResult:
     """Null the residual wrench with the fingers closed: the same direct force feedback, settled to the tighter
     ``motions.force_feedback`` tolerances, no Z tracking."""
-    ff = session.profile.motions.force_feedback
-    stall = None if _has_opening(session) else ff.settle_ticks  # switches only: the fingers are already closed
-    end = session.run(_finger_motion(session, follow=False, settle=ff, name="center", stall_ticks=stall))
-    evidence = {k: v for k, v in end.data.items() if k in ("residual", "ticks")}
-    if not end.ok:
-        return finished(session, "center", False, "the residual wrench did not settle",
-                        {**evidence, "max_ticks": ff.max_ticks})
-    return finished(session, "center", True, "settled", evidence)
+    # switches only: the fingers are already closed, the settle window is the stall
+    stall = None if _has_opening(session) else session.profile.motions.force_feedback.settle_ticks
+    return _settle(session, "center", stall, "the residual wrench did not settle")
 
 
 def unload(session: Session) -> StepResult:
@@ -281,13 +286,8 @@ def unload(session: Session) -> StepResult:
     tool pose then is where `seat_lift` measures from: levelling leaves the feet pressed with tens of newtons,
     which the contact's compliance turns into tenths of a millimetre that the close would release (200 N/mm: 44 N
     is 0.22 mm, half the seat lift a seated lug gives)."""
-    ff = session.profile.motions.force_feedback
-    end = session.run(_finger_motion(session, follow=False, settle=ff, name="unload", stall_ticks=ff.settle_ticks))
-    evidence = {k: v for k, v in end.data.items() if k in ("residual", "ticks")}
-    if not end.ok:
-        return finished(session, "unload", False, "the wrench on the open fingers did not settle",
-                        {**evidence, "max_ticks": ff.max_ticks})
-    return finished(session, "unload", True, "settled", evidence)
+    return _settle(session, "unload", session.profile.motions.force_feedback.settle_ticks,
+                   "the wrench on the open fingers did not settle")
 
 
 def seat_lift_tolerance(strategy: Any) -> float:
