@@ -13,12 +13,20 @@ exit (``--truth``), from which the bench judges what really happened — the con
   level whose tool's Z is more than 0.5° off the lug top's true normal.
 
     python bench/hil_grasp.py [--trials 20] [--seed 1] [--fraction 0.5] [--command grasp|level|approach]
+                              [--opening] [--no-release]
+
+After each grasp (seated or not: a user leaves the lug either way) the emulator writes its truth (SIGUSR1), and
+``ftgrasp release`` runs against the same cell: it succeeds when reported ok, and falsely when the twin's fingers
+are not really open (their open switch) or the tool is not really back at the approach point (`DEPARTED_MM` from
+the seat). ``--opening`` gives
+the driver the node's analog opening (0x6401) and its calibration; without it the gripper is switches only.
 
 The emulator asks for SCHED_FIFO (priority 10, below the control loop's 50; ``--plain-emulator`` not to), and the
 profile's loop for its own (``loop.realtime: true``): on a loaded machine an emulator thread that waits for a
 core misses the drivers' 10 ms reply timeouts.
 
-Prints one JSON object: ``trials``, ``success_rate``, ``false_success``, ``lateness_ms_p99`` (the worst trial's
+Prints one JSON object: ``trials``, ``success_rate``, ``false_success``, ``release_success_rate``,
+``release_false_success``, ``lateness_ms_p99`` (the worst trial's
 p99), ``overruns`` (all trials), the failures with their step and reason, the physics' worst lag behind the wall
 clock during the trials, and the wall time per trial.
 """
@@ -29,6 +37,7 @@ import argparse
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -39,7 +48,12 @@ from typing import Any
 import numpy as np
 
 SEATED_MM, SEATED_DEG, LEVEL_DEG = 0.5, 0.5, 0.5
+# A release backs off and departs to the approach point: lab-emulated's strategy.approach_height (50 mm) less its
+# seat_offset (0.5 mm) above the seat; departed is at least 90 % of that.
+DEPARTED_MM = 0.9 * 49.5
 ROLES = ("ft", "arm", "gripper")
+# The emulated CiA 401 node's analog opening (drivers/emulators/cylinder.py AnalogScaling: 0-16000 counts over 0-80 mm)
+OPENING = "{counts: [0, 16000], mm: [0 mm, 80 mm]}"
 
 
 def _cli() -> list[str]:
@@ -58,8 +72,40 @@ def tilt_deg(truth: dict[str, Any]) -> float | None:
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
+def _run(command: str, a: argparse.Namespace, work: Path, channel: str) -> tuple[dict[str, Any] | None, str, int]:
+    """``ftgrasp <command> --profile ... --json`` on ``channel``: (its JSON or None, what it printed, exit code)."""
+    sets = []
+    for role in ROLES:
+        sets += ["--set", f"drivers.{role}.options.channel={channel}"]
+    if a.opening:
+        sets += ["--set", f"drivers.gripper.options.opening={OPENING}"]
+    for item in a.set:
+        sets += ["--set", item]
+    run = subprocess.run([*_cli(), command, "--profile", a.profile, "--json", "--out", str(work / "sessions"), *sets],
+                         capture_output=True, text=True, timeout=a.timeout)
+    try:
+        return json.loads(run.stdout), "", run.returncode
+    except json.JSONDecodeError:
+        return None, (run.stderr or run.stdout).strip()[-500:], run.returncode
+
+
+def _snapshot(proc: subprocess.Popen[str], path: Path, deadline_s: float = 10.0) -> dict[str, Any]:
+    """The emulator's truth now: SIGUSR1 makes it write ``path`` (see ``ftgrasp emulate cell --truth``)."""
+    proc.send_signal(signal.SIGUSR1)
+    end = time.monotonic() + deadline_s
+    while not path.exists() and time.monotonic() < end and proc.poll() is None:
+        time.sleep(0.05)
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def _loop(out: dict[str, Any]) -> dict[str, Any]:
+    loop = out.get("loop") or {}
+    return {"lateness_ms_p99": loop.get("lateness_ms_p99"), "lateness_ms_max": loop.get("lateness_ms_max"),
+            "overruns": loop.get("overruns"), "ticks": loop.get("ticks"), "tick_io_us_p99": loop.get("compute_us_p99")}
+
+
 def trial(k: int, a: argparse.Namespace, work: Path) -> dict[str, Any]:
-    """One trial: the emulator process, the command, the emulator's truth."""
+    """One trial: the emulator process, the command (and release after a grasp), the emulator's truth."""
     t0 = time.perf_counter()
     channel = f"239.74.{a.group}.{1 + k % 250}"
     truth_path = work / f"truth-{k}.json"
@@ -68,6 +114,8 @@ def trial(k: int, a: argparse.Namespace, work: Path) -> dict[str, Any]:
                 *([] if a.plain_emulator else ["--realtime"]), *a.emulator_arg]
     proc = subprocess.Popen(emulator, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     result: dict[str, Any] = {"trial": k, "seed": a.seed + k}
+    release: dict[str, Any] | None = None
+    after: dict[str, Any] = {}
     try:
         assert proc.stdout is not None
         banner = ""
@@ -79,19 +127,17 @@ def trial(k: int, a: argparse.Namespace, work: Path) -> dict[str, Any]:
         if "emulated cell" not in banner:
             result.update(error=f"emulator did not start: {banner.strip()} {proc.stdout.read()[-500:]}")
             return result
-        sets = []
-        for role in ROLES:
-            sets += ["--set", f"drivers.{role}.options.channel={channel}"]
-        for item in a.set:
-            sets += ["--set", item]
-        run = subprocess.run([*_cli(), a.command, "--profile", a.profile, "--json", "--out", str(work / "sessions"),
-                              *sets], capture_output=True, text=True, timeout=a.timeout)
-        result["exit_code"] = run.returncode
-        try:
-            out = json.loads(run.stdout)
-        except json.JSONDecodeError:
-            result.update(error=(run.stderr or run.stdout).strip()[-500:])
+        out, error, code = _run(a.command, a, work, channel)
+        result["exit_code"] = code
+        if out is None:
+            result.update(error=error)
             return result
+        if a.command == "grasp" and a.release:
+            after = _snapshot(proc, Path(f"{truth_path}.1"))
+            release, error, code = _run("release", a, work, channel)
+            result["release_exit_code"] = code
+            if release is None:
+                result["release_error"] = error
     finally:
         proc.terminate()
         try:
@@ -101,17 +147,14 @@ def trial(k: int, a: argparse.Namespace, work: Path) -> dict[str, Any]:
             proc.wait()
     steps = out.get("steps", [])
     failed = next((s for s in steps if not s.get("ok")), None)
-    loop = out.get("loop") or {}
-    truth = json.loads(truth_path.read_text()) if truth_path.exists() else {}
+    final = json.loads(truth_path.read_text()) if truth_path.exists() else {}
+    truth = after if (a.command == "grasp" and a.release) else final
     result.update(ok=bool(out.get("ok")), steps=[s["step"] for s in steps],
                   failed_step=None if failed is None else failed["step"],
                   reason=None if failed is None else failed.get("reason"),
-                  fault=(out.get("fault") or {}).get("message"),
-                  lateness_ms_p99=loop.get("lateness_ms_p99"), lateness_ms_max=loop.get("lateness_ms_max"),
-                  overruns=loop.get("overruns"), ticks=loop.get("ticks"), tick_io_us_p99=loop.get("compute_us_p99"),
-                  seat=truth.get("seat_error"), tilt_deg=tilt_deg(truth), pose_error=truth.get("pose_error"),
-                  physics_lag_ms=truth.get("lag_max_ms"), slips=truth.get("slips"),
-                  wall_s=round(time.perf_counter() - t0, 1))
+                  fault=(out.get("fault") or {}).get("message"), **_loop(out),
+                  seat=truth.get("seat_error"), tilt_deg=tilt_deg(truth), pose_error=final.get("pose_error"),
+                  physics_lag_ms=final.get("lag_max_ms"), slips=final.get("slips"))
     seat = result["seat"]
     if a.command == "grasp":
         result["really"] = bool(seat and seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG)
@@ -119,6 +162,18 @@ def trial(k: int, a: argparse.Namespace, work: Path) -> dict[str, Any]:
         result["really"] = result["tilt_deg"] is not None and result["tilt_deg"] <= LEVEL_DEG
     else:
         result["really"] = result["ok"]
+    if release is not None or result.get("release_error"):
+        r = release or {}
+        gone = final.get("seat_error") or {}
+        gripper = final.get("gripper") or {}
+        # Departed: reported ok, the fingers really open (their open switch) and the tool really off the seat.
+        result["release"] = {"ok": bool(r.get("ok")), "error": result.pop("release_error", None),
+                             "fault": (r.get("fault") or {}).get("message"), **_loop(r),
+                             "tool_from_seat_mm": gone.get("position_mm"),
+                             "open_switch": gripper.get("open_switch")}
+        result["release"]["really"] = bool(gripper.get("open_switch") and (gone.get("position_mm") or 0.0)
+                                           >= DEPARTED_MM)
+    result["wall_s"] = round(time.perf_counter() - t0, 1)
     return result
 
 
@@ -129,6 +184,10 @@ def main() -> None:
     ap.add_argument("--fraction", type=float, default=0.5, help="pose errors within ± this × Table 3.1")
     ap.add_argument("--command", choices=["grasp", "level", "approach"], default="grasp")
     ap.add_argument("--profile", default="lab-emulated")
+    ap.add_argument("--no-release", dest="release", action="store_false",
+                    help="grasp only (by default each grasp is followed by `ftgrasp release` on the same cell)")
+    ap.add_argument("--opening", action="store_true",
+                    help="the gripper with its analog opening (the CiA 401 node's 0x6401), not switches only")
     ap.add_argument("--set", action="append", default=[], metavar="K=V", help="a profile override (repeatable)")
     ap.add_argument("--emulator-arg", action="append", default=[], metavar="ARG",
                     help="an argument for `ftgrasp emulate cell` (repeatable, e.g. --emulator-arg=--realtime)")
@@ -155,6 +214,8 @@ def main() -> None:
         "overruns": sum(r.get("overruns") or 0 for r in results),
         "tick_io_us_p99_max": max((r["tick_io_us_p99"] for r in results if r.get("tick_io_us_p99") is not None),
                                   default=None),
+        "release_success_rate": None, "release_false_success": None,
+        "gripper": "opening readout" if a.opening else "switches only",
         "fraction": a.fraction,
         "seat_pos_mm_max": max((r["seat"]["position_mm"] for r in wins if r.get("seat")), default=None),
         "tilt_deg_max": max((r["tilt_deg"] for r in wins if r.get("tilt_deg") is not None), default=None),
@@ -162,6 +223,13 @@ def main() -> None:
                      for r in results if not r.get("ok")],
         "wall_s_per_trial": round((time.perf_counter() - t0) / max(1, len(results)), 1),
     }
+    released = [r["release"] for r in results if "release" in r]
+    if released:
+        report["release_success_rate"] = round(sum(1 for r in released if r["ok"]) / len(released), 4)
+        report["release_false_success"] = sum(1 for r in released if r["ok"] and not r["really"])
+        report["failures"] += [{"trial": r["trial"], "seed": r["seed"], "failed_step": "release",
+                                "reason": r["release"]["error"], "fault": r["release"]["fault"]}
+                               for r in results if "release" in r and not r["release"]["ok"]]
     if a.verbose:
         report["results"] = results
     print(json.dumps(report))

@@ -8,6 +8,7 @@ import itertools
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +21,8 @@ from click.testing import CliRunner
 from drivers.emulators.cell import EmulatedCell
 from drivers.emulators.twin_cell import TwinCell
 from ftgrasp.cli import cli
+from ftgrasp.profile import load_profile
+from tests.fixtures.waiting import wait_until
 
 _channel = itertools.count()
 
@@ -99,7 +102,7 @@ def _twin_cell(tmp_path: Path, *error: str) -> tuple[subprocess.Popen[str], str,
     proc = subprocess.Popen([sys.executable, "-m", "ftgrasp.cli", "emulate", "cell", "--physics", "twin",
                              "--scene", "lug", "--approach-height", _TWIN_HEIGHT, "--valve-rest", "open",
                              "--channel", group,
-                             "--truth", str(truth), "--for", "120", "--realtime", *error],
+                             "--truth", str(truth), "--for", "300", "--realtime", *error],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert proc.stdout is not None
     lines = []
@@ -150,7 +153,7 @@ def test_check_passes_on_the_twin_cell() -> None:
     assert roles["gripper"]["measured"]["closed_switch"] is True  # the valve at rest: closed
 
 
-@pytest.mark.slow  # wall-clock physics in another process: on a loaded two-core host it falls behind real time
+@pytest.mark.hil
 def test_level_over_the_wire_against_the_twin(tmp_path: Path) -> None:
     """approach + level over the real drivers against the twin: the tool ends flush on the lug's true top."""
     proc, group, truth_file = _twin_cell(tmp_path, "--rx=3deg", "--ry=-2deg")
@@ -168,17 +171,37 @@ def test_level_over_the_wire_against_the_twin(tmp_path: Path) -> None:
     assert _tilt_deg(truth) < 0.5  # from a 3.6° tilt
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="the twin falls behind the wall clock while the jaws clamp the lug (0.5 s), "
-                                        "and the delayed force feedback trips limits.max_torque (bench/hil_grasp.py)")
-def test_grasp_over_the_wire_against_the_twin(tmp_path: Path) -> None:
-    """The whole grasp over the real drivers against the twin, seated on the lug's true seat."""
-    proc, group, truth_file = _twin_cell(tmp_path, "--dx=2mm", "--rz=2deg")
+@pytest.mark.hil
+def test_grasp_then_release_over_the_wire_against_the_twin(tmp_path: Path) -> None:
+    """The whole grasp over the real drivers against the twin, seated on the lug's true seat; then release over
+    the same wires: the fingers open and the tool back at the approach point."""
+    proc, group, truth_file = _twin_cell(tmp_path, "--dx=2mm", "--rz=2deg", "--rx=2deg")
+    snapshot = Path(f"{truth_file}.1")
     try:
-        result = CliRunner().invoke(cli, ["grasp", "--profile", "lab-emulated", "--out", str(tmp_path / "s"),
-                                          "--json", *_on_group(group)])
+        grasped = CliRunner().invoke(cli, ["grasp", "--profile", "lab-emulated", "--out", str(tmp_path / "s"),
+                                           "--json", *_on_group(group)])
+        proc.send_signal(signal.SIGUSR1)  # the emulator writes its truth now, to truth.json.1
+        wait_until(snapshot.exists, "the emulator's truth after the grasp")
+        seated = json.loads(snapshot.read_text())
+        released = CliRunner().invoke(cli, ["release", "--profile", "lab-emulated", "--out", str(tmp_path / "s"),
+                                            "--json", *_on_group(group)])
     finally:
         truth = _stop(proc, truth_file)
-    assert result.exit_code == 0, result.output
-    seat = truth["seat_error"]
+    lag = {k: truth.get(k) for k in ("lag_max_ms", "lag_by_second", "slips")}
+    assert grasped.exit_code == 0, (grasped.output[-1500:], lag)
+    summary = json.loads(grasped.output)
+    assert [s["step"] for s in summary["steps"]][-3:] == ["inward finger motion", "center", "verify"]
+    assert summary["loop"]["overruns"] == 0
+    assert summary["loop"]["lateness_ms_p99"] <= 1.0  # the wall-clock loop on time over the real frames
+    # Really seated: within the grasp's criterion (0.5 mm, 0.5°) of the lug's true seat, from 2 mm and 2.8° off.
+    seat = seated["seat_error"]
     assert seat["position_mm"] <= 0.5 and seat["rotation_deg"] <= 0.5
+    assert not seated["gripper"]["open_switch"] and not seated["gripper"]["closed_switch"]  # on the lug
+    assert released.exit_code == 0, released.output[-1500:]
+    assert [s["step"] for s in json.loads(released.output)["steps"]] == ["open", "back off", "depart"]
+    # Departed: the back-off (strategy.back_off) along the tool's −Z, then up to the approach point, 10 mm above
+    # the lug top less the seat offset, if the back-off has not passed it already (to 0.5 mm: the clamp's spring).
+    s = load_profile("lab-emulated").strategy
+    assert truth["seat_error"]["position_mm"] == pytest.approx(
+        1e3 * max(s.back_off, 0.010 - s.seat_offset), abs=0.5)
+    assert truth["gripper"]["open_switch"]

@@ -97,7 +97,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="twin: the single-solenoid valve's rest (the fingers start there); the profile's "
                          "drivers.gripper.options.rest must be the same")
     ap.add_argument("--sensor-model", choices=["testbed", "ideal"], default="testbed", help="twin: sensor model")
-    ap.add_argument("--truth", metavar="FILE", help="twin: write what really happened (JSON) here on exit")
+    ap.add_argument("--truth", metavar="FILE", help="twin: write what really happened (JSON) here on exit, and "
+                                                    "to FILE.N (N = 1, 2, ...) at each SIGUSR1 (the truth then)")
     ap.add_argument("--realtime", action="store_true",
                     help="run the emulators under SCHED_FIFO (priority 10, below the control loop's) when permitted")
     ap.add_argument("--for", dest="duration", type=float, help="stop after this many seconds")
@@ -132,8 +133,11 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
         timer = threading.Timer(a.duration, stop.set)
         timer.daemon = True
         timer.start()
+    snapshot = threading.Event()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: stop.set())  # a bench's terminate(): stop cleanly, write truth
+        if a.physics == "twin" and a.truth is not None:
+            signal.signal(signal.SIGUSR1, lambda *_: snapshot.set())  # the truth between two commands
     if a.realtime:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))  # threads started from here inherit it
@@ -167,8 +171,16 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
                 else f" --set strategy.approach_height='{a.approach_height}'")
              + ("" if a.valve_rest == "closed" or a.physics != "twin" else " --set drivers.gripper.options.rest=open"))
         echo("Ctrl-C to stop")
+        snapshots = 0
         try:
-            while not stop.wait(0.2):
+            while not stop.wait(0.05):
+                if snapshot.is_set():
+                    snapshot.clear()
+                    snapshots += 1
+                    try:
+                        cell.write_truth(f"{a.truth}.{snapshots}")
+                    except OSError as exc:
+                        echo(f"warning: could not write the truth to {a.truth}.{snapshots}: {exc}")
                 parts = [cell] if a.physics == "twin" else [cell.arm, cell.valve, cell.ft]
                 for emu in parts:
                     err = getattr(emu, "error", None)

@@ -413,9 +413,14 @@ class TwinCell(EmulatorContext):
                 emulator.stop()
         self.physics.close()
         if self.truth_path is not None:
-            tmp = self.truth_path.with_suffix(self.truth_path.suffix + ".tmp")
-            tmp.write_text(json.dumps(self.truth(), allow_nan=True))
-            tmp.replace(self.truth_path)
+            self.write_truth(self.truth_path)
+
+    def write_truth(self, path: str | Path) -> None:
+        """Write `truth` as it is now to ``path`` (JSON), whole or not at all (a temporary file renamed)."""
+        path = Path(path)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(self.truth(), allow_nan=True))
+        tmp.replace(path)
 
 
 def describe(cell: TwinCell) -> str:

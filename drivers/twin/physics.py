@@ -27,6 +27,15 @@ GRAVITY = -9.80665  # m/s², along base Z
 TIME_STEP = 0.001  # s: the physics runs at 1 kHz
 #: Collision margin of the lug's pieces and the fingers (m): see `scenes.LugScene`.
 COLLISION_MARGIN = 2e-5
+#: How near two shapes come (m) before their closest points enter the solver as (speculative) contacts. Bullet's
+#: default, 20 mm, put some 100 points in the solver with the jaws on the lug, most of them 0.3-0.8 mm apart and
+#: pushing nothing; at PyBullet's 50 solver iterations a 1 ms step then took 1.4 ms on a 2-core host, slower than
+#: the wall clock the twin-backed emulated cell runs to (`drivers.emulators.twin_cell`). At 1 mm some 45 points
+#: are left there and the twin runs 1.7-4× real time through a grasp, with the seat unchanged to 0.03 mm. It is
+#: some fourteen physics steps of the fastest relative motion the profiles allow (50 mm/s, 20 °/s at 0.2 m:
+#: 70 µm a step), so no contact arrives unseen. (At 0.2-0.5 mm the contact points PyBullet reports no longer sum
+#: to the wrist's reaction with the jaws clamped, by 4 N of 80: `tests/test_lug.py` checks that they do.)
+CONTACT_BREAKING_THRESHOLD = 1e-3
 #: Contact points PyBullet creates for a flat box face on a box: a face contact's stiffness is split among them.
 POINTS_PER_FACE = 4
 #: The pose error's axes, in the order a seeded error draws them.

@@ -36,7 +36,7 @@ from drivers.twin import puma_urdf
 from drivers.twin.gripper import Jaws, TwinGripperOptions
 from drivers.twin.lug import FingerGeometry, finger_geometry
 from drivers.twin.options import TwinArmOptions, TwinSensorOptions
-from drivers.twin.physics import GRAVITY, TIME_STEP, pose_of, pybullet
+from drivers.twin.physics import CONTACT_BREAKING_THRESHOLD, GRAVITY, TIME_STEP, pose_of, pybullet
 from drivers.twin.scenes import LugScene, Scene, build_scene
 from drivers.twin.servo import ArmServo
 from ftgrasp import spatial
@@ -101,7 +101,8 @@ class TwinWorld:
     def _build(self, context: DriverContext) -> None:
         p, cid = self.p, self.client
         p.setGravity(0.0, 0.0, GRAVITY, physicsClientId=cid)
-        p.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, physicsClientId=cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, contactBreakingThreshold=CONTACT_BREAKING_THRESHOLD,
+                                    physicsClientId=cid)
         scene = self.sensor_options.scene
         self.fingers: FingerGeometry | None = None
         self.jaws: Jaws | None = None
