@@ -3,8 +3,9 @@
 `TwinPhysics` owns one `drivers.twin.world.TwinWorld` (the twin's PUMA 560 on its servos, the wrist sensor's
 fixed joint and the testbed sensor model, the pneumatic gripper's model driving the lug scene's jaws, a scene
 with its pose error) and steps it in a thread of its own, paced to the wall clock: every millisecond of wall
-time is one 1 kHz physics step (the twin runs about 20× faster than that, so it keeps up with room to spare;
-`TwinPhysics.lag_max_s` says how far it ever fell behind). Every PyBullet call is made on that thread; the
+time is one 1 kHz physics step (the twin runs 1.7-4× faster than that on a 2-core host through a whole grasp,
+slowest with the jaws clamping the lug; `TwinPhysics.lag_max_s` says how far it ever fell behind, and
+`bench/hil_grasp.py` reports it). Every PyBullet call is made on that thread; the
 emulators only exchange numbers with it under a lock:
 
 - the six CiA 402 drives (`Cia402ArmEmulator` with ``plant=``) hand it their joint targets at each SYNC, which
