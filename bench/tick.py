@@ -47,7 +47,11 @@ def motions(profile_name: str, ticks: int) -> dict[str, Motion]:
 
 
 def bench_motion(motion: Motion, profile_name: str, ticks: int, extra: list[str]) -> np.ndarray:
-    p = load_profile(profile_name, [*extra, "limits.max_force=1e6", "limits.max_torque=1e6",
+    # The limits are raised out of the way of a compute-time measurement, past the envelope (widened on purpose).
+    widen = ("limits.max_force, limits.max_torque, limits.max_speed, limits.max_angular_speed, limits.tilt_cone, "
+             "limits.workspace.x, limits.workspace.y, limits.workspace.z")
+    p = load_profile(profile_name, [*extra, f"envelope.widen=[{widen}]",
+                                    "limits.max_force=1e6", "limits.max_torque=1e6",
                                     "limits.workspace.z=[-1, 1]", "limits.workspace.x=[-1, 1]",
                                     "limits.workspace.y=[-1, 1]",
                                     "limits.max_speed=100", "limits.max_angular_speed=100", "limits.tilt_cone=3"])

@@ -104,8 +104,11 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="extra profile overrides")
     a = ap.parse_args()
     nofilter = ["drivers.ft.options.testbed.window_filter=false"]
-    # The overshoot is what is measured: the force ceiling (400 N) is raised out of its way.
+    # The overshoot is what is measured: the force ceiling (400 N) is raised out of its way, past the envelope's
+    # bound for it (widened on purpose: docs/envelope.md); nothing closes on the stiff block, so the closing
+    # motion's loop gain against it is not checked either.
     overshoot = guarded_overshoot(0.0036, 50.0, [f"drivers.ft.options.scene.stiffness={a.stiffness}",
+                                                 "envelope.widen=[limits.max_force, motions.grasp.force_gain]",
                                                  "limits.max_force=2000 N", *a.set])
     result = {
         "noise_ftu_3_6": free_space_noise(0.0036, a.seconds, a.set),

@@ -23,7 +23,7 @@ from ftgrasp.profile import load_profile
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.calibrate import calibrate
 
-CELL = ["drivers.ft.options.scene.name=block", "drivers.ft.options.scene.clearance=150 mm", "limits.tilt_cone=45 deg",
+CELL = ["drivers.ft.options.scene.name=block", "drivers.ft.options.scene.clearance=150 mm", "limits.tilt_cone=40 deg",
         "calibrate.cone=30 deg", "bias.samples=150", "filter.kind=none", "motions.move.angular_speed=20 deg/s"]
 
 

@@ -5,6 +5,10 @@ identifies the contact point, rotates about it until the fingers sit flush, clos
 complies, centres, verifies the grasp, and can release and depart.
 """
 
+# First of all: when this process is the ftgrasp command, SIGINT and SIGTERM are handled from here on (the
+# module says how; imported anywhere else it changes nothing).
+from ftgrasp import stopping as _stopping  # noqa: F401, I001 - before any other import, on purpose
+
 from importlib.metadata import PackageNotFoundError, version
 
 try:

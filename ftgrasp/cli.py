@@ -16,7 +16,7 @@ from typing import Any, TypeVar
 import click
 import yaml
 
-from ftgrasp import __version__
+from ftgrasp import __version__, stopping  # stopping first: in the command, it handles signals from here on
 from ftgrasp.errors import ConfigError, DriverError, FtgraspError, ProfileError
 from ftgrasp.profile import DEFAULT_PROFILE, Profile, load_profile
 
@@ -36,6 +36,16 @@ _FlowListDumper.add_representer(list, _represent_list)
 _FlowListDumper.add_representer(tuple, _represent_list)
 
 
+#: The longest error line printed: a message that quotes what a user wrote is cut there, never a megabyte.
+MAX_ERROR_LINE = 1000
+
+
+def one_line(message: str, limit: int = MAX_ERROR_LINE) -> str:
+    """``message`` as one line (its lines joined by "; ") of at most ``limit`` characters."""
+    text = "; ".join(part.strip() for part in str(message).splitlines() if part.strip())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class FtgraspClickError(click.ClickException):
     """An `FtgraspError` on its way out: message and exit code preserved."""
 
@@ -44,7 +54,31 @@ class FtgraspClickError(click.ClickException):
         self.exit_code = exc.exit_code  # type: ignore[misc]
 
     def show(self, file: Any = None) -> None:
-        click.echo(f"ftgrasp: error: {self.format_message()}", err=True)
+        click.echo(f"ftgrasp: error: {one_line(self.format_message())}", err=True)
+
+
+class FtgraspUsageError(click.UsageError):
+    """A click usage error (an unknown option, a missing argument, a value out of range) in ftgrasp's one-line
+    form, with the command whose ``--help`` says more, instead of click's usage block."""
+
+    def __init__(self, exc: click.UsageError) -> None:
+        super().__init__(exc.format_message(), exc.ctx)  # exit code 2, as every usage error
+
+    def show(self, file: Any = None) -> None:
+        where = f" (see `{self.ctx.command_path} --help`)" if self.ctx is not None else ""
+        click.echo(f"ftgrasp: error: {one_line(self.format_message(), 300)}{where}", err=True)
+
+
+def _usage(exc: click.UsageError) -> click.UsageError:
+    # click's "no arguments: show the help" is a usage error too; that one stays the help text.
+    if isinstance(exc, click.exceptions.NoArgsIsHelpError | FtgraspUsageError):
+        return exc
+    return FtgraspUsageError(exc)
+
+
+def warn(line: str) -> None:
+    """A warning for people, on stderr, in ftgrasp's one-line form."""
+    click.echo(f"ftgrasp: warning: {one_line(line)}", err=True)
 
 
 def profile_options(func: F) -> F:
@@ -61,13 +95,25 @@ def _load(profile_name: str, overrides: tuple[str, ...]) -> Profile:
 
 
 class FtgraspGroup(click.Group):
-    """A click group that turns `FtgraspError`s from any subcommand into clean exits."""
+    """A click group that turns `FtgraspError`s from any subcommand into clean exits, and click's usage errors
+    (its own options' and every subcommand's) into ftgrasp's one-line form. Its subgroups are FtgraspGroups."""
+
+    group_class = type
+
+    def make_context(self, info_name: str | None, args: list[str], parent: click.Context | None = None,
+                     **extra: Any) -> click.Context:
+        try:
+            return super().make_context(info_name, args, parent, **extra)
+        except click.UsageError as exc:
+            raise _usage(exc) from exc
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except FtgraspError as exc:
             raise FtgraspClickError(exc) from exc
+        except click.UsageError as exc:
+            raise _usage(exc) from exc
 
 
 @click.group(cls=FtgraspGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -143,6 +189,8 @@ def profile_check(file: str, overrides: tuple[str, ...]) -> None:
         validate_options(cls, settings.options, where)
         lines.append(f"  {role:<8} {settings.driver}")
     require_consistent(profile, file)
+    for line in profile.widened():
+        warn(f"{file}: {line}")
     click.echo(f"{file}: ok ({profile.name}, period {profile.loop.period * 1e3:g} ms)")
     for line in lines:
         click.echo(line)
@@ -162,6 +210,8 @@ def check_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float, as_
 
     profile = _load(profile_name, overrides)
     require_consistent(profile)
+    for line in profile.widened():
+        warn(f"{profile.name}: {line}")
     reports = check_profile(profile, seconds=seconds)
     ok = all(r.ok for r in reports)
     if as_json:
@@ -234,7 +284,9 @@ def run_options(func: F) -> F:
     func = click.option("--scene", default=None, metavar="NAME",
                         help="simulated cell: the scene to stage (the twin: lug, pin, block)")(func)
     func = click.option("--json", "as_json", is_flag=True, help="print one JSON object with the results")(func)
-    func = click.option("--out", type=click.Path(file_okay=False), default=None,
+    # A plain string: the session proves the folder usable before any device opens (`ftgrasp.record.check_out`),
+    # and refuses a file, an unwritable folder or '' in one line, exit 2.
+    func = click.option("--out", default=None, metavar="DIR",
                         help="folder for session records [profile record.out, default sessions/]")(func)
     return profile_options(func)
 
@@ -242,9 +294,20 @@ def run_options(func: F) -> F:
 def _scenario(kw: dict[str, Any], seated: bool = False) -> Any:
     """The `ftgrasp.hal.Scenario` the command line asks for (which refuses a pose error without its unit)."""
     from ftgrasp.hal import Scenario
+    from ftgrasp.units import shown
 
+    seed = kw.get("seed")
+    # The scenario refuses a negative seed; the drivers' seeds are 32-bit (what a lab writes down and repeats).
+    if seed is not None and seed >= 2**32:
+        raise ConfigError(f"--seed {shown(seed)}: a seed is a whole number from 0 to {2**32 - 1}")
+    scene = kw.get("scene")
+    if scene is not None and (len(scene) > 80 or not scene.isprintable()):
+        raise ConfigError(f"--scene {shown(scene)}: expected a scene name (the twin: lug, pin, block)")
     error = {axis: str(kw[axis]).strip() for axis in _SCENE_AXES if kw.get(axis) is not None}
-    return Scenario(scene=kw.get("scene") or None, error=error, seed=kw.get("seed"), seated=seated)
+    for axis, text in error.items():
+        if len(text) > 80:
+            raise ConfigError(f"--{axis} {shown(text)}: expected a quantity with its unit, e.g. 3mm or 2deg")
+    return Scenario(scene=scene or None, error=error, seed=seed, seated=seated)
 
 
 def _run_profile(kw: dict[str, Any], seated: bool = False) -> Profile:
@@ -256,6 +319,8 @@ def _run_profile(kw: dict[str, Any], seated: bool = False) -> Profile:
     from ftgrasp.registry import driver_class
 
     profile = _load(kw["profile_name"], kw["overrides"])
+    for line in profile.widened():
+        warn(f"{profile.name}: {line}")
     scenario = _scenario(kw, seated)
     classes = []
     for role in ("ft", "arm", "gripper"):
@@ -292,28 +357,43 @@ def _run(command: str, kw: dict[str, Any], body: Callable[[Any], list[Any]], goa
     """Open a session, run ``body(session)`` (a strategy returning StepResults) under the live view, then write
     the summary and figures and exit 0 (every step ok, ending with ``goal``), 1 (a failed step or a fault)."""
     from ftgrasp.errors import SafetyFault
-    from ftgrasp.record import write_json
     from ftgrasp.report import Report
     from ftgrasp.session import Session
 
-    profile = _run_profile(kw, seated)
-    session = Session(profile, command, out=kw["out"], gui=kw["gui"])
-    report = Report(session)
-    view = _live_view(profile, command, kw["as_json"])
-    steps: list[Any] = []
-    with contextlib.suppress(SafetyFault), session:
-        if view is not None:
-            session.observers.append(view.observe)
-        with view if view is not None else contextlib.nullcontext():
-            steps = body(session)
-        report.measure()
-    # After a fault the body returned nothing: the steps it finished before it, with their evidence, are kept.
-    summary, lines = report.finish(steps or list(session.steps), goal)
-    if session.folder is not None:
-        if profile.record.figures:
-            summary["figures"] = _figures(session.folder, lines)
-        write_json(session.folder / "summary.json", summary)
-    _finish(summary, kw["as_json"], lines)
+    try:
+        profile = _run_profile(kw, seated)
+        session = Session(profile, command, out=kw["out"], gui=kw["gui"])
+        report = Report(session)
+        view = _live_view(profile, command, kw["as_json"])
+        steps: list[Any] = []
+        # The session turns a signal into a recorded fault (SafetyFault) from the moment it opens.
+        with contextlib.suppress(SafetyFault), session:
+            if view is not None:
+                session.observers.append(view.observe)
+            with view if view is not None else contextlib.nullcontext():
+                steps = body(session)
+            report.measure()
+        with stopping.deferred():
+            # After a fault the body returned nothing: the steps it finished before it, with their evidence.
+            summary, lines = report.finish(steps or list(session.steps), goal)
+    except stopping.Stopped as stop:  # before the session opened: nothing moved, nothing is recorded
+        raise _stopped(stop) from None
+    _finish(summary, kw["as_json"], lines, session.folder, figures=profile.record.figures)
+
+
+def _stopped(stop: BaseException) -> SystemExit:
+    """A signal before any session opened (start-up, the profile being loaded): one line; raise what this
+    returns to exit 1."""
+    click.echo(f"ftgrasp: fault: {stop}", err=True)
+    return SystemExit(1)
+
+
+def _by_signal(summary: dict[str, Any]) -> str | None:
+    """The signal that stopped the run (``SIGINT``, ``SIGTERM``), if one did."""
+    fault = summary.get("fault") or {}
+    evidence = fault.get("evidence") or {}
+    signame = evidence.get("signal") if isinstance(evidence, dict) else None
+    return str(signame) if signame else None
 
 
 def _live_view(profile: Profile, command: str, as_json: bool) -> Any:
@@ -328,7 +408,10 @@ def _live_view(profile: Profile, command: str, as_json: bool) -> Any:
 
 
 def _figures(folder: Any, lines: list[str]) -> list[str]:
-    """Write the session's figures; a figure that cannot be drawn is a warning line, not a failed run."""
+    """Write the session's figures; a figure that cannot be drawn is a warning line, not a failed run.
+
+    A signal while they are drawn is not such a failure: `ftgrasp.stopping.Stopped` is no ``Exception`` and
+    ends the drawing at once (`_finish` records it)."""
     try:
         from ftgrasp.plot import write_figures
 
@@ -338,24 +421,62 @@ def _figures(folder: Any, lines: list[str]) -> list[str]:
         return []
 
 
-def _finish(summary: dict[str, Any], as_json: bool, lines: list[str]) -> None:
-    """Print the outcome and exit: 0 on success, 1 on a failed step or a fault."""
-    from ftgrasp.record import finite
+def _finish(summary: dict[str, Any], as_json: bool, lines: list[str], folder: Any = None,
+            figures: bool = False) -> None:
+    """Draw the figures (``figures``; not after a stop by a signal), write ``summary.json`` into ``folder``,
+    print the outcome and exit: 0 on success, 1 on a failed step or a fault.
 
-    if as_json:
-        click.echo(json.dumps(finite(summary), default=str, allow_nan=False))
-    else:
-        for line in lines:
-            click.echo(line)
-        if summary.get("folder"):
-            click.echo(f"session: {summary['folder']}")
-    fault = summary.get("fault")
-    if fault:
-        if not as_json:
-            click.echo(f"ftgrasp: fault: {fault['message']}", err=True)
-        raise SystemExit(1)
-    if not summary.get("ok"):
-        raise SystemExit(1)
+    The session has closed its drivers by now, so a signal here moves nothing: it stops the figures at once and
+    is recorded as the run's fault (an event and the summary). Once the figures are done, further signals only
+    set the flag, so the summary and the one line still come out. A summary that cannot be written is a fault
+    too: one line, exit 1."""
+    from ftgrasp.record import RecordError, append_event, finite, write_json
+
+    if folder is not None and figures and _by_signal(summary) is None:
+        try:
+            stopping.check()
+            summary["figures"] = _figures(folder, lines)
+        except stopping.Stopped:
+            pass  # the flag is set; recorded below
+    with stopping.deferred():
+        signum = stopping.requested()
+        if signum is not None and not summary.get("fault"):  # it came after the session closed
+            name = stopping.signal_name(signum)
+            summary["fault"] = {"message": f"stopped by {name}", "type": "Interrupted",
+                                "evidence": {"signal": name}}
+            summary["ok"] = False
+            if folder is not None:
+                with contextlib.suppress(RecordError):
+                    append_event(folder, "fault", None, **summary["fault"])
+        if folder is not None and figures and "figures" not in summary and _by_signal(summary) is not None:
+            lines.append(f"figures: not drawn after the stop; `ftgrasp plot {folder}` draws them")
+        problem = None
+        if folder is not None:
+            try:
+                write_json(folder / "summary.json", summary)
+            except RecordError as exc:
+                problem = exc
+                if not summary.get("fault"):
+                    summary["fault"] = {"message": str(exc), "type": type(exc).__name__, "evidence": exc.evidence}
+                    summary["ok"] = False
+                    problem = None
+                else:
+                    summary["record_error"] = str(exc)
+        if as_json:
+            click.echo(json.dumps(finite(summary), default=str, allow_nan=False))
+        else:
+            for line in lines:
+                click.echo(line)
+            if summary.get("folder"):
+                click.echo(f"session: {summary['folder']}")
+        fault = summary.get("fault")
+        if fault:
+            if not as_json:
+                also = f"; {problem}" if problem is not None and str(problem) != fault["message"] else ""
+                click.echo(f"ftgrasp: fault: {fault['message']}{also}", err=True)
+            raise SystemExit(1)
+        if not summary.get("ok"):
+            raise SystemExit(1)
 
 
 @cli.command("approach")
@@ -439,23 +560,42 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
               help="payload file to write (use it with `payload: {file: ...}` in a profile)")
 def calibrate_cmd(output: str, **kw: Any) -> None:
     """Identify the payload (mass, centre of mass, sensor offsets) by turning the tool through several poses."""
+    import os
+    import tempfile
     from pathlib import Path
 
     from ftgrasp.errors import SafetyFault
-    from ftgrasp.record import write_json
     from ftgrasp.report import Report
     from ftgrasp.session import Session
     from ftgrasp.strategy.calibrate import Calibration, calibrate, check_output
 
-    profile = _run_profile(kw)
-    as_json = kw["as_json"]
-    check_output(Path(output))
-    session = Session(profile, "calibrate", out=kw["out"], gui=kw["gui"])
-    report = Report(session)
-    result: Calibration | None = None
-    with contextlib.suppress(SafetyFault), session:
-        result = calibrate(session, Path(output))
-    summary = report.summary()
+    try:
+        profile = _run_profile(kw)
+        as_json = kw["as_json"]
+        check_output(Path(output))
+        # Prove the payload file writable before the arm moves, by doing what writing it needs: a file created
+        # and removed beside it (which a permission test cannot tell for /proc, a read-only mount or root), and
+        # an existing file opened for writing without changing it.
+        target = Path(output).expanduser()
+        try:
+            fd, probe = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".probe")
+            os.close(fd)
+            os.unlink(probe)
+            if target.exists():
+                with open(target, "a"):
+                    pass
+        except OSError as exc:
+            raise ConfigError(f"cannot write the payload file {output}: {exc.strerror or exc}; "
+                              "choose another -o") from exc
+        session = Session(profile, "calibrate", out=kw["out"], gui=kw["gui"])
+        report = Report(session)
+        result: Calibration | None = None
+        with contextlib.suppress(SafetyFault), session:
+            result = calibrate(session, Path(output))
+        with stopping.deferred():
+            summary = report.summary()
+    except stopping.Stopped as stop:  # before the session opened: nothing moved, nothing is recorded
+        raise _stopped(stop) from None
     lines: list[str] = []
     if result is not None:
         f = result.fit
@@ -468,20 +608,26 @@ def calibrate_cmd(output: str, **kw: Any) -> None:
                  f"residual {f.force_rms:.3f} N, {f.torque_rms:.4f} N*m over {f.n_poses} poses; "
                  f"condition number {f.condition:.1f}",
                  f"written: {result.file}"]
-    if session.folder is not None:
-        write_json(session.folder / "summary.json", summary)
-    _finish(summary, as_json, lines)
+    _finish(summary, as_json, lines, session.folder)
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Console entry point."""
+    """Console entry point.
+
+    SIGINT and SIGTERM are handled from the import of this module in the command's own process (from here on in
+    any other), before any command imports its heavy modules, and even when the process inherited them ignored
+    (`ftgrasp.stopping`): each stops the run safely in every phase, with one line naming the signal and exit
+    code 1. A signal that came while the modules were imported stops the command here."""
+    stopping.install()
     warnings.showwarning = _show_warning
     logging.basicConfig(format="ftgrasp: %(levelname)s: %(message)s", level=logging.WARNING)
     logging.captureWarnings(False)
     try:
+        stopping.started()
         cli.main(args=argv, prog_name="ftgrasp", standalone_mode=True)
-    except KeyboardInterrupt:  # outside any session (a session turns Ctrl-C into a recorded fault)
-        click.echo("ftgrasp: interrupted", err=True)
+    except KeyboardInterrupt as exc:  # outside any session (a session turns a signal into a recorded fault)
+        click.echo(f"ftgrasp: fault: {exc}" if isinstance(exc, stopping.Stopped) else "ftgrasp: interrupted",
+                   err=True)
         raise SystemExit(1) from None
 
 

@@ -8,6 +8,10 @@ Layering: ``extends: NAME`` loads NAME first (a path relative to this file, or a
 ``profiles/``) and merges this file over it key by key (mappings merge, everything else replaces).
 Overrides ``key.path=value`` from the command line are applied last; the value is read as YAML (``[0, 0, 1]``,
 ``true``, ``3.6 mm/s``).
+
+Beyond the schema a profile is held to a plausibility envelope for a PUMA-class cell (`ENVELOPE`, widened only
+key by key with ``envelope.widen``) and to the laws between its keys (`cross_problems`); files and overrides are
+read within size, depth and alias limits (`safe_load`). docs/envelope.md lists every bound with its source.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from ftgrasp.errors import ProfileError
 from ftgrasp.quantities import (
@@ -40,10 +45,92 @@ from ftgrasp.quantities import (
     Vec3Angle,
     Vec3Length,
 )
+from ftgrasp.units import clip, shown, to_si
 
 #: Where the profiles shipped with ftgrasp live (a source checkout or an editable install).
 SHIPPED = Path(__file__).resolve().parent.parent / "profiles"
 DEFAULT_PROFILE = "twin"
+
+# --- what a profile may be at all ------------------------------------------------------------------------
+# Profiles are small hand-written files (thesis.yaml, the largest shipped, is 5 kB, 4 levels deep, no anchors).
+# These caps are far above any real one and far below what hurts: a 448-byte alias bomb expands to gigabytes,
+# a 500-deep list overflows the YAML composer's recursion.
+MAX_PROFILE_BYTES = 256 * 1024
+MAX_YAML_DEPTH = 24          # mappings and lists nested at most this deep (after --set, too)
+MAX_YAML_ALIASES = 64        # *alias references per document
+MAX_YAML_NODES = 20_000      # values in the document with every alias expanded
+MAX_EXTENDS = 16             # layers in an extends: chain
+MAX_NAME = 80                # a profile's name, a driver's name, a --set key's part
+MAX_OVERRIDE = 4096          # characters of one --set
+#: Counts a profile sizes buffers or loops with (samples averaged, settle windows): beyond this the program
+#: would allocate or wait without bound, whatever a lab knows; not part of the widenable envelope.
+MAX_COUNT = 100_000
+#: Every motion's tick budget: 10⁶ ticks are 7.8 h at the testbed's 28 ms.
+MAX_TICKS = 1_000_000
+
+
+class _LimitedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with a depth, an alias and a node budget, checked while composing (before anything
+    is built), so a hostile file fails fast with one line instead of exhausting memory or the stack."""
+
+    def __init__(self, stream: Any) -> None:
+        super().__init__(stream)
+        self._depth = 0
+        self._aliases = 0
+        self._nodes = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            self._aliases += 1
+            if self._aliases > MAX_YAML_ALIASES:
+                raise _YamlLimit(f"more than {MAX_YAML_ALIASES} aliases (*name); a profile needs none")
+        self._nodes += 1
+        if self._nodes > MAX_YAML_NODES:
+            raise _YamlLimit(f"more than {MAX_YAML_NODES} values")
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise _YamlLimit(f"nested deeper than {MAX_YAML_DEPTH} levels")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+class _YamlLimit(Exception):
+    """A YAML document beyond `_LimitedLoader`'s budget."""
+
+
+def safe_load(text: str, where: str) -> Any:
+    """Parse YAML ``text`` within the size, depth, alias and node budget; `ProfileError` naming ``where``."""
+    if len(text) > MAX_PROFILE_BYTES:
+        raise ProfileError(f"{where}: {len(text)} characters, more than a profile may have ({MAX_PROFILE_BYTES})")
+    try:
+        data = yaml.load(text, Loader=_LimitedLoader)  # a SafeLoader subclass
+    except _YamlLimit as exc:
+        raise ProfileError(f"{where}: refused: {exc}") from None
+    except RecursionError:
+        raise ProfileError(f"{where}: refused: nested too deeply") from None
+    check_shape(data, where)
+    return data
+
+
+def check_shape(data: Any, where: str) -> None:
+    """Refuse data nested deeper than `MAX_YAML_DEPTH` or with more than `MAX_YAML_NODES` values once aliases
+    are expanded (the loader counts an alias once; what it points to may be shared many times over)."""
+    budget = MAX_YAML_NODES
+    stack: list[tuple[Any, int]] = [(data, 1)]
+    while stack:
+        node, depth = stack.pop()
+        budget -= 1
+        if budget < 0:
+            raise ProfileError(f"{where}: refused: more than {MAX_YAML_NODES} values (aliases expanded)")
+        if depth > MAX_YAML_DEPTH:
+            raise ProfileError(f"{where}: refused: nested deeper than {MAX_YAML_DEPTH} levels")
+        if isinstance(node, dict):
+            stack.extend((v, depth + 1) for v in node.values())
+            stack.extend((k, depth + 1) for k in node if not isinstance(k, str | int | float | bool))
+        elif isinstance(node, list | tuple):
+            stack.extend((v, depth + 1) for v in node)
 
 
 class Section(BaseModel):
@@ -60,7 +147,7 @@ class LoopSettings(Section):
     realtime: bool = Field(False, description="ask for SCHED_FIFO and freeze the GC (wall clock)")
     spin: Time | None = Field(None, description="the last part of each wait is spent spinning, not sleeping;"
                                                 " default 0.1·period within 0.5–2.5 ms")
-    stale_ticks: int = Field(4, ge=1, description="F/T sequence number may stand still this many ticks")
+    stale_ticks: int = Field(4, ge=1, le=MAX_COUNT, description="F/T sequence number may stand still this many ticks")
     stale_time: Time = Field(0.05, description="... and at least this long (a 100 Hz sensor at a 2 ms period)")
     max_sample_age: Time = Field(0.15, description="an F/T sample older than this is stale")
 
@@ -95,6 +182,9 @@ class DriverSettings(Section):
     def _name(cls, v: str) -> str:
         if not v.strip():
             raise ValueError("driver name is empty; run `ftgrasp drivers` for the list")
+        if len(v.strip()) > MAX_NAME or not v.strip().isprintable():
+            raise ValueError(f"a driver name is at most {MAX_NAME} printable characters; run `ftgrasp drivers` "
+                             "for the list")
         return v.strip()
 
 
@@ -119,6 +209,16 @@ class SurfaceSettings(Section):
     radius: Length = 0.0
     center: Vec3Length = (0.0, 0.0, 0.0)
     axis: Vec3 = (0.0, 0.0, 1.0)
+
+    @model_validator(mode="after")
+    def _curved_has_a_radius(self) -> SurfaceSettings:
+        # A sphere or cylinder of no radius, or a cylinder about no axis, is no surface (sensing.contact refuses it
+        # when levelling begins; here it is refused at load).
+        if self.shape != "plane" and not self.radius > 0:
+            raise ValueError(f"a {self.shape} needs a radius above 0 (tool.surface.radius)")
+        if self.shape == "cylinder" and sum(c * c for c in self.axis) < 1e-12:
+            raise ValueError("a cylinder needs an axis that is not zero (tool.surface.axis)")
+        return self
 
 
 class ToolSettings(Section):
@@ -152,9 +252,9 @@ class PayloadSettings(Section):
 
 
 class BiasSettings(Section):
-    samples: int = Field(20, ge=1)
-    max_force_spread: Force = Field(2.0, description="refuse to bias when the samples' std exceeds this")
-    max_torque_spread: Torque = 0.05
+    samples: int = Field(20, ge=1, le=MAX_COUNT)
+    max_force_spread: Force = Field(2.0, gt=0, description="refuse to bias when the samples' std exceeds this")
+    max_torque_spread: Torque = Field(0.05, gt=0)
 
 
 class KalmanSettings(Section):
@@ -165,7 +265,7 @@ class KalmanSettings(Section):
 
 class FilterSettings(Section):
     kind: Literal["none", "window", "lowpass", "kalman"] = "window"
-    window: int = Field(4, ge=1, description="samples averaged by the window filter (LORD: 4)")
+    window: int = Field(4, ge=1, le=MAX_COUNT, description="samples averaged by the window filter (LORD: 4)")
     cutoff: Frequency = Field(5.0, gt=0, description="first-order low-pass cutoff")
     kalman: KalmanSettings = Field(default_factory=KalmanSettings)
 
@@ -204,9 +304,72 @@ class LimitSettings(Section):
     sensor_torque_range: Torque = Field(100.0, gt=0, description="a raw torque component beyond this is out of range")
 
 
+class WatchdogSettings(Section):
+    """The per-tick watchdog's thresholds (`ftgrasp.watchdog`), beside ``loop.stale_*`` and ``max_sample_age``."""
+
+    # 10: a moving testbed sensor's counts carry ±1 count of noise on each axis (bench/twin_fidelity.py: 2-3 FTU
+    # peak at 3.6 mm/s); six axes exactly repeated ten times running is then vanishingly rare, while at rest, with
+    # under a count of noise, whole counts do repeat (hence frozen_travel): over the twin's long grasps (tests/
+    # test_lug.py -m long, measured) all six repeat up to 13 times at rest, and no run of repeats spans 0.5 mm of
+    # travel. 10 ticks at 28 ms is 0.28 s, 1 mm of the thesis's 3.6 mm/s approach: 0.2 mm into the twin's 200 N/mm
+    # contact, 40 N.
+    frozen_samples: int = Field(
+        10, ge=2, description="new F/T samples with all six axes exactly identical, while the tool moves, that make"
+                              " the wrench frozen: a moving sensor's ±1 count noise makes ten such repeats"
+                              " vanishingly rare")
+    # 0.5 mm: half of what the thesis's approach (0.1 mm per 28 ms tick) travels over frozen_samples; slower
+    # than that the twin's vibration noise (1100 N per m/s of tool speed, sensor_model.py) is under a count.
+    frozen_travel: Length = Field(
+        0.0005, gt=0, description="how far the tool must move over those samples for the check to apply (at rest a"
+                                  " sensor's whole counts may repeat): half the thesis approach's 0.1 mm a tick over"
+                                  " ten ticks")
+    # Stamps and the controller's clock share one time base (hal.WrenchSample: time.monotonic() for a device, the
+    # simulation's time for a simulated one), so a good sample is never ahead; 1 ms allows rounding of simulated
+    # times and is 1/28 of the testbed's period.
+    max_stamp_lead: Time = Field(
+        0.001, ge=0, description="an F/T stamp further ahead of the clock than this is from another clock (stamps"
+                                 " and the clock share one time base: a good sample is never ahead)")
+    # 10 mm: three ticks of the setpoint at limits.max_speed (3 × 1.4 mm), the twin's servo lag at that speed
+    # (2ζv/ω ≈ 1.1 mm at 9 Hz), and about seven times the largest error measured on the twin: 1.44 mm (a 50 mm/s
+    # move, tests/test_lug.py), 0.26 mm over the long grasps (-m long).
+    max_following_error: Length = Field(
+        0.010, gt=0, description="the measured tool frame further than this from the last setpoint is an arm not"
+                                 " following: three ticks at limits.max_speed, the servo's lag and margin")
+    # 3 deg: three ticks at limits.max_angular_speed (3 × 0.56°) and margin; the twin's largest measured: 0.10°.
+    max_following_angle: Angle = Field(
+        math.radians(3.0), gt=0, description="the measured tool frame turned further than this from the last"
+                                             " setpoint is an arm not following: three ticks at"
+                                             " limits.max_angular_speed and margin")
+    # On top of limits.max_speed over the tick, for the servo catching up a following error or a contact letting
+    # go; on the twin the measured tool never moved faster than limits.max_speed over a tick (largest 1.30 mm in
+    # 28 ms, tests/test_lug.py), so 2 mm is margin, and 0.5 m in a tick is far beyond it.
+    max_pose_jump: Length = Field(
+        0.002, gt=0, description="the measured tool may move limits.max_speed × the time since the last reading plus"
+                                 " this between two ticks; more is a jump of the reading, not the arm")
+    max_turn_jump: Angle = Field(
+        math.radians(1.0), gt=0, description="the same for rotation: limits.max_angular_speed × the time plus this")
+    # 250 ms: above what the drivers' own reply timeouts add up to on a loaded machine (tests/test_hil.py relaxes
+    # them to 50 ms for the F/T poll and 100 ms for the arm's PDOs, and its reads took up to 103 ms beside another
+    # test process, measured), and half the 0.5 s of a stalled read, which then faults on its own tick.
+    max_read_time: Time = Field(
+        0.25, gt=0, description="a tick whose reads (F/T, arm, gripper) take longer than this acts on stale readings"
+                                " and keeps the loop from its rate: above the drivers' own reply timeouts")
+    # 0.5 s: late wakes come in runs where driver threads share the interpreter (its lock switches every 5 ms,
+    # beyond WallClock's 2 ms tolerance): measured up to 8 deadlines in a row (224 ms at 28 ms) in tests/test_hil.py's
+    # wire-format dry run with its emulators in the process and another test process beside it; this is about
+    # twice that. A stall of the whole process for longer (swap, a stopped VM) faults on the tick after it.
+    max_overrun_time: Time = Field(
+        0.5, gt=0, description="deadlines skipped in a row (no tick run between them) for longer than this are a"
+                               " fault: about twice the runs of late wakes measured with driver threads sharing the"
+                               " interpreter under load")
+    gripper_pressure: bool = Field(
+        True, description="a supply pressure loss on any tick of any motion is a fault (false: only the steps' own"
+                          " checks between motions see it)")
+
+
 # --- motions -------------------------------------------------------------------------------------------
 class Bounded(Section):
-    max_ticks: int = Field(10_000, ge=1, description="every motion has a tick budget")
+    max_ticks: int = Field(10_000, ge=1, le=MAX_TICKS, description="every motion has a tick budget")
 
 
 class ApproachSettings(Bounded):
@@ -225,8 +388,9 @@ class ApproachSettings(Bounded):
     max_distance: Length = Field(0.3, gt=0)
     position_tolerance: Length = Field(1e-5, gt=0)
     stall_fraction: Number = Field(
-        0.01, description="contact is also declared at (1 − this)·threshold: the law slows to zero exactly at the"
-                          " threshold, so without overshoot it would only approach it")
+        0.01, ge=0, lt=1,
+        description="contact is also declared at (1 − this)·threshold: the law slows to zero exactly at the"
+                    " threshold, so without overshoot it would only approach it")
     # 50 FTU, FOR_THRESHOLD itself: until contact the force along the approach stays below 50 FTU, so a sideways
     # force of 50 FTU means a contact normal more than 45° off the approach axis (a side face, not the part ahead).
     # The top tilted by Table 3.1's largest bound, 11.1°, leans only tan 11.1° = 0.2 of the axial force sideways.
@@ -241,7 +405,8 @@ class BackdriveSettings(Bounded):
     """Relieve contact forces by backing along the approach direction (thesis 4.4)."""
 
     speed: Speed = Field(0.0036, gt=0, description="back_drive per period = speed × period")
-    force_threshold: Force = Field(-11.12, le=0, description="BACK_THRESHOLD, −8 FTU: stop when δF relieves to this")
+    force_threshold: Force = Field(-11.12, lt=0, description="BACK_THRESHOLD, −8 FTU: stop when δF relieves to this;"
+                                    " below 0: relief to no force at all never ends on noise")
     max_distance: Length = Field(0.01, gt=0)
     # 100 FTU, twice FOR_THRESHOLD: the backdrive starts from the contact's overshoot, about 500 % of 50 FTU on the
     # testbed (6.5.2); on a top tilted by Table 3.1's 11.1° that leans 250·tan 11.1° = 49 FTU sideways. Twice
@@ -266,8 +431,10 @@ class LevelSettings(Bounded):
     angular_speed: AngularSpeed = Field(0.0175, gt=0, description="ΔR per period = angular speed × period")
     torque_threshold: Torque = Field(1.766, gt=0, description="ROT_THRESHOLD, 200 torque units")
     max_angle: Angle = Field(0.35, gt=0)
-    min_force: Force = Field(5.0, description="contact force below which no contact point is identified")
-    samples: int = Field(40, ge=1, description="static samples averaged for contact identification")
+    min_force: Force = Field(5.0, ge=0, description="contact force below which no contact point is identified")
+    samples: int = Field(40, ge=3, le=MAX_COUNT,
+                         description="static samples held for contact identification; the first two, still "
+                                     "settling, are dropped")
     max_friction: Number | None = Field(
         None, gt=0, description="refuse a contact whose force leans from the finger-bottom plane's normal by more "
                                 "than atan(max_friction): a contact off the plane (a 45° finger flank) leans at "
@@ -275,9 +442,10 @@ class LevelSettings(Bounded):
                                 "corner of the plate on a block tilted 10° already leans 24° (the arm yields "
                                 "sideways and friction takes the load), inside a flank's range for steel's μ 0.4")
     flush_window: int = Field(
-        10, ge=1, description="ticks over which the settle stage averages the torques before it calls the face flush"
-                              " (0.28 s at 28 ms: force readings come in whole FTU, 0.23 N·m about the face at the"
-                              " tool's 162 mm length, so one reading cannot tell)")
+        10, ge=1, le=MAX_COUNT,
+        description="ticks over which the settle stage averages the torques before it calls the face flush"
+                    " (0.28 s at 28 ms: force readings come in whole FTU, 0.23 N·m about the face at the"
+                    " tool's 162 mm length, so one reading cannot tell)")
     flush_band: Number = Field(
         1.0 / 16.0, gt=0, lt=1, description="the flush band as a fraction of torque_threshold (1/16: 0.11 N·m for"
                                            " the thesis's 1.766 N·m); it sets how close to flush the settle stage"
@@ -288,6 +456,12 @@ class LevelSettings(Bounded):
                                       " approaches it, and an axis with a tiny share of the turn would crawl")
 
 
+def _non_negative_gains(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    if any(g < 0 for g in v):
+        raise ValueError("a gain must be ≥ 0: a negative one moves the tool into the force that pushes it")
+    return v
+
+
 class ForceFeedbackSettings(Bounded):
     """Direct force feedback (thesis 4.5): p += K_f·f, r += K_t·t on the selected axes."""
 
@@ -296,7 +470,12 @@ class ForceFeedbackSettings(Bounded):
     select: tuple[bool, bool, bool, bool, bool, bool] = (True, True, True, True, True, True)
     settle_force: Force = Field(2.0, gt=0)
     settle_torque: Torque = Field(0.05, gt=0)
-    settle_ticks: int = Field(10, ge=1)
+    settle_ticks: int = Field(10, ge=1, le=MAX_COUNT)
+
+    @field_validator("force_gain", "torque_gain")
+    @classmethod
+    def _gains(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return _non_negative_gains(v)
 
 
 class GraspSettings(Bounded):
@@ -310,12 +489,18 @@ class GraspSettings(Bounded):
 
     force_gain: tuple[ForceGain, ForceGain, ForceGain] = (5e-6, 5e-6, 5e-6)
     torque_gain: tuple[TorqueGain, TorqueGain, TorqueGain] = (5e-5, 5e-5, 5e-5)
+
+    @field_validator("force_gain", "torque_gain")
+    @classmethod
+    def _gains(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return _non_negative_gains(v)
+
     select: tuple[bool, bool, bool, bool, bool, bool] = (True, True, True, True, True, True)
     follow: Number = Field(1.0, ge=0, description="Z tracking: Z moves this × each finger's X travel on a flank")
     engage_force: Force = Field(5.0, ge=0, description="a Z residual beyond this means a wedge rides a flank")
     settle_force: Force = Field(15.0, gt=0, description="closed once the residual force is within this")
     settle_torque: Torque = Field(0.5, gt=0, description="and the residual torque within this")
-    settle_ticks: int = Field(10, ge=1, description="for this many ticks, with the fingers stopped")
+    settle_ticks: int = Field(10, ge=1, le=MAX_COUNT, description="for this many ticks, with the fingers stopped")
     stopped_speed: Speed = Field(7e-4, gt=0, description="the fingers have stopped below this opening rate")
     max_speed: Speed = Field(0.01, gt=0, description="largest setpoint translation per second while closing")
     max_angular_speed: AngularSpeed = Field(0.1, gt=0, description="largest setpoint rotation per second")
@@ -378,11 +563,13 @@ class StrategySettings(Section):
 class CalibrateSettings(Section):
     """`ftgrasp calibrate`: payload identification from static readings in several orientations."""
 
-    poses: int = Field(6, ge=3, description="orientations, the start included")
+    poses: int = Field(6, ge=3, le=1000, description="orientations, the start included")
     cone: Angle = Field(0.34, gt=0, le=math.pi / 2,
                         description="largest tilt from the start (must fit inside limits.tilt_cone)")
-    samples: int = Field(150, ge=1, description="readings averaged per pose (6 poses × 150 meet 1 % mass)")
-    settle: Time = Field(0.5, description="wait after each move before sampling")
+    samples: int = Field(150, ge=1, le=MAX_COUNT,
+                         description="readings averaged per pose (6 poses × 150 meet 1 % mass)")
+    # At most a minute: a static reading taken later is the sensor's drift, not the pose's settling.
+    settle: Time = Field(0.5, ge=0, le=60, description="wait after each move before sampling")
     lift: Length = Field(0.03, description="back off along −Z of the tool first, so a tilted tool clears the part")
 
 
@@ -391,11 +578,294 @@ class RecordSettings(Section):
     figures: bool = True
 
 
-class Profile(Section):
-    """A whole parameter profile."""
+# --- the plausibility envelope ---------------------------------------------------------------------------
+# The schema's own constraints (a speed > 0, a fraction in [0, 1), a gain ≥ 0) say what a value can mean. The
+# envelope says what is plausible on a PUMA-class cell with a wrist F/T sensor: beyond it a value is a typo or a
+# unit slip (20 m/s for 20 mm/s) far more often than a lab's intent. A lab that knows better names the keys it
+# widens (``envelope: {widen: [limits.max_speed]}``); `ftgrasp check` and `ftgrasp profile check` then say so.
+# Sources: docs/thesis-numbers.md for the testbed's numbers (§ are the thesis's), the PUMA 560's datasheet, and
+# physics; "F" marks ftgrasp's own choice. docs/envelope.md lists them.
+FTU = 5 * 0.27801385095378  # N: 5 ounce-force, the LORD sensor's unit (§6.1.3)
+#: The testbed's worst contact: about 500 % overshoot of FOR_THRESHOLD 50 FTU (§6.5.2).
+TESTBED_PEAK_FORCE = 250 * FTU   # 347.5 N
+#: Free-space noise of the testbed's sensor, filter on, at 18 mm/s: up to 9 FTU (§6.5.1, Fig. 6-6).
+TESTBED_NOISE = 9 * FTU          # 12.5 N
+#: PUMA 560 (Unimation datasheet): largest tool speed about 0.5 m/s, rated payload 2.5 kg, reach about 0.86 m.
+PUMA_TOOL_SPEED = 0.5
+PUMA_PAYLOAD = 2.5
+#: App. A tool_length: flange to the finger bottoms.
+TOOL_LENGTH = 0.1624
+#: A contact force is read two ticks after the setpoint that caused it: one tick to reach the sensor and the
+#: control computer (one sample per period, §6.5.1), one for the new setpoint to act.
+LAG_TICKS = 2
 
-    name: str = "unnamed"
-    description: str = ""
+
+class Bound(BaseModel):
+    """One envelope entry: the key (a dotted path into `Profile`), its plausible range in SI (None: open), the kind
+    of quantity (for messages), and where the numbers come from. A tuple value is bounded per component, or by
+    its length with ``norm``."""
+
+    model_config = ConfigDict(frozen=True)
+
+    key: str
+    lo: float | None
+    hi: float | None
+    kind: str
+    source: str
+    norm: bool = False
+
+
+def _b(key: str, lo: float | None, hi: float | None, kind: str, source: str, norm: bool = False) -> Bound:
+    return Bound(key=key, lo=lo, hi=hi, kind=kind, source=source, norm=norm)
+
+
+_STEP_GAIN = PUMA_TOOL_SPEED * 0.028 / (50 * FTU)          # 2.0e-4 m/N
+_TURN_SPEED = PUMA_TOOL_SPEED / TOOL_LENGTH                   # 3.08 rad/s
+_TURN_GAIN = _TURN_SPEED * 0.028 / 1.766                      # 0.049 rad/(N·m)
+ENVELOPE: tuple[Bound, ...] = (
+    # 28 ms on the testbed (§6.1.1); at 100 ms one period of the approach's 3.6 mm/s into the twin's 200 N/mm
+    # contact adds 72 N, FOR_THRESHOLD itself, before the loop sees it.
+    _b("loop.period", None, 0.1, "time", "one 100 ms tick at 3.6 mm/s into 200 N/mm is 72 N, 50 FTU; testbed 28 ms"),
+    # Blind for 10 ticks of 28 ms, the 3.6 mm/s approach (§6.5.1) presses 1 mm: 200 N at the twin's 200 N/mm.
+    _b("loop.stale_ticks", None, 10, "count", "10 ticks blind at 3.6 mm/s into 200 N/mm press 200 N unseen"),
+    _b("loop.stale_time", None, 0.3, "time", "0.3 s blind at 3.6 mm/s into 200 N/mm press 216 N unseen"),
+    _b("loop.max_sample_age", None, 0.3, "time", "as stale_time; the testbed read a sample every 28 ms (§6.5.1)"),
+    _b("limits.max_speed", None, PUMA_TOOL_SPEED, "speed", "PUMA 560 datasheet: tool speed about 0.5 m/s"),
+    # The tool frame S is 162.4 mm from the flange (App. A tool_length): a turn about the flange faster than this
+    # moves the finger bottoms faster than the PUMA's 0.5 m/s.
+    _b("limits.max_angular_speed", None, _TURN_SPEED, "angular_speed", "0.5 m/s (PUMA 560) at 162.4 mm (App. A)"),
+    _b("limits.max_force", None, 2 * TESTBED_PEAK_FORCE, "force",
+       "2 × the testbed's worst contact, 250 FTU (§6.5.2)"),
+    _b("limits.max_torque", None, 2 * TESTBED_PEAK_FORCE * TOOL_LENGTH, "torque",
+       "the max_force bound at the 162.4 mm tool length (App. A)"),
+    # The PUMA 560 reaches about 0.86 m (datasheet): a box reaching over 0.5 m from the start leaves its reach.
+    _b("limits.workspace.x", -0.5, 0.5, "length", "PUMA 560 datasheet: reach about 0.86 m"),
+    _b("limits.workspace.y", -0.5, 0.5, "length", "PUMA 560 datasheet: reach about 0.86 m"),
+    _b("limits.workspace.z", -0.5, 0.5, "length", "PUMA 560 datasheet: reach about 0.86 m"),
+    # Table 3.1's largest tilt is 11.1° (§3.3); the twin stages at most 20° (drivers/twin/options.py MAX_TILT).
+    _b("limits.tilt_cone", None, math.radians(4 * 11.1), "angle", "4 × Table 3.1's largest tilt, 11.1°"),
+    _b("limits.max_payload", 0.0, PUMA_PAYLOAD, "mass", "PUMA 560 datasheet: 2.5 kg; thesis 5 lb (§3.2)"),
+    # ftgrasp's own: wrist sensors on PUMA-class arms read a few hundred newtons (the Robotiq FT 300's datasheet:
+    # ± 300 N, ± 30 N·m); 2.5 × the defaults, 1000 N and 100 N·m.
+    _b("limits.sensor_force_range", None, 2500.0, "force", "F: 2.5 × the 1000 N default"),
+    _b("limits.sensor_torque_range", None, 250.0, "torque", "F: 2.5 × the 100 N*m default"),
+    _b("payload.mass", 0.0, PUMA_PAYLOAD, "mass", "PUMA 560 datasheet: 2.5 kg payload"),
+    # The testbed biased on one filtered reading, 4 samples (§6.4.3, initforce); 1000 are 28 s at rest.
+    _b("bias.samples", None, 1000, "count", "28 s at 28 ms; the testbed used 4 (§6.4.3)"),
+    _b("bias.max_force_spread", None, TESTBED_NOISE, "force", "9 FTU, the testbed's noise moving (§6.5.1)"),
+    # Whole 1 FTU counts make 0.23 N·m about the face at the 162.4 mm tool length (LevelSettings.flush_window).
+    _b("bias.max_torque_spread", None, 2 * FTU * TOOL_LENGTH, "torque", "two 1 FTU counts at the 162.4 mm tool length"),
+    # Physics: the Earth's surface gravity lies between 9.764 m/s² (summit of Nevado Huascarán) and 9.834 m/s²
+    # (the Arctic Ocean); standard gravity is 9.80665 m/s².
+    _b("gravity.g", 9.76, 9.84, "acceleration", "physics: |g| at the Earth's surface is 9.764 to 9.834 m/s²",
+       norm=True),
+    # The thesis approached at 3.6 mm/s and measured noise at 18 mm/s (§6.5.1); 50 mm/s is limits.max_speed's
+    # default (F).
+    _b("motions.approach.speed", None, 0.05, "speed", "F: the thesis moved at 3.6 and 18 mm/s (§6.5.1)"),
+    _b("motions.approach.force_threshold", TESTBED_NOISE, TESTBED_PEAK_FORCE, "force",
+       "above the 9 FTU noise (§6.5.1), below the 250 FTU worst contact (§6.5.2)"),
+    _b("motions.approach.max_distance", None, 0.5, "length", "App. A maxdist 300 mm; PUMA reach 0.86 m"),
+    _b("motions.approach.position_tolerance", None, 1e-3, "length", "100 × App. A POS_THRESHOLD 0.01 mm"),
+    _b("motions.approach.stall_fraction", None, 0.2, "dimensionless", "F: contact within 20 % of the threshold"),
+    _b("motions.approach.max_lateral_force", TESTBED_NOISE, None, "force", "above the 9 FTU noise (§6.5.1)"),
+    _b("motions.backdrive.speed", None, 0.05, "speed", "F: the thesis moved at 3.6 and 18 mm/s (§6.5.1)"),
+    # At least one whole count of relief (the sensor reads whole FTU, §6.1.3), at most the worst contact.
+    _b("motions.backdrive.force_threshold", -TESTBED_PEAK_FORCE, -FTU, "force",
+       "1 to 250 FTU of relief (§6.1.3, §6.5.2)"),
+    _b("motions.backdrive.max_distance", None, 0.05, "length", "F: 5 × the 10 mm default"),
+    _b("motions.backdrive.back_off_distance", None, 0.05, "length", "F: 5 × the 10 mm default"),
+    _b("motions.backdrive.max_lateral_force", TESTBED_NOISE, None, "force", "above the 9 FTU noise (§6.5.1)"),
+    # About a contact 60 mm out (Table 6.1's point C) 0.2 rad/s moves the tool 12 mm/s, under the 18 mm/s the
+    # thesis moved at (§6.5.1).
+    _b("motions.level.angular_speed", None, 0.2, "angular_speed", "12 mm/s at Table 6.1's 60 mm point"),
+    _b("motions.level.torque_threshold", FTU * TOOL_LENGTH, None, "torque",
+       "one 1 FTU count at the 162.4 mm tool length"),
+    # At FOR_THRESHOLD (50 FTU) a larger gain steps further in one 28 ms tick than the PUMA's 0.5 m/s allows; at
+    # ROT_THRESHOLD (1.766 N·m) a larger torque gain turns further than limits.max_angular_speed's bound.
+    _b("motions.force_feedback.force_gain", 0.0, _STEP_GAIN, "force_gain", "50 FTU × K within 0.5 m/s × 28 ms"),
+    _b("motions.force_feedback.torque_gain", 0.0, _TURN_GAIN, "torque_gain", "1.766 N*m × K within 3.08 rad/s × 28 ms"),
+    _b("motions.grasp.force_gain", 0.0, _STEP_GAIN, "force_gain", "50 FTU × K within 0.5 m/s × 28 ms"),
+    _b("motions.grasp.torque_gain", 0.0, _TURN_GAIN, "torque_gain", "1.766 N*m × K within 3.08 rad/s × 28 ms"),
+    # On the lug's 45° flanks Z moves 1 × the fingers' X travel (§5.4); 2 would be a 63° flank.
+    _b("motions.grasp.follow", None, 2.0, "dimensionless", "physics: 1 on the lug's 45° flanks (§5.4)"),
+    _b("motions.grasp.max_speed", None, 0.05, "speed", "F: the thesis moved at 3.6 and 18 mm/s (§6.5.1)"),
+    _b("motions.move.speed", None, PUMA_TOOL_SPEED, "speed", "PUMA 560 datasheet: tool speed about 0.5 m/s"),
+    _b("motions.move.angular_speed", None, _TURN_SPEED, "angular_speed", "0.5 m/s (PUMA 560) at 162.4 mm (App. A)"),
+    _b("motions.move.acceleration", None, 9.81, "acceleration", "F: 1 g"),
+    _b("strategy.approach_height", 0.0, 0.2, "length", "4 × the thesis's 5 cm approach point (§5.2)"),
+    _b("strategy.gripper_timeout", None, 30.0, "time", "F: 15 × the twin's 2 s stroke (thesis.yaml)"),
+)
+ENVELOPE_KEYS = {b.key: b for b in ENVELOPE}
+
+
+def _value_at(model: BaseModel, key: str) -> Any:
+    node: Any = model
+    for part in key.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def _show_si(value: float, kind: str) -> str:
+    if kind == "count":
+        return f"{value:g}"
+    from ftgrasp.quantities import DISPLAY
+    from ftgrasp.units import format_si
+
+    display = DISPLAY.get(kind) or None
+    return format_si(value, kind, display if display and kind != "acceleration" else None)
+
+
+def _outside(bound: Bound, value: Any) -> str | None:
+    """How ``value`` lies outside ``bound`` ("above 0.5 m/s"), or None when inside."""
+    values = [float(v) for v in value] if isinstance(value, tuple | list) else [float(value)]
+    if bound.norm:
+        values = [math.sqrt(sum(v * v for v in values))]
+    for v in values:
+        if bound.lo is not None and v < bound.lo:
+            return f"{_show_si(v, bound.kind)} is below {_show_si(bound.lo, bound.kind)}"
+        if bound.hi is not None and v > bound.hi:
+            return f"{_show_si(v, bound.kind)} is above {_show_si(bound.hi, bound.kind)}"
+    return None
+
+
+class EnvelopeSettings(Section):
+    """Which plausibility bounds (`ENVELOPE`, docs/envelope.md) this profile widens: a value of a key named
+    here may lie outside its bound; `ftgrasp check` and `ftgrasp profile check` print a warning for each."""
+
+    widen: list[str] = Field(default_factory=list, max_length=len(ENVELOPE),
+                             description="envelope keys whose bound this cell's profile knows to be too narrow")
+
+    @field_validator("widen", mode="before")
+    @classmethod
+    def _one_key(cls, v: Any) -> Any:
+        return [v] if isinstance(v, str) else v  # `--set envelope.widen=limits.max_speed` names one key
+
+    @field_validator("widen")
+    @classmethod
+    def _known(cls, v: list[str]) -> list[str]:
+        for key in v:
+            if key not in ENVELOPE_KEYS:
+                close = difflib.get_close_matches(str(key), list(ENVELOPE_KEYS), n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else "; docs/envelope.md lists the keys"
+                raise ValueError(f"{shown(key)} has no envelope to widen{hint}")
+        return list(dict.fromkeys(v))
+
+
+# --- cross-checks between keys -----------------------------------------------------------------------------
+def _stiffness(options: dict[str, Any]) -> tuple[str, float] | None:
+    """The contact stiffness a profile gives its simulated sensor (``drivers.ft.options.stiffness`` or
+    ``.scene.stiffness``), with its key; None when it gives none or one that does not parse (the driver's own
+    schema then says why)."""
+    candidates = [("stiffness", options.get("stiffness"))]
+    scene = options.get("scene")
+    if isinstance(scene, dict):
+        candidates.append(("scene.stiffness", scene.get("stiffness")))
+    for key, value in candidates:
+        if value is None:
+            continue
+        try:
+            k = to_si(value, "stiffness")
+        except Exception:
+            continue
+        if k > 0:
+            return f"drivers.ft.options.{key}", k
+    return None
+
+
+def cross_problems(p: Profile) -> list[str]:
+    """What one key says about another that a run would find out only once moving: each line names the keys.
+
+    Every line is a law a motion or the safety limits enforce at run time (a step beyond limits.max_speed is a
+    fault on the first tick, a hold force above the flush stage's ceiling a refused motion)."""
+    m, lim, out = p.motions, p.limits, []
+
+    def si(v: float, kind: str) -> str:
+        return _show_si(v, kind)
+
+    for key, speed in (("motions.approach.speed", m.approach.speed), ("motions.backdrive.speed", m.backdrive.speed),
+                       ("motions.move.speed", m.move.speed)):
+        if speed > lim.max_speed:
+            out.append(f"{key} ({si(speed, 'speed')}) is above limits.max_speed ({si(lim.max_speed, 'speed')}): "
+                       "its first step would be a fault")
+    for key, speed in (("motions.level.angular_speed", m.level.angular_speed),
+                       ("motions.move.angular_speed", m.move.angular_speed)):
+        if speed > lim.max_angular_speed:
+            out.append(f"{key} ({si(speed, 'angular_speed')}) is above limits.max_angular_speed "
+                       f"({si(lim.max_angular_speed, 'angular_speed')}): its first step would be a fault")
+    for key, force in (("motions.approach.force_threshold", m.approach.force_threshold),
+                       ("motions.approach.max_lateral_force", m.approach.max_lateral_force),
+                       ("motions.backdrive.max_lateral_force", m.backdrive.max_lateral_force),
+                       ("motions.force_feedback.settle_force", m.force_feedback.settle_force),
+                       ("motions.grasp.settle_force", m.grasp.settle_force)):
+        if force >= lim.max_force:
+            out.append(f"{key} ({si(force, 'force')}) is not below its ceiling limits.max_force "
+                       f"({si(lim.max_force, 'force')}): the ceiling would fault first")
+    for key, torque in (("motions.level.torque_threshold", m.level.torque_threshold),
+                        ("motions.force_feedback.settle_torque", m.force_feedback.settle_torque),
+                        ("motions.grasp.settle_torque", m.grasp.settle_torque)):
+        if torque >= lim.max_torque:
+            out.append(f"{key} ({si(torque, 'torque')}) is not below its ceiling limits.max_torque "
+                       f"({si(lim.max_torque, 'torque')}): the ceiling would fault first")
+    relief = abs(m.backdrive.force_threshold)
+    hold = max(relief, 2.0 * m.level.min_force)
+    if relief >= m.approach.force_threshold:
+        out.append(f"motions.backdrive.force_threshold ({si(m.backdrive.force_threshold, 'force')}) relieves to "
+                   f"no less than the contact it starts from, motions.approach.force_threshold "
+                   f"({si(m.approach.force_threshold, 'force')})")
+    elif hold > m.approach.force_threshold:
+        out.append(f"2 × motions.level.min_force ({si(2 * m.level.min_force, 'force')}), the levelling's hold force, "
+                   f"is above motions.approach.force_threshold ({si(m.approach.force_threshold, 'force')}), "
+                   "where the settle stage backs off")
+    # The calibration refuses a cone as wide as the tilt cone (its last pose would sit on the limit); the level turn
+    # stops at max_angle, which the tilt check allows.
+    for key, angle, wide in (("motions.level.max_angle", m.level.max_angle, m.level.max_angle > lim.tilt_cone),
+                             ("calibrate.cone", p.calibrate.cone, p.calibrate.cone >= lim.tilt_cone)):
+        if wide:
+            out.append(f"{key} ({si(angle, 'angle')}) is wider than limits.tilt_cone ({si(lim.tilt_cone, 'angle')}): "
+                       "the tilt cone would fault first")
+    ws = lim.workspace
+    for axis, (lo, hi) in zip("xyz", (ws.x, ws.y, ws.z), strict=True):
+        if not lo <= 0.0 <= hi:
+            out.append(f"limits.workspace.{axis} ({si(lo, 'length')}, {si(hi, 'length')}) does not contain the "
+                       "start pose (0)")
+    s = p.strategy
+    if p.payload.mass > lim.max_payload:
+        out.append(f"payload.mass ({si(p.payload.mass, 'mass')}) is above limits.max_payload "
+                   f"({si(lim.max_payload, 'mass')})")
+    if p.filter.kind == "lowpass" and p.filter.cutoff >= 0.5 / p.loop.period:
+        out.append(f"filter.cutoff ({p.filter.cutoff:g} Hz) is not below the loop's Nyquist frequency, "
+                   f"0.5 / loop.period = {0.5 / p.loop.period:g} Hz")
+    lo_w, hi_w = s.opening_window
+    if lo_w >= hi_w:
+        out.append(f"strategy.opening_window ({si(lo_w, 'length')}, {si(hi_w, 'length')}): the lower bound must be "
+                   "below the upper")
+    stiff = _stiffness(p.drivers.ft.options)
+    if stiff is not None:
+        key, k = stiff
+        # The closing motion's force feedback is a loop (the arm moves by K times the force it reads); the guarded
+        # approach is not: it stops at the first reading past its threshold, so a stiff surface makes it overshoot
+        # (by about speed · lag · k; limits.max_force stops a large one), never oscillate.
+        # A cell that never closes on that surface (a block scene, a fidelity bench) may say so: the loop gain is
+        # then not checked, as with any widened bound.
+        for what, gain in (("motions.grasp.force_gain", max(m.grasp.force_gain)),):
+            loop_gain = gain * k * LAG_TICKS
+            if loop_gain >= 1.0 and what not in p.envelope.widen:
+                out.append(f"{what} ({gain:.3g} m/N per tick) against {key} ({k * 1e-3:g} N/mm), "
+                           f"{LAG_TICKS} ticks late, is a loop gain K·k·lag = {loop_gain:.3g} ≥ 1: unstable "
+                           f"(a cell that never closes on it lists {what} in envelope.widen)")
+    return out
+
+
+class Profile(Section):
+    """A whole parameter profile.
+
+    Beyond each section's own schema it is held to the plausibility envelope (`ENVELOPE`, except the keys
+    ``envelope.widen`` names) and to the laws between keys (`cross_problems`), so that what a run would find out
+    only once moving is refused at load."""
+
+    name: str = Field("unnamed", min_length=1, max_length=MAX_NAME)
+    description: str = Field("", max_length=2000)
+    envelope: EnvelopeSettings = Field(default_factory=EnvelopeSettings)
     loop: LoopSettings = Field(default_factory=LoopSettings)
     drivers: DriversSettings
     tool: ToolSettings = Field(default_factory=ToolSettings)
@@ -404,10 +874,46 @@ class Profile(Section):
     filter: FilterSettings = Field(default_factory=FilterSettings)
     gravity: GravitySettings = Field(default_factory=GravitySettings)
     limits: LimitSettings = Field(default_factory=LimitSettings)
+    watchdog: WatchdogSettings = Field(default_factory=WatchdogSettings)
     motions: MotionSettings = Field(default_factory=MotionSettings)
     strategy: StrategySettings = Field(default_factory=StrategySettings)
     calibrate: CalibrateSettings = Field(default_factory=CalibrateSettings)
     record: RecordSettings = Field(default_factory=RecordSettings)
+
+    @field_validator("name")
+    @classmethod
+    def _printable(cls, v: str) -> str:
+        if not v.isprintable():
+            raise ValueError("a profile name is one line of printable characters")
+        return v
+
+    @model_validator(mode="after")
+    def _plausible(self) -> Profile:
+        widened = set(self.envelope.widen)
+        for bound in ENVELOPE:
+            if bound.key in widened:
+                continue
+            why = _outside(bound, _value_at(self, bound.key))
+            if why is not None:
+                raise PydanticCustomError(
+                    "envelope", "{key}: {why}, beyond the envelope of a PUMA-class cell ({source}); a cell that "
+                    "needs it lists the key in envelope.widen",
+                    {"key": bound.key, "why": why, "source": bound.source})
+        problems = cross_problems(self)
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise PydanticCustomError("cross_check", "{problem}{more}", {"problem": problems[0], "more": more})
+        return self
+
+    def widened(self) -> list[str]:
+        """One warning line per key ``envelope.widen`` names: its value, and whether it lies outside the bound."""
+        lines = []
+        for key in self.envelope.widen:
+            bound = ENVELOPE_KEYS[key]
+            why = _outside(bound, _value_at(self, key))
+            lines.append(f"{key}: {why}, outside the envelope ({bound.source}): widened by envelope.widen"
+                         if why else f"{key}: widened by envelope.widen, though its value is inside the envelope")
+        return lines
 
     def dump(self, units: bool = True) -> dict[str, Any]:
         """The resolved profile as plain data; with ``units`` every quantity is a string with its unit."""
@@ -417,6 +923,9 @@ class Profile(Section):
 # --- loading -------------------------------------------------------------------------------------------
 def _read_yaml(path: Path) -> dict[str, Any]:
     try:
+        size = path.stat().st_size
+        if size > MAX_PROFILE_BYTES:
+            raise ProfileError(f"{path}: {size} bytes, more than a profile may have ({MAX_PROFILE_BYTES})")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ProfileError(f"{path}: no such profile file") from None
@@ -427,12 +936,12 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     except OSError as exc:
         raise ProfileError(f"{path}: cannot read the profile ({exc.strerror})") from exc
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text, str(path))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ProfileError(f"{path}:{where}: YAML syntax error: {problem}") from None
+        raise ProfileError(f"{path}:{where}: YAML syntax error: {clip(str(problem), 120)}") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -443,7 +952,14 @@ def _read_yaml(path: Path) -> dict[str, Any]:
 def find_profile(name: str, relative_to: Path | None = None) -> Path:
     """Resolve a profile name or path: an existing file, a file next to ``relative_to``, or a shipped one."""
     candidates: list[Path] = []
+    if not name.strip() or "\0" in name or not name.isprintable():
+        raise ProfileError(f"profile {shown(name)}: expected a profile name or the path of a YAML file")
+    if len(name) > 1024 or any(len(part) > 255 for part in Path(name).parts):
+        raise ProfileError(f"profile {shown(name)}: the name is too long for a file ({len(name)} characters)")
     raw = Path(name).expanduser()
+    if not raw.name or raw.name in (".", ".."):
+        raise ProfileError(f"profile {shown(name)}: a folder, not a profile file; give a YAML file or a shipped "
+                           "name")
     names = [raw] if raw.suffix in (".yaml", ".yml") else [raw, raw.with_name(raw.name + ".yaml")]
     for n in names:
         if relative_to is not None and not n.is_absolute():
@@ -452,11 +968,14 @@ def find_profile(name: str, relative_to: Path | None = None) -> Path:
         if not n.is_absolute():
             candidates.append(SHIPPED / n)
     for c in candidates:
-        if c.is_file():
-            return c.resolve()
+        try:
+            if c.is_file():
+                return c.resolve()
+        except (OSError, RuntimeError):  # a name the file system refuses, a symlink loop: not this candidate
+            continue
     shipped = ", ".join(sorted(p.stem for p in SHIPPED.glob("*.yaml"))) or "none"
-    raise ProfileError(f"profile {name!r} not found (looked for {', '.join(str(c) for c in candidates[:3])}); "
-                       f"shipped profiles: {shipped}")
+    looked = clip(", ".join(str(c) for c in candidates[:3]), 80)
+    raise ProfileError(f"profile {shown(name)} not found (looked for {looked}); shipped profiles: {shipped}")
 
 
 def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -488,7 +1007,9 @@ def _drop_options_of_replaced_drivers(base: dict[str, Any], over: dict[str, Any]
 def _load_layers(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     if path in chain:
         cycle = " → ".join(p.name for p in (*chain, path))
-        raise ProfileError(f"{chain[-1]}: extends: forms a cycle ({cycle})")
+        raise ProfileError(f"{chain[-1]}: extends: forms a cycle ({clip(cycle, 200)})")
+    if len(chain) >= MAX_EXTENDS:
+        raise ProfileError(f"{chain[-1]}: extends: more than {MAX_EXTENDS} layers")
     data = _read_yaml(path)
     payload = data.get("payload")
     if isinstance(payload, dict) and isinstance(payload.get("file"), str) and payload["file"].strip():
@@ -499,7 +1020,7 @@ def _load_layers(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     if parent is None:
         return data
     if not isinstance(parent, str) or not parent.strip():
-        raise ProfileError(f"{path}: extends: expected the name or path of another profile, got {parent!r}")
+        raise ProfileError(f"{path}: extends: expected the name or path of another profile, got {shown(parent)}")
     try:
         parent_path = find_profile(parent, relative_to=path.parent)
     except ProfileError as exc:
@@ -510,15 +1031,23 @@ def _load_layers(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
 
 def parse_override(text: str) -> tuple[list[str], Any]:
     """Split ``key.path=value`` into its path and its YAML-read value."""
+    if len(text) > MAX_OVERRIDE:
+        raise ProfileError(f"--set {shown(text)}: {len(text)} characters, more than one override may have "
+                           f"({MAX_OVERRIDE})")
     key, sep, value = text.partition("=")
     key = key.strip()
     if not sep or not key or any(not part for part in key.split(".")):
-        raise ProfileError(f"--set {text!r}: expected key.path=value, e.g. --set motions.approach.speed='3.6 mm/s'")
+        raise ProfileError(f"--set {shown(text)}: expected key.path=value, "
+                           "e.g. --set motions.approach.speed='3.6 mm/s'")
+    parts = key.split(".")
+    if len(parts) > MAX_YAML_DEPTH or any(len(part) > MAX_NAME or not part.isprintable() for part in parts):
+        raise ProfileError(f"--set {shown(text)}: a key path is at most {MAX_YAML_DEPTH} names of at most "
+                           f"{MAX_NAME} printable characters")
     try:
-        parsed = yaml.safe_load(value) if value.strip() else ""
+        parsed = safe_load(value, f"--set {shown(key)}") if value.strip() else ""
     except yaml.YAMLError:
         parsed = value
-    return key.split("."), parsed
+    return parts, parsed
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
@@ -534,7 +1063,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                 nxt = node[part] = {}
             if not isinstance(nxt, dict):
                 where = ".".join(path[: i + 1])
-                raise ProfileError(f"--set {text!r}: {where} is a value ({nxt!r}), not a section")
+                raise ProfileError(f"--set {shown(text)}: {where} is a value ({shown(nxt)}), not a section")
             node = nxt
         node[path[-1]] = value
     return out
@@ -562,23 +1091,24 @@ def format_validation_error(source: str, exc: ValidationError, limit: int = 3,
     errors = exc.errors(include_url=False)
     for err in errors[:limit]:
         loc = tuple(err["loc"])
-        key = ".".join(str(p) for p in loc) or "(top level)"
+        key = clip(".".join(str(p) for p in loc), 120)
         kind = err["type"]
         value = err.get("input")
         if kind == "extra_forbidden":
             owner = _model_at(loc, model)
             known = list(owner.model_fields) if owner is not None else []
             close = difflib.get_close_matches(str(loc[-1]), known, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else (
-                f"; known keys here: {', '.join(known)}" if known else "")
+            listed = ", ".join(known[:8]) + (", ..." if len(known) > 8 else "")
+            hint = f"; did you mean {close[0]!r}?" if close else (f"; known keys here: {listed}" if known else "")
             lines.append(f"{source}: {key}: unknown key{hint}")
         elif kind == "missing":
             lines.append(f"{source}: {key}: required but missing")
         else:
             msg = err["msg"].removeprefix("Value error, ")
-            # A quantity error already quotes the value it could not use.
-            shown = "" if isinstance(value, dict) or kind == "quantity" else f" (got {value!r})"
-            lines.append(f"{source}: {key}: {msg}{shown}")
+            # A quantity error already quotes the value it could not use; a whole-profile check names its keys.
+            got = "" if isinstance(value, dict) or kind in ("quantity", "envelope", "cross_check") else \
+                f" (got {shown(value)})"
+            lines.append(f"{source}: {key}: {msg}{got}" if loc else f"{source}: {msg}{got}")
     if len(errors) > limit:
         lines.append(f"{source}: ... and {len(errors) - limit} more")
     return "\n".join(lines)
@@ -591,9 +1121,14 @@ def _resolve_payload_file(data: dict[str, Any], base_dir: Path, source: str) -> 
     file = Path(str(payload["file"])).expanduser()
     if not file.is_absolute():
         file = base_dir / file
-    loaded = _read_yaml(file) if file.is_file() else None
+    try:
+        found = file.is_file()
+    except (OSError, ValueError):  # a name the file system refuses (too long, a NUL)
+        found = False
+    loaded = _read_yaml(file) if found else None
     if loaded is None:
-        raise ProfileError(f"{source}: payload.file: {file} not found; run `ftgrasp calibrate` to write it")
+        raise ProfileError(f"{source}: payload.file: {clip(str(file), 120)} not found; run `ftgrasp calibrate` to "
+                           "write it")
     loaded.pop("file", None)
     allowed = set(PayloadSettings.model_fields) - {"file"}
     extra = set(loaded) - allowed - {"fit"}
@@ -610,6 +1145,7 @@ def load_profile(name_or_path: str | Path | None = None, overrides: list[str] | 
     path = find_profile(str(name_or_path or DEFAULT_PROFILE))
     data = _load_layers(path, ())
     data = apply_overrides(data, list(overrides or []))
+    check_shape(data, str(path))
     data = _resolve_payload_file(data, path.parent, str(path))
     data.setdefault("name", path.stem)
     if "twin" in data:

@@ -2,7 +2,14 @@
 
 The tick log ``ticks.csv`` and the event log ``events.jsonl`` are written line by line and flushed to the
 operating system after every tick, so a process that is killed (even with SIGKILL) loses at most the tick it
-was writing; `read_session` ignores a torn last line. ``summary.json`` is written at the end, also after a fault.
+was writing; `read_session` ignores a torn last line. ``summary.json`` is written at the end, also after a
+fault, through a temporary file that is removed when the write fails, so a reader finds either the whole
+summary or none.
+
+A record is part of the safety envelope: a run whose record cannot be written (a full disk, a removed folder, a
+lost permission) cannot be explained afterwards, so such a failure is a `RecordError`, a fault like any other —
+the motion stops, the drivers are closed, the command exits 1 with one line. `check_out` proves an output folder
+usable before anything opens.
 """
 
 from __future__ import annotations
@@ -12,6 +19,8 @@ import csv
 import io
 import json
 import math
+import os
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +30,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from ftgrasp.errors import ConfigError
+from ftgrasp.errors import ConfigError, SafetyFault
 
 Array = NDArray[np.float64]
 
@@ -37,6 +46,37 @@ COLUMNS: tuple[str, ...] = (
     "opening",
 )
 _FLOAT_COLUMNS = tuple(c for c in COLUMNS if c not in ("tick", "motion", "seq"))
+
+
+class RecordError(SafetyFault):
+    """A session record could not be written (disk full, folder removed, permission): a fault, exit 1."""
+
+
+def _record_error(what: str, path: Path, exc: OSError) -> RecordError:
+    reason = exc.strerror or str(exc)
+    return RecordError(f"cannot write the session record {what} in {path.parent}: {reason}",
+                       {"file": str(path), "errno": exc.errno, "error": reason})
+
+
+def check_out(out: str | Path) -> Path:
+    """Refuse (`ConfigError`, exit 2) an output folder that cannot hold session records, before anything opens.
+
+    The folder is created if missing and proved writable by creating and removing a file in it, which also
+    catches what a permission test cannot (a read-only mount, /proc, a folder root may not write to)."""
+    if not str(out).strip():
+        raise ConfigError("--out '' names no folder; give a folder for the session records (default sessions/)")
+    root = Path(out).expanduser()
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"cannot record sessions under {root}: it is not a folder; choose another --out")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=root, prefix=".ftgrasp-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(f"cannot record sessions under {root}: {exc.strerror or exc}; choose another --out"
+                          ) from exc
+    return root
 
 
 def new_session_dir(out: str | Path, command: str) -> Path:
@@ -59,18 +99,44 @@ def new_session_dir(out: str | Path, command: str) -> Path:
 
 
 class Recorder:
-    """Writes one session folder. Use as a context manager; `close` is safe twice."""
+    """Writes one session folder. Use as a context manager; `close` is safe twice.
+
+    A write that fails raises `RecordError` and marks the record `failed`; after that `tick` keeps raising (a
+    motion must not go on unrecorded) while `event` tries and stays silent, so that the fault being handled can
+    still be recorded if the disk allows it, and never hides behind a second error."""
 
     def __init__(self, folder: Path, profile: dict[str, Any]) -> None:
         self.folder = folder
-        (folder / "profile.yaml").write_text(yaml.safe_dump(profile, sort_keys=False, allow_unicode=True))
-        self._ticks: TextIO = open(folder / "ticks.csv", "w", newline="", buffering=1 << 16)  # noqa: SIM115
-        self._events: TextIO = open(folder / "events.jsonl", "w", buffering=1 << 12)  # noqa: SIM115
-        self._ticks.write(",".join(COLUMNS) + "\n")
-        self._ticks.flush()
-        self._line = io.StringIO()
         self.rows = 0
         self.closed = False
+        self.failed: RecordError | None = None
+        self._ticks: TextIO | None = None
+        self._events: TextIO | None = None
+        self._line = io.StringIO()
+        path = folder / "profile.yaml"
+        try:
+            path.write_text(yaml.safe_dump(profile, sort_keys=False, allow_unicode=True))
+            path = folder / "ticks.csv"
+            self._ticks = open(path, "w", newline="", buffering=1 << 16)  # noqa: SIM115
+            path = folder / "events.jsonl"
+            self._events = open(path, "w", buffering=1 << 12)  # noqa: SIM115
+            path = folder / "ticks.csv"
+            self._ticks.write(",".join(COLUMNS) + "\n")
+            self._ticks.flush()
+        except OSError as exc:
+            self.close()
+            raise _record_error(path.name, path, exc) from exc
+
+    def _fail(self, name: str, exc: OSError) -> RecordError:
+        error = _record_error(name, self.folder / name, exc)
+        if self.failed is None:
+            self.failed = error
+        return error
+
+    def _check_linked(self, f: TextIO, name: str) -> None:
+        """A file whose folder was removed still takes writes, into nothing: that is a lost record too."""
+        if os.fstat(f.fileno()).st_nlink == 0:
+            raise FileNotFoundError(2, "the file or its folder was removed", str(self.folder / name))
 
     def tick(self, t: float, tick: int, lateness: float, motion: str, seq: int, setpoint: Array, measured: Array,
              raw: Array, processed: Array, opening: float | None) -> None:
@@ -81,23 +147,43 @@ class Recorder:
         parts.extend(f"{v:.6g}" for v in raw)
         parts.extend(f"{v:.6g}" for v in processed)
         parts.append("" if opening is None else f"{opening:.6g}")
-        self._ticks.write(",".join(parts) + "\n")
-        self._ticks.flush()
+        if self.failed is not None:
+            raise self.failed
+        if self._ticks is None or self.closed:
+            raise RecordError(f"the session record in {self.folder} is closed; no tick can be recorded")
+        try:
+            self._ticks.write(",".join(parts) + "\n")
+            self._ticks.flush()
+            self._check_linked(self._ticks, "ticks.csv")
+        except OSError as exc:
+            raise self._fail("ticks.csv", exc) from exc
         self.rows += 1
 
     def event(self, kind: str, t: float, **data: Any) -> None:
-        """An event (motion start/end, fault, warning) with its evidence; flushed at once."""
-        self._events.write(json.dumps(finite({"t": t, "kind": kind, **data}), default=_jsonable,
-                                      allow_nan=False) + "\n")
-        self._events.flush()
+        """An event (motion start/end, fault, warning) with its evidence; flushed at once. Raises `RecordError`
+        when it cannot be written, unless the record has failed already (then it is tried, silently)."""
+        line = json.dumps(finite({"t": t, "kind": kind, **data}), default=_jsonable, allow_nan=False) + "\n"
+        if self._events is None or self.closed:
+            return
+        try:
+            self._events.write(line)
+            self._events.flush()
+            self._check_linked(self._events, "events.jsonl")
+        except OSError as exc:
+            error = self._fail("events.jsonl", exc)
+            if self.failed is not error:
+                return
+            raise error from exc
 
     def close(self, summary: dict[str, Any] | None = None) -> None:
+        """Close the logs and write ``summary`` (if given); `RecordError` if the summary cannot be written."""
         if self.closed:
             return
         self.closed = True
         for f in (self._ticks, self._events):
-            with contextlib.suppress(OSError):
-                f.close()
+            if f is not None:
+                with contextlib.suppress(OSError):
+                    f.close()
         if summary is not None:
             write_json(self.folder / "summary.json", summary)
 
@@ -124,9 +210,34 @@ def finite(value: Any) -> Any:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` to ``path`` whole or not at all: through ``<name>.tmp``, renamed over ``path`` once
+    written; whatever stops the write (a full disk, a removed folder, a signal) removes the temporary file.
+    An `OSError` becomes a `RecordError`."""
+    text = json.dumps(finite(data), indent=2, default=_jsonable, allow_nan=False) + "\n"
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(finite(data), indent=2, default=_jsonable, allow_nan=False) + "\n")
-    tmp.replace(path)
+    try:
+        tmp.write_text(text)
+        tmp.replace(path)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise _record_error(path.name, path, exc) from exc
+        raise
+
+
+def append_event(folder: Path, kind: str, t: float | None = None, **data: Any) -> None:
+    """Append one event to the ``events.jsonl`` of a closed session folder (a stop that came after the session
+    closed, while its figures were drawn); `RecordError` when it cannot be written."""
+    path = folder / "events.jsonl"
+    line = json.dumps(finite({"t": t, "kind": kind, **data}), default=_jsonable, allow_nan=False) + "\n"
+    try:
+        if not path.is_file():
+            raise FileNotFoundError(2, "no such file", str(path))
+        with open(path, "a") as f:
+            f.write(line)
+    except OSError as exc:
+        raise _record_error(path.name, path, exc) from exc
 
 
 def _jsonable(value: Any) -> Any:

@@ -95,6 +95,10 @@ def profile_problems(profile: Any, where: str | None = None) -> list[str]:
             raise ProfileError(f"{where}: drivers.{role}.driver: {exc}") from None
         options[role] = validate_options(classes[role], settings.options, f"{where}: drivers.{role}.options")
     problems: list[str] = []
+    if profile.loop.clock == "sim" and not any(getattr(cls, "simulated", False) for cls in classes.values()):
+        # The sim clock advances a simulated world instead of sleeping: with real devices only, the session
+        # would find out after opening them.
+        problems.append(f"{where}: loop.clock is 'sim' but no driver simulates its device; use loop.clock: wall")
     seen: set[type[Driver]] = set()
     for cls in classes.values():
         if cls in seen:

@@ -5,39 +5,46 @@ its device, the wall clock otherwise), takes the sensor bias at rest, and runs m
 the same tick: **sense** (read F/T, arm, gripper; watchdog) → **compute** (bias → filter → gravity → frame
 change → the motion's law → safety limits) → **act** (write the setpoint) → **record** (one log row).
 
-Any fault — a safety limit, a driver exception, a stale or NaN sample, Ctrl-C or SIGTERM — stops the motion at
-once: the setpoint stays where it is (nothing more is written), the gripper keeps its state (never drop what is
-held), the fault and its evidence are recorded, the drivers are closed and `SafetyFault` is raised.
+Any fault — a safety limit, a driver exception, a stale or NaN sample, a record that cannot be written, SIGINT
+or SIGTERM — stops the motion at once: the setpoint stays where it is (nothing more is written), the gripper
+keeps its state (never drop what is held), the fault and its evidence are recorded, the drivers are closed and
+`SafetyFault` is raised.
+
+From `open` to the end of `close` the session is a `stopping.deferred` region: a signal only sets a flag, looked
+at every tick before the setpoint is written, before every gripper command and at the start of every motion
+(`ftgrasp.stopping`), so that the stop never lands inside a driver's write or a record's line, and a second
+signal cannot cut the closing of the drivers short.
+
+A session may run any number of motions: what it keeps per motion is bounded. The loop statistics of each run
+are folded into one running total of fixed size, and identical consecutive motion results (a gripper waiting on
+its switch holds for thousands of short motions) are kept once with a count.
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
-import signal
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ftgrasp import registry, spatial
+from ftgrasp import registry, spatial, stopping
 from ftgrasp.control.base import Finished, Motion, Step, Tick
 from ftgrasp.control.limits import SafetyLimits
 from ftgrasp.errors import ConfigError, DriverError, FtgraspError, Interrupted, SafetyFault
-from ftgrasp.hal import Arm, Driver, ForceTorqueSensor, Gripper, GripperCommand, GripperState
+from ftgrasp.hal import Arm, Driver, ForceTorqueSensor, Gripper, GripperCommand, GripperState, WrenchSample
 from ftgrasp.loop import Clock, ControlLoop, LoopStats, SimClock, TickTiming, WallClock
 from ftgrasp.profile import FrameSettings, Profile
-from ftgrasp.record import Recorder, new_session_dir
+from ftgrasp.record import Recorder, RecordError, check_out, new_session_dir
 from ftgrasp.sensing.bias import compute_bias
 from ftgrasp.sensing.filters import make_filter
 from ftgrasp.sensing.gravity import GravityCompensator
 from ftgrasp.sensing.pipeline import WrenchPipeline
+from ftgrasp.watchdog import Watchdog
 
 Array = NDArray[np.float64]
 
@@ -73,6 +80,8 @@ class Session:
     def __init__(self, profile: Profile, command: str, out: str | Path | None = None, gui: bool = False) -> None:
         self.profile = profile
         self.command = command
+        if out is not None and not str(out).strip():
+            raise ConfigError("--out '' names no folder; give a folder for the session records (default sessions/)")
         self.out = Path(out) if out is not None else Path(profile.record.out)
         self.gui = gui
         self.context = registry.driver_context(profile, gui)
@@ -91,14 +100,16 @@ class Session:
         self.results: list[dict[str, Any]] = []
         #: The strategy's step results so far, in order (`ftgrasp.strategy.approach.finished` records them).
         self.steps: list[Any] = []
-        self.stats: list[LoopStats] = []
+        #: Every motion's loop statistics folded into one, of a fixed size (`_fold_stats`); None before a run.
+        self._loop_total: LoopStats | None = None
         self.fault: dict[str, Any] | None = None
+        self._guard = contextlib.ExitStack()  # the deferred-signal region from open to the end of close
+        self._owns_signals = False
         self.sim_time0 = 0.0
-        self._last_seq = -1
-        self._stale = 0
         self._t = 0.0
         self._sim_in_real_time: Any = None
-        self._stale_limit = profile.loop.stale_ticks
+        #: The per-tick checks of the evidence and what they remember between ticks (`ftgrasp.watchdog`).
+        self.watchdog = Watchdog(profile, self.E)
         #: Called with a `TickInfo` after every recorded tick (e.g. a live view); one that raises is removed.
         self.observers: list[Callable[[TickInfo], None]] = []
         #: Called with (kind, data) for every event recorded (motion start/end, gripper, notes, the fault), e.g. by
@@ -109,13 +120,18 @@ class Session:
     def open(self) -> Session:
         p = self.profile
         built: dict[str, Driver] = {}
+        self._owns_signals = stopping.install()  # a library user's session: handled for its lifetime
+        self._guard.enter_context(stopping.deferred())
         try:
+            stopping.check()
+            check_out(self.out)  # an unusable output is refused before any device opens
             cell = registry.build_cell(p, self.gui)
             self.context = cell.context
             built = cell.drivers
             self.drivers = list(built.values())
             for d in self.drivers:
                 d.configure()
+                stopping.check()
             self.ft = built["ft"]  # type: ignore[assignment]
             self.arm = built["arm"]  # type: ignore[assignment]
             self.gripper = built.get("gripper")  # type: ignore[assignment]
@@ -124,7 +140,9 @@ class Session:
             self._sim_in_real_time = self.context.simulation if isinstance(self.clock, WallClock) else None
             self.loop = ControlLoop(self.clock)
             for d in self.drivers:
+                stopping.check()
                 d.activate()
+            stopping.check()
             self.folder = new_session_dir(self.out, self.command)
             self.recorder = Recorder(self.folder, p.dump(units=True))
             state = self.arm.read()
@@ -136,15 +154,36 @@ class Session:
             self.sim_time0 = self._stamp_now()
             self.recorder.event("open", 0.0, drivers={r: d.name for r, d in built.items()},
                                 clock=type(self.clock).__name__, period=p.loop.period)
-            # period ticks of the sensor's own stand-still allowed: stale_ticks, and at least stale_time
-            self._stale_limit = max(p.loop.stale_ticks, math.ceil(p.loop.stale_time / p.loop.period - 1e-9))
         except BaseException as exc:
+            # A signal while the cell opens is a fault like one in a motion (a `SafetyFault`, recorded); any
+            # other error keeps its kind (a refused profile exits 2) and is recorded once a record exists.
+            raised = self._stop_fault(exc) if isinstance(exc, stopping.Stopped) else exc
             self._close_drivers()
-            if self.recorder is not None:
-                self._record_fault(exc)
-                self.recorder.close(self.summary())
-            raise
+            if self.fault is None and (self.recorder is not None or isinstance(raised, SafetyFault)):
+                self._record_fault(raised)
+            try:
+                if self.recorder is not None:
+                    self._event("close", drivers=self._driver_states())
+                    with contextlib.suppress(RecordError):  # the error on its way out is the one to report
+                        self.recorder.close(self.summary())
+            finally:
+                self._release_signals()
+            if raised is exc:
+                raise
+            raise raised from exc
         return self
+
+    def _release_signals(self) -> None:
+        """Leave the deferred-signal region; uninstall the handlers if this session installed them."""
+        self._guard.close()
+        if self._owns_signals:
+            self._owns_signals = False
+            stopping.uninstall()
+
+    def _driver_states(self) -> dict[str, str]:
+        """Each driver's lifecycle state by role, for the ``close`` event: the record shows that the stop reached
+        every driver."""
+        return {d.role or type(d).__name__: d.state.value for d in self.drivers}
 
     def _make_clock(self) -> Clock:
         lp = self.profile.loop
@@ -170,15 +209,35 @@ class Session:
                 d.close()
 
     def close(self, summary: dict[str, Any] | None = None) -> None:
-        """Close the drivers (the gripper keeps its state) and write the summary; safe to call twice."""
-        self._close_drivers()
-        if self.recorder is not None and not self.recorder.closed:
-            self.recorder.close(self.summary() if summary is None else summary)
+        """Close the drivers (the gripper keeps its state) and write the summary; safe to call twice.
+
+        A signal that arrived after the last safe point is recorded as the fault here. A summary that cannot be
+        written raises `RecordError` when there is no other fault (it is the fault then); after another fault,
+        the one already on its way out is what the caller reports, and ``self.fault`` keeps it."""
+        try:
+            self._close_drivers()
+            signum = stopping.requested()
+            if self.fault is None and signum is not None:
+                self._record_fault(self._stop_fault(stopping.Stopped(signum)))
+            if self.recorder is not None and not self.recorder.closed:
+                with contextlib.suppress(RecordError):
+                    self._event("close", drivers=self._driver_states())
+                try:
+                    self.recorder.close(self.summary() if summary is None else summary)
+                except RecordError as exc:
+                    if self.fault is None:
+                        self._record_fault(exc)
+                        raise
+        finally:
+            self._release_signals()
 
     def __enter__(self) -> Session:
         return self.open()
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
+        signum = stopping.requested()
+        if exc is None and self.fault is None and signum is not None:
+            exc = stopping.Stopped(signum)  # it came after the last safe point: the same fault, raised here
         if exc is not None and self.fault is None:
             if isinstance(exc, FtgraspError):  # our own error (a refused setting, a failed fit): as it is
                 self._record_fault(exc)
@@ -188,7 +247,10 @@ class Session:
                 fault = self._fault(exc)
                 self.close()
                 raise fault from exc
+        fault_before = self.fault
         self.close()
+        if exc is None and fault_before is None and self.fault is not None:  # a signal during the close
+            raise Interrupted(self.fault["message"], self.fault["evidence"])
 
     # --- running ------------------------------------------------------------------------------------------
     def take_bias(self) -> Array:
@@ -215,8 +277,10 @@ class Session:
         return bias
 
     def gripper_command(self, command: GripperCommand) -> None:
+        """Command the gripper, unless a stop has been asked for (then `Stopped`: nothing more is commanded)."""
         if self.gripper is None:
             raise ConfigError("this profile has no gripper (drivers.gripper)")
+        stopping.check()
         self.gripper.write(command)
         self._event("gripper", command=command.value)
 
@@ -224,7 +288,13 @@ class Session:
         """Run ``motion`` to its end through the loop; returns its `Finished`. Faults raise `SafetyFault`.
 
         ``on_sample(raw_wrench, flange_pose)`` is called with every good sample (e.g. to average readings).
+        A signal stops it before the next setpoint is written (`stopping.check` at the start of every tick and
+        just before the write) and is raised as an `Interrupted` fault.
         """
+        try:
+            stopping.check()  # a stop asked for between motions: this one does not start
+        except stopping.Stopped as exc:
+            raise self._fault(exc) from exc
         tool_at_start = self.tool_cmd.copy()
         M = motion.frame
         M_inv = spatial.inverse(M)
@@ -236,12 +306,14 @@ class Session:
         self._event("motion start", motion=motion.name)
 
         def step(timing: TickTiming) -> bool:
+            stopping.check()
             if self._sim_in_real_time is not None:
                 self._sim_in_real_time.advance(timing.dt)
+            sensing = self.clock.now()
             sample = self.ft.read()
             arm = self.arm.read()
             grip: GripperState | None = self.gripper.read() if self.gripper is not None else None
-            self._watchdog(sample.wrench, sample.seq, sample.stamp, sample.saturated, sample.status)
+            self._watchdog(sample, arm.flange, grip, timing, self.clock.now() - sensing)
             if on_sample is not None:
                 on_sample(sample.wrench, arm.flange)
             R_sensor = (arm.flange @ self.flange_to_sensor)[:3, :3]
@@ -256,6 +328,7 @@ class Session:
                 r_new = r + out.dr
                 candidate = tool_at_start @ M @ spatial.delta_exact(p_new, r_new) @ M_inv
                 self.limits.check_setpoint(candidate, self.tool_cmd)
+                stopping.check()
                 self.arm.write(candidate @ self.E_inv)
                 p[:] = p_new
                 r[:] = r_new
@@ -265,50 +338,50 @@ class Session:
             self._record(timing, motion.name, sample.seq, arm.flange, sample.wrench, w, grip)
             return not result
 
-        with self._signals():
-            try:
-                stats = self.loop.run(step)
-            except BaseException as exc:
-                stats_seen = getattr(exc, "loop_stats", None)
-                if stats_seen is not None:
-                    self.stats.append(stats_seen)
-                raise self._fault(exc) from exc
-        self.stats.append(stats)
+        try:
+            stats = self.loop.run(step)
+        except BaseException as exc:
+            stats_seen = getattr(exc, "loop_stats", None)
+            if isinstance(stats_seen, LoopStats):
+                self._fold_stats(stats_seen)
+            raise self._fault(exc) from exc
+        self._fold_stats(stats)
         end = result[0]
-        self.results.append({"motion": motion.name, "reason": end.reason, "ok": end.ok, "data": end.data,
-                             "ticks": stats.ticks})
+        self._keep_result({"motion": motion.name, "reason": end.reason, "ok": end.ok, "data": end.data,
+                           "ticks": stats.ticks})
         self._event("motion end", motion=motion.name, reason=end.reason, ok=end.ok, data=end.data)
         return end
 
+    def _keep_result(self, result: dict[str, Any]) -> None:
+        """Append a motion's result, or count it on the last one when it is the same motion ending the same way
+        (``repeats``, with the ticks summed): a wait of many short holds keeps one entry, not one per hold."""
+        if self.results:
+            last = self.results[-1]
+            if all(_same(last[k], result[k]) for k in ("motion", "reason", "ok", "data")):
+                last["ticks"] += result["ticks"]
+                last["repeats"] = last.get("repeats", 1) + 1
+                return
+        self.results.append(result)
+
+    def _fold_stats(self, run: LoopStats) -> None:
+        """Fold one motion's loop statistics into the session's total (`fold_loop_stats`); the run is dropped."""
+        self._loop_total = fold_loop_stats(self._loop_total, run)
+
+    @property
+    def stats(self) -> list[LoopStats]:
+        """The session's loop statistics as a list for `LoopStats.merged`: one total of every motion run so far
+        (empty before the first)."""
+        return [] if self._loop_total is None else [self._loop_total]
+
     # --- per tick helpers ---------------------------------------------------------------------------------
-    def _watchdog(self, w: Array, seq: int, stamp: float, saturated: bool, status: int) -> None:
-        lp = self.profile.loop
-        if not (math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2]) and math.isfinite(w[3])
-                and math.isfinite(w[4]) and math.isfinite(w[5])):
-            raise SafetyFault("the F/T sensor sent a sample with NaN or inf; check the sensor and its cable",
-                              {"wrench": w.tolist(), "seq": seq})
-        lim = self.profile.limits
-        if (max(abs(w[0]), abs(w[1]), abs(w[2])) > lim.sensor_force_range
-                or max(abs(w[3]), abs(w[4]), abs(w[5])) > lim.sensor_torque_range):
-            raise SafetyFault("the F/T sample is out of the sensor's range (limits.sensor_force_range "
-                              f"{lim.sensor_force_range:g} N, sensor_torque_range {lim.sensor_torque_range:g} N*m)",
-                              {"wrench": w.tolist(), "seq": seq})
-        if saturated:
-            raise SafetyFault("the F/T sensor is saturated (a gauge at its limit); the wrench is unusable",
-                              {"wrench": w.tolist(), "seq": seq, "status": status})
-        if seq == self._last_seq:
-            self._stale += 1
-            if self._stale >= self._stale_limit:
-                raise SafetyFault(f"the F/T sensor stopped: sequence number {seq} has not advanced for "
-                                  f"{self._stale} ticks; check its link", {"seq": seq, "ticks": self._stale})
-        else:
-            self._stale = 0
-            self._last_seq = seq
-        age = self._ft_now() - stamp
-        if age > lp.max_sample_age:
-            raise SafetyFault(f"the F/T sample is {age * 1e3:.0f} ms old (limit loop.max_sample_age "
-                              f"{lp.max_sample_age * 1e3:.0f} ms); the sensor's stream stalled",
-                              {"age_s": age, "seq": seq})
+    def _watchdog(self, sample: WrenchSample, flange: Array, grip: GripperState | None, timing: TickTiming,
+                  read_time: float) -> None:
+        """The tick's evidence, checked before anything is computed or written (`ftgrasp.watchdog`): the sample,
+        its sequence number and stamp, frozen values, how long the reads took (``read_time``, s on the loop's
+        clock) and a run of overruns, the arm's reading against itself and its last setpoint, the gripper's
+        supply. A failed check raises `SafetyFault`: this tick writes nothing."""
+        self.watchdog.check(sample, self._ft_now(), flange, self.tool_cmd @ self.E_inv, self._stamp_now(),
+                            timing.skipped, grip, read_time)
 
     def _record(self, timing: TickTiming, motion: str, seq: int, flange: Array, raw: Array, w: Array,
                 grip: GripperState | None) -> None:
@@ -341,21 +414,33 @@ class Session:
         self._event(event, **data)
 
     def _event(self, kind: str, **data: Any) -> None:
-        if self.recorder is not None:
-            self.recorder.event(kind, self._stamp_now() - self.sim_time0, **data)
-        for listener in tuple(self.listeners):
-            try:
-                listener(kind, data)
-            except Exception as exc:
-                with contextlib.suppress(ValueError):
-                    self.listeners.remove(listener)
-                if self.recorder is not None:
-                    self.recorder.event("listener error", self._stamp_now() - self.sim_time0, error=str(exc))
+        """Log an event and tell the listeners, who hear of it even when the log cannot take it (then
+        `RecordError` follows)."""
+        try:
+            if self.recorder is not None:
+                self.recorder.event(kind, self._stamp_now() - self.sim_time0, **data)
+        finally:
+            for listener in tuple(self.listeners):
+                try:
+                    listener(kind, data)
+                except Exception as exc:
+                    with contextlib.suppress(ValueError):
+                        self.listeners.remove(listener)
+                    if self.recorder is not None:
+                        with contextlib.suppress(RecordError):
+                            self.recorder.event("listener error", self._stamp_now() - self.sim_time0,
+                                                error=str(exc))
+
+    def _stop_fault(self, exc: stopping.Stopped) -> SafetyFault:
+        """The fault a signal is: `Interrupted`, named after the signal (SIGINT or SIGTERM)."""
+        return Interrupted(str(exc), {"signal": exc.name})
 
     def _fault(self, exc: BaseException) -> SafetyFault:
         """Turn any exception in the loop into a `SafetyFault`: nothing more is written, drivers get closed."""
-        if isinstance(exc, KeyboardInterrupt):
-            fault: SafetyFault = Interrupted("interrupted (Ctrl-C): motion stopped where it was")
+        if isinstance(exc, stopping.Stopped):
+            fault: SafetyFault = self._stop_fault(exc)
+        elif isinstance(exc, KeyboardInterrupt):
+            fault = Interrupted("interrupted (Ctrl-C): motion stopped where it was")
         elif isinstance(exc, SafetyFault):
             fault = exc
         elif isinstance(exc, DriverError):
@@ -370,32 +455,15 @@ class Session:
         return fault
 
     def _record_fault(self, exc: BaseException) -> None:
+        """Keep the fault and log it; a log that cannot take it any more does not hide the fault itself."""
         evidence = getattr(exc, "evidence", {})
         self.fault = {"message": str(exc), "type": type(exc).__name__, "evidence": evidence}
-        self._event("fault", **self.fault)
-
-    @contextlib.contextmanager
-    def _signals(self) -> Iterator[None]:
-        """SIGTERM is handled like Ctrl-C while motions run (main thread only)."""
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-
-        def on_term(signum: int, frame: FrameType | None) -> None:
-            raise KeyboardInterrupt
-
-        previous = signal.signal(signal.SIGTERM, on_term)
-        try:
-            yield
-        finally:
-            signal.signal(signal.SIGTERM, previous)
+        with contextlib.suppress(RecordError):
+            self._event("fault", **self.fault)
 
     # --- results ------------------------------------------------------------------------------------------
     def loop_summary(self) -> dict[str, Any]:
-        if not self.stats:
-            return {}
-        total = LoopStats.merged(self.stats)
-        return total.as_dict()
+        return {} if self._loop_total is None else self._loop_total.as_dict()
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -406,6 +474,44 @@ class Session:
             "folder": str(self.folder) if self.folder else None,
         }
         return out
+
+
+def fold_loop_stats(total: LoopStats | None, run: LoopStats) -> LoopStats:
+    """``total`` with ``run`` folded in (a new total, of ``run``'s capacity, when ``total`` is None).
+
+    The total has the fixed size of one run's statistics, however many runs are folded in. Ticks and overruns
+    are summed and the largest lateness kept, exactly; the lateness and compute samples are appended in time
+    order to the total's rings, so its percentiles are those of every sample while the session has had fewer
+    than ``capacity`` (65 536 by default: 30 min of 28 ms ticks), and of the latest ``capacity`` beyond — the
+    rule `LoopStats` applies to one run. `LoopStats.merged` of the same runs gives the same figures as long as
+    no ring has wrapped, and it keeps every run; this keeps none."""
+    if total is None:
+        total = LoopStats(run.period, capacity=run.capacity)
+    total.ticks += run.ticks
+    total.overruns += run.overruns
+    total._max_lateness = max(total._max_lateness, run._max_lateness)
+    total._lateness_count = _append_ring(total._lateness, total._lateness_count, run._lateness, run._lateness_count)
+    total._compute_count = _append_ring(total._compute, total._compute_count, run._compute, run._compute_count)
+    return total
+
+
+def _append_ring(dst: NDArray[Any], dst_count: int, src: NDArray[Any], src_count: int) -> int:
+    """Append ring ``src`` (``src_count`` samples written to it) to ring ``dst`` in time order, as if each
+    sample had been written to ``dst`` in turn; returns ``dst``'s new count."""
+    k = min(src_count, len(src), len(dst))  # the newest k samples of src, oldest first
+    if k:
+        wrapped = src_count > len(src)
+        newest = np.roll(src, -(src_count % len(src)))[-k:] if wrapped else src[src_count - k:src_count]
+        dst[(dst_count + src_count - k + np.arange(k)) % len(dst)] = newest
+    return dst_count + src_count
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two recorded values are equal (False for values that cannot say, such as arrays)."""
+    try:
+        return type(a) is type(b) and bool(a == b)
+    except Exception:
+        return False
 
 
 class Hold(Motion):

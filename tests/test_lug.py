@@ -272,16 +272,6 @@ def test_scene_options_need_units_and_the_twin(tmp_path: Path) -> None:
     assert real.exit_code == 2 and "use --profile twin" in real.output
 
 
-def test_a_pressure_loss_while_closing_fails_the_grasp(tmp_path: Path) -> None:
-    """The supply goes at 16 s of the twin's time, while the fingers close on the lug (they close from about 15 s)."""
-    profile = load_profile("twin", ["drivers.gripper.options.pressure_loss_at=16 s"])
-    with Session(profile, "grasp", out=tmp_path) as s:
-        steps = grasp(s)
-    failed = [x for x in steps if not x.ok]
-    assert failed and failed[0].step == "inward finger motion"
-    assert "supply pressure lost" in failed[0].reason
-
-
 def test_a_bare_exponent_is_refused_and_seed_excludes_explicit_errors(tmp_path: Path) -> None:
     runner = CliRunner()
     bare = runner.invoke(cli, ["grasp", "--rx", "2e0", "--out", str(tmp_path)])
@@ -303,7 +293,8 @@ def test_level_reports_the_identified_and_the_true_contact_point(tmp_path: Path)
 
 def test_jaws_on_an_end_stop_are_held_there_and_let_go_when_driven(tmp_path: Path) -> None:
     """Jaws pressed on a stop are held by their joint limits (motors off); the valve or a pressure loss frees them."""
-    with Session(load_profile("twin", IDEAL), "t", out=tmp_path) as s:
+    # The pressure loss below is the jaws' physics under test, not a fault: the watchdog's check is off for it.
+    with Session(load_profile("twin", [*IDEAL, "watchdog.gripper_pressure=false"]), "t", out=tmp_path) as s:
         world = world_of(s)
         jaws = world.jaws
         f = jaws.geometry

@@ -15,6 +15,7 @@ from click.testing import CliRunner
 
 from ftgrasp.cli import cli
 from ftgrasp.control.base import Finished, Motion, Step, Tick
+from ftgrasp.control.move import PositionMove
 from ftgrasp.errors import Interrupted, SafetyFault
 from ftgrasp.hal import GripperCommand, Lifecycle
 from ftgrasp.profile import load_profile
@@ -62,10 +63,21 @@ def _run_until_fault(tmp_path: Path, *overrides: str) -> tuple[Session, SafetyFa
     return s, info.value
 
 
+def _move_into_the_plane(s: Session) -> None:
+    """A plain position move 45 mm along the tool's Z, through the sim's 20 N/mm plane 20 mm below the tool: an
+    obstacle the move does not stop for (only a guarded approach does), so the force grows 20 N per mm until the
+    400 N ceiling (sim.yaml's limits.max_force) stops it, 20 mm in."""
+    p = s.profile
+    s.run(PositionMove.from_settings(p.motions.move, p.loop.period, (0.0, 0.0, 0.045)))
+
+
 def test_force_ceiling_stops_the_motion_where_it_is(tmp_path: Path) -> None:
-    s, fault = _run_until_fault(tmp_path, "limits.max_force=30 N")
+    s = Session(sim_profile(), "move", out=tmp_path)
+    with pytest.raises(SafetyFault) as info, s:
+        _move_into_the_plane(s)
+    fault = info.value
     assert "exceeds the ceiling limits.max_force" in str(fault)
-    assert fault.evidence["force_N"] > 30.0
+    assert fault.evidence["force_N"] > 400.0
     log = read_session(s.folder)
     world = world_of(s)
     # Nothing was written after the fault: the arm's last command is the last logged setpoint.
@@ -98,10 +110,10 @@ def test_a_nan_sample_is_a_fault(tmp_path: Path) -> None:
 
 
 def test_a_fault_keeps_the_gripper_closed(tmp_path: Path) -> None:
-    s = Session(sim_profile("limits.max_force=30 N"), "approach", out=tmp_path)
+    s = Session(sim_profile(), "move", out=tmp_path)
     with pytest.raises(SafetyFault), s:
         s.gripper_command(GripperCommand.CLOSE)
-        approach(s)
+        _move_into_the_plane(s)
     world = world_of(s)
     assert world is not None and world.gripper_closed is True
 
@@ -136,10 +148,14 @@ def test_cli_approach_json_and_exit_codes(tmp_path: Path) -> None:
     data = json.loads(ok.output)
     assert data["ok"] is True and [s["step"] for s in data["steps"]] == ["open", "approach", "relieve"]
     assert data["steps"][1]["reason"] == "contact"
+    # A ceiling below the approach's own threshold (69.5 N) could never let an approach end: refused at load.
+    refused = runner.invoke(cli, ["approach", "--profile", "sim", "--out", str(tmp_path),
+                                  "--set", "limits.max_force=30 N"])
+    assert refused.exit_code == 2 and "limits.max_force" in refused.output
     bad = runner.invoke(cli, ["approach", "--profile", "sim", "--out", str(tmp_path),
-                              "--set", "limits.max_force=30 N"])
+                              "--set", "drivers.ft.options.ft_nan_after=1.0"])
     assert bad.exit_code == 1
-    assert "fault: force" in bad.output and "Traceback" not in bad.output
+    assert "fault: the F/T sensor sent a sample with NaN" in bad.output and "Traceback" not in bad.output
     usage = runner.invoke(cli, ["approach", "--profile", "sim", "--set", "loop.period=0.1 ms"])
     assert usage.exit_code == 2 and "at least 1 ms" in usage.output
 

@@ -22,7 +22,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLER = [*(path for package in ("control", "sensing", "strategy")
                 for path in sorted((ROOT / "ftgrasp" / package).glob("*.py"))),
-              ROOT / "ftgrasp" / "session.py", ROOT / "ftgrasp" / "loop.py"]
+              ROOT / "ftgrasp" / "session.py", ROOT / "ftgrasp" / "loop.py", ROOT / "ftgrasp" / "watchdog.py"]
 
 #: What a simulation may be asked for (`ftgrasp.hal.Simulation`).
 ALLOWED = {"time", "advance"}

@@ -40,14 +40,14 @@ class SimCellOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     surface_tilt: tuple[Angle, Angle] = (0.0, 0.0)
-    stiffness: Stiffness = Field(2.0e4, description="contact stiffness of the plane (N/m)")
+    stiffness: Stiffness = Field(2.0e4, gt=0.0, description="contact stiffness of the plane (N/m)")
     probes: list[tuple[Length, Length, Length]] = Field(
         default_factory=lambda: [(0.0, 0.0, 0.0)], description="tool-frame points that can touch the plane")
-    payload_mass: Mass = 0.0
+    payload_mass: Mass = Field(0.0, ge=0.0, le=2.5, description="at most the PUMA 560's 2.5 kg (datasheet)")
     payload_com: tuple[Length, Length, Length] = (0.0, 0.0, 0.0)
-    noise_force: Force = 0.0
-    noise_torque: Torque = 0.0
-    seed: int = 0
+    noise_force: Force = Field(0.0, ge=0.0, description="standard deviation per axis")
+    noise_torque: Torque = Field(0.0, ge=0.0, description="standard deviation per axis")
+    seed: int = Field(0, ge=0, lt=2**32, description="noise seed (numpy's generator takes a non-negative one)")
     ft_freeze_after: float | None = Field(None, description="fault injection: sensor stops after this time (s)")
     ft_nan_after: float | None = Field(None, description="fault injection: NaN samples after this time (s)")
 

@@ -34,7 +34,7 @@ import math
 from collections.abc import Callable
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.twin.lug import FingerGeometry
 from drivers.twin.physics import COLLISION_MARGIN, TIME_STEP
@@ -62,6 +62,34 @@ class TwinGripperOptions(BaseModel):
     pressure_loss_at: Time | None = Field(None, ge=0.0, description="inject a supply pressure loss at this time")
     opening_readout: bool = Field(True, description="report the finger opening (false: reed switches only, as a "
                                                     "plain valve gripper)")
+
+    @model_validator(mode="after")
+    def _stageable(self) -> TwinGripperOptions:
+        """What the model needs to run, refused at ``ftgrasp profile check`` rather than when the gripper opens:
+        a speed that a flow build-up lag leaves finite, a part that fits between the open fingers, switches that
+        cannot both be made at once, and a stroke the 1 kHz physics can resolve."""
+        if self.flow_lag >= self.stroke_time:
+            raise ValueError(f"flow_lag ({self.flow_lag * 1e3:g} ms) must be below stroke_time "
+                             f"({self.stroke_time * 1e3:g} ms): the fingers would never reach their speed")
+        if self.part_width is not None and self.part_width > self.stroke:
+            raise ValueError(f"part_width ({self.part_width * 1e3:g} mm) is wider than the stroke "
+                             f"({self.stroke * 1e3:g} mm)")
+        if 2.0 * self.switch_band >= self.stroke:
+            raise ValueError(f"switch_band ({self.switch_band * 1e3:g} mm) is half the stroke "
+                             f"({self.stroke * 1e3:g} mm) or more: both reed switches would be made at once")
+        # A stroke shorter than 10 physics steps (1 kHz) is a jump, not a motion the jaws' contacts can resolve.
+        if self.stroke_time < 10 * TIME_STEP:
+            raise ValueError(f"stroke_time ({self.stroke_time * 1e3:g} ms) is under 10 physics steps "
+                             f"({10 * TIME_STEP * 1e3:g} ms)")
+        # Plausibility for a pneumatic gripper on a PUMA-class arm: shop air is 6 bar, components are rated to
+        # 10 bar (ISO 4414 practice); the twin's 20 mm bore and 80 mm stroke are a small parallel gripper.
+        if self.pressure > 10e5:
+            raise ValueError(f"pressure ({self.pressure / 1e5:g} bar) is above 10 bar, the rating of pneumatic "
+                             "components on shop air")
+        if self.bore > 0.1 or self.stroke > 0.3:
+            raise ValueError(f"bore ({self.bore * 1e3:g} mm) or stroke ({self.stroke * 1e3:g} mm) is beyond a "
+                             "gripper a PUMA 560 carries (at most 100 mm bore, 300 mm stroke)")
+        return self
 
 
 class PneumaticGripperModel:

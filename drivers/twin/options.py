@@ -54,22 +54,27 @@ class SceneOptions(BaseModel):
                                     description="Table 3.1 tolerances; a seeded error is drawn within")
     error_fraction: Number = Field(0.5, ge=0.0, le=3.0,
                                    description="a seeded error is uniform within ± this × error_bounds")
-    seed: int | None = Field(None, ge=0, description="draw the pose error at random (instead of error)")
+    seed: int | None = Field(None, ge=0, lt=2**32, description="draw the pose error at random (instead of error)")
     pin_position: tuple[Length, Length] = Field((0.0, 0.0), description="pin scene: the tip's x, y in S at start")
 
-    clearance: Length = Field(0.020, description="fixture top below the tool's bottom face at the start")
+    clearance: Length = Field(0.020, gt=0.0, le=0.3,
+                              description="fixture top below the tool's bottom face at the start (the arm's "
+                                          "300 mm approach reaches it)")
     block_size: tuple[Length, Length, Length] = Field((0.300, 0.300, 0.100), description="block x, y, z size")
     stiffness: Stiffness = Field(
-        2.0e5, description="flat-face contact stiffness: a steel block on a PUMA wrist and plate tool, 200 N/mm")
+        2.0e5, gt=0.0,
+        description="flat-face contact stiffness: a steel block on a PUMA wrist and plate tool, 200 N/mm")
     damping: float = Field(2.0e3, ge=0.0, description="flat-face contact damping (N·s/m)")
-    friction: Number = Field(0.4, description="friction coefficient of tool on fixture (dry steel)")
-    pin_radius: Length = Field(0.003, description="pin scene: radius of the pin's shank")
-    pin_tip_radius: Length = Field(0.001, description="pin scene: radius of the ball at the tapered tip")
-    pin_length: Length = Field(0.030, description="pin scene: how far the tip stands above the block")
+    friction: Number = Field(0.4, ge=0.0, le=2.0,
+                             description="friction coefficient of tool on fixture (dry steel; clean metals "
+                                         "stay under 2)")
+    pin_radius: Length = Field(0.003, gt=0.0, description="pin scene: radius of the pin's shank")
+    pin_tip_radius: Length = Field(0.001, gt=0.0, description="pin scene: radius of the ball at the tapered tip")
+    pin_length: Length = Field(0.030, gt=0.0, description="pin scene: how far the tip stands above the block")
     pin_block_size: tuple[Length, Length, Length] = Field((0.080, 0.080, 0.050),
                                                           description="pin scene: the block the pin stands in")
     pin_stiffness: Stiffness = Field(
-        2.0e5, description="pin scene: stiffness of the point contact (pin, block and plate), 200 N/mm")
+        2.0e5, gt=0.0, description="pin scene: stiffness of the point contact (pin, block and plate), 200 N/mm")
     pin_damping: float = Field(2.0e3, ge=0.0, description="pin scene: contact damping (N·s/m)")
     lug: LugOptions = Field(default_factory=LugOptions, description="lug scene: the lug's and fingers' dimensions")
 
@@ -77,6 +82,11 @@ class SceneOptions(BaseModel):
     def _plausible(self) -> SceneOptions:
         """A scene the twin can stage: one source of the pose error, a fixture below the tool at the start, a
         tilt the arm can follow, a pin under the plate."""
+        for key in ("block_size", "pin_block_size"):
+            size = getattr(self, key)
+            if not all(0.0 < v <= 2.0 for v in size):
+                raise ValueError(f"{key} ({', '.join(f'{v * 1e3:g}' for v in size)} mm): each side above 0 and at "
+                                 "most 2 m, what the PUMA's table holds")
         error = self.error.model_dump()
         if self.seed is not None and any(v != 0.0 for v in error.values()):
             given = ", ".join(f"{k}" for k, v in error.items() if v != 0.0)
@@ -119,9 +129,12 @@ class TwinSensorOptions(BaseModel):
 
     model: ModelName = Field("testbed", description="sensor model: testbed (the LORD sensor) or ideal")
     testbed: TestbedSensorOptions = Field(default_factory=TestbedSensorOptions)
-    seed: int | None = Field(None, ge=0, description="noise seed of the testbed model (default: scene.seed, else 0)")
+    seed: int | None = Field(None, ge=0, lt=2**32,
+                             description="noise seed of the testbed model (default: scene.seed, else 0)")
 
-    tool_mass: Mass = Field(1.0, ge=0.0, description="mass below the gauges: plate, stem and the sensor's tool side")
+    # At most the PUMA 560's rated payload, 2.5 kg (datasheet).
+    tool_mass: Mass = Field(1.0, ge=0.0, le=2.5,
+                            description="mass below the gauges: plate, stem and the sensor's tool side")
     tool_com: tuple[Length, Length, Length] = Field((0.0, 0.0, 0.09), description="tool COM, sensor frame")
     scene: SceneOptions = Field(default_factory=SceneOptions)
 
@@ -155,8 +168,12 @@ class TwinArmOptions(BaseModel):
     start_xyz: tuple[Length, Length, Length] = Field((0.70, 0.0, 0.30),
                                                      description="tool frame S at start, base frame")
     configuration: str = Field("run", description="IK configuration kept throughout: [l|r][u|d][f|n]")
-    servo_frequency: Frequency = Field(9.0, description="natural frequency of each joint's position servo")
-    servo_damping: Number = Field(1.0, description="damping ratio of the position servos")
-    servo_integral_frequency: Frequency = Field(0.2, description="integral action on the residual error")
+    # Servos: above 0 (a servo with no bandwidth or damping holds nothing); below 100 Hz, which the 1 kHz physics
+    # step still resolves by ten steps a period.
+    servo_frequency: Frequency = Field(9.0, gt=0.0, le=100.0,
+                                       description="natural frequency of each joint's position servo")
+    servo_damping: Number = Field(1.0, gt=0.0, le=10.0, description="damping ratio of the position servos")
+    servo_integral_frequency: Frequency = Field(0.2, ge=0.0, le=100.0,
+                                                description="integral action on the residual error")
     interpolate: bool = Field(True, description="ramp joint targets over each period (the controller's "
                                                 "1 kHz interpolation of 28 ms setpoints) instead of a step")
