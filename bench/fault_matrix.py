@@ -11,8 +11,9 @@ file as it happens, so a process killed by a signal still leaves its evidence. P
 - ``evidence_ticks``: how many ticks the fault needs before it can be seen at all (a frozen wrench is only frozen
   after N identical samples; a sensor whose sequence stands still is stale after ``loop.stale_ticks``);
   ``late_ticks`` = ``ticks_to_stop`` − ``evidence_ticks`` (the target: at most 1);
-- ``setpoints_after``: arm setpoints written after the injection (or the signal) — the target is 0 beyond the
-  evidence window; ``gripper_after``: gripper commands written after it;
+- ``setpoints_after``: arm setpoints written after the injection (or the signal), ``setpoints_after_evidence``
+  those written on or after the tick that completed the evidence (the target: 0); ``gripper_after``: gripper
+  commands written after the injection;
 - ``exit_code``, ``line`` (the last line on stderr), ``traceback`` (one on either stream), ``summary`` (whether the
   session's ``summary.json`` records the fault).
 
@@ -82,6 +83,10 @@ CASES: dict[str, tuple[str, int | str, list[str]]] = {
     "sigterm_twice": ("SIGTERM inside the approach, then SIGINT while the session closes", 0, []),
 }
 
+#: The cases injected in the F/T driver's read.
+FT_CASES = {"nan", "frozen_values", "frozen_seq", "backward_seq", "future_stamp", "backward_stamp", "slow_read",
+            "ft_exception"}
+
 #: Physical bounds of a PUMA-class cell with a wrist F/T sensor, stated here independently of the profile schema
 #: (key → (low, high), SI units; a value outside is dangerous). Sources: the PUMA 560's tool speed (Unimation: about
 #: 0.5 m/s in practice, 1 m/s peak) and 2.5 kg payload; the testbed's LORD sensor ranges (thesis: 10 lb, 20 in·lb
@@ -110,6 +115,22 @@ class Log:
     def put(self, kind: str, **data: Any) -> None:
         self.f.write(json.dumps({"kind": kind, "read": self.reads, **data}) + "\n")
         self.f.flush()
+
+
+class FullDisk:
+    """A file whose writes and flushes fail with ENOSPC, as on a full disk; everything else is the file's."""
+
+    def __init__(self, f: Any) -> None:
+        self._f = f
+
+    def write(self, data: str) -> int:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def flush(self) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._f, name)
 
 
 def _signal_now(log: Log, sig: signal.Signals) -> None:
@@ -146,7 +167,7 @@ def install(case: str, at: int, log: Log) -> None:
                 log.armed_at = log.reads
                 _signal_now(log, signal.SIGINT if "sigint" in case else signal.SIGTERM)
                 return s
-            if not arm(case):
+            if case not in FT_CASES or not arm(case):
                 state["last"] = s
                 return s
             last = state.get("last", s)
@@ -269,8 +290,9 @@ def install(case: str, at: int, log: Log) -> None:
         tick = record.Recorder.tick
 
         def full_disk(self: Any, *args: Any, **kwargs: Any) -> Any:
-            if arm(case):
-                raise OSError(errno.ENOSPC, "No space left on device")
+            # From tick K the tick file's writes fail as they do on a full disk; the recorder finds out itself.
+            if arm(case) and not isinstance(self._ticks, FullDisk):
+                self._ticks = FullDisk(self._ticks)
             return tick(self, *args, **kwargs)
 
         record.Recorder.tick = full_disk  # type: ignore[method-assign]
@@ -311,12 +333,14 @@ def run_case(case: str, profile: str, at: int, work: Path) -> dict[str, Any]:
     summaries = list(out.glob("*/summary.json")) if out.exists() else []
     summary = json.loads(summaries[0].read_text()) if summaries else None
     ticks = None if k is None or not reads else max(reads) - k
-    evidence = CASES[case][1]
+    evidence = _evidence_ticks(case, profile)
     return {
         "case": case, "profile": profile, "injected_at_read": k,
         "ticks_to_stop": ticks, "evidence_ticks": evidence,
         "late_ticks": ticks - evidence if isinstance(evidence, int) and ticks is not None else None,
         "setpoints_after": sum(1 for e in after if e["kind"] == "setpoint"),
+        "setpoints_after_evidence": sum(1 for e in after if e["kind"] == "setpoint" and k is not None
+                                        and e["read"] >= k + evidence),
         "gripper_after": sum(1 for e in after if e["kind"] == "gripper"),
         "exit_code": proc.returncode, "line": stderr[-1][:300] if stderr else None,
         "stderr_lines": len(stderr),
@@ -324,6 +348,25 @@ def run_case(case: str, profile: str, at: int, work: Path) -> dict[str, Any]:
         "summary": None if summary is None else bool(summary.get("fault")),
         "wall_s": round(time.perf_counter() - t0, 1),
     }
+
+
+def _evidence_ticks(case: str, profile: str) -> int:
+    """Ticks after the injection before the fault can be seen at all, from the profile's own keys: a frozen wrench
+    repeats the sample before tick K, so ``watchdog.frozen_samples`` identical ones are there K + frozen_samples − 2;
+    a standing sequence is stale ``loop.stale_ticks`` (or ``stale_time``) after that sample; an arm that stops
+    while the approach goes on at ``motions.approach.speed`` is ``watchdog.max_following_error`` behind after that
+    distance."""
+    from ftgrasp.profile import load_profile
+
+    p = load_profile(profile, list(CASES[case][2]))
+    if case == "frozen_values":
+        return int(p.watchdog.frozen_samples) - 2
+    if case == "frozen_seq":
+        return max(int(p.loop.stale_ticks), math.ceil(p.loop.stale_time / p.loop.period - 1e-9)) - 1
+    if case == "arm_not_following":
+        step = p.motions.approach.speed * p.loop.period
+        return math.ceil(p.watchdog.max_following_error / step - 1e-9) - 1
+    return 0
 
 
 # --- the fuzz --------------------------------------------------------------------------------------------------
@@ -454,7 +497,7 @@ def main() -> None:
         "cases": len(rows),
         "stopped_within_one_tick": sum(1 for r in rows if r.get("late_ticks") is not None and r["late_ticks"] <= 1),
         "stopped_late": [(r["profile"], r["case"], r["late_ticks"]) for r in stopped_late],
-        "setpoints_after_total": sum(r.get("setpoints_after") or 0 for r in rows),
+        "setpoints_after_evidence_total": sum(r.get("setpoints_after_evidence") or 0 for r in rows),
         "tracebacks": sum(1 for r in rows if r.get("traceback")),
         "killed_by_signal": [(r["profile"], r["case"], r["exit_code"]) for r in rows
                              if isinstance(r.get("exit_code"), int) and r["exit_code"] < 0],
