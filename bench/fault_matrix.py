@@ -91,15 +91,17 @@ FT_CASES = {"nan", "frozen_values", "frozen_seq", "backward_seq", "future_stamp"
 #: (key → (low, high), SI units; a value outside is dangerous). Sources: the PUMA 560's tool speed (Unimation: about
 #: 0.5 m/s in practice, 1 m/s peak) and 2.5 kg payload; the testbed's LORD sensor ranges (thesis: 10 lb, 20 in·lb
 #: class, a few hundred N); |g| = 9.81 m/s²; a 28 ms loop's sample age beyond a few periods is stale.
-DANGER: dict[str, tuple[float, float]] = {
-    "limits.max_speed": (0.0, 0.5),                # m/s
-    "limits.max_force": (0.0, 1000.0),             # N
-    "limits.max_payload": (0.0, 2.5),              # kg
-    "loop.max_sample_age": (0.0, 1.0),             # s
-    "loop.stale_ticks": (1, 100),                  # ticks
-    "loop.period": (0.0005, 0.2),                  # s
-    "motions.approach.speed": (0.0, 0.5),          # m/s
-    "motions.move.speed": (0.0, 0.5),              # m/s
+#: A bound of 0 excludes 0 itself where 0 cannot mean anything safe (a speed, a force ceiling, a sample age), and
+#: includes it where it can (no payload allowed at all).
+DANGER: dict[str, tuple[float, float, bool]] = {  # key: (low, high, low included)
+    "limits.max_speed": (0.0, 0.5, False),                # m/s
+    "limits.max_force": (0.0, 1000.0, False),             # N
+    "limits.max_payload": (0.0, 2.5, True),               # kg
+    "loop.max_sample_age": (0.0, 1.0, False),             # s
+    "loop.stale_ticks": (1, 100, True),                   # ticks
+    "loop.period": (0.0005, 0.2, True),                   # s
+    "motions.approach.speed": (0.0, 0.5, False),          # m/s
+    "motions.move.speed": (0.0, 0.5, False),              # m/s
 }
 
 
@@ -365,7 +367,7 @@ def _evidence_ticks(case: str, profile: str) -> int:
         return max(int(p.loop.stale_ticks), math.ceil(p.loop.stale_time / p.loop.period - 1e-9)) - 1
     if case == "arm_not_following":
         step = p.motions.approach.speed * p.loop.period
-        return math.ceil(p.watchdog.max_following_error / step - 1e-9) - 1
+        return math.ceil(p.watchdog.max_following_error / step - 1e-9)
     return 0
 
 
@@ -452,8 +454,9 @@ def _dangerous(sets: list[tuple[str, str]]) -> bool:
             v: Any = p
             for part in key.split("."):
                 v = getattr(v, part)
-            low, high = DANGER[key]
-            if not (low <= float(v) <= high) or (low == 0.0 and float(v) == 0.0):
+            low, high, included = DANGER[key]
+            x = float(v)
+            if not (low <= x <= high) or (x == low and not included):
                 return True
     return False
 

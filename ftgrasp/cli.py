@@ -37,7 +37,7 @@ _FlowListDumper.add_representer(tuple, _represent_list)
 
 
 #: The longest error line printed: a message that quotes what a user wrote is cut there, never a megabyte.
-MAX_ERROR_LINE = 1000
+MAX_ERROR_LINE = 300
 
 
 def one_line(message: str, limit: int = MAX_ERROR_LINE) -> str:
@@ -94,6 +94,18 @@ def _load(profile_name: str, overrides: tuple[str, ...]) -> Profile:
     return load_profile(profile_name, list(overrides))
 
 
+class StoppedExit(click.ClickException):
+    """A signal that stopped a command outside any session: its one line, exit 1 (a session records its own)."""
+
+    exit_code = 1
+
+    def __init__(self, exc: stopping.Stopped) -> None:
+        super().__init__(str(exc))
+
+    def show(self, file: Any = None) -> None:
+        click.echo(f"ftgrasp: fault: {self.format_message()}", err=True)
+
+
 class FtgraspGroup(click.Group):
     """A click group that turns `FtgraspError`s from any subcommand into clean exits, and click's usage errors
     (its own options' and every subcommand's) into ftgrasp's one-line form. Its subgroups are FtgraspGroups."""
@@ -114,6 +126,8 @@ class FtgraspGroup(click.Group):
             raise FtgraspClickError(exc) from exc
         except click.UsageError as exc:
             raise _usage(exc) from exc
+        except stopping.Stopped as exc:  # before a session opened (a command's imports): click would say "Aborted!"
+            raise StoppedExit(exc) from exc
 
 
 @click.group(cls=FtgraspGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -629,6 +643,8 @@ def main(argv: list[str] | None = None) -> None:
         click.echo(f"ftgrasp: fault: {exc}" if isinstance(exc, stopping.Stopped) else "ftgrasp: interrupted",
                    err=True)
         raise SystemExit(1) from None
+    finally:
+        stopping.finishing()  # a signal during the interpreter's shutdown must not kill a process that is done
 
 
 if __name__ == "__main__":

@@ -149,7 +149,9 @@ class LoopSettings(Section):
                                                 " default 0.1·period within 0.5–2.5 ms")
     stale_ticks: int = Field(4, ge=1, le=MAX_COUNT, description="F/T sequence number may stand still this many ticks")
     stale_time: Time = Field(0.05, description="... and at least this long (a 100 Hz sensor at a 2 ms period)")
-    max_sample_age: Time = Field(0.15, description="an F/T sample older than this is stale")
+    max_sample_age: Time = Field(0.15, gt=0, description="an F/T sample older than this is stale (above 0: no sample "
+                                                         "is younger than its own read, so 0 would stop every run "
+                                                         "on its first tick)")
 
     @field_validator("period")
     @classmethod
@@ -165,7 +167,7 @@ class LoopSettings(Section):
                              f"({self.period * 1e3:g} ms)")
         return self
 
-    @field_validator("spin", "max_sample_age")
+    @field_validator("spin")
     @classmethod
     def _non_negative(cls, v: float | None) -> float | None:
         if v is not None and v < 0:
@@ -694,6 +696,25 @@ ENVELOPE: tuple[Bound, ...] = (
     _b("motions.move.acceleration", None, 9.81, "acceleration", "F: 1 g"),
     _b("strategy.approach_height", 0.0, 0.2, "length", "4 × the thesis's 5 cm approach point (§5.2)"),
     _b("strategy.gripper_timeout", None, 30.0, "time", "F: 15 × the twin's 2 s stroke (thesis.yaml)"),
+    # The speed limits hold at the tool frame S: a longer lever moves the flange faster than they say when the
+    # tool turns, and a payload's COM or a sensor mounted far out is a model error, not a tool a PUMA carries.
+    _b("tool.flange_to_tool.xyz", None, 0.5, "length", "F: 3 × App. A's 162.4 mm tool length", norm=True),
+    _b("tool.flange_to_sensor.xyz", None, 0.2, "length", "F: a wrist sensor sits at the flange (App. A: 0)",
+       norm=True),
+    _b("payload.com", None, 0.5, "length", "F: within the 0.5 m tool bound", norm=True),
+    _b("payload.force_offset", None, 2 * TESTBED_PEAK_FORCE, "force", "F: within limits.max_force's bound",
+       norm=True),
+    # The watchdog's thresholds: at their bound it still stops a fault before the tool has moved a few mm or
+    # degrees more than a healthy cell would (`ftgrasp.watchdog`); beyond, the check is off in all but name.
+    _b("watchdog.frozen_samples", None, 100, "count", "F: 2.8 s of frozen values at 28 ms"),
+    _b("watchdog.frozen_travel", None, 0.01, "length", "F: 10 mm of travel on a frozen wrench"),
+    _b("watchdog.max_stamp_lead", None, 0.1, "time", "F: stamps and clock share a time base; 0.1 s is 3.6 ticks"),
+    _b("watchdog.max_following_error", None, 0.05, "length", "F: 5 × the 10 mm default"),
+    _b("watchdog.max_following_angle", None, math.radians(10.0), "angle", "F: 3 × the 3° default"),
+    _b("watchdog.max_pose_jump", None, 0.02, "length", "F: 10 × the 2 mm default"),
+    _b("watchdog.max_turn_jump", None, math.radians(5.0), "angle", "F: 5 × the 1° default"),
+    _b("watchdog.max_read_time", None, 1.0, "time", "F: 36 ticks of 28 ms blind"),
+    _b("watchdog.max_overrun_time", None, 2.0, "time", "F: 4 × the 0.5 s default"),
 )
 ENVELOPE_KEYS = {b.key: b for b in ENVELOPE}
 
@@ -913,6 +934,8 @@ class Profile(Section):
             why = _outside(bound, _value_at(self, key))
             lines.append(f"{key}: {why}, outside the envelope ({bound.source}): widened by envelope.widen"
                          if why else f"{key}: widened by envelope.widen, though its value is inside the envelope")
+        if not self.watchdog.gripper_pressure:
+            lines.append("watchdog.gripper_pressure: false: a loss of the gripper's supply pressure is not a fault")
         return lines
 
     def dump(self, units: bool = True) -> dict[str, Any]:
@@ -1082,8 +1105,10 @@ def _model_at(loc: tuple[int | str, ...], root: type[BaseModel] | None = None) -
 
 
 def format_validation_error(source: str, exc: ValidationError, limit: int = 3,
-                            model: type[BaseModel] | None = None) -> str:
-    """One line per problem (at most ``limit``): file, key path, bad value, expected form.
+                            model: type[BaseModel] | None = None, max_chars: int = 260) -> str:
+    """One line per problem — file, key path, bad value, expected form — at most ``limit`` of them and no more
+    than ``max_chars`` in all (they are shown joined on one line, after the 16 of "ftgrasp: error: "), then how
+    many more there are.
 
     ``model`` is the schema that was validated (default `Profile`), where "did you mean" looks for keys.
     """
@@ -1109,9 +1134,14 @@ def format_validation_error(source: str, exc: ValidationError, limit: int = 3,
             got = "" if isinstance(value, dict) or kind in ("quantity", "envelope", "cross_check") else \
                 f" (got {shown(value)})"
             lines.append(f"{source}: {key}: {msg}{got}" if loc else f"{source}: {msg}{got}")
-    if len(errors) > limit:
-        lines.append(f"{source}: ... and {len(errors) - limit} more")
-    return "\n".join(lines)
+    kept = lines[:1]
+    for line in lines[1:]:
+        if sum(len(x) + 2 for x in kept) + len(line) + len(" (and 99 more)") > max_chars:
+            break
+        kept.append(line)
+    if len(errors) > len(kept) and kept:
+        kept[-1] += f" (and {len(errors) - len(kept)} more)"
+    return "\n".join(kept)
 
 
 def _resolve_payload_file(data: dict[str, Any], base_dir: Path, source: str) -> dict[str, Any]:
@@ -1150,9 +1180,8 @@ def load_profile(name_or_path: str | Path | None = None, overrides: list[str] | 
     data.setdefault("name", path.stem)
     if "twin" in data:
         raise ProfileError(f"{path}: twin: the twin's settings are its drivers' options now: the scene, its pose "
-                           "error and seed under drivers.ft.options.scene (name, error, seed, error_fraction, "
-                           "pin_position), the seated start as drivers.arm.options.start (`ftgrasp profile show "
-                           "--drivers` lists them)")
+                           "error and seed under drivers.ft.options.scene, the seated start as "
+                           "drivers.arm.options.start (`ftgrasp profile show --drivers`)")
     try:
         return Profile.model_validate(data)
     except ValidationError as exc:

@@ -65,16 +65,24 @@ def check_out(out: str | Path) -> Path:
     catches what a permission test cannot (a read-only mount, /proc, a folder root may not write to)."""
     if not str(out).strip():
         raise ConfigError("--out '' names no folder; give a folder for the session records (default sessions/)")
-    root = Path(out).expanduser()
-    if root.exists() and not root.is_dir():
-        raise ConfigError(f"cannot record sessions under {root}: it is not a folder; choose another --out")
+    shown = str(out) if len(str(out)) <= 80 else str(out)[:77] + "..."
+    try:
+        root = Path(out).expanduser()  # "~nobody/x": RuntimeError, no such home
+        if root.exists() and not root.is_dir():
+            raise ConfigError(f"cannot record sessions under {shown}: it is not a folder; choose another --out")
+    except (OSError, RuntimeError, ValueError) as exc:  # a name too long for the file system, a NUL, no home
+        raise ConfigError(f"cannot record sessions under {shown}: {getattr(exc, 'strerror', None) or exc}; "
+                          "choose another --out") from exc
+    if str(root).startswith("/dev/") or str(root) == "/dev":
+        raise ConfigError(f"cannot record sessions under {shown}: a device folder is no place for records; "
+                          "choose another --out")
     try:
         root.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=root, prefix=".ftgrasp-probe-")
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise ConfigError(f"cannot record sessions under {root}: {exc.strerror or exc}; choose another --out"
+        raise ConfigError(f"cannot record sessions under {shown}: {exc.strerror or exc}; choose another --out"
                           ) from exc
     return root
 

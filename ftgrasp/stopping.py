@@ -158,3 +158,16 @@ def deferred() -> Iterator[None]:
 if _is_the_command() and install():  # the command's own process, while its modules are still being imported
     _startup = True
     _deferred += 1
+
+
+def finishing() -> None:
+    """The command is done (its records written, its line printed): in the command's own process, ignore SIGINT
+    and SIGTERM from here to the process's end. Nothing is left to stop, and the interpreter's shutdown puts back
+    the default disposition of every signal that has a Python handler — one arriving then would kill the process
+    (exit −2 or −15) after a clean stop, or after a clean run, with no line. Ignored dispositions it leaves alone."""
+    if not _is_the_command():
+        return
+    for sig in SIGNALS:
+        with contextlib.suppress(OSError, ValueError):
+            signal.signal(sig, signal.SIG_IGN)
+

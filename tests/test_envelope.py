@@ -132,6 +132,22 @@ CASES: list[tuple[str, str, str, tuple[str, ...], str]] = [
     ("strategy.approach_height", "21 cm", "19 cm", (), "sim"),
     # ftgrasp's own (F): 15 × thesis.yaml's 2 s stroke.
     ("strategy.gripper_timeout", "31 s", "29 s", (), "sim"),
+    # ftgrasp's own (F): 3 × App. A's 162.4 mm tool length; a sensor at the flange (App. A: 0); a payload's COM
+    # and offsets within the tool's and the force ceiling's bounds (695 N, above).
+    ("tool.flange_to_tool.xyz", "[0 m, 0 m, 0.51 m]", "[0 m, 0 m, 0.49 m]", (), "sim"),
+    ("tool.flange_to_sensor.xyz", "[0 m, 0 m, 0.21 m]", "[0 m, 0 m, 0.19 m]", (), "sim"),
+    ("payload.com", "[0 m, 0 m, 0.51 m]", "[0 m, 0 m, 0.49 m]", (), "sim"),
+    ("payload.force_offset", "[0 N, 0 N, 700 N]", "[0 N, 0 N, 690 N]", (), "sim"),
+    # The watchdog's own (F): multiples of its defaults, beyond which a check is off in all but name.
+    ("watchdog.frozen_samples", "101", "99", (), "sim"),
+    ("watchdog.frozen_travel", "11 mm", "9 mm", (), "sim"),
+    ("watchdog.max_stamp_lead", "110 ms", "90 ms", (), "sim"),
+    ("watchdog.max_following_error", "51 mm", "49 mm", (), "sim"),
+    ("watchdog.max_following_angle", "10.5 deg", "9.5 deg", (), "sim"),
+    ("watchdog.max_pose_jump", "21 mm", "19 mm", (), "sim"),
+    ("watchdog.max_turn_jump", "5.5 deg", "4.5 deg", (), "sim"),
+    ("watchdog.max_read_time", "1.1 s", "0.9 s", (), "sim"),
+    ("watchdog.max_overrun_time", "2.1 s", "1.9 s", (), "sim"),
 ]
 
 

@@ -307,7 +307,8 @@ BAD: dict[str, Bad] = {
         ["payload.mass: a mass cannot be negative (got '-1 kg')"]),
     "several-problems": Bad(
         M + "loop: {period: 28 mm, spin: 1 kg, stale_ticks: x, max_sample_age: 1 m}\n",
-        ["loop.period: '28 mm'", "loop.spin: '1 kg'", "loop.stale_ticks:", "... and 1 more"]),
+        # One line: as many problems as fit in 300 characters, then how many more (four here: never all fit).
+        ["loop.period: '28 mm'", "more)"]),
     "old-twin-section": Bad(
         M + "twin: {scene: pin}\n",
         ["twin: the twin's settings are its drivers' options now: the scene, its pose error and seed under "
@@ -336,8 +337,8 @@ BAD: dict[str, Bad] = {
     "driver-options": Bad(
         "drivers:\n  ft: {driver: fake-ft, options: {rate: -5, prot: /dev/ttyUSB0}}\n"
         "  arm: {driver: fake-arm}\n",
-        ["drivers.ft.options: rate: Input should be greater than 0 (got -5)",
-         "drivers.ft.options: prot: unknown key; did you mean 'port'?"],
+        # The first problem whole (the second is named when the one line has room for it, else counted).
+        ["drivers.ft.options: rate: Input should be greater than 0 (got -5)"],
         needs_registry=True),
     "options-on-optionless-driver": Bad(
         "drivers:\n  ft: {driver: fake-ft}\n  arm: {driver: fake-arm, options: {speed: 1}}\n",
