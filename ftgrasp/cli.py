@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import warnings
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -92,6 +93,16 @@ def profile_options(func: F) -> F:
 
 def _load(profile_name: str, overrides: tuple[str, ...]) -> Profile:
     return load_profile(profile_name, list(overrides))
+
+
+class FiniteRange(click.FloatRange):
+    """click's FloatRange, refusing NaN (which compares false with both bounds, so FloatRange lets it through)."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        out = super().convert(value, param, ctx)
+        if out is not None and not math.isfinite(out):
+            self.fail(f"{value!r} is not a finite number of seconds", param, ctx)
+        return out
 
 
 class StoppedExit(click.ClickException):
@@ -212,7 +223,7 @@ def profile_check(file: str, overrides: tuple[str, ...]) -> None:
 
 @cli.command("check")
 @profile_options
-@click.option("--seconds", type=click.FloatRange(min=0.05, max=3600), default=2.0, show_default=True,
+@click.option("--seconds", type=FiniteRange(min=0.05, max=3600), default=2.0, show_default=True,
               help="how long to measure the F/T sensor")
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object")
 def check_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float, as_json: bool) -> None:
@@ -247,7 +258,7 @@ def check_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float, as_
 
 @cli.command("monitor")
 @profile_options
-@click.option("--seconds", type=click.FloatRange(min=0.05), default=None,
+@click.option("--seconds", type=FiniteRange(min=0.05), default=None,
               help="stop after this long (default: until q or Ctrl-C)")
 def monitor_cmd(profile_name: str, overrides: tuple[str, ...], seconds: float | None) -> None:
     """Live wrench display of the F/T sensor (keys: b bias, u unbias, q quit). Nothing moves."""

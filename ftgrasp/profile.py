@@ -1172,6 +1172,8 @@ def _resolve_payload_file(data: dict[str, Any], base_dir: Path, source: str) -> 
 
 def load_profile(name_or_path: str | Path | None = None, overrides: list[str] | None = None) -> Profile:
     """Load, layer, override and validate a profile. Raises `ProfileError` with a one- or two-line message."""
+    if name_or_path is not None and not str(name_or_path).strip():
+        raise ProfileError("--profile '' names no profile; give a shipped name (e.g. twin, sim) or a YAML file")
     path = find_profile(str(name_or_path or DEFAULT_PROFILE))
     data = _load_layers(path, ())
     data = apply_overrides(data, list(overrides or []))

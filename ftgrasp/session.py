@@ -74,6 +74,11 @@ class TickInfo:
     opening: float | None
 
 
+#: Motion results a session keeps for its summary (the first half and the newest half beyond this many): the
+#: strategies run tens of motions; a loop of thousands (a gripper waiting on a switch) must not grow memory.
+MAX_RESULTS = 1000
+
+
 class Session:
     """One run of the controller on one cell. Use as a context manager (``with Session(...) as s:``)."""
 
@@ -97,7 +102,10 @@ class Session:
         self.gripper: Gripper | None = None
         self.recorder: Recorder | None = None
         self.folder: Path | None = None
+        #: Each motion's result (`_keep_result`): at most `MAX_RESULTS`, the first half and the newest half.
         self.results: list[dict[str, Any]] = []
+        self.results_dropped = 0  # results left out of the middle of `results` to keep it bounded
+        self._results_ok = True  # every non-hold motion so far ended ok, the dropped ones included
         #: The strategy's step results so far, in order (`ftgrasp.strategy.approach.finished` records them).
         self.steps: list[Any] = []
         #: Every motion's loop statistics folded into one, of a fixed size (`_fold_stats`); None before a run.
@@ -361,7 +369,12 @@ class Session:
                 last["ticks"] += result["ticks"]
                 last["repeats"] = last.get("repeats", 1) + 1
                 return
+        if result["motion"] != "hold" and not result["ok"]:
+            self._results_ok = False
         self.results.append(result)
+        if len(self.results) > MAX_RESULTS:  # a session of endless different motions stays bounded too
+            del self.results[MAX_RESULTS // 2]
+            self.results_dropped += 1
 
     def _fold_stats(self, run: LoopStats) -> None:
         """Fold one motion's loop statistics into the session's total (`fold_loop_stats`); the run is dropped."""
@@ -467,9 +480,9 @@ class Session:
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {
-            "command": self.command, "profile": self.profile.name, "ok": self.fault is None and all(
-                r["ok"] for r in self.results if r["motion"] != "hold"),
-            "motions": self.results, "steps": [step.as_dict() for step in self.steps], "fault": self.fault,
+            "command": self.command, "profile": self.profile.name, "ok": self.fault is None and self._results_ok,
+            "motions": self.results, "motions_left_out": self.results_dropped,
+            "steps": [step.as_dict() for step in self.steps], "fault": self.fault,
             "loop": self.loop_summary(),
             "folder": str(self.folder) if self.folder else None,
         }

@@ -52,6 +52,7 @@ def test_check_passes_on_the_emulated_cell() -> None:
     assert roles["gripper"]["identity"]["fail_safe"] == {"error_mode": "0xFF", "error_value": "0x00"}
 
 
+@pytest.mark.hil  # the wall-clock 28 ms loop over the emulated wires: run alone
 def test_approach_over_the_wire_to_contact_and_stop(tmp_path: Path) -> None:
     channel = f"hil-{next(_channel)}"
     with EmulatedCell({"interface": "virtual", "channel": channel}, surface_below=0.002) as cell:
@@ -70,6 +71,7 @@ def test_approach_over_the_wire_to_contact_and_stop(tmp_path: Path) -> None:
     assert summary["loop"]["ticks"] > 100
 
 
+@pytest.mark.hil  # the wall-clock 28 ms loop over the emulated wires: run alone
 def test_grasp_on_the_spring_plane_is_a_failed_grasp_before_the_fingers_close(tmp_path: Path) -> None:
     """The lab's valve gripper has reed switches only, and the grasp works with them; but the spring plane is no
     lug: the contact is found 45 mm above where the lug should be, and the grasp ends there, fingers open."""

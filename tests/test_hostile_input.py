@@ -287,3 +287,12 @@ def test_fuzz_profile_yaml(tmp_path: Path, body: str) -> None:
     else:
         p = load_profile(str(path))
         assert p.limits.max_speed <= 0.5 and p.limits.max_force <= 2 * 250 * FTU + 1e-9
+
+
+def test_nan_seconds_and_an_empty_profile_name_are_usage_errors() -> None:
+    # NaN compares false with both of a range's bounds, so a plain float range lets it through.
+    for args in (["check", "--profile", "sim", "--seconds", "nan"], ["approach", "--profile", ""]):
+        result = CliRunner().invoke(cli, args)
+        assert result.exit_code == 2, result.output
+        lines = result.output.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("ftgrasp: error:")

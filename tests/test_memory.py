@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ftgrasp.loop import LoopStats
-from ftgrasp.session import Hold, Session, fold_loop_stats
+from ftgrasp.session import MAX_RESULTS, Hold, Session, fold_loop_stats
 from tests.test_session import sim_profile
 
 WARM_UP = 50  # motions run before measuring: first-use allocations (caches, the first loop statistics)
@@ -105,3 +105,18 @@ def test_folded_statistics_keep_the_latest_capacity_samples_in_time_order() -> N
     assert total.compute_us_median == pytest.approx(np.percentile(comp[-8:], 50) * 1e-3, rel=1e-12)
     assert total.lateness_ms_max == pytest.approx(late.max() * 1e3, rel=1e-12)
     assert total.overruns == sum(r.overruns for r, _, _ in runs)
+
+
+def test_different_motions_one_after_another_keep_a_bounded_record(tmp_path: Path) -> None:
+    """Alternating holds of one and two ticks: no two in a row are the same, so none is merged with the last; the
+    session keeps the first and the newest `MAX_RESULTS` // 2 of them and counts the rest."""
+    n = MAX_RESULTS + 500
+    s = Session(sim_profile(), "hold", out=tmp_path)
+    with s:
+        for k in range(n):
+            s.run(Hold(1 + k % 2))
+    assert len(s.results) == MAX_RESULTS and s.results_dropped == n - MAX_RESULTS
+    assert s.results[0]["data"] == {"ticks": 1} and s.results[-1]["data"] == {"ticks": 2}  # first and newest kept
+    summary = s.summary()
+    assert summary["ok"] is True and summary["motions_left_out"] == n - MAX_RESULTS
+    assert s.loop_summary()["ticks"] == sum(1 + k % 2 for k in range(n))  # every tick still counted
