@@ -257,10 +257,10 @@ def test_pressure_loss_mid_stroke_leaves_the_fingers_where_they_are() -> None:
 def test_gripper_options_are_checked() -> None:
     from pydantic import ValidationError
 
-    from drivers.twin.gripper import PneumaticGripperModel, TwinGripperOptions
+    from drivers.twin.gripper import TwinGripperOptions
 
     with pytest.raises(ValidationError):
         TwinGripperOptions(presure="5 bar")  # type: ignore[call-arg]
-    with pytest.raises(ValueError, match="wider than the stroke"):
-        PneumaticGripperModel(TwinGripperOptions(part_width="90 mm"))
+    with pytest.raises(ValueError, match="wider than the stroke"):  # the 80 mm stroke: refused with the options
+        TwinGripperOptions(part_width="90 mm")
     assert TwinGripperOptions(pressure="6 bar").pressure == pytest.approx(6e5)

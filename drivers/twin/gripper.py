@@ -96,13 +96,7 @@ class PneumaticGripperModel:
     """The cylinder, valve and switches of `TwinGripperOptions`; `step` advances it by ``dt`` s to ``time``."""
 
     def __init__(self, options: TwinGripperOptions) -> None:
-        if options.flow_lag >= options.stroke_time:
-            raise ValueError(f"twin-gripper: flow_lag {options.flow_lag} s must be below stroke_time "
-                             f"{options.stroke_time} s")
-        if options.part_width is not None and options.part_width > options.stroke:
-            raise ValueError(f"twin-gripper: part_width {options.part_width} m is wider than the stroke "
-                             f"{options.stroke} m")
-        self.options = options
+        self.options = options  # validated: `TwinGripperOptions._stageable` refuses what the model cannot run
         self.area = math.pi * options.bore**2 / 4.0  # m²
         self.v_max = options.stroke / (options.stroke_time - options.flow_lag)  # m/s
         self.valve = GripperCommand.OPEN if options.rest == "open" else GripperCommand.CLOSE
