@@ -141,7 +141,9 @@ def test_write_json_on_a_full_disk_leaves_no_temporary_file(tmp_path: Path) -> N
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("out", ["", "a-file", "/proc/ftgrasp-sessions"])
+# NAME_MAX is 255 bytes on Linux file systems, so 300 characters is no folder name; "~nobody-here" has no home to
+# expand; /dev holds device nodes (a devtmpfs), no place for records.
+@pytest.mark.parametrize("out", ["", "a-file", "/proc/ftgrasp-sessions", "a" * 300, "~nobody-here/x", "/dev"])
 def test_an_unusable_out_is_refused_before_anything_opens(tmp_path: Path, out: str) -> None:
     (tmp_path / "a-file").write_text("not a folder\n")
     cwd = os.getcwd()

@@ -228,3 +228,33 @@ def test_a_signal_while_the_command_imports_its_modules(tmp_path: Path, signame:
                           capture_output=True, text=True, env=env, timeout=20)
     _assert_one_line(proc, signame)
     assert not (tmp_path / "sessions").exists()  # stopped before the command ran: nothing opened
+
+
+def test_a_stop_while_a_command_prepares_is_its_fault_line_not_clicks_aborted(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """A signal noted while a command loads its profile and modules, before a session opens (nothing can move):
+    the one fault line and exit 1, as everywhere else — click would print "Aborted!" for a KeyboardInterrupt."""
+    import signal as signals
+
+    from click.testing import CliRunner
+
+    from ftgrasp import cli as cli_module
+    from ftgrasp import stopping
+
+    def stopped(*args: object, **kwargs: object) -> None:
+        raise stopping.Stopped(signals.SIGTERM)
+
+    monkeypatch.setattr(cli_module, "_run_profile", stopped)
+    result = CliRunner().invoke(cli_module.cli, ["approach", "--profile", "sim", "--out", str(tmp_path)])
+    assert result.exit_code == 1, result.output
+    assert result.stderr.strip().splitlines() == ["ftgrasp: fault: stopped by SIGTERM"]
+    assert "Aborted" not in result.output
+
+
+def test_a_signal_after_the_command_is_done_does_not_kill_it() -> None:
+    """Once the command is done (`stopping.finishing`), a signal has nothing to stop: the interpreter's shutdown,
+    which puts back the default disposition of a signal with a Python handler, must not die of it (exit -15)."""
+    code = ("import os, signal, sys; sys.argv = ['ftgrasp']; from ftgrasp import stopping; stopping.install(); "
+            "stopping.finishing(); os.kill(os.getpid(), signal.SIGTERM); print('done')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == "done", (proc.returncode, proc.stderr)
