@@ -321,7 +321,8 @@ class Session:
             sample = self.ft.read()
             arm = self.arm.read()
             grip: GripperState | None = self.gripper.read() if self.gripper is not None else None
-            self._watchdog(sample, arm.flange, grip, timing, self.clock.now() - sensing)
+            tool = arm.flange @ self.E  # the measured tool frame S, for the watchdog and the record
+            self._watchdog(sample, tool, grip, timing, self.clock.now() - sensing)
             if on_sample is not None:
                 on_sample(sample.wrench, arm.flange)
             R_sensor = (arm.flange @ self.flange_to_sensor)[:3, :3]
@@ -343,7 +344,7 @@ class Session:
                 self.tool_cmd = candidate
             else:
                 result.append(out)
-            self._record(timing, motion.name, sample.seq, arm.flange, sample.wrench, w, grip)
+            self._record(timing, motion.name, sample.seq, tool, sample.wrench, w, grip)
             return not result
 
         try:
@@ -387,22 +388,22 @@ class Session:
         return [] if self._loop_total is None else [self._loop_total]
 
     # --- per tick helpers ---------------------------------------------------------------------------------
-    def _watchdog(self, sample: WrenchSample, flange: Array, grip: GripperState | None, timing: TickTiming,
+    def _watchdog(self, sample: WrenchSample, tool: Array, grip: GripperState | None, timing: TickTiming,
                   read_time: float) -> None:
         """The tick's evidence, checked before anything is computed or written (`ftgrasp.watchdog`): the sample,
         its sequence number and stamp, frozen values, how long the reads took (``read_time``, s on the loop's
         clock) and a run of overruns, the arm's reading against itself and its last setpoint, the gripper's
         supply. A failed check raises `SafetyFault`: this tick writes nothing."""
-        self.watchdog.check(sample, self._ft_now(), flange, self.tool_cmd @ self.E_inv, self._stamp_now(),
-                            timing.skipped, grip, read_time)
+        self.watchdog.check(sample, self._ft_now(), tool, self.tool_cmd, self._stamp_now(), timing.skipped, grip,
+                            read_time)
 
-    def _record(self, timing: TickTiming, motion: str, seq: int, flange: Array, raw: Array, w: Array,
+    def _record(self, timing: TickTiming, motion: str, seq: int, tool: Array, raw: Array, w: Array,
                 grip: GripperState | None) -> None:
         assert self.recorder is not None
         self._t = self._stamp_now() - self.sim_time0
         inv0 = self._tool_start_inv
         self.recorder.tick(self._t, timing.index, timing.lateness, motion, seq, pose6(inv0 @ self.tool_cmd),
-                           pose6(inv0 @ flange @ self.E), raw, w, grip.opening if grip is not None else None)
+                           pose6(inv0 @ tool), raw, w, grip.opening if grip is not None else None)
         if self.observers:
             self._notify(TickInfo(motion, self._t, timing.index, w.copy(), timing.lateness * 1e3,
                                   grip.opening if grip is not None else None))

@@ -66,7 +66,8 @@ class Watchdog:
         self.loop = profile.loop
         self.limits = profile.limits
         self.settings = profile.watchdog
-        self.E = np.asarray(E, dtype=float).copy()
+        #: The tool's lever from the flange (m): a turn moves the sensor by this much per radian (`check_frozen`).
+        self.lever = float(np.linalg.norm(np.asarray(E, dtype=float)[:3, 3]))
         lp = profile.loop
         # period ticks of the sensor's own stand-still allowed: stale_ticks, and at least stale_time
         self.stale_limit = max(lp.stale_ticks, math.ceil(lp.stale_time / lp.period - 1e-9))
@@ -84,12 +85,12 @@ class Watchdog:
         self.overrun_run = 0  # deadlines skipped in a row just before the current tick
 
     # --- the tick -----------------------------------------------------------------------------------------
-    def check(self, sample: WrenchSample, ft_now: float, flange: Array, flange_cmd: Array, now: float,
+    def check(self, sample: WrenchSample, ft_now: float, tool: Array, cmd: Array, now: float,
               skipped: int, grip: GripperState | None, read_time: float = 0.0) -> None:
         """All checks of one tick, in order; raises `SafetyFault` at the first that fails.
 
-        ``sample`` the F/T reading and ``ft_now`` now on its time base (s); ``flange`` the measured and
-        ``flange_cmd`` the last commanded flange pose (4x4, base) and ``now`` the session's time (s);
+        ``sample`` the F/T reading and ``ft_now`` now on its time base (s); ``tool`` the measured and ``cmd`` the
+        last commanded tool pose (4x4, base: the flange's times E) and ``now`` the session's time (s);
         ``skipped`` the deadlines the loop skipped as overruns just before this tick (`TickTiming.skipped`);
         ``grip`` the gripper's state, or None without a gripper; ``read_time`` how long this tick's reads took
         (s, on the loop's clock: 0 on the sim clock)."""
@@ -97,8 +98,6 @@ class Watchdog:
         self.check_sample(w, seq, sample.saturated, sample.status)
         new = self.check_sequence(seq)
         self.check_stamp(sample.stamp, ft_now, seq)
-        tool = flange @ self.E
-        cmd = flange_cmd @ self.E
         moved, turned, elapsed = self._motion(tool, now)
         self.check_read_time(read_time)
         self.check_overruns(skipped)
@@ -174,9 +173,8 @@ class Watchdog:
         bias; an exact simulation, or an emulator without noise, never does, and may repeat values by right).
         Rotation counts as travel at the tool's length from the flange (|E|), where a turn moves the sensor."""
         s = self.settings
-        lever = float(np.linalg.norm(self.E[:3, 3]))
         if self.frozen_count:
-            self.frozen_travel += moved + lever * turned
+            self.frozen_travel += moved + self.lever * turned
         if not new:
             return
         last = self.last_wrench

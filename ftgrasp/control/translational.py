@@ -123,17 +123,15 @@ class TranslationalAccommodation(Motion):
             return Finished(
                 f"lateral force {lateral:.1f} N across the approach, beyond {self.lateral_key} "
                 f"{self.max_lateral_force:.1f} N (a face met sideways, not a contact ahead)", False,
-                {"failure": "lateral", "lateral_force": lateral, "limit": self.max_lateral_force, "wrench": w,
-                 "delta_force": dF, "distance": dist, "ticks": tick.index, "p": [px, py, pz]})
+                _ended(w, dF, lateral, dist, tick.index, [px, py, pz], failure="lateral",
+                       limit=self.max_lateral_force))
         if dF >= self.force_threshold:
             return Finished(
                 f"pulled: force along the approach {dF:+.1f} N, beyond the contact threshold "
                 f"{self.force_threshold:.1f} N the other way (the tool is being pulled, not pressing)", False,
-                {"failure": "pull", "lateral_force": lateral, "limit": self.force_threshold, "wrench": w,
-                 "delta_force": dF, "distance": dist, "ticks": tick.index, "p": [px, py, pz]})
+                _ended(w, dF, lateral, dist, tick.index, [px, py, pz], failure="pull", limit=self.force_threshold))
         if dF <= -self.force_threshold or dF <= self._slow_limit:
-            return Finished("contact", True, {"wrench": w, "delta_force": dF, "lateral_force": lateral,
-                                              "distance": dist, "ticks": tick.index, "p": [px, py, pz]})
+            return Finished("contact", True, _ended(w, dF, lateral, dist, tick.index, [px, py, pz]))
         remaining = self.max_distance - dist
         if remaining < self.position_tolerance:
             return Finished("no contact", False, {"distance": dist, "delta_force": dF, "ticks": tick.index,
@@ -149,3 +147,10 @@ class TranslationalAccommodation(Motion):
     def evidence(self, tick: Tick) -> dict[str, Any]:
         return {**super().evidence(tick), "delta_force": self.delta_force, "lateral_force": self.lateral_force,
                 "distance": float(np.linalg.norm(tick.p))}
+
+
+def _ended(wrench: list[float], delta_force: float, lateral: float, distance: float, ticks: int, p: list[float],
+           **more: Any) -> dict[str, Any]:
+    """The evidence an approach ends with (contact, a pull, a lateral force): what it read and how far it went."""
+    return {**more, "wrench": wrench, "delta_force": delta_force, "lateral_force": lateral, "distance": distance,
+            "ticks": ticks, "p": p}
