@@ -361,6 +361,13 @@ class ForceTorqueSensor(Driver):
 
     role: ClassVar[str] = "ft"
 
+    @property
+    def filter_delay(self) -> float:
+        """How far (s) the device's own filtering makes its samples trail a steadily rising force (its ramp lag;
+        a sample's age, stamp to now, is not part of it). 0 when the device does not filter or the driver cannot
+        tell; `ftgrasp check` prints it, and the approach's contact speed allows for it."""
+        return 0.0
+
     def read(self) -> WrenchSample:
         """The newest sample: a streaming device's latest, or one poll's round trip (bounded by the driver's
         timeout) for a device that only answers polls. Raises `DriverError` on a link failure."""

@@ -38,6 +38,7 @@ from ftgrasp.quantities import (
     Number,
     PoseError,
     Speed,
+    Stiffness,
     Time,
     Torque,
     TorqueGain,
@@ -401,6 +402,42 @@ class ApproachSettings(Bounded):
                                 " sideways). 50 FTU, FOR_THRESHOLD: below contact the axial force is under 50 FTU,"
                                 " so this much sideways is a contact normal over 45° off the axis, where Table 3.1's"
                                 " largest tilt (11.1°) leans only 0.2 of the axial force sideways")
+    # ftgrasp's approach (ftgrasp.control.contact): fast where the part cannot be, then a contact speed from a peak
+    # budget, the cell's delays and the contact stiffness. "constant" is the thesis's law: `speed` all the way.
+    schedule: Literal["budget", "constant"] = Field(
+        "budget", description="budget: free_speed short of the fixture's uncertainty band (strategy.approach_height −"
+                              " the Z tolerance), then the contact speed the peak budget allows; constant: the"
+                              " thesis's law, `speed` all the way")
+    free_speed: Speed = Field(0.02, gt=0, description="budget schedule: the speed where the part cannot be")
+    peak_force: Force | None = Field(
+        None, gt=0, description="budget schedule: the worst-case contact peak the contact speed is chosen for"
+                                " (null: 1.75 × force_threshold)")
+    contact_stiffness: Stiffness = Field(
+        3e6, gt=0, description="budget schedule: the contact stiffness assumed until a contact has shown its own"
+                               " (the stiffest of metal on metal through a PUMA-class wrist, 3e6 N/m)")
+    min_speed: Speed = Field(0.0002, gt=0, description="budget schedule: the slowest contact speed")
+    sensing_delay: Time | None = Field(
+        None, ge=0, description="budget schedule: the time from a force at the tool to the sample showing it (null:"
+                                " the samples' measured age + the filtering's ramp lag; `ftgrasp check` measures it)")
+    arm_lag: Time = Field(0.0, ge=0, description="budget schedule: the arm's following lag assumed until the"
+                                                 " approach has measured it (setpoint lead over speed)")
+    rate_detection: bool = Field(True, description="declare contact on a rise of the force along the approach beyond"
+                                                   " rate_sigmas × the free-space noise (and rate_floor)")
+    rate_sigmas: Number = Field(6.0, gt=0, description="the rise that declares contact, in free-space standard"
+                                                       " deviations")
+    rate_floor: Force = Field(5.0, gt=0, description="the least rise that declares contact")
+    rate_window: int = Field(32, ge=8, le=MAX_COUNT, description="free-space samples the noise is measured over")
+
+
+class HoldSettings(Bounded):
+    """After contact: the force-regulated hold (ftgrasp.control.contact.ContactHold) instead of a frozen setpoint."""
+
+    force: Force | None = Field(None, gt=0, description="the force held (null: motions.approach.force_threshold)")
+    tolerance: Number = Field(0.1, gt=0, lt=1, description="settled within this fraction of the held force")
+    max_time: Time = Field(3.0, gt=0, description="the hold fails when the force has not settled by then")
+    learn_stiffness: bool = Field(True, description="the stiffness a hold measures replaces"
+                                                    " motions.approach.contact_stiffness for the session's later"
+                                                    " approaches")
 
 
 class BackdriveSettings(Bounded):
@@ -519,6 +556,7 @@ class MoveSettings(Bounded):
 
 class MotionSettings(Section):
     approach: ApproachSettings = Field(default_factory=ApproachSettings)
+    hold: HoldSettings = Field(default_factory=HoldSettings)
     backdrive: BackdriveSettings = Field(default_factory=BackdriveSettings)
     level: LevelSettings = Field(default_factory=LevelSettings)
     force_feedback: ForceFeedbackSettings = Field(default_factory=ForceFeedbackSettings)
@@ -670,6 +708,19 @@ ENVELOPE: tuple[Bound, ...] = (
     _b("motions.approach.position_tolerance", None, 1e-3, "length", "100 × App. A POS_THRESHOLD 0.01 mm"),
     _b("motions.approach.stall_fraction", None, 0.2, "dimensionless", "F: contact within 20 % of the threshold"),
     _b("motions.approach.max_lateral_force", TESTBED_NOISE, None, "force", "above the 9 FTU noise (§6.5.1)"),
+    _b("motions.approach.free_speed", None, 0.05, "speed", "F: limits.max_speed's 50 mm/s default"),
+    _b("motions.approach.peak_force", None, 2 * TESTBED_PEAK_FORCE, "force", "F: within limits.max_force's bound"),
+    # Metal on metal through a stiff wrist is some 1e6-1e7 N/m; the twin's contacts are 2e5-3e6 N/m. Below 1e4 N/m
+    # (10 N/mm) a contact is a spring, not a fixture; above 1e8 N/m the arm itself is the softer part.
+    _b("motions.approach.contact_stiffness", 1e4, 1e8, "stiffness", "F: 10 N/mm to 100 kN/mm"),
+    _b("motions.approach.min_speed", 1e-5, None, "speed", "F: 0.01 mm/s crosses a 12.7 mm band in 21 min"),
+    _b("motions.approach.sensing_delay", None, 0.3, "time", "as loop.max_sample_age"),
+    _b("motions.approach.arm_lag", None, 0.3, "time", "F: a 0.5 Hz servo; the twin's is about 1 ms"),
+    # Six standard deviations of Gaussian noise are crossed once in 1e9 samples; fewer than three is every few
+    # hundred samples (a false contact each few seconds at 28 ms).
+    _b("motions.approach.rate_sigmas", 3.0, None, "dimensionless", "physics: 3 σ is crossed every ~700 samples"),
+    _b("motions.approach.rate_floor", FTU, None, "force", "one 1 FTU count (§6.1.3)"),
+    _b("motions.hold.max_time", None, 30.0, "time", "F: 10 × the 3 s default"),
     _b("motions.backdrive.speed", None, 0.05, "speed", "F: the thesis moved at 3.6 and 18 mm/s (§6.5.1)"),
     # At least one whole count of relief (the sensor reads whole FTU, §6.1.3), at most the worst contact.
     _b("motions.backdrive.force_threshold", -TESTBED_PEAK_FORCE, -FTU, "force",
@@ -737,7 +788,9 @@ def _show_si(value: float, kind: str) -> str:
 
 
 def _outside(bound: Bound, value: Any) -> str | None:
-    """How ``value`` lies outside ``bound`` ("above 0.5 m/s"), or None when inside."""
+    """How ``value`` lies outside ``bound`` ("above 0.5 m/s"), or None when inside (or null: the key's default rule)."""
+    if value is None:
+        return None
     values = [float(v) for v in value] if isinstance(value, tuple | list) else [float(value)]
     if bound.norm:
         values = [math.sqrt(sum(v * v for v in values))]
@@ -803,8 +856,30 @@ def cross_problems(p: Profile) -> list[str]:
     def si(v: float, kind: str) -> str:
         return _show_si(v, kind)
 
-    for key, speed in (("motions.approach.speed", m.approach.speed), ("motions.backdrive.speed", m.backdrive.speed),
-                       ("motions.move.speed", m.move.speed)):
+    speeds = [("motions.approach.speed", m.approach.speed), ("motions.backdrive.speed", m.backdrive.speed),
+              ("motions.move.speed", m.move.speed)]
+    if m.approach.schedule == "budget":
+        speeds.append(("motions.approach.free_speed", m.approach.free_speed))
+        if m.approach.min_speed > m.approach.speed:
+            out.append(f"motions.approach.min_speed ({si(m.approach.min_speed, 'speed')}) is above "
+                       f"motions.approach.speed ({si(m.approach.speed, 'speed')}), the fastest contact speed")
+        peak = m.approach.peak_force
+        if peak is not None and peak <= m.approach.force_threshold:
+            out.append(f"motions.approach.peak_force ({si(peak, 'force')}) is not above motions.approach."
+                       f"force_threshold ({si(m.approach.force_threshold, 'force')}): no contact speed keeps a"
+                       " contact declared at the threshold within it")
+        if peak is not None and peak >= lim.max_force:
+            out.append(f"motions.approach.peak_force ({si(peak, 'force')}) is not below its ceiling limits.max_force"
+                       f" ({si(lim.max_force, 'force')}): a contact at the budget would fault")
+    hold_force = m.hold.force if m.hold.force is not None else m.approach.force_threshold
+    if m.hold.force is not None and hold_force >= lim.max_force:
+        out.append(f"motions.hold.force ({si(hold_force, 'force')}) is not below its ceiling limits.max_force "
+                   f"({si(lim.max_force, 'force')})")
+    if hold_force <= m.level.min_force:
+        out.append(f"the held force ({si(hold_force, 'force')}, motions.hold.force or the approach threshold) is not"
+                   f" above motions.level.min_force ({si(m.level.min_force, 'force')}): no contact point could be"
+                   " identified from it")
+    for key, speed in speeds:
         if speed > lim.max_speed:
             out.append(f"{key} ({si(speed, 'speed')}) is above limits.max_speed ({si(lim.max_speed, 'speed')}): "
                        "its first step would be a fault")

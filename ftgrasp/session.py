@@ -111,6 +111,8 @@ class Session:
         #: Every motion's loop statistics folded into one, of a fixed size (`_fold_stats`); None before a run.
         self._loop_total: LoopStats | None = None
         self.fault: dict[str, Any] | None = None
+        #: The contact stiffness (N/m) a contact hold measured, for the session's later approaches (None: none yet).
+        self.contact_stiffness: float | None = None
         self._guard = contextlib.ExitStack()  # the deferred-signal region from open to the end of close
         self._owns_signals = False
         self.sim_time0 = 0.0
@@ -311,6 +313,11 @@ class Session:
         r = np.zeros(3)
         result: list[Finished] = []
         tick = Tick(0, self.profile.loop.period, self.pipeline.motion, p, r)
+        measured = np.zeros(3)
+        if motion.wants_measured:  # tool pose in M from the motion's start: M⁻¹ · T_S0⁻¹ · T_S · M
+            tick.p_measured = measured
+            to_motion = M_inv @ spatial.inverse(tool_at_start)
+        last_seq: list[int | None] = [None]
         self._event("motion start", motion=motion.name)
 
         def step(timing: TickTiming) -> bool:
@@ -331,6 +338,11 @@ class Session:
             tick.index = timing.index
             tick.dt = timing.dt
             tick.gripper_opening = grip.opening if grip is not None else None
+            tick.sample_age = self._ft_now() - sample.stamp
+            tick.new_sample = sample.seq != last_seq[0]
+            last_seq[0] = sample.seq
+            if motion.wants_measured:
+                measured[:] = (to_motion @ tool @ M)[:3, 3]
             out = motion.step(tick)
             if isinstance(out, Step):
                 p_new = p + out.dp

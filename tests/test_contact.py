@@ -118,7 +118,7 @@ def test_many_samples_beat_one_reading_and_report_their_uncertainty() -> None:
         assert est.checked and est.n_samples == 53
         assert est.normal_force == pytest.approx(69.5, rel=0.02)
         err = float(np.linalg.norm(est.point - p))
-        ratios.append(err / (est.std_mm / 1e3))
+        ratios.append(err / (est.repeatability_mm / 1e3))
         many.append(err)
         single.append(float(np.linalg.norm(planar_contact(samples[0]) - p)))
     assert np.mean(many) < 0.3e-3 < 1.0e-3 < np.mean(single)
@@ -138,7 +138,7 @@ def test_filtered_samples_are_not_falsely_rejected_and_keep_an_honest_uncertaint
             filtered.append(out.copy())
         est = estimate_contact(np.array(filtered))
         assert est.ok, est.reason
-        ratios.append(float(np.linalg.norm(est.point - p)) / (est.std_mm / 1e3))
+        ratios.append(float(np.linalg.norm(est.point - p)) / (est.repeatability_mm / 1e3))
     assert 0.5 < float(np.median(ratios)) < 1.3
 
 

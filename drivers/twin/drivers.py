@@ -23,7 +23,7 @@ from drivers.simulated import SimulatedCellDriver
 from drivers.twin.gripper import JawDrive, PneumaticGripperModel, TwinGripperOptions
 from drivers.twin.options import SCENES, TwinArmOptions, TwinSensorOptions
 from drivers.twin.physics import AXES, TIME_STEP
-from drivers.twin.sensor_model import IdealSensorModel, SensorModel, TestbedSensorModel
+from drivers.twin.sensor_model import AtiSensorModel, IdealSensorModel, SensorModel, TestbedSensorModel
 from drivers.twin.world import TwinWorld, world_for
 from ftgrasp.errors import ConfigError
 from ftgrasp.hal import (
@@ -96,7 +96,8 @@ class _TwinDriver(SimulatedCellDriver):
 class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
     """The wrist F/T sensor: PyBullet's reaction at the sensor's fixed joint, in the sensor frame, as the sensor
     reports it (the tool's weight along gravity at rest; see `TwinWorld.read_reaction`), through its sensor model
-    (``model``: the testbed's LORD sensor, or ideal: one new sample, seq + 1, per `TwinWorld.advance`)."""
+    (``model``: the testbed's LORD sensor, a fast ATI-class sensor, or ideal: one new sample, seq + 1, per
+    `TwinWorld.advance`)."""
 
     Options: ClassVar[type[BaseModel]] = TwinSensorOptions
 
@@ -141,6 +142,13 @@ class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
         self.model: SensorModel = IdealSensorModel()
         if o.model == "testbed":
             self.model = TestbedSensorModel(self.world, o.testbed, o.noise_seed)
+        elif o.model == "ati":
+            self.model = AtiSensorModel(self.world, o.ati, o.noise_seed)
+
+    @property
+    def filter_delay(self) -> float:
+        """The ramp lag (s) of the sensor model's own filtering (`ForceTorqueSensor.filter_delay`)."""
+        return float(getattr(getattr(self, "model", None), "ramp_lag", 0.0))
 
     def _read(self) -> WrenchSample:
         w = self.world

@@ -265,9 +265,11 @@ class Jaws:
         push up to ``RACK_STRENGTH`` × ``force`` to keep them together. All of it is done with the jaws' velocity
         motors: PyBullet's gear constraint and TORQUE_CONTROL joint forces both leak into the wrist sensor's joint
         reaction although they are internal to the tool (measured: 0.3 N holding and 10 N on an end stop with the
-        gear; the whole applied force with TORQUE_CONTROL, bullet3 #2966's kin), the motors' constraint forces do
-        not. End-of-stroke cushions slow a jaw near its stop. Jaws at rest on a stop the cylinder presses them
-        on are held there by their joint limits, motors off (`lock`), until it stops pressing them on it
+        gear; the whole applied force with TORQUE_CONTROL, bullet3 #2966's kin). The motors' and the joint limits'
+        rows misread a finger's load along its axis in that reaction too (`TwinWorld.joint_reaction`), so on the
+        lug the world reports the payload's Newton-Euler balance instead (`world.PayloadBalance`), which no
+        internal force enters. End-of-stroke cushions slow a jaw near its stop. Jaws at rest on a stop the cylinder
+        presses them on are held there by their joint limits, motors off (`lock`), until it stops pressing them on it
         (the valve switched, the supply lost). Returns whether the jaws are at rest and held.
         """
         f = self.geometry

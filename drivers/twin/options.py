@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from drivers.twin.lug import LugOptions
 from drivers.twin.physics import AXES, draw_pose_error
 from drivers.twin.puma_urdf import PLATE_SIZE
-from drivers.twin.sensor_model import ModelName, TestbedSensorOptions
+from drivers.twin.sensor_model import AtiSensorOptions, ModelName, TestbedSensorOptions
 from ftgrasp.quantities import Frequency, Length, Mass, Number, PoseError, Stiffness
 
 INCH = 0.0254  # m
@@ -121,16 +121,20 @@ class TwinSensorOptions(BaseModel):
     ``tool_com`` is in the sensor frame, as ``payload.com`` is. ``model`` is what the sensor reports:
     ``testbed`` the LORD sensor of the testbed (`drivers.twin.sensor_model`: 104/83 Hz internal rate,
     window filter, delivery latency, speed-dependent noise, 1 FTU counts; its parameters in ``testbed``),
-    ``ideal`` the true wrench at the end of each control period (the physics tests use it). ``seed`` seeds the
-    noise (else ``scene.seed``, else 0).
+    ``ati`` a fast ATI-class sensor (`drivers.twin.sensor_model.AtiSensorModel`: an Ethernet Axia80 at 7912 Hz
+    inside, 288 us RDT latency, white noise from ATI's figures, 1e-6 counts, an optional firmware low-pass; its
+    parameters in ``ati``), ``ideal`` the true wrench at the end of each control period (the physics tests use
+    it). ``seed`` seeds the noise (else ``scene.seed``, else 0).
     """
 
     model_config = ConfigDict(extra="forbid")
 
-    model: ModelName = Field("testbed", description="sensor model: testbed (the LORD sensor) or ideal")
+    model: ModelName = Field("testbed", description="sensor model: testbed (the LORD sensor), ati (a fast "
+                                                    "ATI-class sensor) or ideal")
     testbed: TestbedSensorOptions = Field(default_factory=TestbedSensorOptions)
+    ati: AtiSensorOptions = Field(default_factory=AtiSensorOptions)
     seed: int | None = Field(None, ge=0, lt=2**32,
-                             description="noise seed of the testbed model (default: scene.seed, else 0)")
+                             description="noise seed of the testbed and ati models (default: scene.seed, else 0)")
 
     # At most the PUMA 560's rated payload, 2.5 kg (datasheet).
     tool_mass: Mass = Field(1.0, ge=0.0, le=2.5,
@@ -140,7 +144,7 @@ class TwinSensorOptions(BaseModel):
 
     @property
     def noise_seed(self) -> int:
-        """The testbed model's noise seed: ``seed``, else ``scene.seed``, else 0."""
+        """The sensor models' noise seed: ``seed``, else ``scene.seed``, else 0."""
         seed = self.seed if self.seed is not None else self.scene.seed
         return 0 if seed is None else int(seed)
 

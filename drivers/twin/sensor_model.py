@@ -1,7 +1,9 @@
 """What the twin's wrist sensor hands the controller: a `SensorModel` turns the world's true wrench into a
 `ftgrasp.hal.WrenchSample`. `IdealSensorModel` hands over the true wrench at the end of each control period;
-`TestbedSensorModel`, the testbed's LORD wrist sensor (thesis 6.1.1, 6.5.1), runs on the world's 1 kHz physics
-steps (a ``post_step`` hook of the world, which it sees as a `SensedWorld`):
+`AtiSensorModel` is a fast ATI-class sensor (an Ethernet Axia80 at 7912 Hz inside, 288 μs RDT latency, white
+noise and counts from ATI's documents, an optional firmware low-pass: see its doc and the sources above it), for
+control periods down to 1 ms; `TestbedSensorModel`, the testbed's LORD wrist sensor (thesis 6.1.1, 6.5.1), runs on
+the world's 1 kHz physics steps (a ``post_step`` hook of the world, which it sees as a `SensedWorld`):
 
 - **internal rate**: the sensor controller samples the true wrench (PyBullet's fixed-joint reaction) at
   ``raw_rate`` (104 Hz), or ``filtered_rate`` (83 Hz) when its window filter is on (the filter's processing time);
@@ -37,7 +39,7 @@ from typing import Literal, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.twin.physics import TIME_STEP
 from ftgrasp import spatial
@@ -49,7 +51,7 @@ FTU = 1.3901  # N: 5 ounce-force
 LTU = 8.828e-3  # N·m: FTU·in / 4
 _BLOCK = 4096  # random numbers drawn per block (per axis)
 
-ModelName = Literal["ideal", "testbed"]
+ModelName = Literal["ideal", "testbed", "ati"]
 
 
 class SensedWorld(Protocol):
@@ -219,6 +221,12 @@ class TestbedSensorModel:
         self._sample(world.time)  # a first output, so that a read before any step has something
         world.post_step.append(self._after_step)
 
+    @property
+    def ramp_lag(self) -> float:
+        """How far (s) the window filter's output trails a steadily rising force: (n − 1)/2 internal periods
+        (18 ms for the LORD's window of 4 at 83 Hz; 0 with the filter off). The sample's age is in its stamp."""
+        return 0.5 * (self._window.maxlen - 1) * self.period if self._window.maxlen else 0.0
+
     # --- the 1 kHz hook ---------------------------------------------------------------------------------
     def _after_step(self) -> None:
         if self.world.steps >= self._next_step:
@@ -278,3 +286,201 @@ class TestbedSensorModel:
         self.delivered_time = chosen.time
         self.delivered_seq = chosen.number
         return WrenchSample(chosen.wrench.copy(), stamp=chosen.time, seq=chosen.number)
+
+
+# --- a fast, ATI-class sensor -------------------------------------------------------------------------------
+# The figures below are ATI's, each with the document it is in (all public: www.ati-ia.com):
+#
+# [S1] ATI, "F/T System Interfaces" (www.ati-ia.com/products/ft/ft_SystemInterfaces.aspx), latency row: Net F/T
+#      "latency between actual event and Ethernet output is 288 μs (using the RDT UDP protocol)"; a UDP *request*
+#      answered up to 5 ms later (not modelled: the twin streams); EtherCAT F/T up to 1 ms; Digital F/T streams at
+#      a constant 7000 Hz.
+# [S2] ATI, Manual, F/T Sensor, Ethernet Axia, document 9620-05-C-Ethernet Axia-02, §5.3 Table 5.5: internal sample
+#      rates 488, 976, 1953, 3906 and 7912 Hz ("0.5 ... 8 kHz"); §5.3.1: a data (output) rate above the sample
+#      rate repeats samples, one below it skips samples, and the low-pass filter runs at the internal sample rate;
+#      §5.4: the power-on default is "no filtering".
+# [S3] ATI, Manual, F/T Sensor, Ethernet Axia, document 9610-05-Ethernet Axia-09: Table 4.8, Axia80-M20
+#      calibration range 0 (SI-500-20): Fx, Fy 500 N, Fz 900 N, Tx, Ty, Tz 20 N·m; Table 14.5 ("Noise"): with the
+#      sensor unloaded, jumps in the readings greater than 0.05 % of full-scale counts are abnormal; Table 8.3:
+#      1 000 000 counts per N and per N·m (the example's cpf, cpt).
+#
+# From them: white noise whose ±3σ band is the 0.05 % of full scale of [S3] (σ = FS · 0.0005 / 3: 0.083 N on
+# Fx, Fy, 0.15 N on Fz, 3.3e-3 N·m on the torques; that the bound is three standard deviations is this model's
+# reading of "abnormal", an assumption), delivered counts of 1e-6 N and 1e-6 N·m [S3], a sample taken 288 μs
+# before it leaves the sensor [S1], 7912 Hz internally [S2], and no filter unless one is set [S2].
+AXIA80_RANGE = (500.0, 500.0, 900.0, 20.0, 20.0, 20.0)  # [S3] Table 4.8, SI-500-20
+AXIA80_NOISE_FRACTION = 0.0005  # [S3] Table 14.5: 0.05 % of full scale
+_NOISE = [r * AXIA80_NOISE_FRACTION / 3.0 for r in AXIA80_RANGE]
+ATI_FORCE_NOISE = (_NOISE[0], _NOISE[1], _NOISE[2])
+ATI_TORQUE_NOISE = (_NOISE[3], _NOISE[4], _NOISE[5])
+ATI_COUNTS = 1.0e6  # [S3] Table 8.3: counts per N and per N·m
+AXIA_RATES = (488.0, 976.0, 1953.0, 3906.0, 7912.0)  # [S2] Table 5.5
+ATI_LATENCY = 288e-6  # [S1]: event to Ethernet output, RDT UDP
+
+
+class AtiSensorOptions(BaseModel):
+    """The ATI-class model's parameters (``drivers.ft.options.ati``); the defaults are an Ethernet Axia80-M20
+    (SI-500-20) at its fastest rate, streamed over RDT; see `AtiSensorModel` and the sources above it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    sample_rate: Frequency = Field(7912.0, ge=100.0, le=20000.0,
+                                   description="internal sample rate (Axia: 488, 976, 1953, 3906 or 7912 Hz)")
+    data_rate: Frequency | None = Field(None, gt=0.0, le=20000.0,
+                                        description="RDT output rate; null: every internal sample is sent")
+    latency: Time = Field(ATI_LATENCY, ge=0.0, le=0.05,
+                          description="a sample's age when it leaves the sensor (Net F/T RDT: 288 us)")
+    force_noise: tuple[Force, Force, Force] = Field(
+        ATI_FORCE_NOISE, description="white force noise per internal sample, std per axis (0.05 % FS / 3)")
+    torque_noise: tuple[Torque, Torque, Torque] = Field(
+        ATI_TORQUE_NOISE, description="white torque noise per internal sample, std per axis (0.05 % FS / 3)")
+    force_resolution: Force = Field(1.0 / ATI_COUNTS, ge=0.0, description="one force count (0: unquantised)")
+    torque_resolution: Torque = Field(1.0 / ATI_COUNTS, ge=0.0, description="one torque count (0: unquantised)")
+    low_pass: Frequency | None = Field(None, gt=0.0,
+                                       description="-3 dB cutoff of the firmware low-pass at the internal rate; "
+                                                   "null: no filter (ATI's power-on default)")
+    sensing_range: tuple[Force, Force, Force, Torque, Torque, Torque] = Field(
+        AXIA80_RANGE, description="calibrated range per axis; beyond it a sample is flagged saturated")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> AtiSensorOptions:
+        if any(v < 0.0 for v in (*self.force_noise, *self.torque_noise)):
+            raise ValueError("force_noise and torque_noise are standard deviations: none may be negative")
+        if any(v <= 0.0 for v in self.sensing_range):
+            raise ValueError("sensing_range: every axis's range must be above 0")
+        if self.low_pass is not None and self.low_pass >= 0.5 * self.sample_rate:
+            raise ValueError(f"low_pass ({self.low_pass:g} Hz) must lie below the Nyquist frequency of "
+                             f"sample_rate ({0.5 * self.sample_rate:g} Hz): the filter runs at the internal rate")
+        return self
+
+
+class AtiSensorModel:
+    """A fast ATI-class six-axis F/T sensor on the twin (defaults: an Ethernet Axia80-M20 at 7912 Hz over RDT).
+
+    - **internal rate** ``sample_rate``: sample n (from 1) is taken at t0 + (n − 1) / ``sample_rate``. The physics
+      resolves 1 ms (`physics.TIME_STEP`), so the true wrench is the same for every sample inside one step: each
+      sample in (t − 1 ms, t] gets the wrench of the step that ends at t (PyBullet's constraint force acts over
+      that step), its own noise draw and its own filter update. Rates above 1 kHz therefore average more noise
+      through a filter, as on the sensor, but carry no content above 500 Hz: the twin cannot exceed its step.
+    - **noise**: white, Gaussian, per axis and per internal sample (``force_noise``, ``torque_noise``): row n of
+      one stream of unit-normal draws from ``seed``, whatever is read when.
+    - **low-pass** (``low_pass``, off by default): a single-pole IIR at the internal rate,
+      y ← y + α (x − y), α = 1 − exp(−2π f_c / f_s). ATI gives cutoffs per rate but not the filter's order in the
+      pages cited; single-pole is this model's assumption.
+    - **resolution**: the output in whole counts (``force_resolution``, ``torque_resolution``).
+    - **delivery**: a read at time t gets the newest packet sent at or before t (packets every 1 / ``data_rate``,
+      or every internal sample); a packet sent at t_p carries the newest internal sample at least ``latency``
+      old, so the delivered sample is ``latency`` to ``latency`` + one internal period (+ one packet period) old.
+      It is stamped with its own sample time and numbered by its internal sample counter.
+    - **saturation**: a sample beyond ``sensing_range`` on any axis is flagged ``saturated``.
+
+    Cost: without the filter, and with the latency and a packet period inside one physics step (the defaults),
+    the delivered sample always lies in the step that ends at the read, so its truth is the wrench the world
+    computed for the read (``sample``'s ``wrench``) and the model needs nothing per step. Otherwise it reads the
+    world's wrench after every step (``world.post_step``) and keeps a ring of its outputs; both give the same
+    samples (tests/test_fast_sensor.py). Deterministic for a given ``seed``.
+    """
+
+    description = "ATI-class fast sensor model"
+
+    def __init__(self, world: SensedWorld, options: AtiSensorOptions, seed: int | None = None, *,
+                 per_step: bool | None = None) -> None:
+        self.world = world
+        self.options = o = options
+        self.rng = np.random.default_rng(0 if seed is None else int(seed))
+        self.rate = float(o.sample_rate)
+        self.period = 1.0 / self.rate
+        self._sigma = np.array([*o.force_noise, *o.torque_noise], dtype=float)
+        quantum = np.array([o.force_resolution] * 3 + [o.torque_resolution] * 3, dtype=float)
+        self._quantum = np.where(quantum > 0.0, quantum, 1.0)
+        self._quantise = quantum > 0.0
+        self._range = np.array(o.sensing_range, dtype=float)
+        self._alpha = (1.0 - math.exp(-2.0 * math.pi * float(o.low_pass) / self.rate)
+                       if o.low_pass is not None else 1.0)
+        self._packet = 1.0 / float(o.data_rate) if o.data_rate is not None else 0.0
+        reach = float(o.latency) + self._packet + self.period  # the oldest a delivered sample can be
+        #: True: the wrench is read after every physics step (a filter, or a sample older than one step).
+        self.per_step = (o.low_pass is not None or reach >= TIME_STEP) if per_step is None else bool(per_step)
+        # The unit-normal stream, drawn in blocks: row n − 1 is sample n's.
+        self._draws = np.empty((0, 6))
+        self._drawn = 0  # sample number of the block's first row, minus 1
+        # Ring of the latest internal outputs (per-step mode): the reach and two reads' steps.
+        self._size = math.ceil((reach + 3.0 * TIME_STEP) * self.rate) + 16
+        self._wrench = np.zeros((self._size, 6))
+        self._t0 = world.time
+        self._taken = 0  # per-step mode: internal samples computed
+        self._state: Array | None = None  # the filter's state
+        self._first = world.read_reaction()  # the truth at t0, for sample 1
+        self.delivered_time = world.time
+        self.delivered_seq = 0
+        if self.per_step:
+            self._take(self._first, 1)
+            world.post_step.append(self._after_step)
+
+    @property
+    def samples(self) -> int:
+        """Internal samples taken by now: those with a time at or before the world's."""
+        return math.floor((self.world.time - self._t0) * self.rate + 1e-9) + 1
+
+    def sample_time(self, number: int) -> float:
+        """When internal sample ``number`` (from 1) was taken (world time, s)."""
+        return self._t0 + (number - 1) * self.period
+
+    def _noise(self, first: int, n: int) -> Array:
+        """Noise rows of samples ``first`` … ``first + n − 1`` (not before those asked for last)."""
+        end = first - 1 + n
+        if end > self._drawn + len(self._draws):
+            keep = self._draws[max(0, first - 1 - self._drawn):]
+            drop = len(self._draws) - len(keep)
+            more = end - self._drawn - len(self._draws)
+            self._draws = np.vstack([keep, self.rng.standard_normal((max(more, _BLOCK), 6))])
+            self._drawn += drop
+        i = first - 1 - self._drawn
+        rows: Array = self._draws[i:i + n] * self._sigma
+        return rows
+
+    def _counts(self, x: Array) -> Array:
+        q = self._quantum
+        out: Array = np.where(self._quantise, np.round(x / q) * q, x)
+        return out
+
+    # --- per-step mode: the 1 kHz hook ------------------------------------------------------------------
+    def _after_step(self) -> None:
+        due = self.samples
+        if due > self._taken:
+            self._take(self.world.read_reaction(), due - self._taken)
+
+    def _take(self, truth: Array, n: int) -> None:
+        x = truth + self._noise(self._taken + 1, n)
+        if self._alpha < 1.0:
+            y = self._state if self._state is not None else x[0]
+            a = self._alpha
+            for i in range(n):
+                y = y + a * (x[i] - y)
+                x[i] = y
+            self._state = y.copy()
+        x = self._counts(x)
+        for i in range(n):
+            self._wrench[(self._taken + i) % self._size] = x[i]
+        self._taken += n
+
+    # --- delivery (SensorModel protocol) ----------------------------------------------------------------
+    def sample(self, wrench: Array, time: float, seq: int) -> WrenchSample:
+        """The sample the newest packet at ``time`` carries (see the class doc). ``wrench`` is the true wrench at
+        ``time`` (the world's, computed for this read); ``seq`` is unused."""
+        o = self.options
+        sent = time
+        if o.data_rate is not None:
+            sent = self._t0 + math.floor((time - self._t0) * float(o.data_rate) + 1e-9) / float(o.data_rate)
+        number = math.floor((sent - float(o.latency) - self._t0) * self.rate + 1e-9) + 1
+        if self.per_step:
+            number = max(min(number, self._taken), self._taken - self._size + 1, 1)
+            w = self._wrench[(number - 1) % self._size].copy()
+        else:
+            number = max(min(number, self.samples), self.delivered_seq, 1)
+            truth = self._first if number == 1 else wrench
+            w = self._counts(truth + self._noise(number, 1)[0])
+        stamp = self.sample_time(number)
+        self.delivered_time, self.delivered_seq = stamp, number
+        saturated = bool(np.any(np.abs(w) > self._range))
+        return WrenchSample(w, stamp=stamp, seq=number, saturated=saturated)

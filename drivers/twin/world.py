@@ -16,7 +16,9 @@ wrench the tool exerts on the sensor, torque about the sensor origin. At rest th
 (pointing along gravity) and c × m·g; a surface pushing up on the tool shows as a force against the weight.
 PyBullet's joint reaction of the fixed joint is the opposite (what the parent exerts on the child) and is
 expressed in the child's *inertial* frame, so the sensor link is massless with its inertial frame at its link
-frame (= the sensor frame), and the world negates the reaction. See `read_reaction` for what was measured.
+frame (= the sensor frame), and the world negates the reaction. See `joint_reaction` for what was measured. In
+the lug scene the prismatic fingers' joint-limit and motor rows corrupt that reaction, so the wrench there is the
+payload's Newton-Euler balance (`PayloadBalance`: contacts, weight, inertia of palm and fingers).
 """
 
 from __future__ import annotations
@@ -52,6 +54,72 @@ def _frame(d: dict[str, Any] | None) -> Array:
     xyz = d.get("xyz", (0.0, 0.0, 0.0))
     rpy = d.get("rpy", (0.0, 0.0, 0.0))
     return spatial.transform(spatial.rpy(*rpy), np.asarray(xyz, dtype=float))
+
+
+class PayloadBalance:
+    """The wrist wrench as the Newton-Euler balance of everything below the sensor's joint (the lug scene).
+
+    The wrench the payload exerts on the sensor is what acts on it less what its motion takes: for each payload link
+    (the palm and the two fingers) the contact forces PyBullet reports on it (normal and both friction directions,
+    at their points), its weight m·g at its COM, less m·a of its COM and I·α + ω × I·ω, all summed about the sensor
+    origin and expressed in the sensor frame. At rest that is the weight and the contacts, whatever holds the
+    fingers. a and α are the change of the links' COM velocities over the last physics step (PyBullet's integrator
+    is semi-implicit Euler, so that difference is the acceleration it used); `after_step` records them after every
+    step. What this leaves out: forces applied with ``applyExternalForce`` (nothing in the lug scene does) and the
+    joint damping of the finger joints (0 in `puma_urdf`).
+    """
+
+    def __init__(self, p: Any, client: int, robot: int, links: tuple[int, ...], steps: Callable[[], int]) -> None:
+        self.p, self.client, self.robot = p, client, robot
+        self.links = list(links)
+        self.mass = np.array([p.getDynamicsInfo(robot, k, physicsClientId=client)[0] for k in self.links])
+        self.inertia = np.array([p.getDynamicsInfo(robot, k, physicsClientId=client)[2] for k in self.links])
+        self.steps = steps
+        self._records: list[tuple[int, Array, Array]] = []  # (step, COM velocities, angular velocities), ≤ 2
+
+    def _state(self) -> tuple[Array, Array, Array, list[Array]]:
+        """COM positions, COM velocities, angular velocities (n × 3, base frame) and the inertial frames' rotations."""
+        states = self.p.getLinkStates(self.robot, self.links, computeLinkVelocity=1, computeForwardKinematics=1,
+                                      physicsClientId=self.client)
+        com = np.array([s[0] for s in states], dtype=float)
+        v = np.array([s[6] for s in states], dtype=float)
+        w = np.array([s[7] for s in states], dtype=float)
+        rot = [np.reshape(self.p.getMatrixFromQuaternion(s[1]), (3, 3)) for s in states]
+        return com, v, w, rot
+
+    def after_step(self) -> None:
+        """Record the links' velocities after a physics step."""
+        _, v, w, _ = self._state()
+        self._records = [*self._records[-1:], (self.steps(), v, w)]
+
+    def wrench(self) -> Array:
+        """The wrench the payload exerts on the sensor now (N, N·m, sensor frame, torque about its origin)."""
+        p, cid, robot = self.p, self.client, self.robot
+        com, v, w, rot = self._state()
+        now = self.steps()
+        before = [r for r in self._records if r[0] < now]  # the state after the previous physics step
+        a = np.zeros_like(v)
+        alpha = np.zeros_like(w)
+        if before:
+            _, v0, w0 = before[-1]
+            a, alpha = (v - v0) / TIME_STEP, (w - w0) / TIME_STEP
+        s = p.getLinkState(robot, puma_urdf.SENSOR_LINK, computeForwardKinematics=True, physicsClientId=cid)
+        R = np.reshape(p.getMatrixFromQuaternion(s[5]), (3, 3))
+        origin = np.asarray(s[4], dtype=float)
+        gravity = np.array([0.0, 0.0, GRAVITY])
+        force = np.zeros(3)
+        torque = np.zeros(3)
+        for i, link in enumerate(self.links):
+            f = self.mass[i] * (gravity - a[i])
+            inertia = rot[i] @ np.diag(self.inertia[i]) @ rot[i].T
+            force += f
+            torque += np.cross(com[i] - origin, f) - inertia @ alpha[i] - np.cross(w[i], inertia @ w[i])
+            for c in p.getContactPoints(bodyA=robot, linkIndexA=link, physicsClientId=cid):
+                fc = c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
+                force += fc
+                torque += np.cross(np.asarray(c[5]) - origin, fc)
+        out: Array = np.concatenate([R.T @ force, R.T @ torque])
+        return out
 
 
 class TwinWorld:
@@ -106,6 +174,7 @@ class TwinWorld:
         scene = self.sensor_options.scene
         self.fingers: FingerGeometry | None = None
         self.jaws: Jaws | None = None
+        self._payload: PayloadBalance | None = None
         if scene.name == "lug":
             try:
                 self.fingers = finger_geometry(scene.lug, float(self.gripper_options.stroke))
@@ -132,6 +201,9 @@ class TwinWorld:
             # Where the valve's rest state puts them, held on that stop until the gripper driver drives them.
             self.jaws = Jaws(p, cid, self.robot, self.fingers, self.gripper_options.rest)
         p.enableJointForceTorqueSensor(self.robot, puma_urdf.FT_JOINT, True, physicsClientId=cid)
+        if self.fingers is not None:
+            self._payload = PayloadBalance(p, cid, self.robot, (puma_urdf.TOOL_LINK, *puma_urdf.FINGER_LINKS),
+                                           lambda: self._steps)
         self.tool_start = spatial.transform(spatial.rot_x(math.pi), np.asarray(self.arm_options.start_xyz))
         try:
             self.q_start = puma560.ikine(self.tool_start @ spatial.inverse(self.E), self.arm_options.configuration)
@@ -212,12 +284,23 @@ class TwinWorld:
             self._steps += 1
             for hook in self.post_step:
                 hook()
+            if self._payload is not None:
+                self._payload.after_step()
         self.wrench = self.read_reaction()
         self.seq += 1
 
     # --- measurements -----------------------------------------------------------------------------------
     def read_reaction(self) -> Array:
-        """The wrist wrench now (N, N·m), sensor frame, as the sensor reports it (see the module doc).
+        """The wrist wrench now (N, N·m), sensor frame, as the sensor reports it (see the module doc): the fixed
+        joint's reaction (`joint_reaction`), or with the lug scene's prismatic fingers, where that reaction is
+        wrong, the payload's Newton-Euler balance (`PayloadBalance`)."""
+        if self._payload is not None:
+            return self._payload.wrench()
+        return self.joint_reaction()
+
+    def joint_reaction(self) -> Array:
+        """PyBullet's reaction of the sensor's fixed joint, negated: the wrist wrench where no joint moves below
+        the sensor (N, N·m, sensor frame).
 
         PyBullet (3.2.7, multibody, default ``jointFeedbackMode``) reports a fixed joint's reaction as the
         wrench the parent exerts on the child, expressed in the child link's *inertial* frame with the torque
@@ -230,6 +313,13 @@ class TwinWorld:
         came out rotated into that frame and the torque about its origin (the confusion of bullet3 #3204),
         which is why the sensor link is massless. The doubled reaction torque of bullet3 #2966 (a joint under
         TORQUE_CONTROL) does not reproduce in 3.2.7, and the servos here use POSITION_CONTROL anyway.
+
+        Below a *prismatic* joint (the lug scene's fingers) it is wrong: the joint limit and velocity motor rows
+        that hold a finger along its axis enter the reaction's constraint pass as link forces of their own (rows
+        of the multibody's joint-space constraints), and a load along the finger's axis then comes out at 0 to
+        3 times its size depending on how the solver split it between the rows (measured: 5 N along a finger
+        locked on its stop read 0 N in one hold and 15.5 N in the next, 7.1 N held by its motor; friction on the
+        feet read 4-5 N and 0.1 N·m off). `read_reaction` then uses `PayloadBalance` instead.
         """
         state = self.p.getJointState(self.robot, puma_urdf.FT_JOINT, physicsClientId=self.client)
         return -np.asarray(state[2], dtype=float)

@@ -34,6 +34,9 @@ class Tick:
     measured period (s); ``wrench`` is the processed wrench (fx, fy, fz, tx, ty, tz; N, N·m) in the motion's
     frame M, torques about M's origin; ``p`` and ``r`` are the motion's accumulated translation (m) and
     rotation vector (rad) in M so far; ``gripper_opening`` is the finger opening (m) when known.
+    ``p_measured`` is where the arm says the tool is, as a translation in M from the motion's start (m), given to
+    motions whose ``wants_measured`` is true (else None); ``sample_age`` is how old the F/T sample is (s, the
+    sensor's time base; NaN when unknown) and ``new_sample`` whether it is a new one (its sequence number moved).
     """
 
     index: int
@@ -42,6 +45,9 @@ class Tick:
     p: Array
     r: Array
     gripper_opening: float | None = None
+    p_measured: Array | None = None
+    sample_age: float = math.nan
+    new_sample: bool = True
 
 
 @dataclass(slots=True)
@@ -99,6 +105,8 @@ class Motion(ABC):
     """
 
     name: str = "motion"
+    #: Whether the session is to give the motion the measured tool position (`Tick.p_measured`) every tick.
+    wants_measured: bool = False
 
     def __init__(self, max_ticks: int, frame: Array | None = None) -> None:
         if max_ticks < 1:

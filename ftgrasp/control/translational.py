@@ -35,6 +35,16 @@ most that fraction of ΔP, i.e. δF ≤ −(1 − stall_fraction)·F_thr. Withou
 overshoot is approached geometrically — δF tends to −F_thr but never reaches it — and only the tick budget
 ends the motion; with latency or noise (the testbed overshot by ~500 %) the threshold is crossed.
 
+Speed schedule (``schedule``, `ApproachSchedule`; ftgrasp's, not the thesis's). The thesis moved at one speed
+from the start to the contact. With a schedule the nominal increment is no longer fixed: the tool moves at
+``free_speed`` while the part cannot be near (short of ``slow_from``, the near edge of the band the fixture's
+position is known within), slows at ``deceleration`` on the way to that edge, and crosses the band at the contact
+speed `ftgrasp.control.contact.ContactBudget.speed` picks for the peak budget from what the motion has measured
+on the way: the sensor samples' age, the filtering's ramp lag it is told (``filter_delay``), the arm's following
+lag (the setpoint's lead over the measured tool, over the speed), the detector's threshold and the stiffness.
+A ``detector`` (`ContactDetector`) declares contact on a significant rise of the force along u before the level
+threshold. The contact's evidence gives the speed, the delays, the stiffness and the predicted peak.
+
 Buffers: the arrays in the returned `Step` belong to the motion and are rewritten on the next call; copy them
 to keep them.
 """
@@ -42,17 +52,45 @@ to keep them.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ftgrasp.control.base import Array, Finished, Motion, Step, Tick, fraction, positive, unit_vector
+from ftgrasp.control.contact import ContactBudget, ContactDetector
 
 if TYPE_CHECKING:
     from ftgrasp.profile import ApproachSettings
 
-__all__ = ["TranslationalAccommodation"]
+__all__ = ["ApproachSchedule", "TranslationalAccommodation"]
+
+
+@dataclass(frozen=True)
+class ApproachSchedule:
+    """Where and how fast to approach (see the module docstring): ``free_speed`` (m/s) short of ``slow_from`` (m
+    along u from the start), slowing at ``deceleration`` (m/s²) to the contact speed the ``budget`` picks; the
+    sensor's filtering adds ``filter_delay`` (s) to the measured sample age; ``arm_lag`` (s) is the arm's
+    following lag assumed until the motion has measured its own; ``sensing_delay`` (s), when given, replaces the
+    measured age and the filter delay."""
+
+    free_speed: float
+    slow_from: float
+    deceleration: float
+    budget: ContactBudget
+    filter_delay: float = 0.0
+    arm_lag: float = 0.0
+    sensing_delay: float | None = None
+    #: The thesis's law under the same bookkeeping: ``free_speed`` all the way, nothing slowed (the evidence still
+    #: gives the delays and the peak predicted for that speed).
+    constant: bool = False
+
+    def __post_init__(self) -> None:
+        positive(self.free_speed, "free_speed")
+        positive(self.deceleration, "deceleration")
+        if not (math.isfinite(self.slow_from)):
+            raise ValueError(f"slow_from must be finite, got {self.slow_from!r}")
 
 
 class TranslationalAccommodation(Motion):
@@ -65,8 +103,12 @@ class TranslationalAccommodation(Motion):
     def __init__(self, direction: ArrayLike, increment: float, force_threshold: float, max_distance: float,
                  position_tolerance: float, max_ticks: int, frame: Array | None = None, *,
                  stall_fraction: float = 0.0, max_lateral_force: float = math.inf,
-                 lateral_key: str = "max_lateral_force") -> None:
+                 lateral_key: str = "max_lateral_force", schedule: ApproachSchedule | None = None,
+                 detector: ContactDetector | None = None) -> None:
         super().__init__(max_ticks, frame)
+        self.schedule = schedule
+        self.detector = detector
+        self.wants_measured = schedule is not None
         self.direction = unit_vector(direction, "direction")
         self.increment = positive(increment, "increment")
         self.force_threshold = positive(force_threshold, "force_threshold")
@@ -93,15 +135,164 @@ class TranslationalAccommodation(Motion):
         self.drive = self.increment                      # ΔP, shrunk near max_distance
         self.gain = self.drive / self.force_threshold    # K
         self.delta_force = 0.0                           # δF of the latest tick
+        self.speed = self.increment                      # the nominal increment of the latest tick (m)
+        self.peak = 0.0                                  # the largest pressing force seen (N)
+        self._age_sum = 0.0
+        self._age_n = 0
+        self._lead: float | None = None  # the setpoint's lead on the measured tool along u (m), smoothed
+        self._cruise: tuple[float, float] | None = None  # (free speed, its steady lead)
+        self._brake: tuple[float, float, float] | None = None  # braking from it: (speed, lead before, least since)
+        self._stop_lag: float | None = None  # the overtravel per unit of speed braking showed (s)
+        self._pending: Finished | None = None  # the contact, ended after the braking tick
+        self._at_contact: dict[str, float] | None = None
+        self._prev_speed = 0.0
+        self._steady = 0
+        self.contact_speed: float | None = None          # the band's speed (m/s) once the schedule has chosen it
 
     @classmethod
     def from_settings(cls, settings: ApproachSettings, period: float, frame: Array | None = None, *,
-                      stall_fraction: float = 0.0) -> TranslationalAccommodation:
+                      stall_fraction: float = 0.0, schedule: ApproachSchedule | None = None,
+                      detector: ContactDetector | None = None) -> TranslationalAccommodation:
         """From the profile's ``motions.approach``: ΔP = speed × period."""
         return cls(settings.direction, settings.speed * positive(period, "period"), settings.force_threshold,
                    settings.max_distance, settings.position_tolerance, settings.max_ticks, frame,
                    stall_fraction=stall_fraction, max_lateral_force=settings.max_lateral_force,
-                   lateral_key="motions.approach.max_lateral_force")
+                   lateral_key="motions.approach.max_lateral_force", schedule=schedule, detector=detector)
+
+    @property
+    def f_init(self) -> Array:
+        """The force (3,) the approach started from: its contact forces are measured from it."""
+        return np.array(self._f_init, dtype=float)
+
+    # --- what the schedule measures on the way ---------------------------------------------------------
+    @property
+    def sample_age(self) -> float:
+        """The mean age of the samples so far (s; 0 before any)."""
+        return self._age_sum / self._age_n if self._age_n else 0.0
+
+    @property
+    def arm(self) -> tuple[float, float]:
+        """The arm's part of the peak as (lag τ_a s, offset c m): how far the tool goes on once the setpoint
+        stands still. τ_a is the overtravel per unit of speed the arm showed when the approach braked from its
+        free speed (the servo's stored lag: a tool that runs ahead of its setpoint after braking will run into
+        the part by as much after a stop); before any braking, the schedule's ``arm_lag``. c is |the setpoint's
+        lead on the measured tool along u| now, smoothed over a few ticks (a servo still unwinding)."""
+        lag = self._stop_lag if self._stop_lag is not None else (self.schedule.arm_lag if self.schedule else 0.0)
+        return lag, abs(self._lead) if self._lead is not None else 0.0
+
+    def delays(self) -> dict[str, float]:
+        """What the contact speed is chosen from: the samples' ``age`` (s; measured, or ``sensing_delay``), the
+        ``filter`` ramp lag (s), the arm's ``arm_lag`` (s) and ``arm_offset`` (m), and the ``period`` (s)."""
+        sch = self.schedule
+        if sch is None:
+            return {}
+        lag, offset = self.arm
+        age, filt = ((sch.sensing_delay, 0.0) if sch.sensing_delay is not None
+                     else (self.sample_age, sch.filter_delay))
+        return {"age": age, "filter": filt, "arm_lag": lag, "arm_offset": offset, "period": sch.budget.period}
+
+    def detect_force(self) -> float:
+        """The force (N) at which contact would be declared now: the detector's threshold, else the level's."""
+        if self.detector is not None and self.detector.ready:
+            return min(self.force_threshold, self.detector.threshold)
+        return self.force_threshold
+
+    def predicted_peak(self, speed: float, phase: float = 0.5, stiffness: float | None = None,
+                       seen: float | None = None, delays: dict[str, float] | None = None) -> float:
+        """The peak (N) `ContactBudget.peak` predicts for a contact now at ``speed``: a priori (the force it would
+        be declared at, ``phase`` of a tick), or from the force ``seen`` when it was declared (the tick's phase is
+        then in it). With a braking schedule the arm's stop lag is taken back by the brake, only its lead
+        remains."""
+        assert self.schedule is not None
+        d = self.delays() if delays is None else delays
+        lag = 0.0 if self._brakes else d["arm_lag"]
+        if seen is not None:
+            return self.schedule.budget.peak(speed, max(seen, 0.0), d["age"], d["filter"], lag, d["arm_offset"], 0.0,
+                                             stiffness)
+        return self.schedule.budget.peak(speed, d.get("detect_force", self.detect_force()), d["age"], d["filter"],
+                                         lag, d["arm_offset"], phase, stiffness)
+
+    @property
+    def at_contact(self) -> dict[str, float] | None:
+        """What the contact was predicted from, as it stood when contact was declared (`delays`, with
+        ``detect_force``, ``speed`` and ``seen``, the force read then); None before."""
+        return self._at_contact
+
+    @property
+    def _brakes(self) -> bool:
+        return self.schedule is not None and not self.schedule.constant
+
+    def _observe(self, tick: Tick) -> None:
+        if tick.new_sample and math.isfinite(tick.sample_age) and tick.sample_age >= 0.0:
+            self._age_sum += tick.sample_age
+            self._age_n += 1
+        if tick.p_measured is None:
+            return
+        ux, uy, uz = self._u
+        lead = ((tick.p[0] - tick.p_measured[0]) * ux + (tick.p[1] - tick.p_measured[1]) * uy
+                + (tick.p[2] - tick.p_measured[2]) * uz)
+        if not math.isfinite(lead):
+            return
+        self._lead = lead if self._lead is None else self._lead + 0.5 * (lead - self._lead)
+        v = self._prev_speed
+        if self._brake is None:
+            if self._steady >= 5 and self.schedule is not None and v >= 0.9 * self.schedule.free_speed:
+                self._cruise = (v, lead)  # the lead at the free speed, steady
+            elif self._cruise is not None and v < 0.9 * self._cruise[0]:
+                self._brake = (*self._cruise, lead)  # braking: (speed, lead before, least lead since)
+        else:
+            v0, lead0, least = self._brake
+            least = min(least, lead)
+            self._brake = (v0, lead0, least)
+            if v0 > v:
+                self._stop_lag = max(self._stop_lag or 0.0, (lead0 - least) / (v0 - v))
+
+    def _scheduled_speed(self, dist: float) -> float:
+        """The speed (m/s) for this tick: free, slowing toward the band, or the budget's contact speed."""
+        sch = self.schedule
+        assert sch is not None
+        if sch.constant:
+            self.contact_speed = sch.free_speed
+            return sch.free_speed
+        d = self.delays()
+        contact = sch.budget.speed(self.detect_force(), d["age"], d["filter"], 0.0, d["arm_offset"])  # it brakes
+        ahead = sch.slow_from - dist
+        if ahead <= 0.0:
+            self.contact_speed = contact
+            return contact
+        return min(sch.free_speed, math.sqrt(contact * contact + 2.0 * sch.deceleration * ahead))
+
+    def _contact_evidence(self) -> dict[str, Any]:
+        sch = self.schedule
+        if sch is None:
+            return {}
+        d = self.delays()
+        v = self._prev_speed
+        self._at_contact = {**d, "detect_force": self.detect_force(), "speed": v, "seen": -self.delta_force}
+        return {"speed_at_contact": v, "contact_speed": self.contact_speed,
+                "predicted_peak": self.predicted_peak(v, 0.5), "predicted_peak_worst": self.predicted_peak(v, 1.0),
+                "predicted_peak_at_contact": self.predicted_peak(v, seen=-self.delta_force),
+                "detect_force": self.detect_force(), "peak_budget": sch.budget.peak_force,
+                "stiffness": sch.budget.stiffness, "stiffness_source": sch.budget.stiffness_source,
+                "delays_ms": {"sample_age": round(d["age"] * 1e3, 3), "filter": round(d["filter"] * 1e3, 3),
+                              "arm_lag": round(d["arm_lag"] * 1e3, 3), "period": round(d["period"] * 1e3, 3)},
+                "arm_offset_mm": round(d["arm_offset"] * 1e3, 4)}
+
+    def _contact(self, end: Finished) -> Step | Finished:
+        """Contact: with a budget schedule, brake first — one tick that steps the setpoint back by the overtravel
+        the arm is expected to add (its stop lag × the speed), then the contact's `Finished` on the next tick."""
+        sch = self.schedule
+        if sch is None or sch.constant:
+            return end
+        back = self.arm[0] * self._prev_speed
+        if back <= 0.0:
+            return end
+        end.data["brake"] = back
+        self._pending = end
+        ux, uy, uz = self._u
+        self._dp[:] = (-back * ux, -back * uy, -back * uz)
+        self._dr[:] = (0.0, 0.0, 0.0)
+        return self._out
 
     def _step(self, tick: Tick) -> Step | Finished:
         w = tick.wrench.tolist()
@@ -117,8 +308,11 @@ class TranslationalAccommodation(Motion):
         lateral = math.sqrt(lx * lx + ly * ly + lz * lz)
         self.delta_force = dF
         self.lateral_force = lateral
+        self.peak = max(self.peak, -dF)
         px, py, pz = tick.p.tolist()
         dist = math.sqrt(px * px + py * py + pz * pz)
+        if self.schedule is not None:
+            self._observe(tick)
         if lateral >= self.max_lateral_force:
             return Finished(
                 f"lateral force {lateral:.1f} N across the approach, beyond {self.lateral_key} "
@@ -130,12 +324,27 @@ class TranslationalAccommodation(Motion):
                 f"pulled: force along the approach {dF:+.1f} N, beyond the contact threshold "
                 f"{self.force_threshold:.1f} N the other way (the tool is being pulled, not pressing)", False,
                 _ended(w, dF, lateral, dist, tick.index, [px, py, pz], failure="pull", limit=self.force_threshold))
+        if self._pending is not None:
+            return self._pending
         if dF <= -self.force_threshold or dF <= self._slow_limit:
-            return Finished("contact", True, _ended(w, dF, lateral, dist, tick.index, [px, py, pz]))
+            return self._contact(Finished("contact", True, _ended(w, dF, lateral, dist, tick.index, [px, py, pz],
+                                                                  detected_by="level", **self._contact_evidence())))
+        if self.detector is not None:
+            threshold = self.detector.threshold
+            if self.detector.update(-dF, tick.new_sample):
+                return self._contact(Finished("contact", True, _ended(
+                    w, dF, lateral, dist, tick.index, [px, py, pz], detected_by="force rise",
+                    rise=self.detector.rise, rise_threshold=threshold, **self._contact_evidence())))
         remaining = self.max_distance - dist
         if remaining < self.position_tolerance:
             return Finished("no contact", False, {"distance": dist, "delta_force": dF, "ticks": tick.index,
                                                   "wrench": w, "p": [px, py, pz]})
+        if self.schedule is not None:
+            v = self._scheduled_speed(dist)
+            self._steady = self._steady + 1 if abs(v - self._prev_speed) <= 0.02 * v else 0
+            self._prev_speed = v
+            self.drive = v * tick.dt
+            self.gain = self.drive / self.force_threshold
         if remaining < self.drive:
             self.drive = remaining
             self.gain = remaining / self.force_threshold

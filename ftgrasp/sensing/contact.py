@@ -315,7 +315,26 @@ class ContactEstimate:
     """The contact point from many static samples.
 
     ``point`` (3,) m in S (NaN when no point could be formed); ``covariance`` (3×3, m², in the surface's
-    tangent plane); ``std_mm``: √trace(covariance), the RMS radial uncertainty in mm; ``residual``: RMS torque
+    tangent plane): the repeatability of the fit, from its residuals. Uncertainties, mm, RMS radial (over the
+    tangent plane's two axes; a 2-D error is within 3 of them with ≥ 99 % probability for a Gaussian one):
+
+    - ``repeatability_mm``: √trace(covariance), what the noise of the samples leaves: another hold on the same
+      contact lands within it. It says nothing about whether the one-point-force model holds.
+    - ``model_mm``: the model-consistency term, √(``spread_mm``² + ``couple_mm``²): ``spread_mm`` is the spread of
+      the points fitted to consecutive sub-windows of the samples (their standard deviation: a centre of
+      pressure that drifts within the "moves" threshold, or a settling load, was at none of them for the whole
+      hold); ``couple_mm`` is √2·|couple| /
+      normal force, the shift in the tangent plane that an unmodelled couple as large as the one seen about the
+      force axis would cause across it (a couple across the force is indistinguishable from a moved point, so
+      the visible component stands in for the invisible two: friction couples of a patch contact, a sensor
+      torque offset that also twists). The couple term counts only its excess over the couple's standard
+      error; the spread is kept whole, so under noise alone it is about √`SUBWINDOWS` = 2 × the repeatability
+      and ``std_mm`` about √5 ≈ 2.2 × it (conservative: a drift of that size could not be told from noise).
+    - ``std_mm``: the accuracy to report, √(``repeatability_mm``² + ``model_mm``²). A systematic torque error
+      of the sensor that has no component along the force (a bias or calibration error across it) shifts the
+      point by |error| / normal force and shows in none of these: no wrench-only check can see it.
+
+    ``residual``: RMS torque
     residual of the point fit per component (N·m); ``ok``/``reason``: accepted, or why not, for people;
     ``kind``: what the contact is (`ContactKind`), for code to branch on; ``normal_force``: the mean force pressing
     into the surface (N); ``couple``: the mean torque about the force axis (N·m, 0 for a point force);
@@ -334,6 +353,16 @@ class ContactEstimate:
     normal_force: float = math.nan
     couple: float = math.nan
     checked: bool = False
+    repeatability_mm: float = math.nan
+    model_mm: float = math.nan
+    spread_mm: float = math.nan
+    couple_mm: float = math.nan
+
+
+#: Consecutive sub-windows the samples are split into for the spread term (``spread_mm``), when there are at least
+#: `SUBWINDOW_MIN` samples in each.
+SUBWINDOWS = 4
+SUBWINDOW_MIN = 3
 
 
 def _rejected(kind: ContactKind, reason: str, n: int, point: Array | None = None, **extra: float) -> ContactEstimate:
@@ -462,10 +491,20 @@ def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min
     couple = float(c.mean())
     base = {"normal_force": f_n, "couple": couple}
 
+    repeatability_mm = math.sqrt(max(float(np.trace(cov)), 0.0)) * 1e3
+    # The couple term counts only what the noise does not explain (the mean couple's standard error: σ̂ per
+    # component, inflated for correlation, over √N). The spread is kept whole: from four sub-windows its noise
+    # share (√4 × the repeatability) cannot be told from a drift of the same size.
+    spread_mm = _spread(F, T, p, B) * 1e3
+    se_couple = math.sqrt(sigma2 / n)
+    couple_mm = math.sqrt(2.0 * max(0.0, couple * couple - se_couple * se_couple)) / f_n * 1e3
+    model_mm = math.hypot(spread_mm, couple_mm)
+    std_mm = math.hypot(repeatability_mm, model_mm)
+
     def result(ok: bool, reason: str, checked: bool, kind: ContactKind = ContactKind.POINT) -> ContactEstimate:
-        return ContactEstimate(point=p, covariance=cov, std_mm=math.sqrt(max(float(np.trace(cov)), 0.0)) * 1e3,
-                               n_samples=n, residual=residual, ok=ok, reason=reason, kind=kind, checked=checked,
-                               **base)
+        return ContactEstimate(point=p, covariance=cov, std_mm=std_mm, n_samples=n, residual=residual, ok=ok,
+                               reason=reason, kind=kind, checked=checked, repeatability_mm=repeatability_mm,
+                               model_mm=model_mm, spread_mm=spread_mm, couple_mm=couple_mm, **base)
 
     off = surf.outside(p)
     if off:
@@ -499,6 +538,32 @@ def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min
                              f"noise {sigma_perp:.3g} N·m): the centre of pressure moved — a line or area "
                              "contact, or the tool slid", True, ContactKind.LINE_MOVES)
     return result(True, "", True)
+
+
+def _spread(F: Array, T: Array, p: Array, B: Array) -> float:
+    """Spread (m, RMS radial, sample standard deviation) of the points fitted to `SUBWINDOWS` consecutive
+    sub-windows of the samples, each one Gauss-Newton step from the whole fit's point ``p`` in its tangent plane
+    (exact on a plane); 0 with too few samples to split."""
+    n = len(F)
+    k = SUBWINDOWS
+    if n < k * SUBWINDOW_MIN:
+        return 0.0
+    points = []
+    for idx in np.array_split(np.arange(n), k):
+        Fk, Tk = F[idx], T[idx]
+        Mk = np.zeros((3, 3))
+        bk = np.zeros(3)
+        for f, t in zip(Fk, Tk, strict=True):
+            S = np.array([[0.0, -f[2], f[1]], [f[2], 0.0, -f[0]], [-f[1], f[0], 0.0]])
+            Mk += S.T @ S
+            bk -= S.T @ t
+        A = B.T @ Mk @ B
+        if abs(float(np.linalg.det(A))) < 1e-300:
+            return 0.0
+        points.append(p + B @ np.linalg.solve(A, B.T @ (bk - Mk @ p)))
+    P = np.array(points)
+    d = P - P.mean(axis=0)
+    return math.sqrt(float(np.sum(d * d)) / (k - 1))
 
 
 def _miss(surface: Surface, c0: Array, f: Array) -> str:

@@ -10,14 +10,17 @@ reported failed with the force before and after and the distance backed off."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ftgrasp.control.backdrive import Backdrive, BackOff
-from ftgrasp.control.translational import TranslationalAccommodation
+from ftgrasp.control.contact import ContactBudget, ContactDetector, ContactHold
+from ftgrasp.control.translational import ApproachSchedule, TranslationalAccommodation
 from ftgrasp.profile import Profile
+from ftgrasp.sensing.filters import make_filter
 from ftgrasp.session import Session
 
 
@@ -42,12 +45,62 @@ def finished(session: Session, step: str, ok: bool, reason: str, evidence: dict[
     return result
 
 
-def approach_motions(profile: Profile) -> tuple[TranslationalAccommodation, Backdrive]:
+def ramp_lag(profile: Profile) -> float:
+    """The ramp lag (s) of the profile's own wrench filter (`ftgrasp.sensing.filters.make_filter`): how far behind
+    a steadily rising force its output falls, measured by feeding it a ramp (0 without a filter)."""
+    period = profile.loop.period
+    f = make_filter(profile.filter, period)
+    if f is None:
+        return 0.0
+    out = np.zeros(6)
+    n = 400
+    for k in range(n):
+        f.update(np.full(6, float(k)), out)
+    return max(0.0, float(n - 1 - out[2])) * period
+
+
+def band_start(profile: Profile) -> float:
+    """How far along the approach the part may first be met (m): ``strategy.approach_height`` less the Z
+    tolerance and what a tilt within the X and Y tolerances adds out at ``strategy.contact_reach`` (the allowance
+    `ftgrasp.strategy.grasp.check_height` gives)."""
+    s = profile.strategy
+    tol = s.tolerances
+    rx, ry = s.contact_reach
+    return float(s.approach_height - tol.dz - rx * math.sin(tol.ry) - ry * math.sin(tol.rx))
+
+
+def approach_schedule(profile: Profile, session: Session | None = None) -> ApproachSchedule:
+    """The approach's speed schedule (`ApproachSchedule`): the profile's ``motions.approach``, the band from the
+    strategy (`band_start`), the sensor's declared filtering and the profile's own (`ramp_lag`), and the contact
+    stiffness a hold of this ``session`` has measured when ``motions.hold.learn_stiffness`` (else the profile's)."""
+    a, period = profile.motions.approach, profile.loop.period
+    stiffness, source = a.contact_stiffness, "profile"
+    if session is not None and session.contact_stiffness is not None and profile.motions.hold.learn_stiffness:
+        stiffness, source = session.contact_stiffness, "learned"
+    peak = a.peak_force if a.peak_force is not None else PEAK_RATIO * a.force_threshold
+    budget = ContactBudget(peak, stiffness, period, min(a.min_speed, a.speed), a.speed, stiffness_source=source)
+    declared = float(getattr(session.ft, "filter_delay", 0.0)) if session is not None else 0.0
+    constant = a.schedule == "constant"
+    return ApproachSchedule(a.speed if constant else a.free_speed, band_start(profile), profile.motions.move.acceleration,
+                            budget, filter_delay=declared + ramp_lag(profile), arm_lag=a.arm_lag,
+                            sensing_delay=a.sensing_delay, constant=constant)
+
+
+#: The peak budget when ``motions.approach.peak_force`` is null, as a multiple of the contact threshold.
+PEAK_RATIO = 1.75
+
+
+def approach_motions(profile: Profile, session: Session | None = None) -> tuple[TranslationalAccommodation, Backdrive]:
     """The approach and the backdrive of ``profile``, built together before either runs: a parameter a law
     refuses must not stop a sequence half-way, with the tool pressing on the part. The backdrive's pull limit is
-    the approach's contact threshold (a pull as large as a contact is the part holding the tool)."""
+    the approach's contact threshold (a pull as large as a contact is the part holding the tool). The approach
+    has its schedule (`approach_schedule`) and, with ``motions.approach.rate_detection``, a force-rise detector."""
     m, period = profile.motions, profile.loop.period
-    forward = TranslationalAccommodation.from_settings(m.approach, period, stall_fraction=m.approach.stall_fraction)
+    a = m.approach
+    detector = (ContactDetector(a.rate_sigmas, a.rate_floor, a.rate_window) if a.rate_detection else None)
+    forward = TranslationalAccommodation.from_settings(a, period, stall_fraction=a.stall_fraction,
+                                                       schedule=approach_schedule(profile, session),
+                                                       detector=detector)
     back = Backdrive.from_settings(m.backdrive, period, direction=m.approach.direction, reference_wrench=np.zeros(6),
                                    max_pull_force=m.approach.force_threshold)
     back_off_motion(profile)  # the relieve's fallback: refused here, before anything moves, if it would be
@@ -99,12 +152,62 @@ def relieve_contact(session: Session, back: Backdrive) -> StepResult:
     return finished(session, "relieve", False, reason, evidence)
 
 
+def contact_hold(session: Session, forward: TranslationalAccommodation, contact: Any, samples: int) -> ContactHold:
+    """The force-regulated hold (`ContactHold`) after ``forward`` made ``contact``: at ``motions.hold.force`` (the
+    approach's threshold when null), with the stiffness the approach assumed, waiting between its steps as long as
+    the approach measured a force takes to show (its sensing and arm delays, twice the filtering for a whole
+    window, and a tick to act), then collecting ``samples``."""
+    p = session.profile
+    m, period = p.motions, p.loop.period
+    target = m.hold.force if m.hold.force is not None else m.approach.force_threshold
+    d = forward.delays()
+    show = d.get("age", 0.0) + 2.0 * d.get("filter", 0.0) + d.get("arm_lag", 0.0)
+    wait = 1 + math.ceil(show / period - 1e-9)
+    stiffness = forward.schedule.budget.stiffness if forward.schedule is not None else m.approach.contact_stiffness
+    return ContactHold(m.approach.direction, target, stiffness, wait, m.hold.tolerance * target, samples,
+                       0.5 * p.limits.max_speed * period, math.ceil(m.hold.max_time / period) + samples + 1,
+                       min_force=m.level.min_force, f_init=forward.f_init)
+
+
+def hold_contact(session: Session, forward: TranslationalAccommodation, contact: Any,
+                 samples: int) -> tuple[StepResult, ContactHold, Any]:
+    """Run `contact_hold` after a contact; the approach's step is recorded with its peak (the approach's and the
+    hold's before it settled: the contact's transient), what was predicted for it, and the hold's result. A
+    stiffness the hold measured is kept on the session (`Session.contact_stiffness`) for later approaches."""
+    hold = contact_hold(session, forward, contact, samples)
+    held = session.run(hold)
+    if hold.learned is not None:
+        session.contact_stiffness = hold.learned
+    peak = max(forward.peak, hold.peak_stop)
+    evidence = {**dict(contact.data), "peak_force": peak,
+                "hold": {k: held.data.get(k) for k in ("force", "target", "peak_settle", "peak_hold", "settled_after",
+                                                         "ticks", "stiffness", "stiffness_learned", "moved",
+                                                         "samples")}}
+    at = forward.at_contact
+    if hold.learned is not None and at is not None:
+        # the same prediction with the stiffness the hold measured: what the model says, the prior aside
+        evidence["stiffness_measured"] = hold.learned
+        evidence["predicted_peak_measured_stiffness"] = forward.predicted_peak(at["speed"], 0.5, hold.learned,
+                                                                               delays=at)
+    if held.ok:
+        return finished(session, "approach", True, contact.reason, evidence), hold, held
+    reason = f"contact, then the hold did not settle: {held.data.get('note', held.reason)}"
+    return finished(session, "approach", False, reason, evidence), hold, held
+
+
 def approach(session: Session, relieve: bool = True) -> list[StepResult]:
-    """Bias, approach until contact, and (``relieve``) back off until the contact force has relieved. An approach
-    that failed on a force (across the approach or a pull) is relieved as well: it ended pressing on something."""
-    forward, back = approach_motions(session.profile)
+    """Bias, approach until contact, hold the contact without pushing on (`hold_contact`), and (``relieve``)
+    back off until the contact force has relieved. An approach that failed on a force (across the approach or a
+    pull) is relieved as well: it ended pressing on something."""
+    forward, back = approach_motions(session.profile, session)
     session.take_bias()
     contact = session.run(forward)
+    if contact.ok:
+        step, _, _ = hold_contact(session, forward, contact, 0)
+        results = [step]
+        if relieve or not step.ok:
+            results.append(relieve_contact(session, back))
+        return results
     results = [finished(session, "approach", contact.ok, contact.reason, dict(contact.data))]
     if not contact.ok and contact.data.get("failure") == "lateral":
         results.append(relieve_contact(session, back))

@@ -54,8 +54,8 @@ import numpy as np
 
 from ftgrasp.control.rotational import FlushAccommodation, RotationalAccommodation
 from ftgrasp.sensing.contact import estimate_contact, surface_from_settings
-from ftgrasp.session import Hold, Session
-from ftgrasp.strategy.approach import StepResult, approach_motions, finished, relieve_contact
+from ftgrasp.session import Session
+from ftgrasp.strategy.approach import StepResult, approach_motions, finished, hold_contact, relieve_contact
 
 #: The event `level` records when the held samples have identified the contact (whatever the estimate said).
 CONTACT_IDENTIFIED = "contact identified"
@@ -96,11 +96,21 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     returns ends the sequence there, before anything turns (the grasp checks where the contact was, 3.3)."""
     p = session.profile
     m, period = p.motions, p.loop.period
-    forward, back = approach_motions(p)
+    forward, back = approach_motions(p, session)
     settle = flush_motion(session)  # built before anything moves: a refused parameter must not stop half-way
     session.take_bias()
     contact = session.run(forward)
-    results = [finished(session, "approach", contact.ok, contact.reason, dict(contact.data))]
+    hold = None
+    if contact.ok:
+        # The contact held at the hold's force, not pushed on toward a setpoint inside the part; the samples for
+        # the contact point are the ones the hold collects once settled.
+        step, hold, held = hold_contact(session, forward, contact, m.level.samples)
+        results = [step]
+        if not held.ok:
+            results.append(relieve_contact(session, back))
+            return results
+    else:
+        results = [finished(session, "approach", contact.ok, contact.reason, dict(contact.data))]
     if not contact.ok and contact.data.get("failure") == "lateral":  # it ended pressing on a face: back off
         results.append(relieve_contact(session, back))
         return results
@@ -111,13 +121,12 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
             if not checked.ok:  # back off first: the tool must not be left pressing on the part
                 results.append(relieve_contact(session, back))
                 return results
-    if not contact.ok:
+    if not contact.ok or hold is None:
         return results
 
-    # The contact point from many static samples at contact (not one reading), in the tool frame S.
-    samples: list[np.ndarray] = []
-    session.run(Hold(m.level.samples), on_sample=lambda w, f: samples.append(session.pipeline.tool.copy()))
-    held = np.array(samples[2:])
+    # The contact point from many static samples at contact (not one reading), in the tool frame S: the hold's,
+    # taken once its force had settled (the hold's frame is S).
+    held = np.array(hold.collected)
     surface = surface_from_settings(p.tool.surface)
     estimate = estimate_contact(held, surface, min_force=m.level.min_force, max_friction=m.level.max_friction)
     torque = np.mean(held, axis=0)[3:5]
