@@ -55,7 +55,9 @@ PERIODS = {"28ms": ("twin", []), "2ms": ("twin-fast", [])}
 # Nothing closes on the block: the closing loop's gain against its stiffness is not checked (docs/envelope.md).
 BLOCK = ["drivers.ft.options.scene.name=block", "drivers.ft.options.scene.clearance=50 mm",
          "envelope.widen=[motions.grasp.force_gain]",
-         "strategy.approach_height=50 mm", "strategy.contact_reach=[0 mm, 0 mm]"]
+         "strategy.approach_height=50 mm", "strategy.contact_reach=[0 mm, 0 mm]",
+         # not told the block's stiffness: the stiffest the bench has (the schema's default), as a lab would assume
+         "motions.approach.contact_stiffness=3e6 N/m"]
 LAWS = {"thesis": ["motions.approach.schedule=constant", "motions.approach.rate_detection=false"],
         "ftgrasp": ["motions.approach.schedule=budget"]}
 

@@ -1,7 +1,8 @@
 """``ftgrasp check``: open every driver of a profile and report what it is and how it behaves, moving nothing.
 
 For the F/T sensor: its identity, the measured rate of new samples and the noise (standard deviation per axis)
-over a short window. For the arm and the gripper: their identity and the state they report; for the gripper also
+over a short window, the samples' age and the device's declared filtering, and their sum, the sensing delay the
+budget approach allows for (``motions.approach.sensing_delay``). For the arm and the gripper: their identity and the state they report; for the gripper also
 what it measures (`GripperCapabilities.describe`: end switches, and an opening readout or none). Actuators are
 configured but never activated, so no command can reach them. A simulated cell is advanced in real time while
 it is measured.
@@ -60,6 +61,13 @@ def measure_sensor(ft: ForceTorqueSensor, seconds: float, context: DriverContext
         "noise_std": [round(float(v), 4) for v in (w.std(axis=0) if len(w) > 1 else np.zeros(6))],
         "mean": [round(float(v), 3) for v in (w.mean(axis=0) if len(w) else np.zeros(6))],
         "age_ms_p99": round(float(np.percentile(ages, 99)) * 1e3, 2) if ages else None,
+        "filter_delay_ms": round(ft.filter_delay * 1e3, 2),
+        # What the budget approach allows for between a force at the tool and the sample that shows it: a loop
+        # reading at its own rate finds the newest sample on average half an interval older than when it came (the
+        # 5th percentile of the ages here, read every millisecond), plus the device's own filtering. A profile may
+        # give it as motions.approach.sensing_delay; without it the approach measures the age itself.
+        "sensing_delay_ms": (round((float(np.percentile(ages, 5)) + 0.5 / rate + ft.filter_delay) * 1e3, 2)
+                             if ages and rate > 0 else None),
     }
 
 

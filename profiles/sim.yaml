@@ -18,6 +18,11 @@ drivers:
 loop:
   clock: auto
 motions:
+  # The kinematic cell keeps the thesis's approach law (constant speed, contact at 50 FTU): its tests check the
+  # laws against closed-form numbers. The budget schedule and the force-rise detector run on the twin.
+  approach:
+    schedule: constant
+    rate_detection: false
   backdrive:
     speed: 1.8 mm/s
     max_ticks: 2000

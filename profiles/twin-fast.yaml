@@ -33,6 +33,11 @@ bias:
 motions:
   approach:
     max_ticks: 280000  # twin 20000 × 28 ms = 560 s
+    # A workaround, not a tick count: at contact the budget approach brakes in ONE tick by the arm's stop lag ×
+    # the speed (ftgrasp/control/translational.py, _contact): 29.5 ms × 3.4-3.6 mm/s = 0.10-0.11 mm, above
+    # limits.max_speed × 2 ms = 0.10 mm, a safety fault (1.4 mm at 28 ms). Capping the contact speed at 2.8 mm/s
+    # keeps the brake at 0.083 mm. Back to thesis.yaml's 3.6 mm/s once the brake is spread over ticks.
+    speed: 2.8 mm/s
     rate_window: 448   # 32 new samples: one a tick at 28 ms (the LORD's 83 Hz), 0.9 s; one a tick here too
   hold:
     max_ticks: 140000  # 10000 × 28 ms = 280 s (the hold's own limit is max_time, a time)

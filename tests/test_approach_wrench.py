@@ -37,7 +37,7 @@ def test_a_finger_run_along_a_face_is_a_named_failure_and_is_backed_off(tmp_path
     limit = 50 * FTU                  # motions.approach.max_lateral_force, FOR_THRESHOLD (App. A)
     assert not first.ok and first.evidence["failure"] == "lateral"
     assert first.evidence["lateral_force"] >= limit
-    assert first.reason.startswith("lateral force") and "motions.approach.max_lateral_force 69.5 N" in first.reason
+    assert "lateral force" in first.reason and "motions.approach.max_lateral_force 69.5 N" in first.reason
     assert first.evidence["distance"] < 0.050          # met above the lug's top: a face, not the top
     # relieved along the approach but pressed sideways, so the relieve backs off and says it failed
     relieve = steps[1]
@@ -61,8 +61,8 @@ def test_a_relieve_that_runs_out_of_ticks_fails_and_backs_off_to_a_safe_force(tm
     ev = relieve.evidence
     assert not relieve.ok and ev["backdrive_reason"] == "budget"
     assert ev["backdrive_distance"] == pytest.approx(536 * 0.0001e-3, rel=1e-9)
-    # the approach ends at 99 % of 50 FTU (approach.stall_fraction) or beyond; the backdrive takes off k·0.0536 mm
-    assert ev["force_before"] >= 0.99 * 50 * FTU - SIM_K * 0.0536 - 1e-6
+    # the contact is held at 50 FTU within motions.hold.tolerance (10 %); the backdrive takes off k·0.0536 mm
+    assert ev["force_before"] >= 0.9 * 50 * FTU - SIM_K * 0.0536 - 1e-6
     assert ev["force_after"] <= 8 * FTU
     # the spring: the force it took off needed at least (before − after)/k of backing (more with the sensor's lag),
     # and no more than motions.backdrive.back_off_distance (10 mm)

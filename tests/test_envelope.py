@@ -100,6 +100,25 @@ CASES: list[tuple[str, str, str, tuple[str, ...], str]] = [
     ("motions.approach.position_tolerance", "1.1 mm", "0.9 mm", (), "sim"),
     # ftgrasp's own (F): contact declared within 20 % of FOR_THRESHOLD at most.
     ("motions.approach.stall_fraction", "0.21", "0.19", (), "sim"),
+    # The budget schedule (twin: sim keeps the thesis's law). Free speed at most limits.max_speed's 50 mm/s
+    # default; the budget within the 695 N force bound (max_force raised to the bound to reach it).
+    ("motions.approach.free_speed", "51 mm/s", "49 mm/s", (), "twin"),
+    ("motions.approach.peak_force", "700 N", "690 N", ("limits.max_force=695 N",), "twin"),
+    # ftgrasp's own (F): a fixture between a 10 N/mm spring and 100 kN/mm (the arm then the softer part).
+    ("motions.approach.contact_stiffness", "9 kN/m", "11 kN/m", (), "twin"),
+    ("motions.approach.contact_stiffness", "1.1e8 N/m", "0.9e8 N/m", (), "twin"),
+    # ftgrasp's own (F): 0.01 mm/s crosses the lug's 19 mm band in half an hour.
+    ("motions.approach.min_speed", "0.009 mm/s", "0.011 mm/s", (), "twin"),
+    # As loop.max_sample_age (0.3 s: 3.6 mm/s for 0.3 s into 200 N/mm presses 216 N unseen); a 0.5 Hz servo.
+    ("motions.approach.sensing_delay", "310 ms", "290 ms", (), "twin"),
+    ("motions.approach.arm_lag", "310 ms", "290 ms", (), "twin"),
+    # Physics: 3 σ of Gaussian noise is crossed once in about 740 samples (two-sided 0.27 %), a false contact every
+    # 20 s at 28 ms; fewer sigmas is a false contact each few seconds.
+    ("motions.approach.rate_sigmas", "2.9", "3.1", (), "twin"),
+    # One whole 1 FTU count (§6.1.3): the least a reading can rise.
+    ("motions.approach.rate_floor", "1.3 N", "1.4 N", (), "twin"),
+    # ftgrasp's own (F): 10 × the 3 s default.
+    ("motions.hold.max_time", "31 s", "29 s", (), "twin"),
     # At least one whole 1 FTU count of relief (the sensor reads whole FTU, §6.1.3) ...
     ("motions.backdrive.force_threshold", "-0.9 FTU", "-1.1 FTU", (), "sim"),
     # ... at most the worst contact, 250 FTU (§6.5.2), and less than the contact it relieves.

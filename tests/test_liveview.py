@@ -100,7 +100,8 @@ def test_observers_see_every_recorded_tick(tmp_path: Path) -> None:
         np.testing.assert_allclose(w[:, k], log.columns[f"w_{axis}"], rtol=1e-5, atol=1e-12)  # logged to 6 digits
     np.testing.assert_allclose([i.t for i in seen], log.columns["t"], atol=1e-6)
     np.testing.assert_allclose([i.lateness_ms for i in seen], log.columns["lateness_ms"], atol=1e-4)
-    assert any(-i.wrench[2] > 60.0 for i in seen if i.motion == "approach")  # contact was seen
+    # contact was seen: the approach, then the hold at its force (the thesis law on the kinematic cell)
+    assert any(-i.wrench[2] > 60.0 for i in seen if i.motion in ("approach", "contact hold"))
 
 
 def test_an_observer_that_raises_is_removed_and_the_motion_finishes(tmp_path: Path) -> None:

@@ -52,7 +52,7 @@ def test_approach_stops_at_contact_with_the_spring_and_relieves(tmp_path: Path) 
     summary = json.loads((s.folder / "summary.json").read_text())
     assert summary["ok"] is True and summary["fault"] is None
     assert len(log) == sum(r["ticks"] for r in summary["motions"])
-    assert set(log.motion) == {"hold", "approach", "backdrive"}
+    assert set(log.motion) == {"hold", "approach", "contact hold", "backdrive"}
     assert summary["loop"]["overruns"] == 0
 
 

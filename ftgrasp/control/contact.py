@@ -48,14 +48,17 @@ __all__ = ["ContactBudget", "ContactDetector", "ContactHold", "window_time"]
 def window_time(detect_force: float, rate: float, filter_lag: float) -> float:
     """How long (s) after a touch a filtered reading of a force rising at ``rate`` (N/s) first shows
     ``detect_force`` (N), for a filter of ramp lag ``filter_lag`` (s): F_d / rate without a filter; with one, a
-    window of about twice its lag averages the ramp, so its output first rises as rate·t² / (4·lag) and then
-    trails the ramp by the lag: min(√(4·lag·F_d / rate), F_d / rate + lag)."""
+    window of about twice its lag L averages the ramp, so its output rises as rate·t² / (4L) while the window
+    fills (up to rate·L at t = 2L) and trails the ramp by L after: √(4·L·F_d / rate) for F_d ≤ rate·L, else
+    F_d / rate + L."""
     if rate <= 0.0:
         return math.inf
     direct = detect_force / rate
     if filter_lag <= 0.0:
         return direct
-    return min(math.sqrt(4.0 * filter_lag * detect_force / rate), direct + filter_lag)
+    if detect_force <= rate * filter_lag:
+        return math.sqrt(4.0 * filter_lag * detect_force / rate)
+    return direct + filter_lag
 
 
 @dataclass(frozen=True)
@@ -203,8 +206,9 @@ class ContactHold(Motion):
     ``stiffness`` (N/m) is the first guess of the contact stiffness, ``wait`` the ticks a move takes to show in
     the samples (≥ 1), ``tolerance`` (N) the band that counts as settled, ``samples`` the ticks collected once
     settled (`collected`, the wrenches in the motion frame), ``max_step`` (m) the most the setpoint moves in a
-    tick, ``f_init`` the force (3,) the approach started from. Ends "held" (ok) after the samples, or "unsettled"
-    (not ok) when ``max_ticks`` pass first; the contact counted lost when the force stays under ``min_force``.
+    tick, ``f_init`` the force (3,) the approach started from. Ends "held" (ok) after the samples, "budget" (not
+    ok) when ``max_ticks`` pass first (the contact counted lost when the force stays under ``min_force``), or a
+    named "lateral" failure when the force across u reaches ``max_lateral_force``.
     """
 
     name = "contact hold"
@@ -212,7 +216,8 @@ class ContactHold(Motion):
 
     def __init__(self, direction: ArrayLike, target: float, stiffness: float, wait: int, tolerance: float,
                  samples: int, max_step: float, max_ticks: int, *, min_force: float = 0.0,
-                 f_init: ArrayLike | None = None, frame: Array | None = None) -> None:
+                 f_init: ArrayLike | None = None, frame: Array | None = None, max_lateral_force: float = math.inf,
+                 lateral_key: str = "max_lateral_force") -> None:
         super().__init__(max_ticks, frame)
         self.u = unit_vector(direction, "direction")
         self.target = positive(target, "target")
@@ -224,6 +229,8 @@ class ContactHold(Motion):
         self.max_step = positive(max_step, "max_step")
         self.min_force = float(min_force)
         self.f_init = np.zeros(3) if f_init is None else np.asarray(f_init, dtype=float).reshape(3)
+        self.max_lateral_force = float(max_lateral_force)
+        self.lateral_key = lateral_key
         self.collected: list[Array] = []
         self.peak_stop = 0.0  # the largest pressing force until the first move shows: the approach's transient
         self.peak_settle = 0.0  # the largest pressing force before settling
@@ -257,6 +264,12 @@ class ContactHold(Motion):
 
     def _step(self, tick: Tick) -> Step | Finished:
         f = self._pressing(tick)
+        d = tick.wrench[:3] - self.f_init
+        lateral = float(np.linalg.norm(d + f * self.u))
+        if lateral >= self.max_lateral_force:
+            return Finished(f"lateral force {lateral:.1f} N across the approach while holding, beyond "
+                            f"{self.lateral_key} {self.max_lateral_force:.1f} N (a face pressed sideways)", False,
+                            {**self._data(tick, f), "failure": "lateral", "lateral_force": lateral})
         if self._first_move is None or tick.index <= self._first_move + self.wait:
             self.peak_stop = max(self.peak_stop, f)
         if self.settled_at is None:
@@ -280,7 +293,7 @@ class ContactHold(Motion):
                     self.learned = min(max(k, 0.01 * self.prior_stiffness), 10.0 * self.prior_stiffness)
                     self.stiffness = self.learned
             error = f - self.target
-            if abs(error) <= self.tolerance and self.learned is not None:
+            if abs(error) <= 0.5 * self.tolerance and self.learned is not None:  # settled well inside the band
                 self.settled_at = tick.index
                 return self._move(0.0)
             if self._first_move is None and f > 0.75 * self.target:
@@ -295,16 +308,19 @@ class ContactHold(Motion):
                 self._pending = 0.0
                 self._moved_at = tick.index
             return out
-        # settled: collect, and keep the force at the target with a slow integral (gain 0.3 / wait per tick)
+        # settled: collect, and keep the force at the target with an integral of gain 0.5 / wait per tick (a third
+        # of the gain at which a loop read `wait` ticks late turns unstable, 2 sin(π / (4·wait + 2)))
         self.peak_hold = max(self.peak_hold, f)
         if len(self.collected) >= self.samples:
             return Finished("held", True, self._data(tick, f))
         self.collected.append(tick.wrench.copy())
-        gain = 0.3 / (self.wait * self.stiffness)
+        gain = 0.5 / (self.wait * self.stiffness)
         return self._move(-(f - self.target) * gain)
 
     def _data(self, tick: Tick, force: float) -> dict[str, Any]:
-        return {"force": force, "target": self.target, "peak_stop": self.peak_stop, "peak_settle": self.peak_settle,
+        held = [-float((w[:3] - self.f_init) @ self.u) for w in self.collected]
+        return {"force": force, "force_mean": float(np.mean(held)) if held else None, "target": self.target,
+                "peak_stop": self.peak_stop, "peak_settle": self.peak_settle,
                 "peak_hold": self.peak_hold,
                 "settled_after": self.settled_at, "ticks": tick.index, "stiffness": self.stiffness,
                 "stiffness_learned": self.learned, "moved": float(tick.p @ self.u), "samples": len(self.collected)}

@@ -332,6 +332,12 @@ class TranslationalAccommodation(Motion):
         if self.detector is not None:
             threshold = self.detector.threshold
             if self.detector.update(-dF, tick.new_sample):
+                if lateral >= -dF:  # more than 45° off the approach: a face met sideways, not the part ahead
+                    return Finished(
+                        f"lateral force {lateral:.1f} N across the approach against {-dF:.1f} N along it when the"
+                        " force rose (a face met sideways, not a contact ahead)", False,
+                        _ended(w, dF, lateral, dist, tick.index, [px, py, pz], failure="lateral",
+                               limit=self.max_lateral_force, detected_by="force rise"))
                 return self._contact(Finished("contact", True, _ended(
                     w, dF, lateral, dist, tick.index, [px, py, pz], detected_by="force rise",
                     rise=self.detector.rise, rise_threshold=threshold, **self._contact_evidence())))

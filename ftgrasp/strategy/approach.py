@@ -166,7 +166,8 @@ def contact_hold(session: Session, forward: TranslationalAccommodation, contact:
     stiffness = forward.schedule.budget.stiffness if forward.schedule is not None else m.approach.contact_stiffness
     return ContactHold(m.approach.direction, target, stiffness, wait, m.hold.tolerance * target, samples,
                        0.5 * p.limits.max_speed * period, math.ceil(m.hold.max_time / period) + samples + 1,
-                       min_force=m.level.min_force, f_init=forward.f_init)
+                       min_force=m.level.min_force, f_init=forward.f_init,
+                       max_lateral_force=m.approach.max_lateral_force, lateral_key="motions.approach.max_lateral_force")
 
 
 def hold_contact(session: Session, forward: TranslationalAccommodation, contact: Any,
@@ -180,7 +181,8 @@ def hold_contact(session: Session, forward: TranslationalAccommodation, contact:
         session.contact_stiffness = hold.learned
     peak = max(forward.peak, hold.peak_stop)
     evidence = {**dict(contact.data), "peak_force": peak,
-                "hold": {k: held.data.get(k) for k in ("force", "target", "peak_settle", "peak_hold", "settled_after",
+                "hold": {k: held.data.get(k) for k in ("force", "force_mean", "target", "peak_settle", "peak_hold",
+                                                         "settled_after",
                                                          "ticks", "stiffness", "stiffness_learned", "moved",
                                                          "samples")}}
     at = forward.at_contact
@@ -191,6 +193,9 @@ def hold_contact(session: Session, forward: TranslationalAccommodation, contact:
                                                                                delays=at)
     if held.ok:
         return finished(session, "approach", True, contact.reason, evidence), hold, held
+    if held.data.get("failure") == "lateral":
+        evidence.update(failure="lateral", lateral_force=held.data["lateral_force"])
+        return finished(session, "approach", False, f"contact, then {held.reason}", evidence), hold, held
     reason = f"contact, then the hold did not settle: {held.data.get('note', held.reason)}"
     return finished(session, "approach", False, reason, evidence), hold, held
 
