@@ -2,10 +2,10 @@
 
 For the F/T sensor: its identity, the measured rate of new samples and the noise (standard deviation per axis)
 over a short window, the samples' age and the device's declared filtering, and their sum, the sensing delay the
-budget approach allows for (``motions.approach.sensing_delay``). For the arm and the gripper: their identity and the state they report; for the gripper also
-what it measures (`GripperCapabilities.describe`: end switches, and an opening readout or none). Actuators are
-configured but never activated, so no command can reach them. A simulated cell is advanced in real time while
-it is measured.
+budget approach allows for (``motions.approach.sensing_delay``). For the arm and the gripper: their identity and
+the state they report; for the gripper also what it measures (`GripperCapabilities.describe`: end switches, and
+an opening readout or none). Actuators are configured but never activated, so no command can reach them. A
+simulated cell is advanced in real time while it is measured.
 """
 
 from __future__ import annotations

@@ -1,12 +1,14 @@
 # The twin with a fast wrist sensor and a 2 ms loop: an ATI-class sensor (drivers.ft.options.model: ati, an
-# Ethernet Axia80-M20 at 7912 Hz inside, 288 us RDT latency; drivers/twin/sensor_model.py AtiSensorModel, with its
+# Ethernet Axia at 7912 Hz inside, 288 us RDT latency; drivers/twin/sensor_model.py AtiSensorModel, with its
 # sources) read every 2 ms instead of the testbed's LORD sensor every 28 ms. Everything else is twin.yaml's.
 #
 # Every parameter counted in ticks is set so that it spans the same time as in twin.yaml (through thesis.yaml and
 # the schema's defaults) at 28 ms: N ticks there are 14 N here. Rates per second (speeds, stopped_speed) and the
 # laws written per period (approach, backdrive, level: increment = speed × period) scale by themselves; the gains
 # written per tick (motions.grasp, motions.force_feedback) do not, and are 2/28 of theirs here, so that the arm
-# moves as fast per newton as it did: the same loop in continuous time.
+# moves as fast per newton as it did: the same loop in continuous time (on the lug, --seed 1/2/3, the closing
+# peaks 127/147/129 N against 122/142/129 N at 28 ms; thesis.yaml's gains unscaled, 14 times faster per second,
+# also grasp at 2 ms, with 69/82/72 N, in a third of the ticks).
 extends: twin
 name: twin-fast
 description: the PyBullet twin with a fast ATI-class wrist sensor (7.9 kHz inside) and a 2 ms control loop
@@ -71,8 +73,8 @@ motions:
 watchdog:
   # 10 new samples at 28 ms were 280 ms; 140 here would be too, but the envelope caps the count at 100 (its bound
   # is "2.8 s at 28 ms", counted in ticks). 100 is 200 ms, a stricter check, and it cannot fire on this sensor
-  # moving: with counts of 1e-6 N and 0.08 N of noise, six axes never repeat exactly. The check also wants
-  # frozen_travel (0.5 mm), which the 3.6 mm/s approach covers in 139 ms.
+  # moving: with counts of 1e-6 N and 0.17 N of noise, six axes never repeat exactly. The check also wants
+  # frozen_travel (0.5 mm), which the 2.8 mm/s contact speed covers in 179 ms.
   frozen_samples: 100
 calibrate:
   samples: 2100        # 150 × 28 ms = 4.2 s per pose

@@ -156,7 +156,7 @@ def test_a_hold_that_finds_no_contact_ends_on_its_budget_not_pressing_on() -> No
     wall = Wall(3e6, 0.01, delay=1)  # the wall 10 mm away: nothing to hold
     hold = ContactHold((0, 0, 1), THRESHOLD, 3e6, wait=2, tolerance=7.0, samples=10, max_step=0.0001,
                        max_ticks=50, min_force=5.0)
-    end, ticks = run(hold, wall, 100)
+    end, _ = run(hold, wall, 100)
     assert end is not None and not end.ok and end.reason == "budget"
     assert "lost" in end.data["note"]
 

@@ -13,10 +13,8 @@ Bounds, from the thesis and the physics of the reading, not from runs:
 - averaged estimate: Table 6.1's *mean* error at its worst point, hypot(0.80, 0.90) = 1.20 mm. Averaging the
   hold's static samples removes the reading-to-reading scatter (noise, a count flickering) that makes a single
   reading's worst case, so the average must do at least as well as a typical single reading did.
-- contact force: at least the 50 FTU threshold (FOR_THRESHOLD, Appendix A), which ends the approach; at most one
-  approach increment past it, plus a count: the law stops on the first reading over the threshold, having slowed
-  the arm below its 0.1 mm per sample (for_drive) long before, and 0.1 mm into the pin's 200 N/mm contact
-  stiffness (the twin's pin scene) is 20 N.
+- contact force: the 50 FTU threshold (FOR_THRESHOLD, Appendix A), at which the contact hold keeps it after the
+  approach, within its 10 % band (motions.hold.tolerance), plus a count.
 """
 
 from __future__ import annotations
@@ -39,8 +37,6 @@ POINTS = {"A": (0, (0.0, 0.0)), "B": (1, (0.030, 0.0)), "C": (2, (0.060, 0.0))} 
 OFFSET, TILT = 0.3e-3, math.radians(0.5)  # the pin's pose error bounds: ±0.3 mm in x, y, z; ±0.5° about x, y
 FTU = 1.3901  # N: 1 FTU of the LORD sensor = 5 oz force
 THRESHOLD = 50 * FTU  # N, FOR_THRESHOLD (Appendix A)
-DRIVE = 0.1e-3  # m per sample, for_drive's default (Appendix A)
-PIN_STIFFNESS = 200e3  # N/m, the twin pin scene's contact stiffness (200 N/mm)
 TOOL_LENGTH = 0.1624  # m, flange to the plate tool's bottom surface (Appendix A)
 SINGLE_BOUND = 2.46e-3  # m radial, Table 6.1's worst (point C); see the module doc
 AVERAGED_BOUND = math.hypot(0.80e-3, 0.90e-3)  # m radial, Table 6.1's mean |x|, |y| at point C: 1.20 mm
@@ -62,7 +58,9 @@ def test_the_pin_contact_point_is_identified_within_table_6_1s_scatter(tmp_path:
     rng = np.random.default_rng(seed)
     error = {"dx": rng.uniform(-OFFSET, OFFSET), "dy": rng.uniform(-OFFSET, OFFSET),
              "dz": rng.uniform(-OFFSET, OFFSET), "rx": rng.uniform(-TILT, TILT), "ry": rng.uniform(-TILT, TILT)}
-    profile = load_profile("twin", ["drivers.ft.options.scene.name=pin",
+    # the thesis's experiment with its law: 3.6 mm/s to 50 FTU, no force-rise detection
+    profile = load_profile("twin", ["drivers.ft.options.scene.name=pin", "motions.approach.schedule=constant",
+                                    "motions.approach.rate_detection=false",
                                     f"drivers.ft.options.scene.pin_position=[{x!r}, {y!r}]",
                                     f"drivers.ft.options.seed={seed}",
                                     *(f"drivers.ft.options.scene.error.{k}={v!r}" for k, v in error.items())])
@@ -77,8 +75,8 @@ def test_the_pin_contact_point_is_identified_within_table_6_1s_scatter(tmp_path:
         truth = ground_truth(s) or {}
     static = np.array(samples[SKIP:])  # as levelling does
     true_xy = np.array(truth["pin_contact_tool"][:2])
-    # pressed to the threshold, at most one approach increment into the pin past it, plus a count (module doc)
-    assert THRESHOLD <= -static[0][2] <= THRESHOLD + PIN_STIFFNESS * DRIVE + FTU
+    # held at the threshold: within the contact hold's 10 % band (motions.hold.tolerance) and a count
+    assert 0.9 * THRESHOLD - FTU <= -static[0][2] <= 1.1 * THRESHOLD + FTU
     single = planar_contact(static[0])[:2] - true_xy
     estimate = estimate_contact(static, surface_from_settings(profile.tool.surface), min_force=level.min_force)
     assert estimate.ok, estimate

@@ -39,6 +39,8 @@ TOLERANCE = 0.001  # m: "within about 1 mm" (the thesis's mean errors are 0.6-0.
 NOISE = (ureg("1 FTU").to("N").magnitude / math.sqrt(12), ureg("1 LTU").to("N*m").magnitude / math.sqrt(12))
 
 
+#: The thesis's approach law (profiles: motions.approach.schedule constant, no force-rise detection).
+THESIS_LAW = ("motions.approach.schedule=constant", "motions.approach.rate_detection=false")
 SETTLE_TICKS = 18  # 0.5 s at contact before sampling: the contact and the sensor's filter settle
 SAMPLES = 30
 
@@ -57,7 +59,9 @@ class Record(Hold):
 
 def identify(tmp_path: Path, *overrides: str) -> tuple[dict[str, Any], np.ndarray, dict[str, Any]]:
     """Approach the pin; return the contact evidence, 20 static samples held at contact, the ground truth."""
-    with Session(load_profile("twin", [f"{SCENE}.name=pin", *overrides]), "approach", out=tmp_path) as s:
+    # The thesis's experiment, its law: 3.6 mm/s all the way to 50 FTU (the single reading is taken at contact).
+    with Session(load_profile("twin", [f"{SCENE}.name=pin", *THESIS_LAW, *overrides]), "approach",
+                 out=tmp_path) as s:
         steps = approach(s, relieve=False)
         assert steps[0].ok and steps[0].reason == "contact", steps
         s.run(Hold(SETTLE_TICKS))
@@ -110,6 +114,7 @@ def test_contact_identification_on_the_pin_recovers_its_position(tmp_path: Path,
 
 def test_cli_approach_meets_the_pin_and_its_wrench_locates_it(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, ["approach", "--profile", "twin", "--set", f"{SCENE}.name=pin",
+                                      *(x for kv in THESIS_LAW for x in ("--set", kv)),
                                       "--set", f"{SCENE}.pin_position=[30 mm, 0 mm]", "--out", str(tmp_path),
                                       "--json"])
     assert result.exit_code == 0, result.output

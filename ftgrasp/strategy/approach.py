@@ -81,9 +81,9 @@ def approach_schedule(profile: Profile, session: Session | None = None) -> Appro
     budget = ContactBudget(peak, stiffness, period, min(a.min_speed, a.speed), a.speed, stiffness_source=source)
     declared = float(getattr(session.ft, "filter_delay", 0.0)) if session is not None else 0.0
     constant = a.schedule == "constant"
-    return ApproachSchedule(a.speed if constant else a.free_speed, band_start(profile), profile.motions.move.acceleration,
-                            budget, filter_delay=declared + ramp_lag(profile), arm_lag=a.arm_lag,
-                            sensing_delay=a.sensing_delay, constant=constant)
+    return ApproachSchedule(a.speed if constant else a.free_speed, band_start(profile),
+                            profile.motions.move.acceleration, budget, filter_delay=declared + ramp_lag(profile),
+                            arm_lag=a.arm_lag, sensing_delay=a.sensing_delay, constant=constant)
 
 
 #: The peak budget when ``motions.approach.peak_force`` is null, as a multiple of the contact threshold.
@@ -214,10 +214,6 @@ def approach(session: Session, relieve: bool = True) -> list[StepResult]:
             results.append(relieve_contact(session, back))
         return results
     results = [finished(session, "approach", contact.ok, contact.reason, dict(contact.data))]
-    if not contact.ok and contact.data.get("failure") == "lateral":
+    if contact.data.get("failure") == "lateral":
         results.append(relieve_contact(session, back))
-        return results
-    if not contact.ok or not relieve:
-        return results
-    results.append(relieve_contact(session, back))
     return results
