@@ -429,7 +429,7 @@ class ApproachSettings(Bounded):
     rate_window: int = Field(32, ge=8, le=MAX_COUNT, description="free-space samples the noise is measured over")
 
 
-class HoldSettings(Bounded):
+class HoldSettings(Section):
     """After contact: the force-regulated hold (ftgrasp.control.contact.ContactHold) instead of a frozen setpoint."""
 
     force: Force | None = Field(None, gt=0, description="the force held (null: motions.approach.force_threshold)")
@@ -638,6 +638,10 @@ TOOL_LENGTH = 0.1624
 #: A contact force is read two ticks after the setpoint that caused it: one tick to reach the sensor and the
 #: control computer (one sample per period, §6.5.1), one for the new setpoint to act.
 LAG_TICKS = 2
+#: ... and never less than that lag at the testbed's 28 ms, 56 ms: at a shorter period the arm's servo, not the
+#: sensor, sets the lag (the twin's servo lags 10-30 ms, ftgrasp.control.translational), so two ticks of 2 ms would
+#: let a gain act 14 times faster than the 28 ms loop it was judged stable at.
+LAG_TIME = LAG_TICKS * 0.028
 
 
 class Bound(BaseModel):
@@ -943,11 +947,12 @@ def cross_problems(p: Profile) -> list[str]:
         # (by about speed · lag · k; limits.max_force stops a large one), never oscillate.
         # A cell that never closes on that surface (a block scene, a fidelity bench) may say so: the loop gain is
         # then not checked, as with any widened bound.
+        lag = max(LAG_TICKS, LAG_TIME / p.loop.period)
         for what, gain in (("motions.grasp.force_gain", max(m.grasp.force_gain)),):
-            loop_gain = gain * k * LAG_TICKS
+            loop_gain = gain * k * lag
             if loop_gain >= 1.0 and what not in p.envelope.widen:
                 out.append(f"{what} ({gain:.3g} m/N per tick) against {key} ({k * 1e-3:g} N/mm), "
-                           f"{LAG_TICKS} ticks late, is a loop gain K·k·lag = {loop_gain:.3g} ≥ 1: unstable "
+                           f"{lag:.3g} ticks late, is a loop gain K·k·lag = {loop_gain:.3g} ≥ 1: unstable "
                            f"(a cell that never closes on it lists {what} in envelope.widen)")
     return out
 

@@ -35,14 +35,7 @@ bias:
 motions:
   approach:
     max_ticks: 280000  # twin 20000 × 28 ms = 560 s
-    # A workaround, not a tick count: at contact the budget approach brakes in ONE tick by the arm's stop lag ×
-    # the speed (ftgrasp/control/translational.py, _contact): 29.5 ms × 3.4-3.6 mm/s = 0.10-0.11 mm, above
-    # limits.max_speed × 2 ms = 0.10 mm, a safety fault (1.4 mm at 28 ms). Capping the contact speed at 2.8 mm/s
-    # keeps the brake at 0.083 mm. Back to thesis.yaml's 3.6 mm/s once the brake is spread over ticks.
-    speed: 2.8 mm/s
     rate_window: 448   # 32 new samples: one a tick at 28 ms (the LORD's 83 Hz), 0.9 s; one a tick here too
-  hold:
-    max_ticks: 140000  # 10000 × 28 ms = 280 s (the hold's own limit is max_time, a time)
   backdrive:
     max_ticks: 28000   # twin 2000 × 28 ms = 56 s
   level:
@@ -52,13 +45,6 @@ motions:
   grasp:
     max_ticks: 14000   # thesis 1000 × 28 ms = 28 s
     settle_ticks: 140  # 10 × 28 ms = 280 ms
-    # The fingers count as stopped while the opening changes by less than stopped_speed × period in one tick
-    # (ftgrasp/control/grasp.py). Clamped on the lug the jaws chatter by about ±5 um at 125 Hz whatever the
-    # period: up to 14 um from one 2 ms tick to the next, which the schema's 0.7 mm/s (1.4 um a tick here, 19.6 um
-    # at 28 ms) never calls stopped, so the close ran into its budget. 9.8 mm/s keeps the 19.6 um a tick that
-    # works at 28 ms; the closing jaws move 1.1 mm a 28 ms tick (40 mm/s), four times faster. A workaround: the
-    # test should span a fixed time, not one tick (see the report to ftgrasp/control/grasp.py's owner).
-    stopped_speed: 9.8 mm/s
     # thesis.yaml's per-tick gains × 2/28 (3e-7 m/N; 1e-4, 2e-4, 3e-5 rad/(N*m) per 28 ms tick)
     force_gain: [2.142857e-8 m/N, 2.142857e-8 m/N, 2.142857e-8 m/N]
     torque_gain: [7.142857e-6 rad/(N*m), 1.428571e-5 rad/(N*m), 2.142857e-6 rad/(N*m)]
@@ -74,7 +60,7 @@ watchdog:
   # 10 new samples at 28 ms were 280 ms; 140 here would be too, but the envelope caps the count at 100 (its bound
   # is "2.8 s at 28 ms", counted in ticks). 100 is 200 ms, a stricter check, and it cannot fire on this sensor
   # moving: with counts of 1e-6 N and 0.17 N of noise, six axes never repeat exactly. The check also wants
-  # frozen_travel (0.5 mm), which the 2.8 mm/s contact speed covers in 179 ms.
+  # frozen_travel (0.5 mm).
   frozen_samples: 100
 calibrate:
   samples: 2100        # 150 × 28 ms = 4.2 s per pose

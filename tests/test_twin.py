@@ -57,7 +57,8 @@ class Cell:
                  arm: dict[str, Any] | None = None, scene: dict[str, Any] | None = None) -> None:
         self.context = DriverContext(settings=settings or {})
         # The physics tests read PyBullet's reaction itself: the ideal sensor model, no testbed noise.
-        options = {"model": "ideal", "scene": {"name": "block", **(scene or {})}, **(ft or {})}
+        # the block 20 mm below (its clearance), nearer than the profile default: these tests move the tool there
+        options = {"model": "ideal", "scene": {"name": "block", "clearance": 0.020, **(scene or {})}, **(ft or {})}
         self.ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options(**options), self.context)
         self.arm = TwinArm(TwinArm.Options(**(arm or {})), self.context)
         self.gripper = TwinGripper(None, self.context)
@@ -445,8 +446,15 @@ def test_seeded_pose_error_is_reproducible_and_within_the_bounds() -> None:
         "dx": 0.0, "dy": 0.0, "dz": 0.006, "rx": math.radians(2.0), "ry": 0.0, "rz": 0.0}
 
 
+#: The block 20 mm below the tool and the thesis's approach law (3.6 mm/s to 50 FTU, a frozen setpoint on contact
+#: aside, which the contact hold replaces).
+BLOCK_20 = ("drivers.ft.options.scene.name=block", "drivers.ft.options.scene.clearance=20 mm",
+            "strategy.approach_height=20 mm", "motions.approach.schedule=constant",
+            "motions.approach.rate_detection=false")
+
+
 def twin_block(*overrides: str) -> Any:
-    return load_profile("twin", ["drivers.ft.options.scene.name=block", *overrides])
+    return load_profile("twin", [*BLOCK_20, *overrides])
 
 
 def test_session_approach_finds_the_block_and_relieves(tmp_path: Path) -> None:
@@ -475,7 +483,7 @@ def test_a_raised_block_is_met_earlier(tmp_path: Path) -> None:
 
 
 def test_cli_approach_on_the_twin_block(tmp_path: Path) -> None:
-    result = CliRunner().invoke(cli, ["approach", "--profile", "twin", "--set", "drivers.ft.options.scene.name=block",
+    result = CliRunner().invoke(cli, ["approach", "--profile", "twin", *(x for kv in BLOCK_20 for x in ("--set", kv)),
                                       "--out", str(tmp_path), "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)

@@ -40,7 +40,8 @@ NOISE = (ureg("1 FTU").to("N").magnitude / math.sqrt(12), ureg("1 LTU").to("N*m"
 
 
 #: The thesis's approach law (profiles: motions.approach.schedule constant, no force-rise detection).
-THESIS_LAW = ("motions.approach.schedule=constant", "motions.approach.rate_detection=false")
+THESIS_LAW = ("motions.approach.schedule=constant", "motions.approach.rate_detection=false",
+              f"{SCENE}.clearance=20 mm")  # and the thesis's pin geometry: the tip 20 mm below
 SETTLE_TICKS = 18  # 0.5 s at contact before sampling: the contact and the sensor's filter settle
 SAMPLES = 30
 
@@ -74,7 +75,9 @@ def identify(tmp_path: Path, *overrides: str) -> tuple[dict[str, Any], np.ndarra
 
 
 def test_pin_tip_lies_clearance_below_the_plate_at_pin_position_with_the_pose_error(tmp_path: Path) -> None:
-    overrides = [f"{SCENE}.name=pin", f"{SCENE}.pin_position=[30 mm, -10 mm]", f"{SCENE}.error.dx=2 mm",
+    overrides = [f"{SCENE}.name=pin", f"{SCENE}.clearance=20 mm", "strategy.approach_height=20 mm",
+                 f"{SCENE}.pin_position=[30 mm, -10 mm]",
+                 f"{SCENE}.error.dx=2 mm",
                  f"{SCENE}.error.dz=1 mm"]
     with Session(load_profile("twin", overrides), "approach", out=tmp_path) as s:
         truth = ground_truth(s) or {}

@@ -11,6 +11,7 @@ scenarios in its own options (`ftgrasp.hal.Driver.scenario_overrides`): the sens
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
@@ -93,6 +94,24 @@ class _TwinDriver(SimulatedCellDriver):
         return world.scene.seat_error(np.asarray(tool_pose, dtype=float))
 
 
+def _met_at_speed(profile: Any, clearance: float, key: str) -> list[str]:
+    """A block or pin nearer than where the budget approach slows: it would be met at the free speed. Where it
+    slows is ``strategy.approach_height`` less the Z tolerance and what a tilt within the X and Y tolerances adds at
+    ``strategy.contact_reach`` (as `ftgrasp.strategy.approach.band_start` has it)."""
+    approach = getattr(getattr(profile, "motions", None), "approach", None)
+    if approach is None or getattr(approach, "schedule", "constant") != "budget":
+        return []
+    s = profile.strategy
+    tol = s.tolerances
+    rx, ry = s.contact_reach
+    slows = float(s.approach_height - tol.dz - rx * math.sin(tol.ry) - ry * math.sin(tol.rx))
+    if clearance >= slows:
+        return []
+    return [f"{key} {clearance * 1e3:.6g} mm puts the part before {slows * 1e3:.6g} mm, where the approach slows "
+            f"from motions.approach.free_speed (strategy.approach_height {s.approach_height * 1e3:.6g} mm less its "
+            "tolerances): set strategy.approach_height to where the part is, or motions.approach.schedule=constant"]
+
+
 class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
     """The wrist F/T sensor: PyBullet's reaction at the sensor's fixed joint, in the sensor frame, as the sensor
     reports it (the tool's weight along gravity at rest; see `TwinWorld.read_reaction`), through its sensor model
@@ -125,7 +144,10 @@ class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
         problems = super().profile_problems(profile, options)
         o = options.get(cls.role)
         strategy = getattr(profile, "strategy", None)
-        if not isinstance(o, TwinSensorOptions) or o.scene.name != "lug" or strategy is None:
+        if not isinstance(o, TwinSensorOptions) or strategy is None:
+            return problems
+        if o.scene.name != "lug":
+            problems += _met_at_speed(profile, float(o.scene.clearance), f"drivers.{cls.role}.options.scene.clearance")
             return problems
         for ours, theirs, key in (("approach_height", "approach_height", "approach_height"),
                                   ("seat_offset", "seat_gap", "seat_gap")):

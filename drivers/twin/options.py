@@ -57,9 +57,12 @@ class SceneOptions(BaseModel):
     seed: int | None = Field(None, ge=0, lt=2**32, description="draw the pose error at random (instead of error)")
     pin_position: tuple[Length, Length] = Field((0.0, 0.0), description="pin scene: the tip's x, y in S at start")
 
-    clearance: Length = Field(0.020, gt=0.0, le=0.3,
+    # 50 mm: the thesis's approach point above the part (§5.2), the strategy's default approach_height, so that
+    # the budget approach, which moves fast short of that distance less its tolerance, meets these scenes slowly.
+    clearance: Length = Field(0.050, gt=0.0, le=0.3,
                               description="fixture top below the tool's bottom face at the start (the arm's "
-                                          "300 mm approach reaches it)")
+                                          "300 mm approach reaches it); strategy.approach_height says where the "
+                                          "approach expects it")
     block_size: tuple[Length, Length, Length] = Field((0.300, 0.300, 0.100), description="block x, y, z size")
     stiffness: Stiffness = Field(
         2.0e5, gt=0.0,

@@ -302,7 +302,12 @@ class TestbedSensorModel:
 # [S3] ATI, Manual, F/T Sensor, Ethernet Axia, document 9610-05-Ethernet Axia-09: Table 4.8, Axia80-M20
 #      calibration range 0 (SI-500-20): Fx, Fy 500 N, Fz 900 N, Tx, Ty, Tz 20 N·m; Table 14.5 ("Noise"): with the
 #      sensor unloaded, jumps in the readings greater than 0.05 % of full-scale counts are abnormal; Table 8.3:
-#      1 000 000 counts per N and per N·m (the example's cpf, cpt).
+#      1 000 000 counts per N and per N·m (the example's cpf, cpt); §4.8 / Table 4.7 bit 30: "Force/Torque Out of
+#      Range" when the summed percentages of calibrated range of Fxy and Tz, or of Fz and Txy, pass 105 % (this
+#      model flags saturation per axis beyond 100 %: stricter for one axis alone, laxer for loads on several).
+# [S4] The same manual as [S2], Table 5.8: an Axia90-M50, calibration range 0: Fx, Fy 1000 N, Fz 2000 N, Tx, Ty,
+#      Tz 50 N·m (profiles/twin-fast.yaml uses it: an Axia80-M20's 20 N·m saturates on the lug).
+# ([S2]-[S4] were read in copies of ATI's manuals on manualshive.com and easymanua.ls, [S1] on ati-ia.com.)
 #
 # From them: white noise whose ±3σ band is the 0.05 % of full scale of [S3] (σ = FS · 0.0005 / 3: 0.083 N on
 # Fx, Fy, 0.15 N on Fz, 3.3e-3 N·m on the torques; that the bound is three standard deviations is this model's

@@ -75,7 +75,9 @@ class PayloadBalance:
         self.mass = np.array([p.getDynamicsInfo(robot, k, physicsClientId=client)[0] for k in self.links])
         self.inertia = np.array([p.getDynamicsInfo(robot, k, physicsClientId=client)[2] for k in self.links])
         self.steps = steps
-        self._records: list[tuple[int, Array, Array]] = []  # (step, COM velocities, angular velocities), ≤ 2
+        self._mass = [float(m) for m in self.mass]
+        self._inertia = [tuple(float(v) for v in d) for d in self.inertia]
+        self._records: list[tuple[int, Any, Any]] = []  # (step, COM velocities, angular velocities), ≤ 2
 
     def _state(self) -> tuple[Array, Array, Array, list[Array]]:
         """COM positions, COM velocities, angular velocities (n × 3, base frame) and the inertial frames' rotations."""
@@ -89,37 +91,78 @@ class PayloadBalance:
 
     def after_step(self) -> None:
         """Record the links' velocities after a physics step."""
-        _, v, w, _ = self._state()
-        self._records = [*self._records[-1:], (self.steps(), v, w)]
+        states = self.p.getLinkStates(self.robot, self.links, computeLinkVelocity=1, computeForwardKinematics=1,
+                                      physicsClientId=self.client)
+        self._records = [*self._records[-1:], (self.steps(), [st[6] for st in states], [st[7] for st in states])]
 
     def wrench(self) -> Array:
-        """The wrench the payload exerts on the sensor now (N, N·m, sensor frame, torque about its origin)."""
+        """The wrench the payload exerts on the sensor now (N, N·m, sensor frame, torque about its origin).
+
+        Plain float arithmetic on the few links and contacts: numpy's per-call cost on 3-vectors was most of the
+        twin's time per read (360 µs a call, against tens here)."""
         p, cid, robot = self.p, self.client, self.robot
-        com, v, w, rot = self._state()
+        states = p.getLinkStates(robot, self.links, computeLinkVelocity=1, computeForwardKinematics=1,
+                                 physicsClientId=cid)
         now = self.steps()
         before = [r for r in self._records if r[0] < now]  # the state after the previous physics step
-        a = np.zeros_like(v)
-        alpha = np.zeros_like(w)
-        if before:
-            _, v0, w0 = before[-1]
-            a, alpha = (v - v0) / TIME_STEP, (w - w0) / TIME_STEP
+        prev_v = before[-1][1] if before else None
+        prev_w = before[-1][2] if before else None
         s = p.getLinkState(robot, puma_urdf.SENSOR_LINK, computeForwardKinematics=True, physicsClientId=cid)
-        R = np.reshape(p.getMatrixFromQuaternion(s[5]), (3, 3))
-        origin = np.asarray(s[4], dtype=float)
-        gravity = np.array([0.0, 0.0, GRAVITY])
-        force = np.zeros(3)
-        torque = np.zeros(3)
+        ox, oy, oz = s[4]
+        fx = fy = fz = tx = ty = tz = 0.0
+        inv_dt = 1.0 / TIME_STEP
         for i, link in enumerate(self.links):
-            f = self.mass[i] * (gravity - a[i])
-            inertia = rot[i] @ np.diag(self.inertia[i]) @ rot[i].T
-            force += f
-            torque += np.cross(com[i] - origin, f) - inertia @ alpha[i] - np.cross(w[i], inertia @ w[i])
+            st = states[i]
+            cx, cy, cz = st[0][0] - ox, st[0][1] - oy, st[0][2] - oz
+            vx, vy, vz = st[6]
+            wx, wy, wz = st[7]
+            if prev_v is not None and prev_w is not None:
+                ax, ay, az = ((vx - prev_v[i][0]) * inv_dt, (vy - prev_v[i][1]) * inv_dt, (vz - prev_v[i][2]) * inv_dt)
+                bx, by, bz = ((wx - prev_w[i][0]) * inv_dt, (wy - prev_w[i][1]) * inv_dt, (wz - prev_w[i][2]) * inv_dt)
+            else:
+                ax = ay = az = bx = by = bz = 0.0
+            m = self._mass[i]
+            gx, gy, gz = m * -ax, m * -ay, m * (GRAVITY - az)
+            fx += gx
+            fy += gy
+            fz += gz
+            tx += cy * gz - cz * gy
+            ty += cz * gx - cx * gz
+            tz += cx * gy - cy * gx
+            # I (world) = R diag(I) Rᵀ: I·α + ω × I·ω
+            r = p.getMatrixFromQuaternion(st[1])
+            d0, d1, d2 = self._inertia[i]
+            ia = _rotated(r, d0, d1, d2, bx, by, bz)
+            iw = _rotated(r, d0, d1, d2, wx, wy, wz)
+            tx -= ia[0] + (wy * iw[2] - wz * iw[1])
+            ty -= ia[1] + (wz * iw[0] - wx * iw[2])
+            tz -= ia[2] + (wx * iw[1] - wy * iw[0])
             for c in p.getContactPoints(bodyA=robot, linkIndexA=link, physicsClientId=cid):
-                fc = c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
-                force += fc
-                torque += np.cross(np.asarray(c[5]) - origin, fc)
-        out: Array = np.concatenate([R.T @ force, R.T @ torque])
+                n, f1, d1v, f2, d2v = c[9], c[10], c[11], c[12], c[13]
+                qx = n * c[7][0] + f1 * d1v[0] + f2 * d2v[0]
+                qy = n * c[7][1] + f1 * d1v[1] + f2 * d2v[1]
+                qz = n * c[7][2] + f1 * d1v[2] + f2 * d2v[2]
+                px, py, pz = c[5][0] - ox, c[5][1] - oy, c[5][2] - oz
+                fx += qx
+                fy += qy
+                fz += qz
+                tx += py * qz - pz * qy
+                ty += pz * qx - px * qz
+                tz += px * qy - py * qx
+        R = p.getMatrixFromQuaternion(s[5])  # row-major: the sensor axes are its columns; Rᵀ·v below
+        out: Array = np.array([
+            R[0] * fx + R[3] * fy + R[6] * fz, R[1] * fx + R[4] * fy + R[7] * fz, R[2] * fx + R[5] * fy + R[8] * fz,
+            R[0] * tx + R[3] * ty + R[6] * tz, R[1] * tx + R[4] * ty + R[7] * tz, R[2] * tx + R[5] * ty + R[8] * tz])
         return out
+
+
+def _rotated(r: Any, d0: float, d1: float, d2: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """R · diag(d) · Rᵀ · (x, y, z) for a row-major 3 × 3 ``r`` (a tuple of 9)."""
+    u0 = r[0] * x + r[3] * y + r[6] * z
+    u1 = r[1] * x + r[4] * y + r[7] * z
+    u2 = r[2] * x + r[5] * y + r[8] * z
+    u0, u1, u2 = d0 * u0, d1 * u1, d2 * u2
+    return (r[0] * u0 + r[1] * u1 + r[2] * u2, r[3] * u0 + r[4] * u1 + r[5] * u2, r[6] * u0 + r[7] * u1 + r[8] * u2)
 
 
 class TwinWorld:

@@ -20,7 +20,8 @@ shrinks by the arm's own travel over to it: following that lifted the far wedge 
 missed lugs 6 and 9 mm off in X).
 
 Ends ``Finished("closed")`` once the fingers have stopped (the opening changed by less than ``stopped`` m per
-tick for ``settle_ticks`` ticks) and the residual wrench averaged over those ticks is within ``settle_force`` /
+tick, over the last ``stopped_ticks`` ticks, for ``settle_ticks`` ticks; the strategy makes the span 28 ms at
+any period: clamped jaws chatter by about ±5 µm at 125 Hz, which one 2 ms tick would take for motion) and the residual wrench averaged over those ticks is within ``settle_force`` /
 ``settle_torque`` on the selected axes; ``Finished("budget")`` otherwise. The average, not each tick: a jaw
 pressed by a constant-force cylinder into a 45° flank is a relay (its force does not shrink with the offset),
 so a clamped lug chatters by a few newtons about the seat on top of the sensor's noise, and a tick-by-tick test
@@ -63,7 +64,7 @@ class FingerClose(Motion):
     def __init__(self, force_gain: ArrayLike, torque_gain: ArrayLike, select: Sequence[bool], *, settle_force: float,
                  settle_torque: float, settle_ticks: int, stopped: float, engage_force: float, follow: float,
                  max_step: float, max_turn: float, max_ticks: int, reference_wrench: ArrayLike | None = None,
-                 frame: Array | None = None, stall_ticks: int | None = None) -> None:
+                 frame: Array | None = None, stall_ticks: int | None = None, stopped_ticks: int = 1) -> None:
         super().__init__(max_ticks, frame)
         sel = tuple(bool(s) for s in select)
         if len(sel) != 6:
@@ -88,6 +89,10 @@ class FingerClose(Motion):
             raise ValueError(f"stall_ticks must be at least 1 (the stroke time in ticks), got {stall_ticks!r}")
         self.stall_ticks = None if stall_ticks is None else int(stall_ticks)
         self._last_opening: float | None = None
+        if int(stopped_ticks) < 1:
+            raise ValueError(f"stopped_ticks must be at least 1, got {stopped_ticks!r}")
+        self.stopped_ticks = int(stopped_ticks)
+        self._openings: deque[float] = deque(maxlen=self.stopped_ticks + 1)
         self._window: deque[list[float]] = deque(maxlen=self.settle_ticks)
         self.still = 0
         self.followed = 0.0  # m of Z tracking so far
@@ -103,11 +108,14 @@ class FingerClose(Motion):
             return self._step_blind(tick)
         moved = 0.0 if self._last_opening is None else self._last_opening - opening  # + closing
         self._last_opening = opening
+        self._openings.append(opening)
+        span = len(self._openings) - 1
+        moved_span = (self._openings[0] - opening) / span if span else 0.0  # per tick, over stopped_ticks
         w = tick.wrench.tolist()
         e = [a - b for a, b in zip(w, self._ref, strict=True)]
         window = self._window
         window.append(e)
-        if tick.index > 0 and abs(moved) < self.stopped:
+        if tick.index > 0 and abs(moved_span) < self.stopped:
             self.still += 1
             if self.still >= self.settle_ticks:
                 mean = [sum(col) / len(window) for col in zip(*window, strict=True)]

@@ -104,8 +104,9 @@ class TranslationalAccommodation(Motion):
                  position_tolerance: float, max_ticks: int, frame: Array | None = None, *,
                  stall_fraction: float = 0.0, max_lateral_force: float = math.inf,
                  lateral_key: str = "max_lateral_force", schedule: ApproachSchedule | None = None,
-                 detector: ContactDetector | None = None) -> None:
+                 detector: ContactDetector | None = None, max_step: float = math.inf) -> None:
         super().__init__(max_ticks, frame)
+        self.max_step = float(max_step)  # the most the brake steps back in one tick (m): limits.max_speed × period
         self.schedule = schedule
         self.detector = detector
         self.wants_measured = schedule is not None
@@ -144,6 +145,7 @@ class TranslationalAccommodation(Motion):
         self._brake: tuple[float, float, float] | None = None  # braking from it: (speed, lead before, least since)
         self._stop_lag: float | None = None  # the overtravel per unit of speed braking showed (s)
         self._pending: Finished | None = None  # the contact, ended after the braking tick
+        self._brake_left = 0.0  # what is left of the brake's step back (m)
         self._at_contact: dict[str, float] | None = None
         self._prev_speed = 0.0
         self._steady = 0
@@ -152,12 +154,14 @@ class TranslationalAccommodation(Motion):
     @classmethod
     def from_settings(cls, settings: ApproachSettings, period: float, frame: Array | None = None, *,
                       stall_fraction: float = 0.0, schedule: ApproachSchedule | None = None,
-                      detector: ContactDetector | None = None) -> TranslationalAccommodation:
+                      detector: ContactDetector | None = None, max_step: float = math.inf
+                      ) -> TranslationalAccommodation:
         """From the profile's ``motions.approach``: ΔP = speed × period."""
         return cls(settings.direction, settings.speed * positive(period, "period"), settings.force_threshold,
                    settings.max_distance, settings.position_tolerance, settings.max_ticks, frame,
                    stall_fraction=stall_fraction, max_lateral_force=settings.max_lateral_force,
-                   lateral_key="motions.approach.max_lateral_force", schedule=schedule, detector=detector)
+                   lateral_key="motions.approach.max_lateral_force", schedule=schedule, detector=detector,
+                   max_step=max_step)
 
     @property
     def f_init(self) -> Array:
@@ -279,8 +283,9 @@ class TranslationalAccommodation(Motion):
                 "arm_offset_mm": round(d["arm_offset"] * 1e3, 4)}
 
     def _contact(self, end: Finished) -> Step | Finished:
-        """Contact: with a budget schedule, brake first — one tick that steps the setpoint back by the overtravel
-        the arm is expected to add (its stop lag × the speed), then the contact's `Finished` on the next tick."""
+        """Contact: with a budget schedule, brake first — step the setpoint back by the overtravel the arm is
+        expected to add (its stop lag × the speed), in one tick or, beyond ``max_step``, in as few as it takes,
+        then the contact's `Finished` on the tick after."""
         sch = self.schedule
         if sch is None or sch.constant:
             return end
@@ -289,8 +294,16 @@ class TranslationalAccommodation(Motion):
             return end
         end.data["brake"] = back
         self._pending = end
+        self._brake_left = back
+        return self._brake_step()
+
+    def _brake_step(self) -> Step:
+        step = min(self._brake_left, self.max_step)
+        self._brake_left -= step
+        if self._brake_left < 1e-12:
+            self._brake_left = 0.0
         ux, uy, uz = self._u
-        self._dp[:] = (-back * ux, -back * uy, -back * uz)
+        self._dp[:] = (-step * ux, -step * uy, -step * uz)
         self._dr[:] = (0.0, 0.0, 0.0)
         return self._out
 
@@ -325,6 +338,8 @@ class TranslationalAccommodation(Motion):
                 f"{self.force_threshold:.1f} N the other way (the tool is being pulled, not pressing)", False,
                 _ended(w, dF, lateral, dist, tick.index, [px, py, pz], failure="pull", limit=self.force_threshold))
         if self._pending is not None:
+            if self._brake_left > 0.0:
+                return self._brake_step()
             return self._pending
         if dF <= -self.force_threshold or dF <= self._slow_limit:
             return self._contact(Finished("contact", True, _ended(w, dF, lateral, dist, tick.index, [px, py, pz],

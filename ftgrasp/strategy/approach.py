@@ -100,7 +100,8 @@ def approach_motions(profile: Profile, session: Session | None = None) -> tuple[
     detector = (ContactDetector(a.rate_sigmas, a.rate_floor, a.rate_window) if a.rate_detection else None)
     forward = TranslationalAccommodation.from_settings(a, period, stall_fraction=a.stall_fraction,
                                                        schedule=approach_schedule(profile, session),
-                                                       detector=detector)
+                                                       detector=detector,
+                                                       max_step=0.9 * profile.limits.max_speed * period)
     back = Backdrive.from_settings(m.backdrive, period, direction=m.approach.direction, reference_wrench=np.zeros(6),
                                    max_pull_force=m.approach.force_threshold)
     back_off_motion(profile)  # the relieve's fallback: refused here, before anything moves, if it would be

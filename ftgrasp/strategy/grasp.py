@@ -42,6 +42,9 @@ from ftgrasp.strategy.approach import StepResult, finished
 from ftgrasp.strategy.level import level
 
 AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
+#: The span (s) over which the fingers' motion is judged stopped (`FingerClose`): the testbed's 28 ms tick, longer
+#: than the clamped jaws' chatter (±5 µm at 125 Hz on the twin's lug), which one 2 ms tick takes for motion.
+STOPPED_SPAN = 0.028
 
 
 def measured_tool(session: Session) -> np.ndarray:
@@ -207,7 +210,8 @@ def _finger_motion(session: Session, *, follow: bool, settle: Any, name: str,
                          follow=g.follow if follow else 0.0,
                          max_step=min(g.max_speed, p.limits.max_speed) * period,
                          max_turn=min(g.max_angular_speed, p.limits.max_angular_speed) * period,
-                         max_ticks=settle.max_ticks, reference_wrench=np.zeros(6), stall_ticks=stall_ticks)
+                         max_ticks=settle.max_ticks, reference_wrench=np.zeros(6), stall_ticks=stall_ticks,
+                         stopped_ticks=max(1, round(STOPPED_SPAN / period)))
     motion.name = name
     return motion
 
