@@ -23,9 +23,9 @@ Ends ``Finished("closed")`` once the fingers have stopped (the opening changed b
 tick, over the last ``stopped_ticks`` ticks, for ``settle_ticks`` ticks; the strategy makes the span 28 ms at
 any period: clamped jaws chatter by about ±5 µm at 125 Hz, which one 2 ms tick would take for motion) and
 the residual wrench averaged over those ticks is within ``settle_force`` / ``settle_torque`` on the selected
-axes; ``Finished("budget")`` otherwise. The average, not each tick: a jaw pressed by a constant-force cylinder into a 45° flank is a relay (its force does not shrink with the offset),
-so a clamped lug chatters by a few newtons about the seat on top of the sensor's noise, and a tick-by-tick test
-would never pass.
+axes; ``Finished("budget")`` otherwise. The average, not each tick: a jaw pressed by a constant-force cylinder
+into a 45° flank is a relay (its force does not shrink with the offset), so a clamped lug chatters by a few
+newtons about the seat on top of the sensor's noise, and a tick-by-tick test would never pass.
 
 A gripper without an opening readout (reed switches only): the fingers cannot be followed or seen to stop, so
 with ``stall_ticks`` set the law runs without Z tracking (the Z gain alone gives way to the flanks, and the
