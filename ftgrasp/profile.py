@@ -419,8 +419,12 @@ class ApproachSettings(Bounded):
     sensing_delay: Time | None = Field(
         None, ge=0, description="budget schedule: the time from a force at the tool to the sample showing it (null:"
                                 " the samples' measured age + the filtering's ramp lag; `ftgrasp check` measures it)")
-    arm_lag: Time = Field(0.0, ge=0, description="budget schedule: the arm's following lag assumed until the"
-                                                 " approach has measured it (setpoint lead over speed)")
+    arm_lag: Time = Field(0.0, ge=0, description="budget schedule: the arm's stop lag assumed until the approach has"
+                                                 " measured it braking from free_speed (its overtravel over the speed)")
+    # A 10 Hz servo's time constant, 1 / (2π · 10 Hz): how long an arm runs on at its speed once its setpoint
+    # reverses. The twin's PUMA runs on for about 4 ms (twin.yaml).
+    run_on: Time = Field(0.016, ge=0, description="budget schedule: how long the arm runs on at its speed after the"
+                                                  " brake (its servo's response), which the contact's peak keeps")
     rate_detection: bool = Field(True, description="declare contact on a rise of the force along the approach beyond"
                                                    " rate_sigmas × the free-space noise (and rate_floor)")
     rate_sigmas: Number = Field(6.0, gt=0, description="the rise that declares contact, in free-space standard"
@@ -719,7 +723,8 @@ ENVELOPE: tuple[Bound, ...] = (
     _b("motions.approach.contact_stiffness", 1e4, 1e8, "stiffness", "F: 10 N/mm to 100 kN/mm"),
     _b("motions.approach.min_speed", 1e-5, None, "speed", "F: 0.01 mm/s crosses a 12.7 mm band in 21 min"),
     _b("motions.approach.sensing_delay", None, 0.3, "time", "as loop.max_sample_age"),
-    _b("motions.approach.arm_lag", None, 0.3, "time", "F: a 0.5 Hz servo; the twin's is about 1 ms"),
+    _b("motions.approach.arm_lag", None, 0.3, "time", "F: a 0.5 Hz servo; the twin's is about 25 ms"),
+    _b("motions.approach.run_on", None, 0.3, "time", "F: a 0.5 Hz servo; the twin's is about 4 ms"),
     # Six standard deviations of Gaussian noise are crossed once in 1e9 samples; fewer than three is every few
     # hundred samples (a false contact each few seconds at 28 ms).
     _b("motions.approach.rate_sigmas", 3.0, None, "dimensionless", "physics: 3 σ is crossed every ~700 samples"),

@@ -112,6 +112,7 @@ CASES: list[tuple[str, str, str, tuple[str, ...], str]] = [
     # As loop.max_sample_age (0.3 s: 3.6 mm/s for 0.3 s into 200 N/mm presses 216 N unseen); a 0.5 Hz servo.
     ("motions.approach.sensing_delay", "310 ms", "290 ms", (), "twin"),
     ("motions.approach.arm_lag", "310 ms", "290 ms", (), "twin"),
+    ("motions.approach.run_on", "310 ms", "290 ms", (), "twin"),
     # Physics: 3 σ of Gaussian noise is crossed once in about 740 samples (two-sided 0.27 %), a false contact every
     # 20 s at 28 ms; fewer sigmas is a false contact each few seconds.
     ("motions.approach.rate_sigmas", "2.9", "3.1", (), "twin"),

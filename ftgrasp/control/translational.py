@@ -82,6 +82,9 @@ class ApproachSchedule:
     filter_delay: float = 0.0
     arm_lag: float = 0.0
     sensing_delay: float | None = None
+    #: How long (s) the arm runs on at its speed after the brake (its servo's response): the part of its motion
+    #: the brake cannot take back.
+    run_on: float = 0.0
     #: The thesis's law under the same bookkeeping: ``free_speed`` all the way, nothing slowed (the evidence still
     #: gives the delays and the peak predicted for that speed).
     constant: bool = False
@@ -142,7 +145,7 @@ class TranslationalAccommodation(Motion):
         self._age_n = 0
         self._lead: float | None = None  # the setpoint's lead on the measured tool along u (m), smoothed
         self._cruise: tuple[float, float] | None = None  # (free speed, its steady lead)
-        self._brake: tuple[float, float, float] | None = None  # braking from it: (speed, lead before, least since)
+        self._brake: tuple[float, float, float, float] | None = None  # braking from it (see _observe)
         self._stop_lag: float | None = None  # the overtravel per unit of speed braking showed (s)
         self._pending: Finished | None = None  # the contact, ended after the braking tick
         self._brake_left = 0.0  # what is left of the brake's step back (m)
@@ -186,14 +189,23 @@ class TranslationalAccommodation(Motion):
 
     def delays(self) -> dict[str, float]:
         """What the contact speed is chosen from: the samples' ``age`` (s; measured, or ``sensing_delay``), the
-        ``filter`` ramp lag (s), the arm's ``arm_lag`` (s) and ``arm_offset`` (m), and the ``period`` (s)."""
+        ``filter`` ramp lag (s), the arm's ``stop_lag`` (s) and ``lead`` (m, `arm`), its ``run_on`` after a brake
+        (s), and the ``period`` (s)."""
         sch = self.schedule
         if sch is None:
             return {}
-        lag, offset = self.arm
+        lag, lead = self.arm
         age, filt = ((sch.sensing_delay, 0.0) if sch.sensing_delay is not None
                      else (self.sample_age, sch.filter_delay))
-        return {"age": age, "filter": filt, "arm_lag": lag, "arm_offset": offset, "period": sch.budget.period}
+        return {"age": age, "filter": filt, "stop_lag": lag, "lead": lead, "run_on": sch.run_on,
+                "period": sch.budget.period}
+
+    def _arm_terms(self, speed: float, d: dict[str, float]) -> tuple[float, float]:
+        """The arm's (lag s, offset m) in the peak: braking, only its run-on and whatever lead the brake does not
+        cover (a servo unwinding by more than its stop lag × the speed); without a brake, its stop lag and lead."""
+        if self._brakes:
+            return d["run_on"], max(0.0, d["lead"] - d["stop_lag"] * speed)
+        return d["stop_lag"], d["lead"]
 
     def detect_force(self) -> float:
         """The force (N) at which contact would be declared now: the detector's threshold, else the level's."""
@@ -209,12 +221,12 @@ class TranslationalAccommodation(Motion):
         remains."""
         assert self.schedule is not None
         d = self.delays() if delays is None else delays
-        lag = 0.0 if self._brakes else d["arm_lag"]
+        lag, offset = self._arm_terms(speed, d)
         if seen is not None:
-            return self.schedule.budget.peak(speed, max(seen, 0.0), d["age"], d["filter"], lag, d["arm_offset"], 0.0,
+            return self.schedule.budget.peak(speed, max(seen, 0.0), d["age"], d["filter"], lag, offset, 0.0,
                                              stiffness)
         return self.schedule.budget.peak(speed, d.get("detect_force", self.detect_force()), d["age"], d["filter"],
-                                         lag, d["arm_offset"], phase, stiffness)
+                                         lag, offset, phase, stiffness)
 
     @property
     def at_contact(self) -> dict[str, float] | None:
@@ -243,13 +255,13 @@ class TranslationalAccommodation(Motion):
             if self._steady >= 5 and self.schedule is not None and v >= 0.9 * self.schedule.free_speed:
                 self._cruise = (v, lead)  # the lead at the free speed, steady
             elif self._cruise is not None and v < 0.9 * self._cruise[0]:
-                self._brake = (*self._cruise, lead)  # braking: (speed, lead before, least lead since)
+                self._brake = (*self._cruise, lead, v)  # braking: (speed, lead before, least lead, least speed)
         else:
-            v0, lead0, least = self._brake
-            least = min(least, lead)
-            self._brake = (v0, lead0, least)
-            if v0 > v:
-                self._stop_lag = max(self._stop_lag or 0.0, (lead0 - least) / (v0 - v))
+            v0, lead0, least, slowest = self._brake
+            least, slowest = min(least, lead), min(slowest, v)
+            self._brake = (v0, lead0, least, slowest)
+            if v0 > slowest:
+                self._stop_lag = max(self._stop_lag or 0.0, (lead0 - least) / (v0 - slowest))
 
     def _scheduled_speed(self, dist: float) -> float:
         """The speed (m/s) for this tick: free, slowing toward the band, or the budget's contact speed."""
@@ -259,7 +271,8 @@ class TranslationalAccommodation(Motion):
             self.contact_speed = sch.free_speed
             return sch.free_speed
         d = self.delays()
-        contact = sch.budget.speed(self.detect_force(), d["age"], d["filter"], 0.0, d["arm_offset"])  # it brakes
+        lag, offset = self._arm_terms(self._prev_speed, d)
+        contact = sch.budget.speed(self.detect_force(), d["age"], d["filter"], lag, offset)
         ahead = sch.slow_from - dist
         if ahead <= 0.0:
             self.contact_speed = contact
@@ -279,8 +292,9 @@ class TranslationalAccommodation(Motion):
                 "detect_force": self.detect_force(), "peak_budget": sch.budget.peak_force,
                 "stiffness": sch.budget.stiffness, "stiffness_source": sch.budget.stiffness_source,
                 "delays_ms": {"sample_age": round(d["age"] * 1e3, 3), "filter": round(d["filter"] * 1e3, 3),
-                              "arm_lag": round(d["arm_lag"] * 1e3, 3), "period": round(d["period"] * 1e3, 3)},
-                "arm_offset_mm": round(d["arm_offset"] * 1e3, 4)}
+                              "stop_lag": round(d["stop_lag"] * 1e3, 3), "run_on": round(d["run_on"] * 1e3, 3),
+                              "period": round(d["period"] * 1e3, 3)},
+                "arm_lead_mm": round(d["lead"] * 1e3, 4)}
 
     def _contact(self, end: Finished) -> Step | Finished:
         """Contact: with a budget schedule, brake first — step the setpoint back by the overtravel the arm is

@@ -83,7 +83,7 @@ def approach_schedule(profile: Profile, session: Session | None = None) -> Appro
     constant = a.schedule == "constant"
     return ApproachSchedule(a.speed if constant else a.free_speed, band_start(profile),
                             profile.motions.move.acceleration, budget, filter_delay=declared + ramp_lag(profile),
-                            arm_lag=a.arm_lag, sensing_delay=a.sensing_delay, constant=constant)
+                            arm_lag=a.arm_lag, sensing_delay=a.sensing_delay, constant=constant, run_on=a.run_on)
 
 
 #: The peak budget when ``motions.approach.peak_force`` is null, as a multiple of the contact threshold.
@@ -162,7 +162,7 @@ def contact_hold(session: Session, forward: TranslationalAccommodation, contact:
     m, period = p.motions, p.loop.period
     target = m.hold.force if m.hold.force is not None else m.approach.force_threshold
     d = forward.delays()
-    show = d.get("age", 0.0) + 2.0 * d.get("filter", 0.0) + d.get("arm_lag", 0.0)
+    show = d.get("age", 0.0) + 2.0 * d.get("filter", 0.0) + d.get("stop_lag", 0.0)
     wait = 1 + math.ceil(show / period - 1e-9)
     stiffness = forward.schedule.budget.stiffness if forward.schedule is not None else m.approach.contact_stiffness
     return ContactHold(m.approach.direction, target, stiffness, wait, m.hold.tolerance * target, samples,
