@@ -89,3 +89,16 @@ def test_the_thesis_law_is_still_there() -> None:
     assert isinstance(forward, TranslationalAccommodation) and forward.detector is None
     assert forward.schedule is not None and forward.schedule.constant
     assert forward.schedule.free_speed == pytest.approx(0.0036)
+
+
+@pytest.mark.long
+def test_the_whole_grasp_runs_on_a_2_ms_loop_with_the_fast_sensor(tmp_path: Path) -> None:
+    """profiles/twin-fast.yaml: the ATI-class sensor read every 2 ms (14 ticks per testbed tick). The whole grasp
+    seats the lug, the contact is held within 1.25 × 50 FTU, and the loop ran at its period (the sim clock)."""
+    result = CliRunner().invoke(cli, ["grasp", "--profile", "twin-fast", "--json", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    assert data["ok"] is True and data["steps"][-1]["reason"] == "seated"
+    assert data["loop"]["period_ms"] == pytest.approx(2.0)
+    ev = next(st for st in data["steps"] if st["step"] == "approach")["evidence"]
+    assert ev["peak_force"] <= HOLD_BOUND and ev["hold"]["peak_hold"] <= HOLD_BOUND

@@ -131,7 +131,9 @@ def level(session: Session, after_contact: Callable[[Session], StepResult | None
     estimate = estimate_contact(held, surface, min_force=m.level.min_force, max_friction=m.level.max_friction)
     torque = np.mean(held, axis=0)[3:5]
     force = np.mean(held, axis=0)[:3]
+    # std_mm: the point's accuracy (repeatability and the model-consistency term together, ContactEstimate)
     evidence = {"point_mm": [round(float(v) * 1e3, 3) for v in estimate.point], "std_mm": estimate.std_mm,
+                "repeatability_mm": estimate.repeatability_mm, "model_mm": estimate.model_mm,
                 "samples": estimate.n_samples, "torque_xy_Nm": [round(float(v), 4) for v in torque],
                 "lean_deg": round(lean_deg(force, surface), 2)}
     session.note(CONTACT_IDENTIFIED, contact=estimate.kind.value, ok=estimate.ok, point_mm=evidence["point_mm"])
