@@ -109,8 +109,9 @@ def steps_lines(steps: list[StepResult]) -> list[str]:
             if "delta_force" in ev:
                 extra += f", force along the approach {ev['delta_force']:.1f} N"
             if ev.get("peak_force") is not None and ev.get("predicted_peak") is not None:
+                speed = ev.get("speed_at_contact", 0.0) * 1e3
                 extra += (f", peak {ev['peak_force']:.1f} N (predicted {ev['predicted_peak']:.1f} N at "
-                          f"{ev.get('speed_at_contact', 0.0) * 1e3:.2f} mm/s, budget {ev.get('peak_budget', 0.0):.1f} N)")
+                          f"{speed:.2f} mm/s, budget {ev.get('peak_budget', 0.0):.1f} N)")
             if isinstance(ev.get("hold"), dict) and ev["hold"].get("force_mean") is not None:
                 extra += f", held at {ev['hold']['force_mean']:.1f} N"
         elif s.step == "identify" and s.ok and "point_mm" in ev and "flush" not in s.reason:
