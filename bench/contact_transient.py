@@ -133,12 +133,19 @@ def identification(scene: str, trial: int) -> dict[str, Any]:
         overrides = ["drivers.ft.options.scene.name=pin", f"drivers.ft.options.scene.pin_position=[{x!r}, {y!r}]",
                      f"drivers.ft.options.seed={1000 + trial}"]
     profile = load_profile("twin", overrides)
-    with tempfile.TemporaryDirectory() as out, Session(profile, "bench", out=out) as s:
-        report = Report(s)
-        steps = level(s)
+    row: dict[str, Any] = {"scene": scene, "trial": trial}
+    with tempfile.TemporaryDirectory() as out:
+        session = Session(profile, "bench", out=out)
+        report = Report(session)
+        try:
+            with session as s:
+                steps = level(s)
+        except SafetyFault as exc:  # a fault later in the levelling: the identify step was recorded before it
+            row["fault"] = str(exc).splitlines()[0][:200]
+            steps = list(session.steps)
         summary, _ = report.finish(steps)
     ident = next((st for st in steps if st.step == "identify"), None)
-    row: dict[str, Any] = {"scene": scene, "trial": trial, "identified": ident is not None and ident.ok}
+    row["identified"] = ident is not None and ident.ok
     found, true = summary.get("contact_point_mm"), summary.get("true_contact_point_mm")
     if ident is None or found is None or true is None:
         return row
@@ -196,9 +203,11 @@ def main() -> None:
                                       if x != "trace"}), file=sys.stderr)
     fig = figure([r for r in rows if "trace" in r], Path(a.out))
     trials = 5 if a.quick else a.trials
-    ident = [identification(scene, t) for scene in ("lug", "pin") for t in range(trials)]
-    for r in ident:
-        print(json.dumps(r), file=sys.stderr)
+    ident = []
+    for scene in ("lug", "pin"):
+        for t in range(trials):
+            ident.append(identification(scene, t))
+            print(json.dumps(ident[-1]), file=sys.stderr)
 
     def one(period: str, k: float, v: float, law: str) -> dict[str, Any]:
         return next(r for r in rows if (r["period"], r["stiffness"], r["speed_mm_s"], r["law"]) ==
@@ -235,6 +244,7 @@ def main() -> None:
         "pin_within_3sigma_fraction": (sum(r["within_3sigma"] for r in pin) / len(pin)) if pin else None,
         "within_3sigma_fraction": (sum(r["within_3sigma"] for r in both) / len(both)) if both else None,
         "identification_failed": sum(1 for r in ident if "error_mm" not in r),
+        "identification_faults": sum(1 for r in ident if "fault" in r),
         "trials_per_scene": trials,
     }
     table = [{x: (round(y, 3) if isinstance(y, float) else y) for x, y in r.items() if x != "trace"} for r in rows]

@@ -37,7 +37,9 @@ def test_a_finger_run_along_a_face_is_a_named_failure_and_is_backed_off(tmp_path
     limit = 50 * FTU                  # motions.approach.max_lateral_force, FOR_THRESHOLD (App. A)
     assert not first.ok and first.evidence["failure"] == "lateral"
     assert first.evidence["lateral_force"] >= limit
-    assert "lateral force" in first.reason and "motions.approach.max_lateral_force 69.5 N" in first.reason
+    # moving, the approach's limit (50 FTU); pressed and held, the backdrive's (100 FTU, App. A's twice FOR_THRESHOLD)
+    assert "lateral force" in first.reason and ("motions.approach.max_lateral_force 69.5 N" in first.reason
+                                                or "motions.backdrive.max_lateral_force 139.0 N" in first.reason)
     assert first.evidence["distance"] < 0.050          # met above the lug's top: a face, not the top
     # relieved along the approach but pressed sideways, so the relieve backs off and says it failed
     relieve = steps[1]

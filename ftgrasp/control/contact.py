@@ -208,7 +208,9 @@ class ContactHold(Motion):
     settled (`collected`, the wrenches in the motion frame), ``max_step`` (m) the most the setpoint moves in a
     tick, ``f_init`` the force (3,) the approach started from. Ends "held" (ok) after the samples, "budget" (not
     ok) when ``max_ticks`` pass first (the contact counted lost when the force stays under ``min_force``), or a
-    named "lateral" failure when the force across u reaches ``max_lateral_force``.
+    named "lateral" failure when the force across u reaches ``lean_force`` before the force along u has first come
+    up to the target (as the approach, still pressing toward it, fails on a face met sideways), or
+    ``max_lateral_force`` after (as the backdrive does on a finger dragged along a face).
     """
 
     name = "contact hold"
@@ -217,7 +219,8 @@ class ContactHold(Motion):
     def __init__(self, direction: ArrayLike, target: float, stiffness: float, wait: int, tolerance: float,
                  samples: int, max_step: float, max_ticks: int, *, min_force: float = 0.0,
                  f_init: ArrayLike | None = None, frame: Array | None = None, max_lateral_force: float = math.inf,
-                 lateral_key: str = "max_lateral_force") -> None:
+                 lateral_key: str = "max_lateral_force", lean_force: float = math.inf,
+                 lean_key: str = "max_lateral_force") -> None:
         super().__init__(max_ticks, frame)
         self.u = unit_vector(direction, "direction")
         self.target = positive(target, "target")
@@ -231,6 +234,9 @@ class ContactHold(Motion):
         self.f_init = np.zeros(3) if f_init is None else np.asarray(f_init, dtype=float).reshape(3)
         self.max_lateral_force = float(max_lateral_force)
         self.lateral_key = lateral_key
+        self.lean_force = float(lean_force)
+        self.lean_key = lean_key
+        self._reached = False  # the force has come up to the target (within the tolerance) once
         self.collected: list[Array] = []
         self.peak_stop = 0.0  # the largest pressing force until the first move shows: the approach's transient
         self.peak_settle = 0.0  # the largest pressing force before settling
@@ -266,9 +272,13 @@ class ContactHold(Motion):
         f = self._pressing(tick)
         d = tick.wrench[:3] - self.f_init
         lateral = float(np.linalg.norm(d + f * self.u))
-        if lateral >= self.max_lateral_force:
-            return Finished(f"lateral force {lateral:.1f} N across the approach while holding, beyond "
-                            f"{self.lateral_key} {self.max_lateral_force:.1f} N (a face pressed sideways)", False,
+        if f >= self.target - self.tolerance:
+            self._reached = True
+        limit, key = ((self.max_lateral_force, self.lateral_key) if self._reached
+                      else (self.lean_force, self.lean_key))
+        if lateral >= limit:
+            return Finished(f"lateral force {lateral:.1f} N across the approach while holding, beyond {key} "
+                            f"{limit:.1f} N (a face pressed sideways)", False,
                             {**self._data(tick, f), "failure": "lateral", "lateral_force": lateral})
         if self._first_move is None or tick.index <= self._first_move + self.wait:
             self.peak_stop = max(self.peak_stop, f)
@@ -296,8 +306,10 @@ class ContactHold(Motion):
             if abs(error) <= 0.5 * self.tolerance and self.learned is not None:  # settled well inside the band
                 self.settled_at = tick.index
                 return self._move(0.0)
-            if self._first_move is None and f > 0.75 * self.target:
-                error = f - 0.5 * self.target  # a probe: half the force, so that two readings far apart give K
+            if self._first_move is None:
+                # a probe first: to half the force (from above or below), so that two readings far apart give
+                # the stiffness before a step sized by it goes for the whole force
+                error = f - 0.5 * self.target
             self._last_force = f
             self._last_move = -error / self.stiffness  # along u: back off when pressing too hard
             if self._first_move is None:

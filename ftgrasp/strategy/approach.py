@@ -168,7 +168,10 @@ def contact_hold(session: Session, forward: TranslationalAccommodation, contact:
     return ContactHold(m.approach.direction, target, stiffness, wait, m.hold.tolerance * target, samples,
                        0.5 * p.limits.max_speed * period, math.ceil(m.hold.max_time / period) + samples + 1,
                        min_force=m.level.min_force, f_init=forward.f_init,
-                       max_lateral_force=m.approach.max_lateral_force, lateral_key="motions.approach.max_lateral_force")
+                       # the approach's limit until the force has come up to the target, then the backdrive's (a
+                       # contact pressed at the threshold leans more: a foot on a tilted top's edge, 100 N)
+                       max_lateral_force=m.backdrive.max_lateral_force, lateral_key="motions.backdrive.max_lateral_force",
+                       lean_force=m.approach.max_lateral_force, lean_key="motions.approach.max_lateral_force")
 
 
 def hold_contact(session: Session, forward: TranslationalAccommodation, contact: Any,
