@@ -40,3 +40,13 @@ limits:
   max_force: 300 N
   max_torque: 20 N*m
   max_speed: 20 mm/s
+motions:
+  approach:
+    # ftgrasp's approach: free_speed until the band the part can be in, then the contact speed the peak budget
+    # allows (docs/design.md, Making contact). It moves fast for strategy.approach_height less the Z tolerance:
+    # set strategy.approach_height to the nominal distance from the start to the part, and contact_stiffness to
+    # your fixture's (the default 3e6 N/m assumes steel on steel); `ftgrasp check` prints the sensing delay.
+    # The thesis's constant-speed law: schedule: constant, rate_detection: false.
+    schedule: budget
+    rate_detection: true
+    free_speed: 20 mm/s

@@ -41,6 +41,8 @@ motions:
     max_distance: 300 mm           # maxdist default
     position_tolerance: 0.01 mm    # POS_THRESHOLD
     max_ticks: 536                 # the appendix's sample buffer: 536 samples, 15 s at 28 ms (53.6 mm free)
+    schedule: constant             # one speed from the start to the contact, contact at the threshold only
+    rate_detection: false
     # Not in the appendix (it looked at fdiff along dir only): a sideways force of FOR_THRESHOLD fails the approach.
     max_lateral_force: 50 FTU
   backdrive:                   # BACKDRIVE_MODE, thesis 4.4

@@ -27,6 +27,10 @@ motions:
     max_ticks: 2000
   approach:
     max_ticks: 20000
+    # ftgrasp's approach, not the thesis's: free speed to the band the lug can be in, then the contact speed the
+    # peak budget allows, contact on a rise of the force (docs/design.md, Making contact)
+    schedule: budget
+    rate_detection: true
     # Both finger feet flat on the lug's top, as the contact hold measures it (1.39e6 N/m; the schema's 3e6 N/m
     # is the stiffest contact a PUMA-class cell meets): the contact speed the peak budget allows follows from it.
     contact_stiffness: 1.4e6 N/m
