@@ -101,6 +101,7 @@ def transient(period: str, stiffness: float, speed: float, law: str, keep: bool 
                     row["hold_ok"] = held.ok
                     row["peak"] = step.evidence["peak_force"]
                     row["hold_settle_peak"] = hold.peak_settle
+                    row["hold_regulating_peak"] = hold.peak_regulating
                     row["hold_peak"] = hold.peak_hold if held.ok else math.nan
                     row["stiffness_learned"] = hold.learned
                     row["predicted_peak_measured_stiffness"] = step.evidence.get("predicted_peak_measured_stiffness")
@@ -114,7 +115,7 @@ def transient(period: str, stiffness: float, speed: float, law: str, keep: bool 
         row["peak"] = float(np.nanmax(forces))
     row["true_peak_run"] = float(np.nanmax(trues))
     row["overshoot_pct"] = (row["peak"] - THRESHOLD) / THRESHOLD * 100.0
-    row["hold_peak_ratio"] = row.get("hold_peak", math.nan) / THRESHOLD
+    row["hold_peak_ratio"] = max(row.get("hold_peak", math.nan), row.get("hold_regulating_peak", 0.0)) / THRESHOLD
     for key, pred in (("prediction_error_pct", row.get("predicted_peak_measured_stiffness")),
                       ("prediction_error_prior_pct", row.get("predicted_peak"))):
         row[key] = abs(row["peak"] - pred) / row["peak"] * 100.0 if pred else None

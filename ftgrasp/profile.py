@@ -730,6 +730,10 @@ ENVELOPE: tuple[Bound, ...] = (
     _b("motions.approach.rate_sigmas", 3.0, None, "dimensionless", "physics: 3 σ is crossed every ~700 samples"),
     _b("motions.approach.rate_floor", FTU, None, "force", "one 1 FTU count (§6.1.3)"),
     _b("motions.hold.max_time", None, 30.0, "time", "F: 10 × the 3 s default"),
+    _b("motions.hold.force", TESTBED_NOISE, TESTBED_PEAK_FORCE, "force",
+       "as motions.approach.force_threshold: above the 9 FTU noise, below the 250 FTU worst contact"),
+    # 5 % of 50 FTU is 3.5 N: two and a half of the LORD sensor's counts (§6.1.3) each side
+    _b("motions.hold.tolerance", 0.05, None, "dimensionless", "F: 5 % of 50 FTU is 2.5 counts each side"),
     _b("motions.backdrive.speed", None, 0.05, "speed", "F: the thesis moved at 3.6 and 18 mm/s (§6.5.1)"),
     # At least one whole count of relief (the sensor reads whole FTU, §6.1.3), at most the worst contact.
     _b("motions.backdrive.force_threshold", -TESTBED_PEAK_FORCE, -FTU, "force",
@@ -881,13 +885,18 @@ def cross_problems(p: Profile) -> list[str]:
             out.append(f"motions.approach.peak_force ({si(peak, 'force')}) is not below its ceiling limits.max_force"
                        f" ({si(lim.max_force, 'force')}): a contact at the budget would fault")
     hold_force = m.hold.force if m.hold.force is not None else m.approach.force_threshold
-    if m.hold.force is not None and hold_force >= lim.max_force:
-        out.append(f"motions.hold.force ({si(hold_force, 'force')}) is not below its ceiling limits.max_force "
-                   f"({si(lim.max_force, 'force')})")
-    if hold_force <= m.level.min_force:
-        out.append(f"the held force ({si(hold_force, 'force')}, motions.hold.force or the approach threshold) is not"
-                   f" above motions.level.min_force ({si(m.level.min_force, 'force')}): no contact point could be"
-                   " identified from it")
+    if m.hold.force is not None and hold_force > 0.5 * lim.max_force:
+        out.append(f"motions.hold.force ({si(hold_force, 'force')}) is above half its ceiling limits.max_force "
+                   f"({si(lim.max_force, 'force')}): the hold's steps toward it would reach the ceiling")
+    if m.hold.force is not None and hold_force < 2.0 * m.level.min_force:  # else the check above says it
+        out.append(f"the held force ({si(hold_force, 'force')}, motions.hold.force or the approach threshold) is"
+                   f" under twice motions.level.min_force ({si(m.level.min_force, 'force')}): its probe at half"
+                   " the force would read no contact")
+    if m.approach.max_distance < p.strategy.approach_height + p.strategy.tolerances.dz:
+        out.append(f"motions.approach.max_distance ({si(m.approach.max_distance, 'length')}) is short of "
+                   f"strategy.approach_height + its Z tolerance "
+                   f"({si(p.strategy.approach_height + p.strategy.tolerances.dz, 'length')}): the approach would"
+                   " end before the part can be met")
     for key, speed in speeds:
         if speed > lim.max_speed:
             out.append(f"{key} ({si(speed, 'speed')}) is above limits.max_speed ({si(lim.max_speed, 'speed')}): "

@@ -111,9 +111,12 @@ def steps_lines(steps: list[StepResult]) -> list[str]:
             if ev.get("peak_force") is not None and ev.get("predicted_peak") is not None:
                 speed = ev.get("speed_at_contact", 0.0) * 1e3
                 extra += (f", peak {ev['peak_force']:.1f} N (predicted {ev['predicted_peak']:.1f} N at "
-                          f"{speed:.2f} mm/s, budget {ev.get('peak_budget', 0.0):.1f} N)")
+                          f"{speed:.2f} mm/s, budget {ev.get('peak_budget', 0.0):.1f} N"
+                          f"{'' if ev.get('budget_met', True) else ', not met even at motions.approach.min_speed'})")
             if isinstance(ev.get("hold"), dict) and ev["hold"].get("force_mean") is not None:
                 extra += f", held at {ev['hold']['force_mean']:.1f} N"
+                if ev["hold"].get("peak_regulating"):
+                    extra += f" (at most {ev['hold']['peak_regulating']:.1f} N while settling)"
         elif s.step == "identify" and s.ok and "point_mm" in ev and "flush" not in s.reason:
             extra = f", contact point {ev['point_mm'][:2]} mm ± {ev.get('std_mm', 0.0):.2f} (1 σ accuracy)"
             if "true_point_mm" in ev:

@@ -120,6 +120,12 @@ CASES: list[tuple[str, str, str, tuple[str, ...], str]] = [
     ("motions.approach.rate_floor", "1.3 N", "1.4 N", (), "twin"),
     # ftgrasp's own (F): 10 × the 3 s default.
     ("motions.hold.max_time", "31 s", "29 s", (), "twin"),
+    # As motions.approach.force_threshold: above the 9 FTU noise (§6.5.1), below the 250 FTU worst contact (§6.5.2);
+    # the upper one with limits.max_force raised to the envelope's 695 N (the hold may not pass half of it).
+    ("motions.hold.force", "8.9 FTU", "9.1 FTU", (), "twin"),
+    ("motions.hold.force", "251 FTU", "249 FTU", ("limits.max_force=695 N",), "twin"),
+    # ftgrasp's own (F): 5 % of 50 FTU, 2.5 of the LORD sensor's 1 FTU counts (§6.1.3) each side.
+    ("motions.hold.tolerance", "0.049", "0.051", (), "twin"),
     # At least one whole 1 FTU count of relief (the sensor reads whole FTU, §6.1.3) ...
     ("motions.backdrive.force_threshold", "-0.9 FTU", "-1.1 FTU", (), "sim"),
     # ... at most the worst contact, 250 FTU (§6.5.2), and less than the contact it relieves.

@@ -364,20 +364,22 @@ def test_a_pressure_loss_on_any_tick(tmp_path: Path) -> None:
 
 
 def test_a_pressure_loss_on_the_twin_stops_the_motion_on_that_tick(tmp_path: Path) -> None:
-    """The twin's supply goes at 17 s of its time, while the grasp levels the fingers on the lug (after the relieve,
-    at 16.8 s): the motion stops on the first tick after it, not steps later; the steps before it are kept."""
+    """The twin's supply goes at 17.4 s of its time, while the grasp levels the fingers on the lug (after the
+    relieve, at about 17.1 s): the motion stops on the first tick after it, not steps later; the steps before it
+    are kept."""
     from ftgrasp.strategy.grasp import grasp
 
-    profile = load_profile("twin", ["drivers.gripper.options.pressure_loss_at=17 s"])
+    profile = load_profile("twin", ["drivers.gripper.options.pressure_loss_at=17.4 s"])
     s = Session(profile, "grasp", out=tmp_path)
     with pytest.raises(SafetyFault) as info, s:
         tap = wrapped(s)
         grasp(s)
     assert "lost its supply pressure" in str(info.value) and "watchdog.gripper_pressure" in str(info.value)
-    assert [step.step for step in s.steps][-1] == "relieve" and all(step.ok for step in s.steps)
+    # levelling (after the relieve, before the fingers close): the steps done so far are kept, all ok
+    assert [step.step for step in s.steps][-1] in ("relieve", "turn") and all(step.ok for step in s.steps)
     log = read_session(s.folder)
     fault_t = next(e["t"] for e in log.events if e["kind"] == "fault")
-    assert 17.0 <= fault_t < 17.0 + PERIOD  # the first tick at or after the loss
+    assert 17.4 <= fault_t < 17.4 + PERIOD  # the first tick at or after the loss
     # the tick that saw it is not recorded and wrote nothing: the last row is the tick before
     assert log.columns["t"][-1] == pytest.approx(fault_t - PERIOD, abs=1e-9)
     assert max(tap.writes) == tap.tick - 1

@@ -187,14 +187,19 @@ class ContactDetector:
         return False
 
 
-def _slope(points: list[tuple[float, float]]) -> float | None:
-    """The least-squares slope dF/dx (N/m) of (x, F) points, when they span at least 1 µm and it is positive."""
+#: The stiffnesses a hold may learn (N/m): the envelope's for ``motions.approach.contact_stiffness``.
+STIFFNESS_RANGE = (1e4, 1e8)
+
+
+def _slope(points: list[tuple[float, float]], min_span: float = 0.0) -> float | None:
+    """The least-squares slope dF/dx (N/m) of (x, F) points, when they span at least 0.1 µm and ``min_span`` N
+    and it is positive."""
     if len(points) < 2:
         return None
     x = np.array([p[0] for p in points])
     f = np.array([p[1] for p in points])
     dx = x - x.mean()
-    if float(np.ptp(x)) < 1e-6:
+    if float(np.ptp(x)) < 1e-7 or float(np.ptp(f)) < min_span:
         return None
     k = float(dx @ (f - f.mean()) / (dx @ dx))
     return k if k > 0.0 else None
@@ -220,7 +225,7 @@ class ContactHold(Motion):
                  samples: int, max_step: float, max_ticks: int, *, min_force: float = 0.0,
                  f_init: ArrayLike | None = None, frame: Array | None = None, max_lateral_force: float = math.inf,
                  lateral_key: str = "max_lateral_force", lean_force: float = math.inf,
-                 lean_key: str = "max_lateral_force") -> None:
+                 lean_key: str = "max_lateral_force", max_in_step: float | None = None) -> None:
         super().__init__(max_ticks, frame)
         self.u = unit_vector(direction, "direction")
         self.target = positive(target, "target")
@@ -230,6 +235,9 @@ class ContactHold(Motion):
         self.tolerance = positive(tolerance, "tolerance")
         self.samples = max(0, int(samples))
         self.max_step = positive(max_step, "max_step")
+        #: the most it moves INTO the part in a tick (m): the approach's own contact speed, which the peak budget
+        #: allowed for; backing off may be as fast as ``max_step``
+        self.max_in_step = min(self.max_step, positive(max_in_step, "max_in_step")) if max_in_step else self.max_step
         self.min_force = float(min_force)
         self.f_init = np.zeros(3) if f_init is None else np.asarray(f_init, dtype=float).reshape(3)
         self.max_lateral_force = float(max_lateral_force)
@@ -240,6 +248,8 @@ class ContactHold(Motion):
         self.collected: list[Array] = []
         self.peak_stop = 0.0  # the largest pressing force until the first move shows: the approach's transient
         self.peak_settle = 0.0  # the largest pressing force before settling
+        self.peak_regulating = 0.0  # the largest once the approach's transient has passed (its first move shown)
+        self._checks = 0
         self._first_move: int | None = None
         self.peak_hold = 0.0  # the largest pressing force while the samples are collected
         self.learned: float | None = None  # a stiffness measured from a secant step (N/m)
@@ -264,7 +274,7 @@ class ContactHold(Motion):
 
     def _move(self, dx: float) -> Step:
         """Move the setpoint by ``dx`` (m) along u this tick (clipped to max_step; the rest on later ticks)."""
-        step = max(-self.max_step, min(self.max_step, dx))
+        step = max(-self.max_step, min(self.max_in_step, dx))
         self._dp[:] = step * self.u
         return self._out
 
@@ -282,8 +292,14 @@ class ContactHold(Motion):
                             {**self._data(tick, f), "failure": "lateral", "lateral_force": lateral})
         if self._first_move is None or tick.index <= self._first_move + self.wait:
             self.peak_stop = max(self.peak_stop, f)
+        else:
+            self.peak_regulating = max(self.peak_regulating, f)  # the hold's own doing, not the approach's
         if self.settled_at is None:
             self.peak_settle = max(self.peak_settle, f)
+            if self._pending > 0.0 and f >= self.target + self.tolerance:
+                # pressing in while the force already shows past the band: stop there, and look again
+                self._pending = 0.0
+                self._moved_at = tick.index
             if self._pending != 0.0:  # a secant move still under way
                 out = self._move(self._pending)
                 self._pending -= float(out.dp @ self.u)
@@ -296,16 +312,21 @@ class ContactHold(Motion):
             # the sensor now shows the last move: learn the stiffness from where the tool went (the arm's reading;
             # the setpoint's when there is none): the slope of force on position over every settled check in contact
             x = float(tick.p_measured @ self.u) if tick.p_measured is not None else float(tick.p @ self.u)
+            self._checks += 1
             if f > self.min_force:
                 self._points.append((x, f))
-                k = _slope(self._points)
+                # a slope only from readings a fifth of the force apart (a count of noise on a one-count span
+                # made a 40× softer stiffness, and a 1.8 mm step into the part), and never more than 3× from the
+                # last estimate in one step
+                k = _slope(self._points, min_span=0.2 * self.target)
                 if k is not None:
-                    self.learned = min(max(k, 0.01 * self.prior_stiffness), 10.0 * self.prior_stiffness)
-                    self.stiffness = self.learned
+                    k = min(max(k, self.stiffness / 3.0, STIFFNESS_RANGE[0]), 3.0 * self.stiffness, STIFFNESS_RANGE[1])
+                    self.learned = k
+                    self.stiffness = k
             error = f - self.target
-            if abs(error) <= 0.5 * self.tolerance and self.learned is not None:  # settled well inside the band
-                self.settled_at = tick.index
-                return self._move(0.0)
+            if abs(error) <= 0.5 * self.tolerance and (self.learned is not None or self._checks >= 4):
+                self.settled_at = tick.index  # settled well inside the band (a contact too stiff to move measurably
+                return self._move(0.0)        # in a probe gives no slope: then after a few checks)
             if self._first_move is None:
                 # a probe first: to half the force (from above or below), so that two readings far apart give
                 # the stiffness before a step sized by it goes for the whole force
@@ -333,6 +354,7 @@ class ContactHold(Motion):
         held = [-float((w[:3] - self.f_init) @ self.u) for w in self.collected]
         return {"force": force, "force_mean": float(np.mean(held)) if held else None, "target": self.target,
                 "peak_stop": self.peak_stop, "peak_settle": self.peak_settle,
+                "peak_regulating": self.peak_regulating,
                 "peak_hold": self.peak_hold,
                 "settled_after": self.settled_at, "ticks": tick.index, "stiffness": self.stiffness,
                 "stiffness_learned": self.learned, "moved": float(tick.p @ self.u), "samples": len(self.collected)}
@@ -342,4 +364,6 @@ class ContactHold(Motion):
         lost = f < self.min_force
         return {**super().evidence(tick), **self._data(tick, f),
                 "note": ("the contact was lost: the force stayed below the least a contact point needs" if lost else
-                         "the force did not settle within the tolerance")}
+                         f"the force did not settle within the tolerance (with a stiffness of {self.stiffness:.3g}"
+                         f" N/m from {self.prior_stiffness:.3g} assumed: motions.approach.contact_stiffness may be"
+                         " far off)")}

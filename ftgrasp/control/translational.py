@@ -67,6 +67,10 @@ if TYPE_CHECKING:
 __all__ = ["ApproachSchedule", "TranslationalAccommodation"]
 
 
+#: How long (s) at the free speed the brake ends short of the band (`TranslationalAccommodation._scheduled_speed`).
+BRAKE_MARGIN = 0.05
+
+
 @dataclass(frozen=True)
 class ApproachSchedule:
     """Where and how fast to approach (see the module docstring): ``free_speed`` (m/s) short of ``slow_from`` (m
@@ -144,6 +148,8 @@ class TranslationalAccommodation(Motion):
         self._age_sum = 0.0
         self._age_n = 0
         self._lead: float | None = None  # the setpoint's lead on the measured tool along u (m), smoothed
+        self._last_along: float | None = None
+        self._tool_speed: float | None = None
         self._cruise: tuple[float, float] | None = None  # (free speed, its steady lead)
         self._brake: tuple[float, float, float, float] | None = None  # braking from it (see _observe)
         self._stop_lag: float | None = None  # the overtravel per unit of speed braking showed (s)
@@ -245,6 +251,10 @@ class TranslationalAccommodation(Motion):
         if tick.p_measured is None:
             return
         ux, uy, uz = self._u
+        along = tick.p_measured[0] * ux + tick.p_measured[1] * uy + tick.p_measured[2] * uz
+        if self._last_along is not None and tick.dt > 0.0:
+            self._tool_speed = (along - self._last_along) / tick.dt  # the tool's own speed along u (m/s)
+        self._last_along = along
         lead = ((tick.p[0] - tick.p_measured[0]) * ux + (tick.p[1] - tick.p_measured[1]) * uy
                 + (tick.p[2] - tick.p_measured[2]) * uz)
         if not math.isfinite(lead):
@@ -277,6 +287,9 @@ class TranslationalAccommodation(Motion):
         if ahead <= 0.0:
             self.contact_speed = contact
             return contact
+        # the brake ends BRAKE_MARGIN of free travel short of the band: an arm braking from the free speed runs on
+        # ahead of its setpoint (the twin's by 0.2-0.5 mm from 20 mm/s)
+        ahead = max(0.0, ahead - BRAKE_MARGIN * sch.free_speed)
         return min(sch.free_speed, math.sqrt(contact * contact + 2.0 * sch.deceleration * ahead))
 
     def _contact_evidence(self) -> dict[str, Any]:
@@ -286,9 +299,10 @@ class TranslationalAccommodation(Motion):
         d = self.delays()
         v = self._prev_speed
         self._at_contact = {**d, "detect_force": self.detect_force(), "speed": v, "seen": -self.delta_force}
-        return {"speed_at_contact": v, "contact_speed": self.contact_speed,
+        return {"speed_at_contact": v, "tool_speed_at_contact": self._tool_speed, "contact_speed": self.contact_speed,
                 "predicted_peak": self.predicted_peak(v, 0.5), "predicted_peak_worst": self.predicted_peak(v, 1.0),
                 "predicted_peak_at_contact": self.predicted_peak(v, seen=-self.delta_force),
+                "budget_met": bool(self.predicted_peak(v, 1.0) <= sch.budget.peak_force * (1.0 + 1e-3)),
                 "detect_force": self.detect_force(), "peak_budget": sch.budget.peak_force,
                 "stiffness": sch.budget.stiffness, "stiffness_source": sch.budget.stiffness_source,
                 "delays_ms": {"sample_age": round(d["age"] * 1e3, 3), "filter": round(d["filter"] * 1e3, 3),
@@ -340,7 +354,7 @@ class TranslationalAccommodation(Motion):
         dist = math.sqrt(px * px + py * py + pz * pz)
         if self.schedule is not None:
             self._observe(tick)
-        if lateral >= self.max_lateral_force:
+        if lateral >= self.max_lateral_force and lateral >= -dF:  # leaning more than 45°: not the part ahead
             return Finished(
                 f"lateral force {lateral:.1f} N across the approach, beyond {self.lateral_key} "
                 f"{self.max_lateral_force:.1f} N (a face met sideways, not a contact ahead)", False,

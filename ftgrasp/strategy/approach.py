@@ -170,8 +170,10 @@ def contact_hold(session: Session, forward: TranslationalAccommodation, contact:
                        min_force=m.level.min_force, f_init=forward.f_init,
                        # the approach's limit until the force has come up to the target, then the backdrive's (a
                        # contact pressed at the threshold leans more: a foot on a tilted top's edge, 100 N)
-                       max_lateral_force=m.backdrive.max_lateral_force, lateral_key="motions.backdrive.max_lateral_force",
-                       lean_force=m.approach.max_lateral_force, lean_key="motions.approach.max_lateral_force")
+                       max_lateral_force=m.backdrive.max_lateral_force,
+                       lateral_key="motions.backdrive.max_lateral_force",
+                       lean_force=m.approach.max_lateral_force, lean_key="motions.approach.max_lateral_force",
+                       max_in_step=float(contact.data.get("speed_at_contact") or m.approach.speed) * period)
 
 
 def hold_contact(session: Session, forward: TranslationalAccommodation, contact: Any,
@@ -181,11 +183,14 @@ def hold_contact(session: Session, forward: TranslationalAccommodation, contact:
     stiffness the hold measured is kept on the session (`Session.contact_stiffness`) for later approaches."""
     hold = contact_hold(session, forward, contact, samples)
     held = session.run(hold)
-    if hold.learned is not None:
-        session.contact_stiffness = hold.learned
+    if hold.learned is not None and held.ok:
+        # the stiffest a settled hold has measured in this session: a first foot on a part can be much softer than
+        # both feet on it, and a later approach sized for the softer one would hit the stiffer one too fast
+        session.contact_stiffness = max(hold.learned, session.contact_stiffness or 0.0)
     peak = max(forward.peak, hold.peak_stop)
     evidence = {**dict(contact.data), "peak_force": peak,
-                "hold": {k: held.data.get(k) for k in ("force", "force_mean", "target", "peak_settle", "peak_hold",
+                "hold": {k: held.data.get(k) for k in ("force", "force_mean", "target", "peak_settle",
+                                                         "peak_regulating", "peak_hold",
                                                          "settled_after",
                                                          "ticks", "stiffness", "stiffness_learned", "moved",
                                                          "samples")}}
