@@ -25,6 +25,7 @@ from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.grasp import check_contact, check_height, grasp, open_for_approach, release
 from ftgrasp.strategy.level import level
 from tests.fixtures import world_of
+from tests.fixtures.twin import contact_wrench
 
 IDEAL = ["drivers.ft.options.model=ideal"]
 
@@ -74,20 +75,6 @@ def test_the_sensor_feels_the_gripper_weight_and_not_its_internal_forces(tmp_pat
         assert np.linalg.norm(world.wrench[:3] - [0.0, 0.0, 9.80665]) < 0.1
 
 
-def _contact_wrench(world: object) -> np.ndarray:
-    """What the lug exerts on the tool and fingers, in the sensor frame about its origin (N, N·m)."""
-    p, cid, robot = world.p, world.client, world.robot  # type: ignore[attr-defined]
-    T = world.link_pose(puma_urdf.SENSOR_LINK)  # type: ignore[attr-defined]
-    R, o = T[:3, :3], T[:3, 3]
-    f, t = np.zeros(3), np.zeros(3)
-    for link in (puma_urdf.TOOL_LINK, *puma_urdf.FINGER_LINKS):
-        for c in p.getContactPoints(bodyA=robot, linkIndexA=link, physicsClientId=cid):
-            force = c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
-            f += force
-            t += np.cross(np.asarray(c[5]) - o, force)
-    return np.concatenate([R.T @ f, R.T @ t])
-
-
 def test_a_clamped_lug_reads_as_the_contact_forces_on_the_fingers(tmp_path: Path) -> None:
     """The clamp's reading is the lug's push on tool and fingers: the rack and the cylinder do not leak."""
     profile = load_profile("twin", [*IDEAL, "drivers.arm.options.start=seated", "drivers.gripper.options.rest=closed"])
@@ -103,7 +90,7 @@ def test_a_clamped_lug_reads_as_the_contact_forces_on_the_fingers(tmp_path: Path
         # Push the clamped lug 0.3 mm sideways and down: the arm's servos load it through the fingers.
         s.run(PositionMove.from_settings(profile.motions.move, profile.loop.period, (0.0, 3e-4, 3e-4)))
         s.run(Hold(30))
-        contact = _contact_wrench(world)
+        contact = contact_wrench(world)
         R = world.link_pose(puma_urdf.SENSOR_LINK)[:3, :3]
         weight = R.T @ np.array([0.0, 0.0, -9.80665]) * world.tool_body.mass
         com = np.asarray(world.tool_body.com)

@@ -19,24 +19,10 @@ from ftgrasp.profile import load_profile
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.grasp import open_for_approach
 from tests.fixtures import world_of
+from tests.fixtures.twin import contact_wrench
 
 G = 9.80665  # standard gravity, as drivers/twin/physics.py
 IDEAL = ["drivers.ft.options.model=ideal"]
-
-
-def contact_wrench(world: object) -> np.ndarray:
-    """What the scene exerts on the tool and fingers (normal and both friction directions, getContactPoints), in
-    the sensor frame about its origin (N, N·m)."""
-    p, cid, robot = world.p, world.client, world.robot  # type: ignore[attr-defined]
-    T = world.link_pose(puma_urdf.SENSOR_LINK)  # type: ignore[attr-defined]
-    R, o = T[:3, :3], T[:3, 3]
-    f, t = np.zeros(3), np.zeros(3)
-    for link in (puma_urdf.TOOL_LINK, *puma_urdf.FINGER_LINKS):
-        for c in p.getContactPoints(bodyA=robot, linkIndexA=link, physicsClientId=cid):
-            force = c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
-            f += force
-            t += np.cross(np.asarray(c[5]) - o, force)
-    return np.concatenate([R.T @ f, R.T @ t])
 
 
 def weight_wrench(world: object) -> np.ndarray:

@@ -466,12 +466,7 @@ def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min
                          p, normal_force=f_n)
 
     # Least squares on the surface: J(p) = pᵀMp − 2bᵀp + const with t_i = −[f_i]× p.
-    M = np.zeros((3, 3))
-    b = np.zeros(3)
-    for f, t in zip(F, T, strict=True):
-        S = np.array([[0.0, -f[2], f[1]], [f[2], 0.0, -f[0]], [-f[1], f[0], 0.0]])
-        M += S.T @ S
-        b -= S.T @ t
+    M, b = _normal_equations(F, T)
     for _ in range(50):
         B = _tangent_basis(surf.normal_at(p))
         step = B @ np.linalg.solve(B.T @ M @ B, B.T @ (b - M @ p))
@@ -540,6 +535,17 @@ def estimate_contact(wrenches: ArrayLike, surface: Surface | None = None, *, min
     return result(True, "", True)
 
 
+def _normal_equations(F: Array, T: Array) -> tuple[Array, Array]:
+    """M = Σ SᵢᵀSᵢ and b = −Σ Sᵢᵀtᵢ with Sᵢ = [fᵢ]×: the point p minimising Σ |tᵢ + [fᵢ]× p|² solves M p = b."""
+    M = np.zeros((3, 3))
+    b = np.zeros(3)
+    for f, t in zip(F, T, strict=True):
+        S = np.array([[0.0, -f[2], f[1]], [f[2], 0.0, -f[0]], [-f[1], f[0], 0.0]])
+        M += S.T @ S
+        b -= S.T @ t
+    return M, b
+
+
 def _spread(F: Array, T: Array, p: Array, B: Array) -> float:
     """Spread (m, RMS radial, sample standard deviation) of the points fitted to `SUBWINDOWS` consecutive
     sub-windows of the samples, each one Gauss-Newton step from the whole fit's point ``p`` in its tangent plane
@@ -550,13 +556,7 @@ def _spread(F: Array, T: Array, p: Array, B: Array) -> float:
         return 0.0
     points = []
     for idx in np.array_split(np.arange(n), k):
-        Fk, Tk = F[idx], T[idx]
-        Mk = np.zeros((3, 3))
-        bk = np.zeros(3)
-        for f, t in zip(Fk, Tk, strict=True):
-            S = np.array([[0.0, -f[2], f[1]], [f[2], 0.0, -f[0]], [-f[1], f[0], 0.0]])
-            Mk += S.T @ S
-            bk -= S.T @ t
+        Mk, bk = _normal_equations(F[idx], T[idx])
         A = B.T @ Mk @ B
         if abs(float(np.linalg.det(A))) < 1e-300:
             return 0.0
