@@ -13,10 +13,15 @@ model, 2 ms with the fast ATI-class model (profile twin-fast)}, both laws in the
   (3e6 N/m) until its hold has measured one.
 
 Each then holds the contact (`ftgrasp.strategy.approach.hold_contact`, 40 samples). Per case: the delivered force
-at contact, the peak (delivered samples, approach and hold), the true contact force's peak (the twin's truth,
-through the report layer), the hold's peak once settled, the overshoot (peak − threshold) / threshold, the peak
-the approach predicted, the time from the start to contact, and a fault if the run stopped on one (the limits:
-400 N). Figure: force against time for both laws on the 3e6 N/m, 3.6 mm/s, 28 ms case (``--out``).
+at contact; the contact's peak (``peak``: the delivered samples of the approach and of the hold until its first
+move shows, the transient the approach caused); the true contact force's largest over the run (the twin's truth,
+through the report layer); the hold's peak over its identification samples (``hold_peak``) and on the way to them
+(``hold_regulating_peak``); the overshoot (peak − threshold) / threshold; the peaks the approach predicted: a
+priori with the stiffness it assumed (``predicted_peak``), and, with the stiffness the hold then measured, the
+expected one (half a tick of phase) and the one from the force it read when it declared contact, whose tick
+phase is in that reading (``predicted_peak_at_contact_measured_stiffness``: the prediction error is this one's);
+the time from the start to contact; a fault if the run stopped on one (the limits: 400 N). Figure: force against
+time for both laws on the 3e6 N/m, 3.6 mm/s, 28 ms case (``--out``).
 
 Part 2, identification: ``--trials`` `level` runs on the lug (pose errors drawn within ± 0.5 × Table 3.1, the
 twin profile's) and on the pin (tip positions across the plate): the identified point against the true one
@@ -105,6 +110,8 @@ def transient(period: str, stiffness: float, speed: float, law: str, keep: bool 
                     row["hold_peak"] = hold.peak_hold if held.ok else math.nan
                     row["stiffness_learned"] = hold.learned
                     row["predicted_peak_measured_stiffness"] = step.evidence.get("predicted_peak_measured_stiffness")
+                    row["predicted_peak_at_contact_measured_stiffness"] = step.evidence.get(
+                        "predicted_peak_at_contact_measured_stiffness")
         except SafetyFault as exc:
             row["fault"] = str(exc).splitlines()[0][:200]
         except FtgraspError as exc:
@@ -115,8 +122,10 @@ def transient(period: str, stiffness: float, speed: float, law: str, keep: bool 
         row["peak"] = float(np.nanmax(forces))
     row["true_peak_run"] = float(np.nanmax(trues))
     row["overshoot_pct"] = (row["peak"] - THRESHOLD) / THRESHOLD * 100.0
-    row["hold_peak_ratio"] = max(row.get("hold_peak", math.nan), row.get("hold_regulating_peak", 0.0)) / THRESHOLD
-    for key, pred in (("prediction_error_pct", row.get("predicted_peak_measured_stiffness")),
+    row["hold_peak_ratio"] = row.get("hold_peak", math.nan) / THRESHOLD  # the identification samples'
+    row["settle_peak_ratio"] = row.get("hold_regulating_peak", math.nan) / THRESHOLD  # on the way to them
+    for key, pred in (("prediction_error_pct", row.get("predicted_peak_at_contact_measured_stiffness")),
+                      ("prediction_error_expected_pct", row.get("predicted_peak_measured_stiffness")),
                       ("prediction_error_prior_pct", row.get("predicted_peak"))):
         row[key] = abs(row["peak"] - pred) / row["peak"] * 100.0 if pred else None
     if keep:
@@ -131,8 +140,10 @@ def identification(scene: str, trial: int) -> dict[str, Any]:
     else:
         rng = np.random.default_rng(1000 + trial)
         x, y = rng.uniform(-0.060, 0.060), rng.uniform(-0.020, 0.020)  # within the 160 × 60 mm plate, 10 mm in
+        # levelling about the pin would tilt the plate some 20° to reach the block below it (the tilt cone): the
+        # turn is cut at 10° (a failed turn, after the identification this measures)
         overrides = ["drivers.ft.options.scene.name=pin", f"drivers.ft.options.scene.pin_position=[{x!r}, {y!r}]",
-                     f"drivers.ft.options.seed={1000 + trial}"]
+                     f"drivers.ft.options.seed={1000 + trial}", "motions.level.max_angle=10 deg"]
     profile = load_profile("twin", overrides)
     row: dict[str, Any] = {"scene": scene, "trial": trial}
     with tempfile.TemporaryDirectory() as out:
@@ -233,9 +244,13 @@ def main() -> None:
         "overshoot_pct_2ms": one("2ms", 3e6, 0.0036, "ftgrasp")["overshoot_pct"] if "2ms" in periods else None,
         "hold_peak_ratio_max": max((r["hold_peak_ratio"] for r in rows if math.isfinite(r["hold_peak_ratio"])),
                                    default=None),
-        "holds_failed": sum(1 for r in rows if r.get("contact") and not r.get("hold_ok")),
+        "holds_failed": sum(1 for r in rows if r.get("contact") and not r.get("hold_ok") and "fault" not in r),
+        "settle_peak_ratio_max_ftgrasp": max((r["settle_peak_ratio"] for r in ours
+                                              if math.isfinite(r["settle_peak_ratio"])), default=None),
         "prediction_error_pct_max": max((r["prediction_error_pct"] for r in ours
                                          if r["prediction_error_pct"] is not None), default=None),
+        "prediction_error_expected_pct_max": max((r["prediction_error_expected_pct"] for r in ours
+                                                  if r["prediction_error_expected_pct"] is not None), default=None),
         "faults_ftgrasp": sum(1 for r in ours if "fault" in r or "error" in r),
         "faults_thesis": sum(1 for r in rows if r["law"] == "thesis" and ("fault" in r or "error" in r)),
         "lug_contact_id_mean_mm": float(np.mean([r["error_mm"] for r in lug])) if lug else None,

@@ -147,6 +147,7 @@ class TranslationalAccommodation(Motion):
         self.peak = 0.0                                  # the largest pressing force seen (N)
         self._age_sum = 0.0
         self._age_n = 0
+        self._age_now = math.nan  # the newest sample's age (s)
         self._lead: float | None = None  # the setpoint's lead on the measured tool along u (m), smoothed
         self._last_along: float | None = None
         self._tool_speed: float | None = None
@@ -228,9 +229,9 @@ class TranslationalAccommodation(Motion):
         assert self.schedule is not None
         d = self.delays() if delays is None else delays
         lag, offset = self._arm_terms(speed, d)
-        if seen is not None:
-            return self.schedule.budget.peak(speed, max(seen, 0.0), d["age"], d["filter"], lag, offset, 0.0,
-                                             stiffness)
+        if seen is not None:  # the force read when contact was declared, by a sample of that tick's own age
+            return self.schedule.budget.peak(speed, max(seen, 0.0), d.get("seen_age", d["age"]), d["filter"], lag,
+                                             offset, 0.0, stiffness)
         return self.schedule.budget.peak(speed, d.get("detect_force", self.detect_force()), d["age"], d["filter"],
                                          lag, offset, phase, stiffness)
 
@@ -245,6 +246,7 @@ class TranslationalAccommodation(Motion):
         return self.schedule is not None and not self.schedule.constant
 
     def _observe(self, tick: Tick) -> None:
+        self._age_now = tick.sample_age
         if tick.new_sample and math.isfinite(tick.sample_age) and tick.sample_age >= 0.0:
             self._age_sum += tick.sample_age
             self._age_n += 1
@@ -298,7 +300,8 @@ class TranslationalAccommodation(Motion):
             return {}
         d = self.delays()
         v = self._prev_speed
-        self._at_contact = {**d, "detect_force": self.detect_force(), "speed": v, "seen": -self.delta_force}
+        self._at_contact = {**d, "detect_force": self.detect_force(), "speed": v, "seen": -self.delta_force,
+                            "seen_age": self._age_now if math.isfinite(self._age_now) else d["age"]}
         return {"speed_at_contact": v, "tool_speed_at_contact": self._tool_speed, "contact_speed": self.contact_speed,
                 "predicted_peak": self.predicted_peak(v, 0.5), "predicted_peak_worst": self.predicted_peak(v, 1.0),
                 "predicted_peak_at_contact": self.predicted_peak(v, seen=-self.delta_force),

@@ -162,7 +162,12 @@ def contact_hold(session: Session, forward: TranslationalAccommodation, contact:
     m, period = p.motions, p.loop.period
     target = m.hold.force if m.hold.force is not None else m.approach.force_threshold
     d = forward.delays()
-    show = d.get("age", 0.0) + 2.0 * d.get("filter", 0.0) + d.get("stop_lag", 0.0)
+    # the arm's response: its stop lag (measured braking from the free speed), its following lag at the contact
+    # speed (the thesis's law never brakes), its run-on, whichever is longest
+    v = float(contact.data.get("speed_at_contact") or 0.0)
+    following = d.get("lead", 0.0) / v if v > 0.0 else 0.0
+    arm = max(d.get("stop_lag", 0.0), following, d.get("run_on", 0.0))
+    show = d.get("age", 0.0) + 2.0 * d.get("filter", 0.0) + arm
     wait = 1 + math.ceil(show / period - 1e-9)
     stiffness = forward.schedule.budget.stiffness if forward.schedule is not None else m.approach.contact_stiffness
     return ContactHold(m.approach.direction, target, stiffness, wait, m.hold.tolerance * target, samples,
@@ -200,6 +205,9 @@ def hold_contact(session: Session, forward: TranslationalAccommodation, contact:
         evidence["stiffness_measured"] = hold.learned
         evidence["predicted_peak_measured_stiffness"] = forward.predicted_peak(at["speed"], 0.5, hold.learned,
                                                                                delays=at)
+        # and from the force read when contact was declared (the tick's phase is in it)
+        evidence["predicted_peak_at_contact_measured_stiffness"] = forward.predicted_peak(
+            at["speed"], stiffness=hold.learned, seen=at["seen"], delays=at)
     if held.ok:
         return finished(session, "approach", True, contact.reason, evidence), hold, held
     if held.data.get("failure") == "lateral":
