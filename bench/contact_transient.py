@@ -180,12 +180,14 @@ def figure(rows: list[dict[str, Any]], out: Path) -> Path | None:
         tr = np.array(row["trace"])
         t_contact = tr[np.argmax(tr[:, 2] > 0.5), 0] if np.any(tr[:, 2] > 0.5) else tr[-1, 0]
         sel = (tr[:, 0] > t_contact - 0.3) & (tr[:, 0] < t_contact + 1.2)
-        ax.plot(tr[sel, 0] - t_contact, tr[sel, 1], color=colour, label=f"{row['law']}: sensor")
-        ax.plot(tr[sel, 0] - t_contact, tr[sel, 2], color=colour, ls=":", label=f"{row['law']}: true contact")
+        what = "the thesis's approach law" if row["law"] == "thesis" else "ftgrasp's approach"
+        ax.plot(tr[sel, 0] - t_contact, tr[sel, 1], color=colour, label=f"{what}: sensor")
+        ax.plot(tr[sel, 0] - t_contact, tr[sel, 2], color=colour, ls=":", label=f"{what}: true contact")
     ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--", label="threshold 50 FTU")
     ax.set_xlabel("time from the first touch (s)")
     ax.set_ylabel("force along the approach (N)")
-    ax.set_title("block 3e6 N/m, 3.6 mm/s nominal, 28 ms loop, testbed sensor")
+    ax.set_title("block 3e6 N/m, 3.6 mm/s nominal, 28 ms loop, testbed sensor; both then held by the contact hold",
+                 fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     out.mkdir(parents=True, exist_ok=True)
