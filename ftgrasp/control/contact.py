@@ -315,10 +315,10 @@ class ContactHold(Motion):
             self._checks += 1
             if f > self.min_force:
                 self._points.append((x, f))
-                # a slope only from readings a fifth of the force apart (a count of noise on a one-count span
-                # made a 40× softer stiffness, and a 1.8 mm step into the part), and never more than 3× from the
-                # last estimate in one step
-                k = _slope(self._points, min_span=0.2 * self.target)
+                # a slope only from readings a tenth of the force apart (five of the LORD's counts at 50 FTU: a count
+                # of noise on a one-count span made a 40× softer stiffness, and a 1.8 mm step into the part), and
+                # never more than 3× from the last estimate in one step
+                k = _slope(self._points, min_span=0.1 * self.target)
                 if k is not None:
                     k = min(max(k, self.stiffness / 3.0, STIFFNESS_RANGE[0]), 3.0 * self.stiffness, STIFFNESS_RANGE[1])
                     self.learned = k
