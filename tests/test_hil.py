@@ -177,18 +177,26 @@ def test_level_over_the_wire_against_the_twin(tmp_path: Path) -> None:
 def test_grasp_then_release_over_the_wire_against_the_twin(tmp_path: Path) -> None:
     """The whole grasp over the real drivers against the twin, seated on the lug's true seat; then release over
     the same wires: the fingers open and the tool back at the approach point."""
-    proc, group, truth_file = _twin_cell(tmp_path, "--dx=2mm", "--rz=2deg", "--rx=2deg")
-    snapshot = Path(f"{truth_file}.1")
-    try:
-        grasped = CliRunner().invoke(cli, ["grasp", "--profile", "lab-emulated", "--out", str(tmp_path / "s"),
-                                           "--json", *_on_group(group)])
-        proc.send_signal(signal.SIGUSR1)  # the emulator writes its truth now, to truth.json.1
-        wait_until(snapshot.exists, "the emulator's truth after the grasp")
-        seated = json.loads(snapshot.read_text())
-        released = CliRunner().invoke(cli, ["release", "--profile", "lab-emulated", "--out", str(tmp_path / "s"),
-                                            "--json", *_on_group(group)])
-    finally:
-        truth = _stop(proc, truth_file)
+    # A run in which the emulator's physics fell more than 0.5 s behind the wall clock (a slip: it lets the clock
+    # go, and the wire shows a jump no cell makes) is no hardware-in-the-loop run: on a loaded 2-core machine the
+    # clamp's contacts can make it so. Such a run is repeated once; a failure without a slip is a failure.
+    for attempt in range(2):
+        run = tmp_path / f"run{attempt}"
+        run.mkdir()
+        proc, group, truth_file = _twin_cell(run, "--dx=2mm", "--rz=2deg", "--rx=2deg")
+        snapshot = Path(f"{truth_file}.1")
+        try:
+            grasped = CliRunner().invoke(cli, ["grasp", "--profile", "lab-emulated", "--out", str(run / "s"),
+                                               "--json", *_on_group(group)])
+            proc.send_signal(signal.SIGUSR1)  # the emulator writes its truth now, to truth.json.1
+            wait_until(snapshot.exists, "the emulator's truth after the grasp")
+            seated = json.loads(snapshot.read_text())
+            released = CliRunner().invoke(cli, ["release", "--profile", "lab-emulated", "--out", str(run / "s"),
+                                                "--json", *_on_group(group)])
+        finally:
+            truth = _stop(proc, truth_file)
+        if not (truth.get("slips") and (grasped.exit_code or released.exit_code)):
+            break
     lag = {k: truth.get(k) for k in ("lag_max_ms", "lag_by_second", "slips")}
     assert grasped.exit_code == 0, (grasped.output[-1500:], lag)
     summary = json.loads(grasped.output)
