@@ -284,6 +284,19 @@ def test_the_widening_is_kept_in_the_resolved_profile() -> None:
     (("strategy.opening_window=[50 mm, 47 mm]",), ("strategy.opening_window",)),
     # K·k·lag < 1: the sim cell's 20 N/mm spring, two ticks late, 3e-5 m/N: 3e-5 · 2e4 · 2 = 1.2.
     (("motions.grasp.force_gain=[3e-5, 3e-5, 3e-5]",), ("motions.grasp.force_gain", "drivers.ft.options.stiffness")),
+    # The budget approach (sim.yaml keeps the thesis's law; these switch it on): its free speed a step past the
+    # per-tick limit, a budget no contact declared at the threshold can keep, its slowest speed above its fastest.
+    (("motions.approach.schedule=budget", "motions.approach.free_speed=60 mm/s",
+      "envelope.widen=[motions.approach.free_speed]"), ("motions.approach.free_speed", "limits.max_speed")),
+    (("motions.approach.schedule=budget", "motions.approach.peak_force=60 N"),
+     ("motions.approach.peak_force", "motions.approach.force_threshold")),
+    (("motions.approach.schedule=budget", "motions.approach.min_speed=4 mm/s"),
+     ("motions.approach.min_speed", "motions.approach.speed")),
+    # A hold force above half the ceiling, or under twice the least force a contact point needs.
+    (("motions.hold.force=250 N",), ("motions.hold.force", "limits.max_force")),
+    (("motions.hold.force=15 N", "motions.level.min_force=10 N"), ("held force", "motions.level.min_force")),
+    # The part beyond the approach's reach: 50 mm + Table 3.1's 6.35 mm past a 40 mm max_distance.
+    (("motions.approach.max_distance=40 mm",), ("motions.approach.max_distance", "strategy.approach_height")),
 ])
 def test_cross_checks_are_refused_at_load(overrides: tuple[str, ...], keys: tuple[str, ...]) -> None:
     assert_refused(check(*overrides), *keys)
