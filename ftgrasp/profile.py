@@ -416,6 +416,8 @@ class ApproachSettings(Bounded):
         3e6, gt=0, description="budget schedule: the contact stiffness assumed until a contact has shown its own"
                                " (the stiffest of metal on metal through a PUMA-class wrist, 3e6 N/m)")
     min_speed: Speed = Field(0.0002, gt=0, description="budget schedule: the slowest contact speed")
+    contact_damping: float = Field(0.0, ge=0, description="budget schedule: the contact's damping (N·s/m): while"
+                                                          " the tool still moves at v it adds damping × v")
     sensing_delay: Time | None = Field(
         None, ge=0, description="budget schedule: the time from a force at the tool to the sample showing it (null:"
                                 " the samples' measured age + the filtering's ramp lag; `ftgrasp check` measures it)")
@@ -722,6 +724,8 @@ ENVELOPE: tuple[Bound, ...] = (
     # (10 N/mm) a contact is a spring, not a fixture; above 1e8 N/m the arm itself is the softer part.
     _b("motions.approach.contact_stiffness", 1e4, 1e8, "stiffness", "F: 10 N/mm to 100 kN/mm"),
     _b("motions.approach.min_speed", 1e-5, None, "speed", "F: 0.01 mm/s crosses a 12.7 mm band in 21 min"),
+    # At the 50 mm/s free-speed bound, 1e5 N·s/m is 5 kN: a dashpot, not a contact (the twin's faces: 2e3 N·s/m).
+    _b("motions.approach.contact_damping", None, 1e5, "dimensionless", "F: 5 kN at 50 mm/s"),
     _b("motions.approach.sensing_delay", None, 0.3, "time", "as loop.max_sample_age"),
     _b("motions.approach.arm_lag", None, 0.3, "time", "F: a 0.5 Hz servo; the twin's is about 25 ms"),
     _b("motions.approach.run_on", None, 0.3, "time", "F: a 0.5 Hz servo; the twin's is about 4 ms"),

@@ -34,6 +34,8 @@ motions:
     # Both finger feet flat on the lug's top, as the contact hold measures it (1.39e6 N/m; the schema's 3e6 N/m
     # is the stiffest contact a PUMA-class cell meets): the contact speed the peak budget allows follows from it.
     contact_stiffness: 1.4e6 N/m
+    # The twin's faces: drivers.ft.options.scene.damping, 2e3 N·s/m per flat face (7 N at 3.6 mm/s).
+    contact_damping: 2000
     # How far the twin's PUMA runs on past the brake into a 3e6 N/m block, over its speed: 9-18 µm at 3.6 and
     # 5.1 mm/s on the 2 ms loop (bench/contact_transient.py), about 4 ms.
     run_on: 4 ms

@@ -109,6 +109,8 @@ CASES: list[tuple[str, str, str, tuple[str, ...], str]] = [
     ("motions.approach.contact_stiffness", "1.1e8 N/m", "0.9e8 N/m", (), "twin"),
     # ftgrasp's own (F): 0.01 mm/s crosses the lug's 19 mm band in half an hour.
     ("motions.approach.min_speed", "0.009 mm/s", "0.011 mm/s", (), "twin"),
+    # ftgrasp's own (F): 1e5 N·s/m makes 5 kN at the 50 mm/s free-speed bound, a dashpot rather than a contact.
+    ("motions.approach.contact_damping", "1.1e5", "0.9e5", (), "twin"),
     # As loop.max_sample_age (0.3 s: 3.6 mm/s for 0.3 s into 200 N/mm presses 216 N unseen); a 0.5 Hz servo.
     ("motions.approach.sensing_delay", "310 ms", "290 ms", (), "twin"),
     ("motions.approach.arm_lag", "310 ms", "290 ms", (), "twin"),

@@ -73,7 +73,10 @@ class ContactBudget:
     before the setpoint stands still, and the arm then closes its lead on the setpoint, measured on the way as
     a following lag τ_a and an offset c (lead = c + τ_a·v):
 
-        F_peak = K · (v · (t_w + age + phase·T + τ_a) + c).
+        F_peak = K · (v · (t_w + age + phase·T + τ_a) + c),
+
+    or, where the contact's ``damping`` b makes more of it while the tool still moves, K·v·(t_w + age + phase·T)
+    + b·v (the damper's b·v is in the reading from the touch on, so t_w is the time to show F_d − b·v).
     """
 
     peak_force: float
@@ -82,6 +85,8 @@ class ContactBudget:
     min_speed: float
     max_speed: float
     stiffness_source: str = "profile"
+    #: The contact's damping c (N·s/m): while the tool still moves at v it adds c·v, gone once it stands.
+    damping: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("peak_force", "stiffness", "period", "min_speed", "max_speed"):
@@ -96,8 +101,10 @@ class ContactBudget:
         lead = max(arm_offset, 0.0) + max(arm_lag, 0.0) * v
         if v == 0.0:
             return k * lead
-        t = window_time(detect_force, k * v, filter_lag) + max(age, 0.0) + phase * self.period
-        return k * (v * t + lead)
+        # the reading shows the spring's part of the force (the damper's c·v is there from the touch on)
+        moving = self.damping * v
+        t_seen = window_time(max(detect_force - moving, 0.0), k * v, filter_lag) + max(age, 0.0) + phase * self.period
+        return max(k * (v * t_seen + lead), k * v * t_seen + moving)
 
     def speed(self, detect_force: float, age: float, filter_lag: float, arm_lag: float = 0.0,
               arm_offset: float = 0.0) -> float:

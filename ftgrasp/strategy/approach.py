@@ -78,7 +78,8 @@ def approach_schedule(profile: Profile, session: Session | None = None) -> Appro
     if session is not None and session.contact_stiffness is not None and profile.motions.hold.learn_stiffness:
         stiffness, source = session.contact_stiffness, "learned"
     peak = a.peak_force if a.peak_force is not None else PEAK_RATIO * a.force_threshold
-    budget = ContactBudget(peak, stiffness, period, min(a.min_speed, a.speed), a.speed, stiffness_source=source)
+    budget = ContactBudget(peak, stiffness, period, min(a.min_speed, a.speed), a.speed, stiffness_source=source,
+                           damping=a.contact_damping)
     declared = float(getattr(session.ft, "filter_delay", 0.0)) if session is not None else 0.0
     constant = a.schedule == "constant"
     return ApproachSchedule(a.speed if constant else a.free_speed, band_start(profile),
