@@ -14,7 +14,7 @@ model, 2 ms with the fast ATI-class model (profile twin-fast)}, both laws in the
 
 Each then holds the contact (`ftgrasp.strategy.approach.hold_contact`, 40 samples). Per case: the delivered force
 at contact; the contact's peak (``peak``: the delivered samples of the approach and of the hold until its first
-move shows, the transient the approach caused); the true contact force's largest over the run (the twin's truth,
+move, the transient the approach caused); the true contact force's largest over the run (the twin's truth,
 through the report layer); the hold's peak over its identification samples (``hold_peak``) and on the way to them
 (``hold_regulating_peak``); the overshoot (peak − threshold) / threshold; the peaks the approach predicted: a
 priori with the stiffness it assumed (``predicted_peak``), and, with the stiffness the hold then measured, the

@@ -253,9 +253,9 @@ class ContactHold(Motion):
         self.lean_key = lean_key
         self._reached = False  # the force has come up to the target (within the tolerance) once
         self.collected: list[Array] = []
-        self.peak_stop = 0.0  # the largest pressing force until the first move shows: the approach's transient
+        self.peak_stop = 0.0  # the largest pressing force until the first move: the approach's transient
         self.peak_settle = 0.0  # the largest pressing force before settling
-        self.peak_regulating = 0.0  # the largest once the approach's transient has passed (its first move shown)
+        self.peak_regulating = 0.0  # the largest from the first move on: the hold's own doing
         self._checks = 0
         self._first_move: int | None = None
         self.peak_hold = 0.0  # the largest pressing force while the samples are collected
@@ -297,7 +297,9 @@ class ContactHold(Motion):
             return Finished(f"lateral force {lateral:.1f} N across the approach while holding, beyond {key} "
                             f"{limit:.1f} N (a face pressed sideways)", False,
                             {**self._data(tick, f), "failure": "lateral", "lateral_force": lateral})
-        if self._first_move is None or tick.index <= self._first_move + self.wait:
+        # the hold waits `wait` ticks before its first move: long enough for the approach's stop to show, so the
+        # transient the approach caused is what it reads until then; after, the force is the hold's own doing
+        if self._first_move is None or tick.index <= self._first_move:
             self.peak_stop = max(self.peak_stop, f)
         else:
             self.peak_regulating = max(self.peak_regulating, f)  # the hold's own doing, not the approach's

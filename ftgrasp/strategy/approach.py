@@ -185,7 +185,7 @@ def contact_hold(session: Session, forward: TranslationalAccommodation, contact:
 def hold_contact(session: Session, forward: TranslationalAccommodation, contact: Any,
                  samples: int) -> tuple[StepResult, ContactHold, Any]:
     """Run `contact_hold` after a contact; the approach's step is recorded with its peak (the approach's and the
-    hold's before it settled: the contact's transient), what was predicted for it, and the hold's result. A
+    hold's until its first move: the contact's transient), what was predicted for it, and the hold's result. A
     stiffness the hold measured is kept on the session (`Session.contact_stiffness`) for later approaches."""
     hold = contact_hold(session, forward, contact, samples)
     held = session.run(hold)
