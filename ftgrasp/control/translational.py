@@ -144,7 +144,7 @@ class TranslationalAccommodation(Motion):
         self.gain = self.drive / self.force_threshold    # K
         self.delta_force = 0.0                           # δF of the latest tick
         self.speed = self.increment                      # the nominal increment of the latest tick (m)
-        self.peak = 0.0                                  # the largest pressing force seen (N)
+        self.peak = 0.0                                  # the largest pressing force from the contact on (N)
         self._age_sum = 0.0
         self._age_n = 0
         self._age_now = math.nan  # the newest sample's age (s)
@@ -317,6 +317,7 @@ class TranslationalAccommodation(Motion):
         """Contact: with a budget schedule, brake first — step the setpoint back by the overtravel the arm is
         expected to add (its stop lag × the speed), in one tick or, beyond ``max_step``, in as few as it takes,
         then the contact's `Finished` on the tick after."""
+        self.peak = max(self.peak, -float(end.data.get("delta_force", 0.0)))  # the contact's, not free-space noise
         sch = self.schedule
         if sch is None or sch.constant:
             return end
@@ -352,7 +353,8 @@ class TranslationalAccommodation(Motion):
         lateral = math.sqrt(lx * lx + ly * ly + lz * lz)
         self.delta_force = dF
         self.lateral_force = lateral
-        self.peak = max(self.peak, -dF)
+        if self._pending is not None:  # braking after the contact: part of the contact's transient
+            self.peak = max(self.peak, -dF)
         px, py, pz = tick.p.tolist()
         dist = math.sqrt(px * px + py * py + pz * pz)
         if self.schedule is not None:
