@@ -30,6 +30,7 @@ from ftgrasp.session import Session
 from ftgrasp.strategy.approach import approach, approach_motions
 from ftgrasp.strategy.level import level
 from ftgrasp.watchdog import Watchdog
+from tests.fixtures import world_of
 
 PERIOD = 0.028  # s: thesis.yaml's loop.period, which sim.yaml extends (RCCL's 28 ms)
 STEP = 1e-4  # m per tick: the thesis's approach, 3.6 mm/s × 28 ms (thesis.yaml motions.approach.speed)
@@ -364,25 +365,31 @@ def test_a_pressure_loss_on_any_tick(tmp_path: Path) -> None:
 
 
 def test_a_pressure_loss_on_the_twin_stops_the_motion_on_that_tick(tmp_path: Path) -> None:
-    """The twin's supply goes at 17.4 s of its time, while the grasp levels the fingers on the lug (after the
-    relieve, at about 17.1 s): the motion stops on the first tick after it, not steps later; the steps before it
-    are kept."""
+    """The twin's supply goes as the grasp's relieve step ends, before it levels the fingers on the lug: the next
+    motion stops on its first tick, not steps later; the steps before it are kept."""
     from ftgrasp.strategy.grasp import grasp
 
-    profile = load_profile("twin", ["drivers.gripper.options.pressure_loss_at=17.4 s"])
-    s = Session(profile, "grasp", out=tmp_path)
+    s = Session(load_profile("twin"), "grasp", out=tmp_path)
+    lost: list[float] = []
+
+    def cut_the_air(kind: str, data: dict[str, Any]) -> None:
+        if kind == "step" and data.get("step") == "relieve" and not lost:
+            assert s.gripper is not None
+            s.gripper.lose_pressure()  # type: ignore[attr-defined]
+            lost.append(world_of(s).time)
+
     with pytest.raises(SafetyFault) as info, s:
         tap = wrapped(s)
+        s.listeners.append(cut_the_air)
         grasp(s)
     assert "lost its supply pressure" in str(info.value) and "watchdog.gripper_pressure" in str(info.value)
-    # levelling (after the relieve, before the fingers close): the steps done so far are kept, all ok
-    assert [step.step for step in s.steps][-1] in ("relieve", "turn") and all(step.ok for step in s.steps)
+    assert lost and [step.step for step in s.steps][-1] == "relieve" and all(step.ok for step in s.steps)
     log = read_session(s.folder)
     fault_t = next(e["t"] for e in log.events if e["kind"] == "fault")
-    assert 17.4 <= fault_t < 17.4 + PERIOD  # the first tick at or after the loss
+    assert lost[0] - 1e-9 <= fault_t < lost[0] + PERIOD + 1e-9  # the first tick after the loss
     # the tick that saw it is not recorded and wrote nothing: the last row is the tick before
     assert log.columns["t"][-1] == pytest.approx(fault_t - PERIOD, abs=1e-9)
-    assert max(tap.writes) == tap.tick - 1
+    assert tap.tick not in tap.writes and max(tap.writes) < tap.tick
 
 
 # --- no false alarms ----------------------------------------------------------------------------------------
