@@ -329,7 +329,8 @@ class Session:
             arm = self.arm.read()
             grip: GripperState | None = self.gripper.read() if self.gripper is not None else None
             tool = arm.flange @ self.E  # the measured tool frame S, for the watchdog and the record
-            self._watchdog(sample, tool, grip, timing, self.clock.now() - sensing)
+            ft_now = self._ft_now()  # the sensor's time base, for the watchdog's stamp checks and the sample's age
+            self._watchdog(sample, ft_now, tool, grip, timing, self.clock.now() - sensing)
             if on_sample is not None:
                 on_sample(sample.wrench, arm.flange)
             R_sensor = (arm.flange @ self.flange_to_sensor)[:3, :3]
@@ -338,7 +339,7 @@ class Session:
             tick.index = timing.index
             tick.dt = timing.dt
             tick.gripper_opening = grip.opening if grip is not None else None
-            tick.sample_age = self._ft_now() - sample.stamp
+            tick.sample_age = ft_now - sample.stamp
             tick.new_sample = sample.seq != last_seq[0]
             last_seq[0] = sample.seq
             if motion.wants_measured:
@@ -400,13 +401,14 @@ class Session:
         return [] if self._loop_total is None else [self._loop_total]
 
     # --- per tick helpers ---------------------------------------------------------------------------------
-    def _watchdog(self, sample: WrenchSample, tool: Array, grip: GripperState | None, timing: TickTiming,
-                  read_time: float) -> None:
+    def _watchdog(self, sample: WrenchSample, ft_now: float, tool: Array, grip: GripperState | None,
+                  timing: TickTiming, read_time: float) -> None:
         """The tick's evidence, checked before anything is computed or written (`ftgrasp.watchdog`): the sample,
         its sequence number and stamp, frozen values, how long the reads took (``read_time``, s on the loop's
         clock) and a run of overruns, the arm's reading against itself and its last setpoint, the gripper's
-        supply. A failed check raises `SafetyFault`: this tick writes nothing."""
-        self.watchdog.check(sample, self._ft_now(), tool, self.tool_cmd, self._stamp_now(), timing.skipped, grip,
+        supply (``ft_now``: now on the sensor's time base). A failed check raises `SafetyFault`: this tick writes
+        nothing."""
+        self.watchdog.check(sample, ft_now, tool, self.tool_cmd, self._stamp_now(), timing.skipped, grip,
                             read_time)
 
     def _record(self, timing: TickTiming, motion: str, seq: int, tool: Array, raw: Array, w: Array,

@@ -119,7 +119,7 @@ class ContactBudget:
             return hi
         if worst(lo) >= self.peak_force:
             return lo
-        for _ in range(40):  # the peak rises monotonically with the speed
+        while hi - lo > 1e-7 * lo:  # the peak rises monotonically with the speed (to 1e-7: it runs every tick)
             mid = 0.5 * (lo + hi)
             if worst(mid) <= self.peak_force:
                 lo = mid
@@ -263,8 +263,7 @@ class ContactHold(Motion):
         self.settled_at: int | None = None
         self._pending = 0.0  # what is left of the current secant move (m, along u)
         self._moved_at = 0  # the approach's stop is the first move to see the result of
-        self._last_force: float | None = None  # the force before the last secant move
-        self._last_move = 0.0
+        self._last_move = 0.0  # the latest secant move (m along u)
         self._points: list[tuple[float, float]] = []  # (position along u m, force N) at each settled check
         self._dp: Array = np.zeros(3)
         self._dr: Array = np.zeros(3)
@@ -340,7 +339,6 @@ class ContactHold(Motion):
                 # a probe first: to half the force (from above or below), so that two readings far apart give
                 # the stiffness before a step sized by it goes for the whole force
                 error = f - 0.5 * self.target
-            self._last_force = f
             self._last_move = -error / self.stiffness  # along u: back off when pressing too hard
             if self._first_move is None:
                 self._first_move = tick.index
