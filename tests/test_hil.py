@@ -179,8 +179,9 @@ def test_grasp_then_release_over_the_wire_against_the_twin(tmp_path: Path) -> No
     the same wires: the fingers open and the tool back at the approach point."""
     # A run in which the emulator's physics fell a quarter of a second or more behind the wall clock (at 0.5 s it
     # slips: it lets the clock go, and the wire shows a jump no cell makes) is no hardware-in-the-loop run: on a
-    # loaded 2-core machine the clamp's contacts can make it so (passing runs here lag 0.09-0.28 s). A failed run
-    # that lagged so is repeated, twice at most; a failure in a run that kept up is a failure.
+    # loaded 2-core machine the clamp's contacts can make it so (with the physics in a process of its own and 10
+    # solver iterations, runs here lag 0.05-0.1 s; with neither, every run fell 0.5 s behind). A failed run that
+    # lagged so is repeated, twice at most; a failure in a run that kept up is a failure.
     for attempt in range(3):
         run = tmp_path / f"run{attempt}"
         run.mkdir()

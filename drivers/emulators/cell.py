@@ -74,6 +74,10 @@ class EmulatedCell(EmulatorContext):
 
 
 _AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
+# The twin behind the wires must keep up with the wall clock: with the jaws clamping the lug a step costs about
+# 1 ms at PyBullet's 50 solver iterations on a 2-core host, which fell 0.5 s behind in every hardware-in-the-loop
+# grasp tried there; at 10, the same grasps stayed within 0.1 s (drivers/emulators/twin_process.py).
+SOLVER_ITERATIONS = 10
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -97,6 +101,11 @@ def _parser() -> argparse.ArgumentParser:
                     help="twin: the single-solenoid valve's rest (the fingers start there); the profile's "
                          "drivers.gripper.options.rest must be the same")
     ap.add_argument("--sensor-model", choices=["testbed", "ideal"], default="testbed", help="twin: sensor model")
+    ap.add_argument("--solver-iterations", type=int, default=SOLVER_ITERATIONS, metavar="N",
+                    help=f"twin: the contact solver's iterations a step ({SOLVER_ITERATIONS}; the twin in-process "
+                         "keeps PyBullet's 50): fewer keep the jaws' clamp at 1 kHz in real time")
+    ap.add_argument("--physics-thread", action="store_true",
+                    help="twin: step the world in a thread of the emulator's process, not in a process of its own")
     ap.add_argument("--truth", metavar="FILE", help="twin: write what really happened (JSON) here on exit, and "
                                                     "to FILE.N (N = 1, 2, ...) at each SIGUSR1 (the truth then)")
     ap.add_argument("--realtime", action="store_true",
@@ -121,7 +130,7 @@ def twin_cell_from_args(a: argparse.Namespace) -> Any:
         scene["lug"] = {"approach_height": a.approach_height}
     return TwinCell({"interface": a.interface, "channel": a.channel}, scene=scene,
                     gripper={"stroke_time": a.stroke_time, "rest": a.valve_rest}, sensor_model=a.sensor_model,
-                    truth_path=a.truth)
+                    truth_path=a.truth, process=not a.physics_thread, solver_iterations=a.solver_iterations)
 
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:

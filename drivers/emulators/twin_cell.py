@@ -3,9 +3,12 @@
 `TwinPhysics` owns one `drivers.twin.world.TwinWorld` (the twin's PUMA 560 on its servos, the wrist sensor's
 fixed joint and the testbed sensor model, the pneumatic gripper's model driving the lug scene's jaws, a scene
 with its pose error) and steps it in a thread of its own, paced to the wall clock: every millisecond of wall
-time is one 1 kHz physics step (the twin runs 1.7-4× faster than that on a 2-core host through a whole grasp,
-slowest with the jaws clamping the lug; `TwinPhysics.lag_max_s` says how far it ever fell behind, and
-`bench/hil_grasp.py` reports it). Every PyBullet call is made on that thread; the
+time is one 1 kHz physics step. `TwinCell` runs that thread in a process of its own
+(`drivers.emulators.twin_process.PhysicsProcess`: PyBullet holds Python's interpreter lock through a step, which
+in one process with the bus threads left the physics 60 % of a core), with the contact solver capped at 10
+iterations a step (``solver_iterations``; the in-process twin keeps PyBullet's 50): the jaws clamping the lug cost
+about 1 ms a step at 50 on a 2-core host, too slow for the wall clock. `TwinPhysics.lag_max_s` says how far the
+physics ever fell behind, and `bench/hil_grasp.py` reports it. Every PyBullet call is made on that thread; the
 emulators only exchange numbers with it under a lock:
 
 - the six CiA 402 drives (`Cia402ArmEmulator` with ``plant=``) hand it their joint targets at each SYNC, which
@@ -44,6 +47,7 @@ from drivers.emulators.base import EmulatorContext
 from drivers.emulators.cia401 import Cia401ValveEmulator
 from drivers.emulators.cia402 import Cia402ArmEmulator
 from drivers.emulators.cylinder import Position, ValveKind, ValveSpool
+from drivers.emulators.twin_process import PhysicsProcess
 from drivers.twin import puma_urdf
 from drivers.twin.gripper import JawDrive, PneumaticGripperModel, TwinGripperOptions
 from drivers.twin.options import TwinArmOptions, TwinSensorOptions
@@ -86,7 +90,8 @@ class TwinPhysics:
 
     def __init__(self, scene: Mapping[str, Any] | None = None, *, gripper: Mapping[str, Any] | None = None,
                  arm: Mapping[str, Any] | None = None, sensor_model: Literal["testbed", "ideal"] = "testbed",
-                 noise_seed: int | None = None, flange_to_tool: float = FLANGE_TO_TOOL) -> None:
+                 noise_seed: int | None = None, flange_to_tool: float = FLANGE_TO_TOOL,
+                 solver_iterations: int | None = None) -> None:
         self.sensor_options = TwinSensorOptions.model_validate(
             {"model": sensor_model, "scene": dict(scene or {}), **({} if noise_seed is None else {"seed": noise_seed})})
         self.arm_options = TwinArmOptions.model_validate(dict(arm or {}))
@@ -94,6 +99,10 @@ class TwinPhysics:
         context = DriverContext(settings={"tool": tool_settings(flange_to_tool)})
         self.world = TwinWorld(self.sensor_options, self.arm_options, self.gripper_options, context)
         w = self.world
+        if solver_iterations is not None:
+            if not 1 <= solver_iterations <= 1000:
+                raise ValueError(f"solver_iterations: {solver_iterations} is not between 1 and 1000")
+            w.set_solver_iterations(solver_iterations)
         self.sensor: SensorModel = IdealSensorModel()
         if self.sensor_options.model == "testbed":
             self.sensor = TestbedSensorModel(w, self.sensor_options.testbed, self.sensor_options.noise_seed)
@@ -126,8 +135,34 @@ class TwinPhysics:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._truth: dict[str, Any] | None = None
+        #: called on the physics thread after every step, with the step's joints, wrench and gripper state (how
+        #: `drivers.emulators.twin_process` publishes them to another process)
+        self.on_step: Callable[[], None] | None = None
 
     # --- what the emulators exchange with it (any thread) ----------------------------------------------
+    @property
+    def tool(self) -> Array:
+        """The tool frame S in the flange frame (4×4), as the twin's arm carries it."""
+        return np.asarray(self.world.E, dtype=float).copy()
+
+    def clock(self) -> tuple[float | None, int]:
+        """(the wall-clock time the physics counts from, or None before `start`; the world step it was then):
+        the world step due now is ``base + int((time.monotonic() - t0) / TIME_STEP)``."""
+        with self._lock:
+            return self._t0, self._base
+
+    def post_at(self, step: int, kind: str, value: Any) -> None:
+        """Queue a command (``arm``: (q, steps); ``valve``: a `GripperCommand`; ``pressure``: False) for world
+        step ``step``: what a command from another process, stamped with the step it came at, goes through."""
+        with self._lock:
+            # Never later than now here: a stamp taken just before a slip (`_slip`) counts from the old base.
+            step = min(step, self._due_step())
+            if self._commands:
+                step = max(step, self._commands[-1][0])  # in the order they came
+            self._commands.append((step, kind, value))
+            if kind == "arm":
+                self.commands += 1
+
     def _due_step(self) -> int:
         """The world step that corresponds to the wall clock now (the thread's start is step ``_base``)."""
         t0 = self._t0
@@ -202,6 +237,8 @@ class TwinPhysics:
             gripper = self._read_gripper()
         with self._lock:
             self._joints, self._wrench, self._gripper_state = joints, wrench, gripper
+        if self.on_step is not None:
+            self.on_step()
 
     def _run(self) -> None:
         # Under `ftgrasp emulate cell --realtime` the process is SCHED_FIFO, for the bus threads' replies; the
@@ -293,7 +330,7 @@ class TwinCylinder(ValveSpool):
     `Cia401ValveEmulator`: the valve (``set_solenoid`` / ``set_coils``) commands the model, the switches and the
     opening are the model's after the latest physics step. The twin steps itself: `advance` does nothing."""
 
-    def __init__(self, physics: TwinPhysics, valve: ValveKind = "single", rest: Position = "closed",
+    def __init__(self, physics: TwinPhysics | PhysicsProcess, valve: ValveKind = "single", rest: Position = "closed",
                  spool: Position | None = None) -> None:
         o = physics.gripper_options
         if valve == "single" and rest != o.rest:
@@ -355,19 +392,27 @@ class TwinCylinder(ValveSpool):
 
 class TwinCell(EmulatorContext):
     """`drivers.emulators.cell.EmulatedCell`'s emulators (six CiA 402 drives, the CiA 401 valve node, the ATI
-    sensor) on ``bus_config`` with `TwinPhysics` behind them (see the module doc). ``scene``, ``gripper``,
-    ``arm``: the twin's options of those names (dicts); ``truth_path``: where `stop` writes `TwinPhysics.truth`
-    as JSON."""
+    sensor) on ``bus_config`` with `TwinPhysics` behind them (see the module doc), in a process of its own
+    (`PhysicsProcess`) unless ``process`` is False. ``scene``, ``gripper``, ``arm``: the twin's options of those
+    names (dicts); ``truth_path``: where `stop` writes `TwinPhysics.truth` as JSON."""
 
     def __init__(self, bus_config: Mapping[str, Any], *, scene: Mapping[str, Any] | None = None,
                  gripper: Mapping[str, Any] | None = None, arm: Mapping[str, Any] | None = None,
                  sensor_model: Literal["testbed", "ideal"] = "testbed", noise_seed: int | None = None,
                  arm_nodes: Sequence[int] = (1, 2, 3, 4, 5, 6), valve_node: int = 10, ft_base_id: int = 0x0A,
-                 truth_path: str | Path | None = None) -> None:
+                 truth_path: str | Path | None = None, process: bool = True,
+                 solver_iterations: int | None = None) -> None:
         self.bus_config = dict(bus_config)
         gripper = {"rest": "closed", **dict(gripper or {})}
-        self.physics = TwinPhysics(scene, gripper=gripper, arm=arm, sensor_model=sensor_model, noise_seed=noise_seed)
-        self.tool = self.physics.world.E.copy()
+        self.physics: TwinPhysics | PhysicsProcess
+        if process:  # the world on a core of its own (drivers/emulators/twin_process.py says why)
+            self.physics = PhysicsProcess(TwinPhysics, scene, gripper=gripper, arm=arm, sensor_model=sensor_model,
+                                          noise_seed=noise_seed, solver_iterations=solver_iterations)
+        else:
+            self.physics = TwinPhysics(scene, gripper=gripper, arm=arm, sensor_model=sensor_model,
+                                       noise_seed=noise_seed, solver_iterations=solver_iterations)
+        self.tool = self.physics.tool
+        self.solver_iterations = 50 if solver_iterations is None else solver_iterations
         # The twin's wrist servos are softer than a real PUMA's (drivers/twin/servo.py): the jaws clamping the lug
         # bend joint 5 by tens of mrad, so the drives' following error window (0x6065) is 0.2 rad, not 0.05.
         self.arm = Cia402ArmEmulator(self.bus_config, arm_nodes, start_joints=tuple(self.physics.q_start),
@@ -430,4 +475,6 @@ def describe(cell: TwinCell) -> str:
     e = o.pose_error()
     parts = [f"{k} {v * 1e3:+.2f} mm" if k[0] == "d" else f"{k} {math.degrees(v):+.2f} deg" for k, v in e.items()
              if v != 0.0]
-    return f"twin {o.name} scene" + (f", pose error {', '.join(parts)}" if parts else ", no pose error")
+    where = "in a process of its own" if isinstance(cell.physics, PhysicsProcess) else "in a thread"
+    return (f"twin {o.name} scene" + (f", pose error {', '.join(parts)}" if parts else ", no pose error")
+            + f"; physics {where}, {cell.solver_iterations} solver iterations a step")

@@ -298,6 +298,13 @@ class TwinWorld:
                 hook()
             self.p.stepSimulation(physicsClientId=self.client)
 
+    def set_solver_iterations(self, iterations: int) -> None:
+        """Cap PyBullet's contact solver at ``iterations`` per step (its default, which the twin keeps: 50).
+        Fewer make a clamped step cheaper (the lug's jaws: about 1 ms a step at 50, 0.7 at 10 on a 2-core host)
+        at the price of contacts solved less exactly: for a world that must keep up with the wall clock."""
+        self._require_open()
+        self.p.setPhysicsEngineParameter(numSolverIterations=int(iterations), physicsClientId=self.client)
+
     # --- Simulation protocol ----------------------------------------------------------------------------
     @property
     def time(self) -> float:
