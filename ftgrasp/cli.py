@@ -636,6 +636,102 @@ def calibrate_cmd(output: str, **kw: Any) -> None:
     _finish(summary, as_json, lines, session.folder)
 
 
+class _SweepGroup(click.Group):
+    """``ftgrasp sweep SPEC.yaml`` runs a sweep; ``ftgrasp sweep rerun|report ...`` are its other commands."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if args and args[0] not in self.commands and not args[0].startswith("-"):
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
+@cli.group("sweep", cls=_SweepGroup)
+def sweep_group() -> None:
+    """Many twin sessions over a design of experiments (pose errors, profile values) on Dask, resumable:
+    `ftgrasp sweep SPEC.yaml`, `ftgrasp sweep rerun DIR ROW`, `ftgrasp sweep report DIR`."""
+
+
+def _sweep_lines(summary: dict[str, Any], folder: Any) -> list[str]:
+    lines = [f"sweep {summary['name']}: {summary['trials']} trials, {summary['success']} succeeded "
+             f"({100 * (summary['success_rate'] or 0):.1f} %), {summary['false_success']} false successes, "
+             f"{summary['crashed']} crashed"]
+    if summary["failed_steps"]:
+        lines.append("unsuccessful, by step: " + ", ".join(f"{k} {v}" for k, v in summary["failed_steps"].items()))
+    for axis, t in (summary.get("tolerances") or {}).items():
+        lines.append(f"tolerance {axis}: +{t['+']['value']} / -{t['-']['value']} {t['unit']} "
+                     f"(Table 3.1: {t['table_3_1']} {t['unit']})")
+    lines += [f"figure: {f}" for f in summary.get("figures", [])]
+    lines.append(f"folder: {folder}")
+    return lines
+
+
+@sweep_group.command("run")
+@click.argument("spec_file", metavar="SPEC.yaml", type=click.Path(dir_okay=False, path_type=str))
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=str), default=None,
+              help="the sweep's folder (default sweeps/NAME); run again to resume")
+@click.option("--scheduler", metavar="tcp://HOST:8786", default=None,
+              help="an existing Dask cluster's scheduler (default: a local cluster)")
+@click.option("--workers", type=click.IntRange(min=1, max=1024), default=None,
+              help="local cluster: worker processes [every core]")
+@click.option("--json", "as_json", is_flag=True, help="print one JSON object with the sweep's figures")
+def sweep_run(spec_file: str, out: str | None, scheduler: str | None, workers: int | None, as_json: bool) -> None:
+    """Run (or resume) the sweep SPEC.yaml: one twin session per trial, rows appended as trials finish."""
+    from pathlib import Path
+
+    from ftgrasp.sweep import load_spec, run_sweep, write_report
+    from ftgrasp.sweep.run import progress_printer
+
+    spec = load_spec(spec_file)
+    folder = Path(out) if out is not None else Path("sweeps") / spec.name
+    result = run_sweep(spec, folder, scheduler=scheduler, workers=workers, on_progress=progress_printer())
+    with stopping.deferred():
+        summary = write_report(result.folder, spec)
+    summary.update(folder=str(result.folder), ran=result.ran, resumed=result.resumed,
+                   wall_s=round(result.wall_s, 2), workers=result.workers,
+                   trials_per_min=round(60.0 * result.ran / result.wall_s, 2) if result.wall_s > 0 else None)
+    click.echo(json.dumps(summary, default=str) if as_json else "\n".join(_sweep_lines(summary, result.folder)))
+    if summary["false_success"]:
+        click.echo(f"ftgrasp: fault: {summary['false_success']} false successes (rows "
+                   f"{', '.join(map(str, summary['false_success_rows'][:10]))}): reported done, not so in truth",
+                   err=True)
+        raise SystemExit(1)
+
+
+@sweep_group.command("rerun")
+@click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=str))
+@click.argument("row", type=click.IntRange(min=0))
+@click.option("--json", "as_json", is_flag=True, help="print the new row as one JSON object")
+def sweep_rerun(folder: str, row: int, as_json: bool) -> None:
+    """Run row ROW of the sweep in DIR again, on its own, keeping its session (DIR/rerun/row-ROW)."""
+    from ftgrasp.sweep import folder_spec, rerun
+    from ftgrasp.sweep.run import trial_of
+    from ftgrasp.sweep.table import read_rows
+
+    spec = folder_spec(folder)
+    old = next((r for r in read_rows(folder) if int(r["row"]) == row), None)
+    if old is not None:
+        click.echo(f"row {row}: {trial_of(spec, old).command_line(spec)}", err=True)
+    new = rerun(folder, row)
+    if as_json:
+        click.echo(json.dumps(new, default=str))
+        return
+    keys = ("ok", "true_ok", "failed_step", "reason", "fault", "seat_position_mm", "seat_rotation_deg", "wall_s")
+    click.echo(f"row {row} again: " + ", ".join(f"{k} {new.get(k)}" for k in keys if new.get(k) is not None))
+    if old is not None and (bool(old.get("ok")), old.get("true_ok")) != (bool(new.get("ok")), new.get("true_ok")):
+        click.echo(f"the table has: ok {old.get('ok')}, true_ok {old.get('true_ok')}")
+
+
+@sweep_group.command("report")
+@click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=str))
+@click.option("--json", "as_json", is_flag=True, help="print one JSON object")
+def sweep_report(folder: str, as_json: bool) -> None:
+    """Redraw the figures and report.json of the sweep in DIR from its table."""
+    from ftgrasp.sweep import folder_spec, write_report
+
+    summary = write_report(folder, folder_spec(folder))
+    click.echo(json.dumps(summary, default=str) if as_json else "\n".join(_sweep_lines(summary, folder)))
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point.
 

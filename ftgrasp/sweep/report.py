@@ -1,0 +1,192 @@
+"""What a person looks at after a sweep, written into its folder (``report.json`` and ``figures/``) and redrawn
+from the table by ``ftgrasp sweep report DIR``:
+
+- ``success_vs_fraction.png``: the share of trials that succeeded (reported and true) against the error's size,
+  the largest |fraction of its bound| over the axes, with every false success marked;
+- ``capture_maps.png``: for each pair of the axes the sweep varied, its trials at their two fractions, success
+  or failure (and false success), the ±1 bound box drawn;
+- ``failing_steps.png``: how many trials each step ended, and faults;
+- ``tolerances.png`` (bisection sweeps): the measured single-axis tolerance per axis and sign beside Table 3.1.
+
+A *success* is the controller's verdict where the twin's truth agrees (``ok`` and ``true_ok`` not False).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from ftgrasp.sweep.design import bisection_rounds
+from ftgrasp.sweep.spec import AXES, TABLE_3_1, SweepSpec
+from ftgrasp.sweep.table import read_rows
+
+DPI = 110
+UNITS = {a: ("mm", 1e3) if a[0] == "d" else ("deg", 180.0 / math.pi) for a in AXES}
+
+
+def success(row: dict[str, Any]) -> bool:
+    return bool(row.get("ok")) and row.get("true_ok") is not False
+
+
+def summarize(spec: SweepSpec, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The sweep's figures as one JSON-able dict."""
+    n = len(rows)
+    wins = [r for r in rows if success(r)]
+    fractions: dict[float, list[dict[str, Any]]] = {}
+    for r in rows:
+        fractions.setdefault(round(float(r.get("fraction") or 0.0), 3), []).append(r)
+    failed = Counter(str(r.get("failed_step") or ("fault" if r.get("fault") else "crashed" if r.get("crashed")
+                                                    else "goal not reached")) for r in rows if not success(r))
+    wall = [float(r["wall_s"]) for r in rows if r.get("wall_s") is not None]
+    out: dict[str, Any] = {
+        "name": spec.name, "command": spec.command, "design": spec.design.kind, "trials": n,
+        "success": len(wins), "success_rate": round(len(wins) / n, 4) if n else None,
+        "reported_ok": sum(1 for r in rows if r.get("ok")),
+        "false_success": sum(1 for r in rows if r.get("false_success")),
+        "false_success_rows": [int(r["row"]) for r in rows if r.get("false_success")],
+        "crashed": sum(1 for r in rows if r.get("crashed")),
+        "needed_retry": sum(1 for r in wins if int(r.get("attempts") or 1) > 1),
+        "failed_steps": dict(failed.most_common()),
+        "by_fraction": {str(f): {"trials": len(v), "success": sum(1 for r in v if success(r)),
+                                 "rate": round(sum(1 for r in v if success(r)) / len(v), 4)}
+                        for f, v in sorted(fractions.items())},
+        "trial_wall_s_mean": round(sum(wall) / len(wall), 3) if wall else None,
+    }
+    if spec.design.kind == "bisect":
+        _, state = bisection_rounds(spec, rows)
+        bounds = spec.bounds_si()
+        tol: dict[str, Any] = {}
+        for axis in spec.design.axes:
+            unit, scale = UNITS[axis]
+            entry: dict[str, Any] = {"unit": unit, "table_3_1": round(TABLE_3_1[axis] * scale, 3)}
+            for sign in "+-":
+                s = state.get(f"{axis}{sign}", {})
+                low, high = s.get("low"), s.get("high")
+                entry[sign] = {"fraction": low, "value": None if low is None else round(low * bounds[axis] * scale, 3),
+                               "fails_at": None if high is None else round(high * bounds[axis] * scale, 3),
+                               "status": s.get("status")}
+            tol[axis] = entry
+        out["tolerances"] = tol
+    return out
+
+
+def write_report(folder: str | Path, spec: SweepSpec) -> dict[str, Any]:
+    """Summarize the table in ``folder`` and draw its figures; returns the summary (also ``report.json``)."""
+    folder = Path(folder)
+    rows = read_rows(folder)
+    summary = summarize(spec, rows)
+    figures = folder / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    drawn = [_success_vs_fraction(rows, figures / "success_vs_fraction.png"),
+             _capture_maps(spec, rows, figures / "capture_maps.png"),
+             _failing_steps(summary, figures / "failing_steps.png")]
+    if "tolerances" in summary:
+        drawn.append(_tolerances(summary["tolerances"], figures / "tolerances.png"))
+    summary["figures"] = [str(p) for p in drawn if p is not None]
+    tmp = folder / "report.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
+    tmp.replace(folder / "report.json")
+    return summary
+
+
+def _figure(width: float, height: float) -> Any:
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), layout="constrained")
+
+
+def _save(fig: Any, path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=DPI)
+    return path
+
+
+def _success_vs_fraction(rows: list[dict[str, Any]], path: Path) -> Path | None:
+    if not rows:
+        return None
+    groups: dict[float, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(round(float(r.get("fraction") or 0.0), 2), []).append(r)
+    xs = sorted(groups)
+    fig = _figure(6.5, 3.8)
+    ax = fig.add_subplot()
+    rate = [sum(1 for r in groups[x] if success(r)) / len(groups[x]) for x in xs]
+    reported = [sum(1 for r in groups[x] if r.get("ok")) / len(groups[x]) for x in xs]
+    ax.plot(xs, rate, "o-", color="tab:green", label="succeeded (the twin's truth agrees)")
+    ax.plot(xs, reported, "x--", color="tab:blue", alpha=0.7, label="reported done")
+    for x in xs:
+        ax.annotate(f"n={len(groups[x])}", (x, 0.02), fontsize=7, ha="center", color="0.4")
+    false = [(x, sum(1 for r in groups[x] if r.get("false_success"))) for x in xs]
+    if any(k for _, k in false):
+        ax.scatter([x for x, k in false if k], [1.02] * sum(1 for _, k in false if k), marker="v", color="red",
+                   label="false success")
+    ax.axvline(1.0, color="0.5", lw=0.8, ls=":")
+    ax.set_xlabel("error size: largest |fraction of its bound| over the axes (1 = Table 3.1)")
+    ax.set_ylabel("share of trials")
+    ax.set_ylim(0.0, 1.08)
+    ax.legend(fontsize=8, loc="lower left")
+    ax.set_title(f"success against error size ({len(rows)} trials)", fontsize=10)
+    return _save(fig, path)
+
+
+def _capture_maps(spec: SweepSpec, rows: list[dict[str, Any]], path: Path) -> Path | None:
+    varied = [a for a in AXES if any(abs(float(r.get(f"f_{a}") or 0.0)) > 0 for r in rows)]
+    pairs = [(a, b) for i, a in enumerate(varied) for b in varied[i + 1:]]
+    if not pairs:
+        return None
+    cols = min(5, len(pairs))
+    nrows = math.ceil(len(pairs) / cols)
+    fig = _figure(2.6 * cols, 2.5 * nrows + 0.4)
+    for k, (a, b) in enumerate(pairs):
+        ax = fig.add_subplot(nrows, cols, k + 1)
+        for kind, colour, marker in (("fail", "tab:red", "x"), ("win", "tab:green", "o"), ("false", "black", "*")):
+            pick = [r for r in rows if (kind == "false" and r.get("false_success"))
+                    or (kind == "win" and success(r)) or (kind == "fail" and not success(r)
+                                                            and not r.get("false_success"))]
+            if pick:
+                ax.scatter([float(r[f"f_{a}"]) for r in pick], [float(r[f"f_{b}"]) for r in pick], s=14,
+                           c=colour, marker=marker, alpha=0.6, linewidths=0.8)
+        ax.plot([-1, 1, 1, -1, -1], [-1, -1, 1, 1, -1], color="0.5", lw=0.7, ls=":")
+        ax.set_xlabel(f"{a} / bound", fontsize=8)
+        ax.set_ylabel(f"{b} / bound", fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.suptitle("capture maps: green succeeded, red failed, black star false success (dotted: Table 3.1)",
+                 fontsize=9)
+    return _save(fig, path)
+
+
+def _failing_steps(summary: dict[str, Any], path: Path) -> Path | None:
+    steps = summary["failed_steps"]
+    fig = _figure(6.0, 3.2)
+    ax = fig.add_subplot()
+    if steps:
+        names = list(steps)
+        ax.barh(names, [steps[n] for n in names], color="tab:red", alpha=0.8)
+        ax.invert_yaxis()
+    ax.set_xlabel("trials")
+    ax.set_title(f"where the {summary['trials'] - summary['success']} unsuccessful trials ended "
+                 f"(of {summary['trials']})", fontsize=10)
+    return _save(fig, path)
+
+
+def _tolerances(tol: dict[str, Any], path: Path) -> Path:
+    fig = _figure(7.0, 3.4)
+    axes = list(tol)
+    for k, unit in enumerate(("mm", "deg")):
+        ax = fig.add_subplot(1, 2, k + 1)
+        names = [a for a in axes if tol[a]["unit"] == unit]
+        for i, a in enumerate(names):
+            ax.bar(i - 0.2, tol[a]["+"]["value"] or 0.0, 0.2, color="tab:green", label="measured +" if i == 0 else None)
+            ax.bar(i, tol[a]["-"]["value"] or 0.0, 0.2, color="tab:olive", label="measured −" if i == 0 else None)
+            ax.bar(i + 0.2, tol[a]["table_3_1"], 0.2, color="0.6", label="Table 3.1" if i == 0 else None)
+        ax.set_xticks(range(len(names)), names)
+        ax.set_ylabel(unit)
+        if names:
+            ax.legend(fontsize=7)
+    fig.suptitle("single-axis tolerances: bisection on the twin against Table 3.1", fontsize=10)
+    return _save(fig, path)

@@ -1,0 +1,315 @@
+"""Running a sweep on Dask: a local cluster of worker processes by default, or an existing cluster's scheduler.
+
+Each pending trial is one Dask task (`ftgrasp.sweep.trial.run_trial`, pure=False: a twin session is not cached);
+rows are written to the table as their tasks finish, in whatever order, so a sweep stopped at any moment (a
+signal, a killed process, a lost machine) resumes from the rows it has: the trials whose key is in the table are
+not run again. A trial's own failure is its row; a worker lost under a task makes Dask run it again elsewhere,
+and a task that fails outright becomes a row with ``crashed`` set.
+
+A remote cluster's workers need ftgrasp installed (the same version) and run trials in their own processes; the
+rows come back to this process, which alone writes the table.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ftgrasp import stopping
+from ftgrasp.errors import ConfigError, FtgraspError
+from ftgrasp.sweep.design import Trial, bisection_rounds, trials
+from ftgrasp.sweep.spec import SweepSpec, load_spec, spec_from_dict
+from ftgrasp.sweep.table import Table, read_rows
+from ftgrasp.sweep.trial import run_trial, trial_row
+
+SPEC_FILE = "spec.yaml"
+CONNECT_TIMEOUT_S = 30.0
+
+
+class SweepError(FtgraspError):
+    """The sweep could not run: no scheduler, no workers, a folder holding another sweep."""
+
+
+@dataclass
+class Progress:
+    """What a progress display is told: trials done (this run and before), failed, the total, the rate."""
+
+    total: int
+    done: int = 0
+    failed: int = 0
+    resumed: int = 0
+    started: float = field(default_factory=time.monotonic)
+    ran: int = 0  # finished in this run
+
+    @property
+    def rate_per_min(self) -> float:
+        elapsed = time.monotonic() - self.started
+        return 60.0 * self.ran / elapsed if elapsed > 0 else 0.0
+
+
+@dataclass
+class SweepResult:
+    folder: Path
+    rows: list[dict[str, Any]]
+    ran: int
+    resumed: int
+    wall_s: float
+    workers: int
+
+
+def prepare(spec: SweepSpec | str | Path, folder: str | Path) -> tuple[SweepSpec, Path]:
+    """The spec (read if a path) and the sweep's folder, created with the spec in it; a folder that holds a
+    different sweep is refused (resuming it would mix two designs in one table)."""
+    if not isinstance(spec, SweepSpec):
+        spec = load_spec(spec)
+    out = Path(folder)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot create the sweep's folder: {exc.strerror or exc}") from None
+    stored = out / SPEC_FILE
+    data = spec.model_dump(mode="json")
+    if stored.exists():
+        try:
+            previous = yaml.safe_load(stored.read_text(encoding="utf-8"))
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"{stored}: cannot read the sweep this folder holds: {exc}") from None
+        if previous != data:
+            raise ConfigError(f"{out} holds another sweep ({SPEC_FILE} differs from this spec); give another "
+                              "folder, or delete it to start over")
+    else:
+        try:
+            tmp = stored.with_suffix(".tmp")
+            tmp.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+            tmp.replace(stored)
+        except OSError as exc:
+            raise ConfigError(f"{stored}: cannot write: {exc.strerror or exc}") from None
+    return spec, out
+
+
+def folder_spec(folder: str | Path) -> SweepSpec:
+    """The spec a sweep's folder holds."""
+    path = Path(folder) / SPEC_FILE
+    if not path.exists():
+        raise ConfigError(f"{folder}: no sweep here ({SPEC_FILE} is missing)")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read: {exc}") from None
+    return spec_from_dict(data if isinstance(data, dict) else {}, str(path))
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None,
+                connect_timeout: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
+    """A Dask client: on ``scheduler`` (``tcp://HOST:8786``, a cluster started with ``dask scheduler`` and
+    ``dask worker``), else on a local cluster of ``workers`` processes (default: every core), one thread each."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:  # pragma: no cover - a dependency
+        raise SweepError("the sweep needs Dask's distributed scheduler: pip install 'dask[distributed]'") from None
+    for name in ("distributed", "distributed.scheduler", "distributed.worker", "distributed.nanny",
+                 "distributed.core", "distributed.http.proxy", "distributed.shuffle"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=connect_timeout)  # type: ignore[no-untyped-call]
+        except (OSError, TimeoutError) as exc:
+            raise SweepError(f"no Dask scheduler answers at {scheduler} ({exc}); start one with `dask scheduler` "
+                             "and workers with `dask worker SCHEDULER`, or leave out --scheduler for a local "
+                             "cluster") from None
+        except ValueError as exc:
+            raise ConfigError(f"--scheduler {scheduler}: {exc}") from None
+        try:
+            yield client
+        finally:
+            with contextlib.suppress(Exception):
+                client.close()  # type: ignore[no-untyped-call]
+        return
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    if n < 1:
+        raise ConfigError(f"--workers {n}: give at least 1")
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # type: ignore[no-untyped-call]
+                           dashboard_address=":0", silence_logs=logging.ERROR)
+    try:
+        local = Client(cluster)  # type: ignore[no-untyped-call]
+        try:
+            yield local
+        finally:
+            with contextlib.suppress(Exception):
+                local.close()  # type: ignore[no-untyped-call]
+    finally:
+        with contextlib.suppress(Exception):
+            cluster.close()
+
+
+def _workers(client: Any) -> int:
+    with contextlib.suppress(Exception):
+        return len(client.scheduler_info().get("workers", {}))
+    return 0
+
+
+def run_sweep(spec: SweepSpec | str | Path, folder: str | Path, *, scheduler: str | None = None,
+              workers: int | None = None, on_progress: Callable[[Progress, dict[str, Any] | None], None] | None = None,
+              client: Any = None, connect_timeout: float = CONNECT_TIMEOUT_S) -> SweepResult:
+    """Run (or resume) the sweep ``spec`` into ``folder`` on Dask (see the module doc) and return its rows.
+    ``client``: an open `distributed.Client` to use instead of making one."""
+    spec, out = prepare(spec, folder)
+    _FOLDER[id(spec)] = out.resolve()
+    table = Table(out, spec.table)
+    t0 = time.monotonic()
+    rows = {r["key"]: r for r in table.rows()}
+    fixed = spec.design.kind != "bisect"
+    total = len(trials(spec)) if fixed else _bisect_total(spec)
+    progress = Progress(total=total, done=len(rows), resumed=len(rows),
+                        failed=sum(1 for r in rows.values() if not r.get("ok")))
+    if on_progress is not None:
+        on_progress(progress, None)
+    ran = 0
+    n_workers = 0
+    if fixed and all(t.key in rows for t in trials(spec)):  # nothing left: no cluster to start
+        return SweepResult(out, read_rows(out), 0, progress.resumed, time.monotonic() - t0, 0)
+    with contextlib.ExitStack() as stack:
+        if client is None:
+            client = stack.enter_context(dask_client(scheduler, workers, connect_timeout))
+        n_workers = _workers(client)
+        while True:
+            if fixed:
+                pending = [t for t in trials(spec) if t.key not in rows]
+            else:
+                pending, _ = bisection_rounds(spec, rows.values())
+                pending = [t for t in pending if t.key not in rows]
+            if not pending:
+                break
+            for row in _run_batch(client, spec, pending):
+                with stopping.deferred():  # a signal lands between rows, never inside one's write
+                    table.append(row)
+                rows[row["key"]] = row
+                ran += 1
+                progress.done, progress.ran = len(rows), ran
+                progress.failed += 0 if row.get("ok") else 1
+                if on_progress is not None:
+                    on_progress(progress, row)
+                stopping.check()
+            if fixed:
+                break
+    return SweepResult(out, read_rows(out), ran, progress.resumed, time.monotonic() - t0, n_workers)
+
+
+def _bisect_total(spec: SweepSpec) -> int:
+    d = spec.design
+    per = math.prod(len(v) for v in spec.parameters.values()) if spec.parameters else 1
+    return 2 * len(d.axes) * (2 + d.steps) * per * spec.repeats
+
+
+_FOLDER: dict[int, Path] = {}
+
+
+def _session_folder(spec: SweepSpec, trial: Trial) -> str | None:
+    """Where a kept trial's session goes (``keep_sessions``): FOLDER/sessions/row-N, on the worker's disk."""
+    folder = _FOLDER.get(id(spec))
+    if not spec.keep_sessions or folder is None:
+        return None
+    return str(folder / "sessions" / f"row-{trial.row:06d}")
+
+
+def _run_batch(client: Any, spec: SweepSpec, pending: list[Trial]) -> Iterator[dict[str, Any]]:
+    """Submit ``pending`` and yield each row as its task finishes; on the way out, whatever has not finished is
+    cancelled."""
+    from distributed import as_completed
+
+    data = spec.model_dump(mode="json")
+    futures = {client.submit(run_trial, data, t, _session_folder(spec, t), pure=False,
+                             key=f"ftgrasp-{spec.name}-{t.row}-{t.key}"): t for t in pending}
+    try:
+        for future in as_completed(list(futures)):  # type: ignore[no-untyped-call]
+            trial = futures[future]
+            try:
+                row: dict[str, Any] = future.result()
+            except Exception as exc:  # the task itself failed (a worker lost twice, a pickling error)
+                row = trial_row(spec, trial)
+                row.update(ok=False, false_success=False, crashed=f"{type(exc).__name__}: {exc}"[:300])
+            yield row
+    finally:
+        with contextlib.suppress(Exception):
+            client.cancel([f for f in futures if not f.done()])
+
+
+def rerun(folder: str | Path, row_number: int, out: str | Path | None = None) -> dict[str, Any]:
+    """Run one row of a sweep again, in this process, keeping its session folder (``out``, default
+    ``FOLDER/rerun/row-N``); returns the new row (the table is not changed)."""
+    spec = folder_spec(folder)
+    found = next((r for r in read_rows(folder) if int(r["row"]) == row_number), None)
+    if found is None:
+        raise ConfigError(f"{folder}: no row {row_number} in the sweep's table")
+    trial = trial_of(spec, found)
+    session_out = Path(out) if out is not None else Path(folder) / "rerun" / f"row-{row_number}"
+    kept = spec.model_copy(update={"keep_sessions": True})
+    return run_trial(kept.model_dump(mode="json"), trial, str(session_out))
+
+
+def trial_of(spec: SweepSpec, row: dict[str, Any]) -> Trial:
+    """The trial a table row was made from (the fixed designs' from the design itself, by key)."""
+    if spec.design.kind != "bisect":
+        for t in trials(spec):
+            if t.key == row["key"]:
+                return t
+        raise ConfigError(f"row {row['row']} is not a trial of this sweep's design")
+    import json
+
+    from ftgrasp.sweep.spec import AXES
+
+    bounds = spec.bounds_si()
+    fractions = {str(a): float(row[f"f_{a}"]) for a in AXES if row.get(f"f_{a}")}
+    return Trial(int(row["row"]), fractions, {a: f * bounds[a] for a, f in fractions.items()},
+                 json.loads(row.get("parameters") or "{}"), int(row.get("repeat") or 0), int(row["seed"]),
+                 row.get("probe"), int(row.get("round") or 0))
+
+
+def progress_printer(stream: Any = None) -> Callable[[Progress, dict[str, Any] | None], None]:
+    """A progress display: a rich bar on a terminal, else a line every twentieth of the sweep."""
+    stream = stream or sys.stderr
+    if getattr(stream, "isatty", lambda: False)():
+        from rich.console import Console
+        from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import Progress as Bar
+
+        bar = Bar(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/{task.total} done"),
+                  TextColumn("{task.fields[failed]} failed"), TextColumn("{task.fields[rate]:.1f} trials/min"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=Console(file=stream), transient=False)
+        task: list[Any] = []
+
+        def show(p: Progress, row: dict[str, Any] | None) -> None:
+            if not task:
+                bar.start()
+                task.append(bar.add_task("sweep", total=p.total, completed=p.done, failed=p.failed, rate=0.0))
+            bar.update(task[0], completed=p.done, failed=p.failed, rate=p.rate_per_min)
+            if p.done >= p.total:
+                bar.stop()
+
+        return show
+
+    step = 1
+
+    def line(p: Progress, row: dict[str, Any] | None) -> None:
+        nonlocal step
+        if row is None:
+            step = max(1, (p.total - p.done) // 20)
+            if p.resumed:
+                print(f"sweep: resuming, {p.resumed} of {p.total} trials already done", file=stream, flush=True)
+            return
+        if p.ran % step == 0 or p.done >= p.total:
+            print(f"sweep: {p.done}/{p.total} done, {p.failed} failed, {p.rate_per_min:.1f} trials/min",
+                  file=stream, flush=True)
+
+    return line

@@ -1,0 +1,218 @@
+"""`ftgrasp sweep`: the designs (corners, grid, Latin hypercube, Sobol, bisection), the resumable table, and real
+runs on a Dask `LocalCluster` with two worker processes, killed mid-way and resumed."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shlex
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ftgrasp.cli import cli
+from ftgrasp.errors import ConfigError
+from ftgrasp.sweep import load_spec, run_sweep, spec_from_dict, write_report
+from ftgrasp.sweep.design import bisection_rounds, design_points, tolerance, trials
+from ftgrasp.sweep.run import SweepError, dask_client, rerun
+from ftgrasp.sweep.spec import AXES, TABLE_3_1
+from ftgrasp.sweep.table import Table, read_rows
+from ftgrasp.sweep.trial import COLUMNS
+from tests.fixtures.waiting import wait_until
+
+ROOT = Path(__file__).resolve().parents[1]
+# A short twin session for the engine's tests: the approach onto the flat block (2-3 s each), its X position and
+# yaw errors corners of ± 0.5 × Table 3.1 (the block is flat: any of them is met).
+TINY = {"name": "tiny", "command": "approach", "set": ["drivers.ft.options.scene.name=block"],
+        "design": {"kind": "corners", "axes": ["dx", "rz"], "fraction": 0.5}}
+
+
+# --- designs ----------------------------------------------------------------------------------------------------
+def test_corners_are_every_sign_combination_at_the_fraction() -> None:
+    spec = spec_from_dict({"design": {"kind": "corners", "fraction": 0.6}})
+    points = design_points(spec.design)
+    assert len(points) == 2**6
+    assert len({tuple(np.sign(p[a]) for a in AXES) for p in points}) == 64
+    assert all(abs(p[a]) == pytest.approx(0.6) for p in points for a in AXES)
+    t = trials(spec)
+    assert [x.row for x in t] == list(range(64))
+    assert len({x.key for x in t}) == 64  # the key tells trials apart: a resume matches on it
+    assert t[5].seed == spec.seed + 5
+    # The error is the fraction of Table 3.1 (thesis): 0.6 × 0.37 in along X.
+    assert abs(t[0].error["dx"]) == pytest.approx(0.6 * 0.37 * 0.0254)
+
+
+def test_grid_lhs_and_sobol_stay_in_the_box() -> None:
+    grid = design_points(spec_from_dict({"design": {"kind": "grid", "axes": ["dx", "dy"], "levels": 5,
+                                                    "fraction": 0.8}}).design)
+    assert len(grid) == 25 and sorted({round(p["dx"], 9) for p in grid}) == pytest.approx([-0.8, -0.4, 0.0, 0.4, 0.8])
+    n = 32
+    lhs = design_points(spec_from_dict({"design": {"kind": "lhs", "n": n, "fraction": 0.8}}).design)
+    values = np.array([[p[a] for a in AXES] for p in lhs])
+    assert np.all(np.abs(values) <= 0.8)
+    # A Latin hypercube: on every axis, each of the n equal strata of [-0.8, 0.8] holds exactly one point.
+    strata = np.floor((values + 0.8) / 1.6 * n).astype(int)
+    assert all(sorted(strata[:, k]) == list(range(n)) for k in range(6))
+    sobol = design_points(spec_from_dict({"design": {"kind": "sobol", "n": 16, "fraction": 1.0}}).design)
+    assert len(sobol) == 16 and all(abs(p[a]) <= 1.0 for p in sobol for a in AXES)
+
+
+def test_points_take_units_and_parameters_multiply() -> None:
+    spec = spec_from_dict({"design": {"kind": "points", "points": [{"dx": "3 mm", "rz": "2 deg"}]},
+                           "parameters": {"motions.approach.speed": ["1.8 mm/s", "3.6 mm/s"]}, "repeats": 2})
+    t = trials(spec)
+    assert len(t) == 4
+    assert t[0].error == pytest.approx({"dx": 0.003, "rz": math.radians(2.0)})
+    assert t[0].fractions["dx"] == pytest.approx(0.003 / TABLE_3_1["dx"])
+    assert {x.parameters["motions.approach.speed"] for x in t} == {"1.8 mm/s", "3.6 mm/s"}
+    words = shlex.split(t[0].command_line(spec))  # a shell command that says the same as the trial's overrides
+    assert words[:4] == ["ftgrasp", "grasp", "--profile", "twin"]
+    assert words[5::2] == t[0].overrides(spec) and "motions.approach.speed=1.8 mm/s" in words
+
+
+def test_bisection_finds_a_tolerance_within_its_resolution() -> None:
+    """Fed rows of a synthetic grasp that succeeds up to 0.7 of the bound on +dx and 0.45 on −dx, bisection over
+    [0, 2] with 6 halvings brackets each within 2/2^6."""
+    spec = spec_from_dict({"design": {"kind": "bisect", "axes": ["dx"], "low": 0.0, "high": 2.0, "steps": 6}})
+    limit = {"+": 0.7, "-": 0.45}
+    rows: list[dict[str, Any]] = []
+    for _ in range(20):
+        pending, state = bisection_rounds(spec, rows)
+        if not pending:
+            break
+        for t in pending:
+            f = abs(t.fractions["dx"])
+            rows.append({"row": t.row, "key": t.key, "probe": t.probe, "round": t.round, "fraction_probe": f,
+                         "ok": f <= limit[t.probe[2]], "true_ok": None})
+    assert not pending
+    got = tolerance(state, "dx")
+    for sign in "+-":
+        assert got[sign] is not None and limit[sign] - 2 / 2**6 <= got[sign] <= limit[sign]
+    assert len({r["row"] for r in rows}) == len(rows)
+
+
+@pytest.mark.parametrize(("data", "field"), [
+    ({"design": {"kind": "star"}}, "design.kind"),
+    ({"design": {"kind": "corners", "axes": ["dq"]}}, "design.axes"),
+    ({"design": {"kind": "points", "points": [{"dx": "three mm"}]}}, "design.points"),
+    ({"design": {"kind": "bisect", "low": 1.0, "high": 0.5}}, "design"),
+    ({"design": {"kind": "corners"}, "set": ["no-equals"]}, "set"),
+    ({"design": {"kind": "corners"}, "bounds": {"dx": "-1 mm"}}, "bounds"),
+    ({"design": {"kind": "corners"}, "command": "dance"}, "command"),
+    ({"design": {"kind": "grid", "levels": 50}}, "design"),
+])
+def test_a_bad_spec_is_one_line_naming_the_field(data: dict[str, Any], field: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        spec_from_dict(data, "s.yaml")
+    text = str(err.value)
+    assert "\n" not in text and text.startswith(f"s.yaml: {field}")
+
+
+def test_the_command_line_refuses_a_missing_or_malformed_spec(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("design: [1, 2\n")
+    for path in (tmp_path / "missing.yaml", bad):
+        result = CliRunner().invoke(cli, ["sweep", str(path), "--out", str(tmp_path / "o")])
+        assert result.exit_code == 2
+        assert result.output.count("\n") == 1 and result.output.startswith("ftgrasp: error:"), result.output
+
+
+# --- the table ---------------------------------------------------------------------------------------------------
+def _row(n: int, **kw: Any) -> dict[str, Any]:
+    row: dict[str, Any] = {c: None for c in COLUMNS}
+    row.update(row=n, key=f"k{n}", ok=True, true_ok=False, fraction=0.5, wall_s=1.25, steps='["open"]', **kw)
+    return row
+
+
+@pytest.mark.parametrize("kind", ["csv", "parquet"])
+def test_the_table_keeps_every_whole_row_and_drops_a_cut_one(tmp_path: Path, kind: str) -> None:
+    table = Table(tmp_path, kind)
+    table.append(_row(0))
+    table.append(_row(1, reason="a, comma"))
+    if kind == "csv":  # a kill in the middle of a line
+        with open(tmp_path / "results.csv", "a", encoding="utf-8") as f:
+            f.write("2,k2,,0,0,3,0.5")
+    else:  # a kill before a part's rename leaves a temporary file
+        (tmp_path / "results" / "row-000002.tmp").write_bytes(b"PAR1 cut")
+    rows = read_rows(tmp_path)
+    assert [r["row"] for r in rows] == [0, 1]
+    assert rows[1]["reason"] == "a, comma" and rows[0]["ok"] is True and rows[0]["true_ok"] is False
+    assert rows[0]["wall_s"] == 1.25 and rows[0]["probe"] is None
+    table.append(_row(2))  # the trial run again: a whole row now
+    assert [r["row"] for r in read_rows(tmp_path)] == [0, 1, 2]
+
+
+# --- on Dask --------------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def client() -> Any:
+    """A real local Dask cluster: two worker processes, one thread each."""
+    with dask_client(workers=2) as c:
+        yield c
+
+
+@pytest.mark.long  # a local cluster and real twin sessions: CI's long step
+def test_a_tiny_sweep_on_two_workers(tmp_path: Path, client: Any) -> None:
+    spec = spec_from_dict(TINY)
+    result = run_sweep(spec, tmp_path / "s", client=client)
+    rows = result.rows
+    assert result.workers == 2 and result.ran == 4 and len(rows) == 4
+    assert {r["key"] for r in rows} == {t.key for t in trials(spec)}
+    assert all(r["ok"] and not r["false_success"] and r["crashed"] is None for r in rows), rows
+    assert len({r["worker"] for r in rows}) == 2  # both worker processes ran trials
+    # Each trial's sensor noise seed is the spec's seed plus its row number.
+    assert [r["seed"] for r in rows] == [spec.seed + r["row"] for r in rows]
+    summary = write_report(result.folder, spec)
+    assert summary["trials"] == 4 and summary["success_rate"] == 1.0 and summary["false_success"] == 0
+    for figure in summary["figures"]:
+        assert Path(figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # A row run again on its own gives the same verdict.
+    again = rerun(result.folder, 1)
+    assert again["ok"] is True and again["row"] == 1
+    assert (result.folder / "rerun" / "row-1").is_dir()
+
+
+@pytest.mark.long  # a local cluster and real twin sessions: CI's long step
+def test_a_folder_with_another_sweep_is_refused(tmp_path: Path, client: Any) -> None:
+    run_sweep(spec_from_dict({**TINY, "design": {"kind": "points", "points": [{"dx": "1 mm"}]}}), tmp_path,
+              client=client)
+    with pytest.raises(ConfigError, match="holds another sweep"):
+        run_sweep(spec_from_dict(TINY), tmp_path, client=client)
+
+
+def test_no_scheduler_is_one_clear_error() -> None:
+    with pytest.raises(SweepError, match=r"no Dask scheduler answers at tcp://127\.0\.0\.1:9"), \
+            dask_client("tcp://127.0.0.1:9", connect_timeout=1.0):
+        pass
+
+
+@pytest.mark.long  # a local cluster and real twin sessions: CI's long step
+def test_a_killed_sweep_resumes_without_redoing_finished_trials(tmp_path: Path, client: Any) -> None:
+    """The command killed outright (SIGKILL, its local cluster with it) after two rows: the same command again
+    runs only the rest, and the two rows it had stay as they were written."""
+    spec_file = tmp_path / "spec.yaml"
+    spec_file.write_text(json.dumps({**TINY, "name": "killed", "table": "csv",
+                                     "design": {"kind": "corners", "axes": ["dx", "dy", "rz"], "fraction": 0.4}}))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "ftgrasp.cli", "sweep", str(spec_file), "--out", str(out),
+                             "--workers", "1"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        wait_until(lambda: len(read_rows(out)) >= 2, "two finished rows", timeout=180.0)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    before = {r["key"]: r for r in read_rows(out)}
+    assert 2 <= len(before) < 8
+    result = run_sweep(load_spec(spec_file), out, client=client)
+    after = {r["key"]: r for r in result.rows}
+    assert result.ran == 8 - len(before) and result.resumed == len(before)
+    assert len(after) == 8
+    for key, row in before.items():
+        assert after[key]["worker"] == row["worker"] and after[key]["wall_s"] == row["wall_s"]
