@@ -16,14 +16,16 @@ also reports whether the tool ended seated, within 0.5 mm and 0.5° of the true 
 ``strategy.opening_window``: the full law can seat beyond the features' reach (a lug turned about Y, whose
 wedges rest on its faces, is turned in by the center step's torque feedback). The tolerance is the largest e
 that engages, found by bisection between 0 (engaged) and 2 × Table 3.1's value; the reported value is the
-smaller of the two signs, with ``seated`` saying whether that trial also seated.
+smaller of the two signs, with ``seated`` saying whether that trial also seated. The bisection is a sweep
+(`ftgrasp.sweep`, design ``bisect``, this module's `capture` as its trial) on a local Dask cluster
+(``--workers``) or ``--scheduler``: every case and sign bisects at once.
 
 The feet's flat bottoms (feature C) are taken out of the collision for these runs: a lug displaced towards the
 fingers, or turned about X or Y, would otherwise start inside them — the approach and levelling of the real
 sequence are what take up those errors, and Table 3.1's cases are the capture of features A and B alone. The
 strategy's plausibility checks (which compare with Table 3.1 itself) are not used here.
 
-    python bench/twin_tolerance.py [--steps 7] [--cases I,II,...] [--seed 1]
+    python bench/twin_tolerance.py [--steps 7] [--cases I,II,...] [--seed 1] [--workers 2] [--out DIR]
 
 Prints one JSON object: per case the measured tolerance, the thesis's value, their ratio and both signs.
 """
@@ -33,7 +35,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import tempfile
+import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,10 +46,14 @@ from ftgrasp import spatial
 from ftgrasp.control.move import PositionMove
 from ftgrasp.errors import FtgraspError
 from ftgrasp.hal import GripperCommand
-from ftgrasp.profile import load_profile
 from ftgrasp.report import seat_error
 from ftgrasp.session import Session
 from ftgrasp.strategy.grasp import center, inward, wait_gripper
+from ftgrasp.sweep import spec_from_dict
+from ftgrasp.sweep.design import bisection_rounds
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from grasp_success import sweep
 
 #: Table 3.1 (SI): case, axis, value, unit for printing
 CASES = (("I", "dx", 0.0094, "mm"), ("II", "dy", 0.0086, "mm"), ("III", "dz", 0.00635, "mm"),
@@ -90,20 +97,15 @@ def features_engaged(world: Any) -> dict[str, Any]:
     return {"engaged": bool(margin > 0.0), "margin_mm": round(margin * 1e3, 3)}
 
 
-def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
-    """One trial: the lug displaced by ``error`` on ``axis`` (m or rad); did the closing fingers seat it?"""
-    unit = "m" if axis[0] == "d" else "rad"
-    profile = load_profile("twin", [f"drivers.ft.options.scene.error.{axis}={error!r} {unit}",
-                                    "drivers.ft.options.scene.lug.colliding_feet=false",
-                                    f"motions.grasp.select={THESIS_5_4}",
-                                    f"drivers.ft.options.seed={seed}"])
+def capture(profile: Any, out: str) -> dict[str, Any]:
+    """One trial (a sweep's own, ``trial: twin_tolerance:capture``): the lug displaced as ``profile`` says; did the
+    closing fingers engage it? The row's verdict: ``ok`` (engaged), the reason (with whether it also seated)."""
     s = profile.strategy
-    result: dict[str, Any] = {"error": error}
     try:
         with Session(profile, "tolerance", out=out) as session:
             opened = wait_gripper(session, GripperCommand.OPEN, "open")
             if not opened.ok:
-                return {**result, "ok": False, "why": f"open: {opened.reason}"}
+                return {"ok": False, "failed_step": "open", "reason": opened.reason}
             session.take_bias()
             down = PositionMove.from_settings(profile.motions.move, profile.loop.period,
                                               (0.0, 0.0, s.approach_height - s.seat_offset))
@@ -115,45 +117,27 @@ def captured(axis: str, error: float, seed: int, out: str) -> dict[str, Any]:
 
             end = session.run(down, on_sample=watch)
             if not end.ok:
-                return {**result, "ok": False, "why": f"pre-grasp move: {end.reason}"}
+                return {"ok": False, "failed_step": "pre-grasp move", "reason": end.reason}
             if peak[0] > LANDED:  # a wedge or ridge came down on the lug: the fingers cannot get there
-                return {**result, "ok": False, "why": f"fingers landed on the lug ({peak[0]:.0f} N)"}
+                return {"ok": False, "failed_step": "pre-grasp move",
+                        "reason": f"fingers landed on the lug ({peak[0]:.0f} N)"}
             closed = inward(session)
             engagement = features_engaged(session.context.shared["twin.world"])
             centred = center(session) if closed.ok else closed
             seat = seat_error(session)
             g = session.gripper.read() if session.gripper is not None else None
     except FtgraspError as exc:  # a fault (e.g. the fingers pressing on the lug's top): not captured
-        return {**result, "ok": False, "why": f"fault: {exc}"}
+        return {"ok": False, "fault": str(exc)[:300]}
     assert seat is not None
     opening = g.opening if g is not None else None
     lo, hi = s.opening_window
     engaged = closed.ok and engagement["engaged"]
     seated = (seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG and opening is not None
               and lo <= opening <= hi)
-    return {**result, "ok": bool(engaged), "seated": bool(seated), "seat": seat,
-            "engagement_margin_mm": engagement["margin_mm"],
-            "opening_mm": None if opening is None else opening * 1e3, "closed": closed.reason,
-            "center": centred.reason}
-
-
-def tolerance(axis: str, bound: float, sign: float, steps: int, seed: int, out: str) -> dict[str, Any]:
-    """Bisect the largest captured |error| in direction ``sign`` between 0 and 2 × ``bound``."""
-    lo, hi = 0.0, 2.0 * bound
-    first = captured(axis, sign * hi, seed, out)
-    if first["ok"]:
-        return {"tolerance": hi, "note": "engaged at twice the thesis's value", "trials": [first], "at": first}
-    trials = [first]
-    at: dict[str, Any] | None = None
-    for _ in range(steps):
-        mid = 0.5 * (lo + hi)
-        t = captured(axis, sign * mid, seed, out)
-        trials.append(t)
-        if t["ok"]:
-            lo, at = mid, t
-        else:
-            hi = mid
-    return {"tolerance": lo, "resolution": hi - lo, "trials": trials, "at": at}
+    return {"ok": bool(engaged), "failed_step": None if engaged else "inward finger motion",
+            "reason": f"{'seated' if seated else 'not seated'}; margin {engagement['margin_mm']} mm; "
+                      f"inward: {closed.reason}; center: {centred.reason}",
+            "seat_position_mm": seat["position_mm"], "seat_rotation_deg": seat["rotation_deg"]}
 
 
 def main() -> None:
@@ -161,34 +145,42 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=7, help="bisection steps per case and sign")
     ap.add_argument("--cases", default="I,II,III,IV,V,VI", help="which of Table 3.1's cases")
     ap.add_argument("--seed", type=int, default=1, help="sensor noise seed")
+    ap.add_argument("--workers", type=int, default=None, help="local Dask workers (default: every core)")
+    ap.add_argument("--scheduler", default=None, help="an existing Dask cluster (tcp://HOST:8786)")
+    ap.add_argument("--out", default=None, help="keep the sweep's folder here")
     ap.add_argument("--verbose", action="store_true", help="include every trial")
     args = ap.parse_args()
-    wanted = set(args.cases.split(","))
+    wanted = [c for c in CASES if c[0] in set(args.cases.split(","))]
+    spec = {"name": "twin-tolerance", "command": "grasp", "trial": "twin_tolerance:capture", "seed": args.seed,
+            "set": ["drivers.ft.options.scene.lug.colliding_feet=false", f"motions.grasp.select={THESIS_5_4}"],
+            "design": {"kind": "bisect", "axes": [c[1] for c in wanted], "low": 0.0, "high": 2.0,
+                       "steps": args.steps}}
+    rows = sweep(spec, args.out, args.workers, args.scheduler)
+    _, state = bisection_rounds(spec_from_dict(spec), rows)
     out: dict[str, Any] = {"cases": {}}
-    with tempfile.TemporaryDirectory() as folder:
-        for case, axis, bound, unit in CASES:
-            if case not in wanted:
-                continue
-            scale = 1e3 if unit == "mm" else math.degrees(1.0)
-            sides = {}
-            for sign in (1.0, -1.0):
-                r = tolerance(axis, bound, sign, args.steps, args.seed, folder)
-                sides["+" if sign > 0 else "-"] = r
-            weaker = min(sides.values(), key=lambda r: r["tolerance"])
-            measured = weaker["tolerance"]
-            at = weaker["at"]
-            entry: dict[str, Any] = {
-                "axis": axis, "unit": unit, "measured": round(measured * scale, 3),
-                "thesis": round(bound * scale, 3), "ratio": round(measured / bound, 3),
-                "plus": round(sides["+"]["tolerance"] * scale, 3), "minus": round(sides["-"]["tolerance"] * scale, 3),
-                "resolution": round(max(r.get("resolution", 0.0) for r in sides.values()) * scale, 3),
-                "seated": None if at is None else at["seated"],
-                "seat_mm": None if at is None or "seat" not in at else round(at["seat"]["position_mm"], 3),
-                "seat_deg": None if at is None or "seat" not in at else round(at["seat"]["rotation_deg"], 3),
-            }
-            if args.verbose:
-                entry["trials"] = {k: v["trials"] for k, v in sides.items()}
-            out["cases"][case] = entry
+    for case, axis, bound, unit in wanted:
+        scale = 1e3 if unit == "mm" else math.degrees(1.0)
+        sides = {sign: state.get(f"{axis}{sign}", {}) for sign in "+-"}
+        lows = {sign: float(v.get("low") or 0.0) for sign, v in sides.items()}
+        weaker = min(lows, key=lambda k: lows[k])
+        measured = lows[weaker] * bound
+        at = next((r for r in rows if r["probe"] == f"{axis}{weaker}" and r["ok"]
+                   and abs((r["fraction_probe"] or 0.0) - lows[weaker]) < 1e-9), None)
+        resolution = max(float(v.get("high") or v.get("low") or 0.0) - float(v.get("low") or 0.0)
+                         for v in sides.values())
+        entry: dict[str, Any] = {
+            "axis": axis, "unit": unit, "measured": round(measured * scale, 3),
+            "thesis": round(bound * scale, 3), "ratio": round(measured / bound, 3),
+            "plus": round(lows["+"] * bound * scale, 3), "minus": round(lows["-"] * bound * scale, 3),
+            "resolution": round(resolution * bound * scale, 3),
+            "seated": None if at is None else str(at["reason"]).startswith("seated"),
+            "seat_mm": None if at is None else at["seat_position_mm"],
+            "seat_deg": None if at is None else at["seat_rotation_deg"],
+        }
+        if args.verbose:
+            entry["trials"] = [{k: r[k] for k in ("probe", "round", "fraction_probe", "ok", "reason")}
+                               for r in rows if r["probe"] and r["probe"][:2] == axis]
+        out["cases"][case] = entry
     ratios = [c["ratio"] for c in out["cases"].values()]
     out["within_25_percent"] = bool(ratios) and all(0.75 <= r <= 1.25 for r in ratios)
     print(json.dumps(out))

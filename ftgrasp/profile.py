@@ -604,6 +604,13 @@ class StrategySettings(Section):
                                     "lug tilted within rx, ry is met up to this far out, higher or lower")
     gripper_timeout: Time = Field(5.0, gt=0, description="longest wait for the fingers to open or close")
     back_off: Length = Field(0.02, ge=0, description="release: back off along −Z of the tool before departing")
+    retries: int = Field(0, ge=0, le=10, description="recovery: how many times a capture that failed in a way its "
+                                                     "evidence explains is tried again from a re-positioned "
+                                                     "approach point (0: never)")
+    retry_shift: Length = Field(0.003, ge=0, description="recovery: the sideways re-position after a wedge met the "
+                                                         "lug sideways, along the side force it felt")
+    retry_clearance: Length = Field(0.01, gt=0, description="recovery: how far the open fingers rise above where "
+                                                            "they met the lug before moving sideways")
 
 
 class CalibrateSettings(Section):
@@ -764,6 +771,9 @@ ENVELOPE: tuple[Bound, ...] = (
     _b("motions.move.acceleration", None, 9.81, "acceleration", "F: 1 g"),
     _b("strategy.approach_height", 0.0, 0.2, "length", "4 × the thesis's 5 cm approach point (§5.2)"),
     _b("strategy.gripper_timeout", None, 30.0, "time", "F: 15 × the twin's 2 s stroke (thesis.yaml)"),
+    _b("strategy.retries", None, 3, "count", "F: each retry is a whole approach, level and close again"),
+    _b("strategy.retry_shift", None, 0.0094, "length", "Table 3.1's X tolerance, 0.37 in: a larger step leaves it"),
+    _b("strategy.retry_clearance", None, 0.05, "length", "the thesis's 5 cm approach point (§5.2)"),
     # The speed limits hold at the tool frame S: a longer lever moves the flange faster than they say when the
     # tool turns, and a payload's COM or a sensor mounted far out is a model error, not a tool a PUMA carries.
     _b("tool.flange_to_tool.xyz", None, 0.5, "length", "F: 3 × App. A's 162.4 mm tool length", norm=True),

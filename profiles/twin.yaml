@@ -39,3 +39,9 @@ motions:
     # How far the twin's PUMA runs on past the brake into a 3e6 N/m block, over its speed: 9-18 µm at 3.6 and
     # 5.1 mm/s on the 2 ms loop (bench/contact_transient.py), about 4 ms.
     run_on: 4 ms
+strategy:
+  # Recovery (ftgrasp's, not the thesis's): a capture that failed in a way its evidence explains (a wedge met the
+  # lug sideways on the approach; the close moved the tool toward the lug but did not seat it) is tried again
+  # from the approach point re-positioned by what was learnt, at most twice, never beyond Table 3.1's X, Y and
+  # Z-turn tolerances (docs/design.md, Recovery).
+  retries: 2

@@ -160,6 +160,9 @@ CASES: list[tuple[str, str, str, tuple[str, ...], str]] = [
     ("strategy.approach_height", "21 cm", "19 cm", (), "sim"),
     # ftgrasp's own (F): 15 × thesis.yaml's 2 s stroke.
     ("strategy.gripper_timeout", "31 s", "29 s", (), "sim"),
+    ("strategy.retries", "4", "3", (), "sim"),
+    ("strategy.retry_shift", "9.5 mm", "9.3 mm", (), "sim"),
+    ("strategy.retry_clearance", "51 mm", "49 mm", (), "sim"),
     # ftgrasp's own (F): 3 × App. A's 162.4 mm tool length; a sensor at the flange (App. A: 0); a payload's COM
     # and offsets within the tool's and the force ceiling's bounds (695 N, above).
     ("tool.flange_to_tool.xyz", "[0 m, 0 m, 0.51 m]", "[0 m, 0 m, 0.49 m]", (), "sim"),

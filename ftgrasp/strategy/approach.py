@@ -37,6 +37,17 @@ class StepResult:
         return {"step": self.step, "ok": self.ok, "reason": self.reason, "evidence": self.evidence}
 
 
+#: The step that ends a retry's re-positioning (`ftgrasp.strategy.grasp.recover`): an attempt starts after it.
+RETRY_END = "re-position"
+
+
+def final_attempt(steps: list[StepResult]) -> list[StepResult]:
+    """The steps of the last attempt of a sequence that may have retried (those after the last re-position):
+    what decides whether it succeeded; earlier attempts' failures are what the retries answered."""
+    last = max((i for i, s in enumerate(steps) if s.step == RETRY_END and s.ok), default=-1)
+    return steps[last + 1:]
+
+
 def finished(session: Session, step: str, ok: bool, reason: str, evidence: dict[str, Any] | None = None) -> StepResult:
     """The result of a step that has just ended, recorded on the session (`Session.steps`) as it ends: a fault
     later in the sequence then still reports every step finished before it, with its evidence."""

@@ -38,7 +38,7 @@ from ftgrasp.control.grasp import FingerClose
 from ftgrasp.control.move import PositionMove
 from ftgrasp.hal import GripperCommand
 from ftgrasp.session import Hold, Session
-from ftgrasp.strategy.approach import StepResult, finished
+from ftgrasp.strategy.approach import RETRY_END, StepResult, finished
 from ftgrasp.strategy.level import level
 
 AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
@@ -386,35 +386,137 @@ def _ready(session: Session) -> StepResult | None:
 
 
 def grasp(session: Session) -> list[StepResult]:
-    """Open, approach, level, check, close, center, verify; stops at the first failed step."""
+    """Open, approach, level, check, close, center, verify; stops at the first failed step. A capture that failed
+    in a way its evidence explains is tried again from a re-positioned approach point (`recover`), up to
+    ``strategy.retries`` times; each attempt's steps are recorded, the retries' own steps between them."""
     refused = _ready(session)
     if refused is not None:
         return [refused]
+    steps: list[StepResult] = []
+    offset = np.zeros(3)  # the approach point's re-position so far: x, y (m) and the turn about Z (rad), frame S0
+    for attempt in range(1 + session.profile.strategy.retries):
+        tried, contact = _attempt(session)
+        steps += tried
+        if all(s.ok for s in tried) and tried[-1].step == "verify":
+            return steps
+        if attempt == session.profile.strategy.retries:
+            break
+        moved, offset_next = recover(session, tried, contact, offset)
+        steps += moved
+        if offset_next is None or not all(s.ok for s in moved):
+            break
+        offset = offset_next
+    return steps
+
+
+def _attempt(session: Session) -> tuple[list[StepResult], np.ndarray | None]:
+    """One capture from the approach point: the steps, and the tool pose where the fingers began to close."""
     opened = wait_gripper(session, GripperCommand.OPEN, "open")
     steps = [opened]
     if not opened.ok:
-        return steps
+        return steps, None
     steps += level(session, after_contact=check_height)
     if not all(s.ok for s in steps):
-        return steps
+        return steps, None
     checked = check_contact(session)
     steps.append(checked)
     if not checked.ok:
-        return steps
+        return steps, None
     if not _has_opening(session):  # the seat lift is then the evidence: measure it from an unloaded contact
         unloaded = unload(session)
         steps.append(unloaded)
         if not unloaded.ok:
-            return steps
+            return steps, None
     contact = measured_tool(session)
     closed = inward(session)
     steps.append(closed)
     if not closed.ok:
         steps.append(verify(session, closed, contact))
-        return steps
+        return steps, contact
     centred = center(session)
     steps += [centred, verify(session, centred, contact)]
-    return steps
+    return steps, contact
+
+
+#: A close that moved the tool less than this (m) sideways says nothing about where the lug is.
+COMPLIED_MIN = 0.5e-3
+
+
+def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | None) -> tuple[str, np.ndarray] | None:
+    """What the failed attempt says about where the lug is, as a change of the approach point (x, y m and the
+    turn about Z rad, in the start tool frame S0), with the reason; None when the evidence explains nothing."""
+    failed = next((s for s in steps if not s.ok), None)
+    if failed is None:
+        return None
+    s = session.profile.strategy
+    start_R = session.tool_start[:3, :3]
+    if failed.step == "approach" and failed.evidence.get("failure") == "lateral":
+        w = np.asarray(failed.evidence.get("wrench", [0.0] * 6), dtype=float)
+        side = start_R.T @ (measured_tool(session)[:3, :3] @ np.array([w[0], w[1], 0.0]))
+        norm = float(np.hypot(side[0], side[1]))
+        if norm <= 0.0:
+            return None
+        move = np.array([side[0] / norm * s.retry_shift, side[1] / norm * s.retry_shift, 0.0])
+        return (f"a wedge met the lug sideways ({norm:.1f} N): the approach point moves {s.retry_shift * 1e3:.1f} mm "
+                "along the side force", move)
+    closing = failed.step == "inward finger motion" or (failed.step == "verify" and contact is not None)
+    if closing and contact is not None:
+        # The close's force feedback moved the arm toward where the jaws found the lug: start from there.
+        now = measured_tool(session)
+        shift = start_R.T @ (now[:3, 3] - contact[:3, 3])
+        turn = spatial.log_so3(contact[:3, :3].T @ now[:3, :3])
+        move = np.array([shift[0], shift[1], float(turn[2])])
+        if float(np.hypot(move[0], move[1])) < COMPLIED_MIN and abs(move[2]) < math.radians(0.5):
+            return None
+        return (f"the close moved the tool {np.hypot(move[0], move[1]) * 1e3:.1f} mm and "
+                f"{math.degrees(move[2]):+.1f} deg toward the lug: the approach point follows", move)
+    return None
+
+
+def recover(session: Session, steps: list[StepResult], contact: np.ndarray | None,
+            offset: np.ndarray) -> tuple[list[StepResult], np.ndarray | None]:
+    """After a failed capture: if its evidence says where the lug is (`_diagnose`), open the fingers, rise
+    ``strategy.retry_clearance`` along the tool's −Z, and go to the approach point moved by what was learnt (the
+    start pose's orientation, turned about Z by the learnt turn). Refused, with the step saying why, when the
+    move would take the approach point beyond Table 3.1's X, Y or Z-turn tolerance from where the lug should be,
+    or out of the workspace. Returns the steps and the new offset (None: no retry)."""
+    p = session.profile
+    s, period = p.strategy, p.loop.period
+    found = _diagnose(session, steps, contact)
+    if found is None:
+        return [], None
+    why, move = found
+    target = offset + move
+    tol = s.tolerances
+    evidence = {"offset_mm": [round(float(v) * 1e3, 3) for v in target[:2]],
+                "turn_deg": round(math.degrees(target[2]), 3),
+                "move_mm": [round(float(v) * 1e3, 3) for v in move[:2]],
+                "move_turn_deg": round(math.degrees(move[2]), 3)}
+    beyond = [name for name, value, limit in (("x", target[0], tol.dx), ("y", target[1], tol.dy),
+                                              ("about z", target[2], tol.rz)) if abs(value) > limit]
+    if beyond:
+        return [finished(session, "retry", False, f"refused: {why}, but that takes it beyond the design's tolerance "
+                         f"along {', '.join(beyond)} (Table 3.1)", evidence)], None
+    ws = p.limits.workspace
+    if not (ws.x[0] <= target[0] <= ws.x[1] and ws.y[0] <= target[1] <= ws.y[1]):
+        return [finished(session, "retry", False, f"refused: {why}, but that leaves the workspace "
+                         "(limits.workspace)", evidence)], None
+    out = [finished(session, "retry", True, why, evidence)]
+    opened = wait_gripper(session, GripperCommand.OPEN, "open")
+    out.append(opened)
+    if not opened.ok:
+        return out, None
+    rise = session.run(PositionMove.from_settings(p.motions.move, period, (0.0, 0.0, -s.retry_clearance)))
+    out.append(finished(session, "rise", rise.ok, rise.reason, {"distance_mm": round(s.retry_clearance * 1e3, 3)}))
+    if not rise.ok:
+        return out, None
+    goal = session.tool_start @ spatial.transform(spatial.rot_z(float(target[2])), (target[0], target[1], 0.0))
+    rel = spatial.inverse(measured_tool(session)) @ goal
+    back = session.run(PositionMove.from_settings(p.motions.move, period, rel[:3, 3], spatial.log_so3(rel[:3, :3])))
+    out.append(finished(session, RETRY_END, back.ok, back.reason, evidence))
+    if not back.ok:
+        return out, None
+    return out, target
 
 
 def release(session: Session) -> list[StepResult]:

@@ -124,6 +124,10 @@ class SweepSpec(BaseModel):
                                    description="the error bounds fractions count in (default Table 3.1), with units")
     table: Literal["parquet", "csv"] = "parquet"
     keep_sessions: bool = Field(False, description="keep each trial's session folder (its log and figures)")
+    trial: str | None = Field(None, pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
+                              description="a trial of one's own instead of the command: MODULE:FUNCTION, called "
+                                          "with (profile, out) and returning the row's verdict (ok, true_ok, "
+                                          "failed_step, reason, seat_position_mm, ...); importable on every worker")
 
     @field_validator("set")
     @classmethod

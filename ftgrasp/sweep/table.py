@@ -23,7 +23,7 @@ from ftgrasp.sweep.trial import COLUMNS
 _BOOLS = {"ok", "true_ok", "false_success"}
 _INTS = {"row", "round", "repeat", "seed", "attempts"}
 _FLOATS = {"fraction", "fraction_probe", "dx_mm", "dy_mm", "dz_mm", "rx_deg", "ry_deg", "rz_deg",
-           "seat_position_mm", "seat_rotation_deg", "residual_tilt_deg", "wall_s"} | {c for c in COLUMNS
+           "seat_position_mm", "seat_rotation_deg", "seat_lift_mm", "residual_tilt_deg", "wall_s"} | {c for c in COLUMNS
                                                                                        if c.startswith("f_")}
 
 

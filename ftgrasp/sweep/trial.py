@@ -30,7 +30,7 @@ GOALS = {"grasp": "verify", "level": "level", "approach": None}
 COLUMNS = ("row", "key", "probe", "round", "repeat", "seed", "fraction", "fraction_probe",
            *(f"f_{a}" for a in AXES), "dx_mm", "dy_mm", "dz_mm", "rx_deg", "ry_deg", "rz_deg", "parameters",
            "ok", "true_ok", "false_success", "failed_step", "reason", "fault", "seat_position_mm",
-           "seat_rotation_deg", "residual_tilt_deg", "attempts", "steps", "wall_s", "worker", "crashed")
+           "seat_rotation_deg", "seat_lift_mm", "residual_tilt_deg", "attempts", "steps", "wall_s", "worker", "crashed")
 
 
 def _body(command: str) -> Any:
@@ -79,6 +79,10 @@ def run_trial(spec_data: dict[str, Any], trial: Trial, out: str | None = None) -
     measured: dict[str, Any] = {}
     try:
         profile = load_profile(spec.profile, trial.overrides(spec))
+        if spec.trial is not None:  # a trial of the sweep's own (a bench's): it judges itself
+            row.update(_own_trial(spec.trial)(profile, str(folder)))
+            row["false_success"] = bool(row.get("ok") and row.get("true_ok") is False)
+            return row
         session = Session(profile, spec.command, out=folder)
         report = Report(session)
         try:
@@ -96,16 +100,35 @@ def run_trial(spec_data: dict[str, Any], trial: Trial, out: str | None = None) -
     finally:
         if out is None or not spec.keep_sessions:
             shutil.rmtree(folder, ignore_errors=True)
-    _judge(row, spec.command, steps, measured)
-    row["wall_s"] = round(time.perf_counter() - t0, 3)
+        row["wall_s"] = round(time.perf_counter() - t0, 3)
+    if spec.trial is None or row["crashed"] is not None or row["fault"] is not None:
+        _judge(row, spec.command, steps, measured)
     return row
 
 
+def _lift(steps: list[Any]) -> float | None:
+    """verify's seat lift (mm): how far the tool rose from the contact as the fingers drew the lug in."""
+    if not steps or steps[-1].step != "verify":
+        return None
+    value = steps[-1].evidence.get("seat_lift_mm")
+    return None if value is None else float(value)
+
+
+def _own_trial(path: str) -> Any:
+    import importlib
+
+    module, name = path.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
 def _judge(row: dict[str, Any], command: str, steps: list[Any], measured: dict[str, Any]) -> None:
+    from ftgrasp.strategy.approach import final_attempt
+
     goal = GOALS[command]
-    failed = next((s for s in steps if not s.ok), None)
-    ok = (bool(steps) and failed is None and row["fault"] is None and row["crashed"] is None
-          and (goal is None or steps[-1].step == goal))
+    last = final_attempt(steps)  # after a retry, the attempt that followed it decides
+    ok = (bool(last) and all(s.ok for s in last) and row["fault"] is None and row["crashed"] is None
+          and (goal is None or last[-1].step == goal))
+    failed = None if ok else next((s for s in last if not s.ok), None) or next((s for s in steps if not s.ok), None)
     seat = measured.get("seat_error")
     tilt = measured.get("residual_tilt_deg")
     true_ok: bool | None = None
@@ -121,5 +144,6 @@ def _judge(row: dict[str, Any], command: str, steps: list[Any], measured: dict[s
                seat_position_mm=None if seat is None else float(seat["position_mm"]),
                seat_rotation_deg=None if seat is None else float(seat["rotation_deg"]),
                residual_tilt_deg=None if tilt is None else float(tilt),
-               attempts=1 + sum(1 for s in steps if s.step == "retry"),
+               seat_lift_mm=_lift(steps),
+               attempts=1 + sum(1 for s in steps if s.step == "retry" and s.ok),
                steps=json.dumps([s.step for s in steps]))
