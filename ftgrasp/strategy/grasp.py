@@ -459,7 +459,7 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         move = np.array([side[0] / norm * s.retry_shift, side[1] / norm * s.retry_shift, 0.0])
         return (f"a wedge met the lug sideways ({norm:.1f} N): the approach point moves {s.retry_shift * 1e3:.1f} mm "
                 "along the side force", move)
-    closing = failed.step == "inward finger motion" or (failed.step == "verify" and contact is not None)
+    closing = failed.step in ("inward finger motion", "center", "verify")
     if closing and contact is not None:
         # The close's force feedback moved the arm toward where the jaws found the lug: start from there.
         now = measured_tool(session)
