@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from ftgrasp import spatial
 from ftgrasp.hal import GroundTruth
 from ftgrasp.session import Session
-from ftgrasp.strategy.approach import StepResult, final_attempt
+from ftgrasp.strategy.approach import RETRY_END, StepResult, final_attempt
 from ftgrasp.strategy.grasp import measured_tool
 from ftgrasp.strategy.level import CONTACT_IDENTIFIED
 
@@ -191,7 +191,7 @@ class Report:
         last = final_attempt(steps)  # after a retry, the attempt that followed it decides
         ok = bool(last) and all(s.ok for s in last) and summary["fault"] is None
         summary["ok"] = ok and (goal is None or last[-1].step == goal)
-        summary["attempts"] = 1 + sum(1 for s in steps if s.step == "retry" and s.ok)
+        summary["attempts"] = 1 + sum(1 for s in steps if s.step == RETRY_END and s.ok)
         summary["contact_point_mm"] = next((list(s.evidence["point_mm"]) for s in steps
                                             if s.step == "identify" and "point_mm" in s.evidence), None)
         summary["true_contact_point_mm"] = _mm(self.true_contact) if self.true_contact is not None else None

@@ -216,3 +216,99 @@ def test_a_killed_sweep_resumes_without_redoing_finished_trials(tmp_path: Path, 
     assert len(after) == 8
     for key, row in before.items():
         assert after[key]["worker"] == row["worker"] and after[key]["wall_s"] == row["wall_s"]
+
+
+# --- what a hostile reading found ------------------------------------------------------------------------------------
+def _bisect_rows(spec: Any, success: Any, stop_after: int | None = None, rows: list[dict[str, Any]] | None = None,
+                 order: Any = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Drive a bisection with a synthetic verdict; ``stop_after`` rows then stop (a kill); ``order`` shuffles."""
+    rows = list(rows or [])
+    ran = 0
+    while True:
+        pending, state = bisection_rounds(spec, rows)
+        if not pending:
+            return rows, state
+        for t in (order(pending) if order else pending):
+            if stop_after is not None and ran >= stop_after:
+                return rows, state
+            f = abs(t.fractions[t.probe[:2]])
+            rows.append({"row": t.row, "key": t.key, "probe": t.probe, "round": t.round, "repeat": t.repeat,
+                         "seed": t.seed, "fraction_probe": f, "ok": success(t.probe, f, t.repeat), "true_ok": None})
+            ran += 1
+
+
+def test_a_bisection_stopped_anywhere_resumes_to_the_same_trials_and_answer() -> None:
+    """Killed after any number of rows (mid-round included), in any order, the resumed bisection runs exactly the
+    trials the uninterrupted one runs, under the same row numbers and seeds, and finds the same brackets."""
+    spec = spec_from_dict({"design": {"kind": "bisect", "axes": ["dx", "ry"], "high": 2.0, "steps": 4},
+                           "repeats": 2})
+
+    def success(probe: str, f: float, repeat: int) -> bool:  # repeat 1 fails a little earlier on dx+
+        return f <= (0.6 if (probe == "dx+" and repeat == 1) else 0.9)
+
+    whole, state = _bisect_rows(spec, success)
+    rng = np.random.default_rng(5)
+    for stop in (1, 3, 7, 13, 21):
+        part, _ = _bisect_rows(spec, success, stop_after=stop,
+                               order=lambda p: [p[i] for i in rng.permutation(len(p))])
+        resumed, again = _bisect_rows(spec, success, rows=part)
+        assert sorted((r["row"], r["key"], r["seed"]) for r in resumed) == \
+            sorted((r["row"], r["key"], r["seed"]) for r in whole)
+        assert again == state
+    assert len({r["row"] for r in whole}) == len(whole)
+    assert 0.6 - 2 / 2**4 <= state["dx+"]["low"] <= 0.6  # every repeat must succeed
+    spec_bad = {"design": {"kind": "bisect"}, "parameters": {"motions.approach.speed": ["1 mm/s", "2 mm/s"]}}
+    with pytest.raises(ConfigError, match="bisect"):
+        spec_from_dict(spec_bad)
+
+
+def test_a_bisection_row_at_zero_is_rerun_as_itself() -> None:
+    from ftgrasp.sweep.run import trial_of
+
+    spec = spec_from_dict({"design": {"kind": "bisect", "axes": ["rz"], "low": 0.0}})
+    first = bisection_rounds(spec, [])[0][0]
+    row = {"row": first.row, "key": first.key, "probe": first.probe, "round": 0, "repeat": 0, "seed": first.seed,
+           "fraction_probe": 0.0, **{f"f_{a}": 0.0 for a in AXES}}
+    assert trial_of(spec, row).key == first.key
+
+
+def test_multi_line_text_and_foreign_tables(tmp_path: Path) -> None:
+    table = Table(tmp_path / "a", "csv")
+    table.append(_row(0, reason="first line\nsecond line"))
+    assert read_rows(tmp_path / "a")[0]["reason"] == "first line\nsecond line"
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "results.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(ConfigError, match="another version"):
+        read_rows(tmp_path / "b")
+
+
+@pytest.mark.parametrize(("data", "match"), [
+    ({"name": "../escaped", "design": {"kind": "corners"}}, "name"),
+    ({"design": {"kind": "grid", "levels": 10, "axes": ["dx", "dy", "dz", "rx", "ry"]}, "repeats": 1000},
+     "more than"),
+    ({"design": {"kind": "points", "points": [{"dx": "1e300 mm"}]}}, "5 ×"),
+])
+def test_specs_that_would_escape_or_explode_are_refused(data: dict[str, Any], match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        spec_from_dict(data)
+
+
+def test_a_bad_parameter_value_is_refused_before_anything_runs(tmp_path: Path) -> None:
+    spec = tmp_path / "s.yaml"
+    spec.write_text(json.dumps({**TINY, "parameters": {"no.such.key": [1]}}))
+    binary = tmp_path / "b.yaml"
+    binary.write_bytes(b"design: {kind: corners}\n\xff\xfe")
+    for path in (spec, binary):
+        result = CliRunner().invoke(cli, ["sweep", str(path), "--out", str(tmp_path / "o")])
+        assert result.exit_code == 2 and result.output.startswith("ftgrasp: error:"), result.output
+        assert result.output.count("\n") == 1
+    assert not (tmp_path / "o" / "results.csv").exists() and not (tmp_path / "o" / "results").exists()
+
+
+def test_a_refused_scheduler_is_said_at_once() -> None:
+    import time
+
+    t0 = time.monotonic()
+    with pytest.raises(SweepError, match="no Dask scheduler answers"), dask_client("tcp://127.0.0.1:9"):
+        pass
+    assert time.monotonic() - t0 < 10.0  # a refused connection needs no 30 s timeout

@@ -124,60 +124,61 @@ def probes(design: Design) -> list[str]:
 
 
 def bisection_rounds(spec: SweepSpec, done: Iterable[Mapping[str, Any]]) -> tuple[list[Trial], dict[str, Any]]:
-    """The next round's trials of a ``bisect`` design, given the rows already run (any order), and the state:
-    per probe its bracket [succeeds, fails] so far. Empty trials: the bisection is finished. Every probe's first
-    round runs both ends (``low`` must succeed, ``high`` must not); then ``steps`` midpoints."""
+    """The trials a ``bisect`` design still needs now, given the rows already run (any order, any subset), and
+    the state: per probe (axis and sign) its bracket [succeeds, fails] so far. No trials: the bisection is done.
+
+    Round 0 runs both ends of every probe (``low`` must succeed, ``high`` must not); round k ≥ 1 the midpoint of
+    the bracket the earlier rounds left, ``steps`` rounds in all. A round decides only once every one of its
+    trials (each repeat) has a row, and succeeds only if every one succeeded; a round cut short by a stop is
+    completed first. A trial's row number, and so its noise seed, is fixed by what it is — (round, probe, end,
+    repeat) — never by when it ran, so a resumed bisection runs exactly the trials it would have."""
     d = spec.design
     bounds = spec.bounds_si()
-    combos = _combinations(spec.parameters)
-    by_probe: dict[str, dict[int, list[Mapping[str, Any]]]] = {}
+    names = probes(d)
+    reps = spec.repeats
+    rows: dict[tuple[str, int, float], list[Mapping[str, Any]]] = {}
     for r in done:
         if r.get("probe"):
-            by_probe.setdefault(str(r["probe"]), {}).setdefault(int(r["round"]), []).append(r)
+            rows.setdefault((str(r["probe"]), int(r["round"]), round(float(r["fraction_probe"]), 9)), []).append(r)
     state: dict[str, Any] = {}
-    pending: list[tuple[str, float, int]] = []  # (probe, fraction, round)
-    for probe in probes(d):
-        rounds = by_probe.get(probe, {})
+    out: list[Trial] = []
+
+    def want(probe: str, k: int, end: int, fraction: float) -> bool | None:
+        """Whether the round's trials at ``fraction`` all succeeded (None: some not run yet, now pending)."""
+        got = rows.get((probe, k, round(fraction, 9)), [])
+        have = {int(r.get("repeat") or 0) for r in got}
+        missing = [rep for rep in range(reps) if rep not in have]
+        if missing:
+            axis, sign = probe[:2], 1.0 if probe[2] == "+" else -1.0
+            p_index = names.index(probe)
+            for rep in missing:
+                row = ((k * len(names) + p_index) * 2 + end) * reps + rep
+                out.append(Trial(row, {axis: sign * fraction}, {axis: sign * fraction * bounds[axis]}, {}, rep,
+                                 spec.seed + row, probe, k))
+            return None
+        return all(_success(r) for r in got)
+
+    for probe in names:
         lo, hi = d.low, d.high
-        status = "bracketing"
-        if 0 not in rounds:
-            pending += [(probe, d.low, 0), (probe, d.high, 0)]
-            state[probe] = {"low": lo, "high": hi, "status": status}
+        ok_low, ok_high = want(probe, 0, 0, lo), want(probe, 0, 1, hi)
+        if ok_low is None or ok_high is None:
+            state[probe] = {"low": lo, "high": hi, "status": "bracketing"}
             continue
-        ends = {round(float(r["fraction_probe"]), 9): _success(r) for r in rounds[0]}
-        if len(ends) < 2 or len(rounds[0]) < 2 * len(combos) * spec.repeats:
-            state[probe] = {"low": lo, "high": hi, "status": "waiting"}
-            continue
-        ok_low, ok_high = ends.get(round(d.low, 9)), ends.get(round(d.high, 9))
         if not ok_low:
             state[probe] = {"low": None, "high": lo, "status": "fails at low"}
             continue
         if ok_high:
             state[probe] = {"low": hi, "high": None, "status": "succeeds at high"}
             continue
-        k = 1
-        while k in rounds:
+        status = "done"
+        for k in range(1, d.steps + 1):
             mid = 0.5 * (lo + hi)
-            if all(_success(r) for r in rounds[k]):
-                lo = mid
-            else:
-                hi = mid
-            k += 1
-        if k > d.steps:
-            state[probe] = {"low": lo, "high": hi, "status": "done"}
-            continue
-        state[probe] = {"low": lo, "high": hi, "status": "bisecting"}
-        pending.append((probe, 0.5 * (lo + hi), k))
-    out: list[Trial] = []
-    row = sum(len(v) for rounds in by_probe.values() for v in rounds.values())
-    for probe, fraction, k in pending:
-        axis, sign = probe[:2], 1.0 if probe[2] == "+" else -1.0
-        fractions = {axis: sign * fraction}
-        error = {axis: sign * fraction * bounds[axis]}
-        for parameters in combos:
-            for repeat in range(spec.repeats):
-                out.append(Trial(row, fractions, error, parameters, repeat, spec.seed + row, probe, k))
-                row += 1
+            ok = want(probe, k, 0, mid)
+            if ok is None:
+                status = "bisecting"
+                break
+            lo, hi = (mid, hi) if ok else (lo, mid)
+        state[probe] = {"low": lo, "high": hi, "status": status}
     return out, state
 
 

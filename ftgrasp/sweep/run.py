@@ -26,7 +26,7 @@ from typing import Any
 import yaml
 
 from ftgrasp import stopping
-from ftgrasp.errors import ConfigError, FtgraspError
+from ftgrasp.errors import ConfigError
 from ftgrasp.sweep.design import Trial, bisection_rounds, trials
 from ftgrasp.sweep.spec import SweepSpec, load_spec, spec_from_dict
 from ftgrasp.sweep.table import Table, read_rows
@@ -36,8 +36,8 @@ SPEC_FILE = "spec.yaml"
 CONNECT_TIMEOUT_S = 30.0
 
 
-class SweepError(FtgraspError):
-    """The sweep could not run: no scheduler, no workers, a folder holding another sweep."""
+class SweepError(ConfigError):
+    """The sweep could not start: no scheduler answers, Dask is missing (exit 2: nothing ran)."""
 
 
 @dataclass
@@ -82,7 +82,7 @@ def prepare(spec: SweepSpec | str | Path, folder: str | Path) -> tuple[SweepSpec
     if stored.exists():
         try:
             previous = yaml.safe_load(stored.read_text(encoding="utf-8"))
-        except (OSError, yaml.YAMLError) as exc:
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
             raise ConfigError(f"{stored}: cannot read the sweep this folder holds: {exc}") from None
         if previous != data:
             raise ConfigError(f"{out} holds another sweep ({SPEC_FILE} differs from this spec); give another "
@@ -104,9 +104,11 @@ def folder_spec(folder: str | Path) -> SweepSpec:
         raise ConfigError(f"{folder}: no sweep here ({SPEC_FILE} is missing)")
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read: {exc}") from None
-    return spec_from_dict(data if isinstance(data, dict) else {}, str(path))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: not a sweep spec (a mapping: name, command, design, ...)")
+    return spec_from_dict(data, str(path))
 
 
 @contextlib.contextmanager
@@ -122,6 +124,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
                  "distributed.core", "distributed.http.proxy", "distributed.shuffle"):
         logging.getLogger(name).setLevel(logging.ERROR)
     if scheduler is not None:
+        _reachable(scheduler, connect_timeout)
         try:
             client = Client(scheduler, timeout=connect_timeout)  # type: ignore[no-untyped-call]
         except (OSError, TimeoutError) as exc:
@@ -153,6 +156,40 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
             cluster.close()
 
 
+def _reachable(scheduler: str, timeout: float) -> None:
+    """A refused or unroutable ``tcp://HOST:PORT`` is said at once (Dask's client would retry until its timeout)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(scheduler)
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host, port = None, None
+    if parts.scheme != "tcp" or not host or port is None:
+        raise ConfigError(f"--scheduler {scheduler}: give the scheduler's address as tcp://HOST:PORT "
+                          "(dask scheduler prints it; 8786 by default)")
+    try:
+        socket.create_connection((host, port), timeout=min(timeout, 10.0)).close()
+    except OSError as exc:
+        raise SweepError(f"no Dask scheduler answers at {scheduler} ({exc.strerror or exc}); start one with "
+                         "`dask scheduler` and workers with `dask worker SCHEDULER`, or leave out --scheduler for "
+                         "a local cluster") from None
+
+
+def check_profiles(spec: SweepSpec) -> None:
+    """Every parameter combination loads as a profile (one line naming the bad value, before anything runs).
+    Beyond 200 combinations each value is checked on its own."""
+    from ftgrasp.profile import load_profile
+    from ftgrasp.sweep.design import _combinations
+
+    combos = _combinations(spec.parameters)
+    if len(combos) > 200:
+        combos = [{k: v} for k, values in spec.parameters.items() for v in values]
+    for combo in combos:
+        load_profile(spec.profile, [*spec.set, *(f"{k}={v}" for k, v in combo.items())])
+
+
 def _workers(client: Any) -> int:
     with contextlib.suppress(Exception):
         return len(client.scheduler_info().get("workers", {}))
@@ -165,6 +202,7 @@ def run_sweep(spec: SweepSpec | str | Path, folder: str | Path, *, scheduler: st
     """Run (or resume) the sweep ``spec`` into ``folder`` on Dask (see the module doc) and return its rows.
     ``client``: an open `distributed.Client` to use instead of making one."""
     spec, out = prepare(spec, folder)
+    check_profiles(spec)
     _FOLDER[id(spec)] = out.resolve()
     table = Table(out, spec.table)
     t0 = time.monotonic()
@@ -265,15 +303,13 @@ def trial_of(spec: SweepSpec, row: dict[str, Any]) -> Trial:
             if t.key == row["key"]:
                 return t
         raise ConfigError(f"row {row['row']} is not a trial of this sweep's design")
-    import json
-
-    from ftgrasp.sweep.spec import AXES
-
-    bounds = spec.bounds_si()
-    fractions = {str(a): float(row[f"f_{a}"]) for a in AXES if row.get(f"f_{a}")}
-    return Trial(int(row["row"]), fractions, {a: f * bounds[a] for a, f in fractions.items()},
-                 json.loads(row.get("parameters") or "{}"), int(row.get("repeat") or 0), int(row["seed"]),
-                 row.get("probe"), int(row.get("round") or 0))
+    probe = str(row.get("probe") or "")
+    if len(probe) != 3 or probe[:2] not in spec.design.axes or probe[2] not in "+-":
+        raise ConfigError(f"row {row['row']} is not a trial of this bisection (probe {probe!r})")
+    axis, sign = probe[:2], 1.0 if probe[2] == "+" else -1.0
+    fraction = sign * float(row.get("fraction_probe") or 0.0)
+    return Trial(int(row["row"]), {axis: fraction}, {axis: fraction * spec.bounds_si()[axis]}, {},
+                 int(row.get("repeat") or 0), int(row["seed"]), probe, int(row.get("round") or 0))
 
 
 def progress_printer(stream: Any = None) -> Callable[[Progress, dict[str, Any] | None], None]:

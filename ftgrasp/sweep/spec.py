@@ -95,6 +95,12 @@ class Design(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> Design:
+        if self.kind == "points":
+            # No further out than any other design may go (5 × a bound): beyond it the error is a unit slip.
+            for i, point in enumerate(self.points):
+                for axis, value in point.items():
+                    if abs(_si(axis, value, f"points[{i}].{axis}")) > 5.0 * TABLE_3_1[axis]:
+                        raise ValueError(f"points[{i}].{axis}: {value} is more than 5 × Table 3.1's bound")
         if self.kind == "points" and not self.points:
             raise ValueError("kind points: list the errors under points")
         if self.kind == "bisect" and self.low >= self.high:
@@ -111,7 +117,8 @@ class SweepSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field("sweep", min_length=1, max_length=100)
+    name: str = Field("sweep", min_length=1, max_length=100, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+                      description="the sweep's name, also its default folder sweeps/NAME: letters, digits, _ . -")
     command: Literal["grasp", "level", "approach"] = "grasp"
     profile: str = "twin"
     set: list[str] = Field(default_factory=list, description="profile overrides for every trial (KEY.PATH=VALUE)")
@@ -155,6 +162,21 @@ class SweepSpec(BaseModel):
                 raise ValueError(f"bounds.{axis}: must be above zero")
         return values
 
+    @model_validator(mode="after")
+    def _size(self) -> SweepSpec:
+        d = self.design
+        if d.kind == "bisect" and self.parameters:
+            raise ValueError("bisect: one bisection per profile; sweep parameters with another design, or run a "
+                             "bisection per value (set)")
+        points = {"corners": 2 ** len(d.axes) * len(d.fractions or [d.fraction]), "grid": d.levels ** len(d.axes),
+                  "points": len(d.points), "bisect": 2 * len(d.axes) * (2 + d.steps)}.get(d.kind, d.n)
+        combos = math.prod(len(v) for v in self.parameters.values()) if self.parameters else 1
+        total = points * combos * self.repeats
+        if total > MAX_TRIALS:
+            raise ValueError(f"{points} points × {combos} parameter combinations × {self.repeats} repeats is "
+                             f"{total} trials, more than {MAX_TRIALS}")
+        return self
+
     def bounds_si(self) -> dict[str, float]:
         """The bound of each axis (m, rad): ``bounds`` where given, Table 3.1 elsewhere."""
         out = dict(TABLE_3_1)
@@ -170,6 +192,8 @@ def load_spec(path: str | Path) -> SweepSpec:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read the sweep spec: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not text (UTF-8): byte {exc.start}") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -9,7 +9,6 @@ moment keeps every row it had and resumes from them.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import math
@@ -123,7 +122,8 @@ def _parse(column: str, text: str) -> Any:
 
 
 def read_rows(folder: str | Path) -> list[dict[str, Any]]:
-    """The rows in ``folder``'s table (either kind), by row number; an unreadable part or a cut line is skipped."""
+    """The rows in ``folder``'s table (either kind), by row number. A part or a line cut short by a kill is skipped
+    (its trial runs again); a table written by another version (other columns) is refused."""
     folder = Path(folder)
     found: dict[int, dict[str, Any]] = {}
     parts = folder / "results"
@@ -131,8 +131,15 @@ def read_rows(folder: str | Path) -> list[dict[str, Any]]:
         import pyarrow.parquet as pq
 
         for path in sorted(parts.glob("row-*.parquet")):
-            with contextlib.suppress(Exception):  # a part half-written by a kill before its rename cannot be here
-                for r in pq.read_table(path).to_pylist():
+            try:
+                table = pq.read_table(path)
+            except Exception:  # unreadable: not a whole part (a rename makes parts whole), its trial runs again
+                continue
+            if table.schema.names != list(COLUMNS):
+                raise ConfigError(f"{path}: a table from another version of ftgrasp (its columns differ); give "
+                                  "the sweep another folder")
+            for r in table.to_pylist():
+                if isinstance(r.get("row"), int):
                     found[int(r["row"])] = r
     path = folder / "results.csv"
     if path.exists():
@@ -140,17 +147,22 @@ def read_rows(folder: str | Path) -> list[dict[str, Any]]:
             text = path.read_text(encoding="utf-8", errors="replace")
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
-        lines = text.splitlines(keepends=True)
-        header = next(csv.reader([lines[0]])) if lines else []
-        for line in lines[1:]:
-            if not line.endswith("\n"):
-                continue  # cut short by a kill
-            values = next(csv.reader([line]), [])
-            if len(values) != len(header):
+        if not text.endswith("\n"):
+            text = text[: text.rfind("\n") + 1]  # the last record, cut short by a kill
+        try:
+            records = list(csv.reader(io.StringIO(text)))
+        except csv.Error:
+            records = []
+        if records and records[0] != list(COLUMNS):
+            raise ConfigError(f"{path}: a table from another version of ftgrasp (its columns differ); give the "
+                              "sweep another folder")
+        for values in records[1:]:
+            if len(values) != len(COLUMNS):
                 continue
             try:
-                r = {c: _parse(c, v) for c, v in zip(header, values, strict=True)}
+                r = {c: _parse(c, v) for c, v in zip(COLUMNS, values, strict=True)}
             except ValueError:
                 continue
-            found[int(r["row"])] = r
+            if isinstance(r.get("row"), int) and r.get("key"):
+                found[int(r["row"])] = r
     return [found[k] for k in sorted(found)]

@@ -92,11 +92,12 @@ def run_trial(spec_data: dict[str, Any], trial: Trial, out: str | None = None) -
         finally:
             steps = steps or list(session.steps)
         fault = session.summary().get("fault")
-        row["fault"] = None if fault is None else str(fault)[:300]
+        row["fault"] = None if fault is None else _line(str(fault.get("message", fault) if isinstance(fault, dict)
+                                                             else fault))
     except FtgraspError as exc:
-        row["fault"] = str(exc)[:300]
+        row["fault"] = _line(str(exc))
     except Exception as exc:  # a trial's crash is a row, never a lost sweep
-        row["crashed"] = f"{type(exc).__name__}: {exc}"[:300]
+        row["crashed"] = _line(f"{type(exc).__name__}: {exc}")
     finally:
         if out is None or not spec.keep_sessions:
             shutil.rmtree(folder, ignore_errors=True)
@@ -104,6 +105,12 @@ def run_trial(spec_data: dict[str, Any], trial: Trial, out: str | None = None) -
     if spec.trial is None or row["crashed"] is not None or row["fault"] is not None:
         _judge(row, spec.command, steps, measured)
     return row
+
+
+def _line(text: str, limit: int = 300) -> str:
+    """``text`` on one line (its lines joined by "; "), at most ``limit`` characters."""
+    out = "; ".join(part.strip() for part in text.splitlines() if part.strip())
+    return out if len(out) <= limit else out[: limit - 3] + "..."
 
 
 def _lift(steps: list[Any]) -> float | None:
@@ -122,7 +129,7 @@ def _own_trial(path: str) -> Any:
 
 
 def _judge(row: dict[str, Any], command: str, steps: list[Any], measured: dict[str, Any]) -> None:
-    from ftgrasp.strategy.approach import final_attempt
+    from ftgrasp.strategy.approach import RETRY_END, final_attempt
 
     goal = GOALS[command]
     last = final_attempt(steps)  # after a retry, the attempt that followed it decides
@@ -140,10 +147,10 @@ def _judge(row: dict[str, Any], command: str, steps: list[Any], measured: dict[s
         true_ok = float(tilt) <= LEVEL_DEG
     row.update(ok=ok, true_ok=true_ok, false_success=bool(ok and true_ok is False),
                failed_step=None if failed is None else failed.step,
-               reason=None if failed is None else str(failed.reason)[:300],
+               reason=None if failed is None else _line(str(failed.reason)),
                seat_position_mm=None if seat is None else float(seat["position_mm"]),
                seat_rotation_deg=None if seat is None else float(seat["rotation_deg"]),
                residual_tilt_deg=None if tilt is None else float(tilt),
                seat_lift_mm=_lift(steps),
-               attempts=1 + sum(1 for s in steps if s.step == "retry" and s.ok),
+               attempts=1 + sum(1 for s in steps if s.step == RETRY_END and s.ok),
                steps=json.dumps([s.step for s in steps]))
