@@ -76,3 +76,28 @@ def test_a_retry_beyond_the_tolerance_is_refused(tmp_path: Path) -> None:
     retry = next(s for s in steps if s.step == "retry")
     assert not retry.ok and retry.reason.startswith("refused") and "along x" in retry.reason
     assert steps[-1] is retry and not summary["ok"]
+
+
+@pytest.mark.long
+def test_a_finger_landed_on_the_top_is_retried_toward_its_side(tmp_path: Path) -> None:
+    """A lug 0.74 × Table 3.1's X bound off and turned 0.75 × its Z bound: a finger comes down on its top, 31.6 mm
+    earlier than the feet would (beyond the Z tolerance, 0.25 in plus what the tilt allowance adds), off to the +X
+    side. The retry moves the approach point toward that side; the grasp then seats on the true seat."""
+    error = {"dx": 0.0069418468896836295, "dy": 0.0031060574856323787, "dz": 0.0004188648523619316,
+             "rx": -0.06915713949313629, "ry": -0.05970121674958084, "rz": 0.11285602082396952}
+    overrides = [f"drivers.ft.options.scene.error.{k}={v!r}" for k, v in error.items()]
+    session = Session(load_profile("twin", [*overrides, "drivers.ft.options.seed=5", "record.figures=false"]),
+                      "grasp", out=tmp_path)
+    report = Report(session)
+    with session:
+        steps = grasp(session)
+        report.measure()
+    summary, _ = report.finish(steps, "verify")
+    names = [s.step for s in steps]
+    first = names.index("check height")
+    assert not steps[first].ok and steps[first].evidence["dz_mm"] > 25.0
+    retry = steps[names.index("retry")]
+    assert retry.ok and "early" in retry.reason and retry.evidence["move_mm"][0] > 2.0  # toward +X
+    assert summary["ok"] and summary["attempts"] >= 2
+    seat = summary["seat_error"]
+    assert seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG
