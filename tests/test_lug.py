@@ -179,8 +179,10 @@ def test_a_lug_beyond_the_z_tolerance_fails_the_contact_check(tmp_path: Path) ->
 
 
 def test_a_finger_landed_on_the_lug_top_fails_before_anything_turns(tmp_path: Path) -> None:
-    """1.5 × Table 3.1's X bound: a wedge comes down on the lug's top, 26 mm higher than the feet would."""
-    with Session(load_profile("twin", ["drivers.ft.options.scene.error.dx=14.1 mm"]), "grasp", out=tmp_path) as s:
+    """1.5 × Table 3.1's X bound: a wedge comes down on the lug's top, 26 mm higher than the feet would. (Without
+    recovery: tests/test_recovery.py has what the retries then do.)"""
+    with Session(load_profile("twin", ["drivers.ft.options.scene.error.dx=14.1 mm", "strategy.retries=0"]), "grasp",
+                 out=tmp_path) as s:
         steps = grasp(s)
     names = [x.step for x in steps]
     assert "turn" not in names and "level" not in names and not all(x.ok for x in steps)

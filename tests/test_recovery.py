@@ -101,3 +101,20 @@ def test_a_finger_landed_on_the_top_is_retried_toward_its_side(tmp_path: Path) -
     assert summary["ok"] and summary["attempts"] >= 2
     seat = summary["seat_error"]
     assert seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG
+
+
+@pytest.mark.long
+def test_beyond_the_bound_the_retries_never_make_a_success(tmp_path: Path) -> None:
+    """1.5 × Table 3.1's X bound (thesis 3.3: beyond a bound the design guarantees no grasp): whatever the retries
+    do, the grasp is reported failed — the re-positions are bounded by the same tolerance, and verify compares the
+    seat with where the lug should be."""
+    session = Session(load_profile("twin", ["drivers.ft.options.scene.error.dx=14.1 mm", "record.figures=false"]),
+                      "grasp", out=tmp_path)
+    report = Report(session)
+    with session:
+        steps = grasp(session)
+        report.measure()
+    summary, _ = report.finish(steps, "verify")
+    assert not summary["ok"]
+    retries = [s for s in steps if s.step == "retry"]
+    assert retries and all(abs(v) <= 0.37 * INCH * 1e3 for s in retries for v in s.evidence["offset_mm"])
