@@ -459,12 +459,15 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         move = np.array([side[0] / norm * s.retry_shift, side[1] / norm * s.retry_shift, 0.0])
         return (f"a wedge met the lug sideways ({norm:.1f} N): the approach point moves {s.retry_shift * 1e3:.1f} mm "
                 "along the side force", move)
-    if failed.step == "check height" and steps[1].step == "approach" and steps[1].ok:
-        # Met early, off to one side: a wedge or ridge came down on the lug's top, the lug lying further toward
-        # that side than believed. The contact's moment says which side: r = (−τy, τx) / fz for a force along Z.
-        w = np.asarray(steps[1].evidence.get("wrench", [0.0] * 6), dtype=float)
-        change = failed.evidence.get("dz_mm")
-        if change is None or change <= 0.0 or abs(w[2]) < 1e-6:
+    sliding = failed.step == "approach" and failed.reason.startswith("contact, then the hold did not settle")
+    early = failed.step == "check height" and steps[1].step == "approach" and steps[1].ok
+    if sliding or early:
+        # Met off to one side: a wedge or ridge came down on the lug's top (early: beyond the Z tolerance), or on
+        # an edge it slid off while the contact was held, the lug lying further toward that side than believed.
+        # The contact's moment says which side: r = (−τy, τx) / fz for a force along Z.
+        w = np.asarray((failed if sliding else steps[1]).evidence.get("wrench", [0.0] * 6), dtype=float)
+        change = 0.0 if sliding else failed.evidence.get("dz_mm")
+        if change is None or change < 0.0 or abs(w[2]) < 1e-6:
             return None
         r = np.array([-w[4] / w[2], w[3] / w[2], 0.0])
         reach = float(np.hypot(r[0], r[1]))
@@ -473,8 +476,9 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         side = start_R.T @ (measured_tool(session)[:3, :3] @ (r / reach))
         norm = float(np.hypot(side[0], side[1]))
         move = np.array([side[0] / norm * s.retry_shift, side[1] / norm * s.retry_shift, 0.0])
-        return (f"met {change:.1f} mm early, {reach * 1e3:.0f} mm off the tool's axis (a finger on the lug's top): "
-                f"the approach point moves {s.retry_shift * 1e3:.1f} mm toward that side", move)
+        what = "the held contact slid" if sliding else f"met {change:.1f} mm early"
+        return (f"{what}, {reach * 1e3:.0f} mm off the tool's axis (a finger on the lug's top or edge): the "
+                f"approach point moves {s.retry_shift * 1e3:.1f} mm toward that side", move)
     closing = failed.step in ("inward finger motion", "center", "verify")
     if closing and contact is not None:
         # The close's force feedback moved the arm toward where the jaws found the lug: start from there.
