@@ -110,8 +110,13 @@ def _success_vs_fraction(rows: list[dict[str, Any]], path: Path) -> Path | None:
     if not rows:
         return None
     groups: dict[float, list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault(round(float(r.get("fraction") or 0.0), 2), []).append(r)
+    sizes = [float(r.get("fraction") or 0.0) for r in rows]
+    # A few sizes (corners, grids): one point each; many (random designs): bins a tenth of the range wide.
+    width = 0.0 if len({round(v, 3) for v in sizes}) <= 12 else max(1e-6, (max(sizes) - min(sizes)) / 10.0)
+    for r, v in zip(rows, sizes, strict=True):
+        key = round(v, 3) if width == 0.0 else round(min(sizes) + (math.floor((v - min(sizes)) / width) + 0.5)
+                                                      * width, 3)
+        groups.setdefault(key, []).append(r)
     xs = sorted(groups)
     fig = _figure(6.5, 3.8)
     ax = fig.add_subplot()
@@ -126,7 +131,8 @@ def _success_vs_fraction(rows: list[dict[str, Any]], path: Path) -> Path | None:
         ax.scatter([x for x, k in false if k], [1.02] * sum(1 for _, k in false if k), marker="v", color="red",
                    label="false success")
     ax.axvline(1.0, color="0.5", lw=0.8, ls=":")
-    ax.set_xlabel("error size: largest |fraction of its bound| over the axes (1 = Table 3.1)")
+    ax.set_xlabel("error size: largest |fraction of its bound| over the axes (1 = Table 3.1)"
+                  + ("" if width == 0.0 else f", bins {width:.2f} wide"))
     ax.set_ylabel("share of trials")
     ax.set_ylim(0.0, 1.08)
     ax.legend(fontsize=8, loc="lower left")
