@@ -25,9 +25,11 @@ CORNER = {"dx": 0.6 * 0.37 * INCH, "dy": 0.6 * 0.34 * INCH, "dz": 0.6 * 0.25 * I
 SEATED_MM, SEATED_DEG = 0.5, 0.5  # the grasp's criterion against the true seat
 
 
-def _grasp(tmp_path: Path, *extra: str) -> tuple[list[StepResult], dict[str, Any]]:
-    overrides = [f"drivers.ft.options.scene.error.{k}={v!r}" for k, v in CORNER.items()]
-    overrides += ["drivers.ft.options.seed=3", "record.figures=false", *extra]
+def _grasp(tmp_path: Path, *extra: str, error: dict[str, float] | None = None,
+           seed: int = 3) -> tuple[list[StepResult], dict[str, Any]]:
+    """The twin grasp from ``error`` (default: the corner above): its steps and its summary (with the truth)."""
+    overrides = [f"drivers.ft.options.scene.error.{k}={v!r}" for k, v in (CORNER if error is None else error).items()]
+    overrides += [f"drivers.ft.options.seed={seed}", "record.figures=false", *extra]
     session = Session(load_profile("twin", overrides), "grasp", out=tmp_path)
     report = Report(session)
     with session:
@@ -85,14 +87,7 @@ def test_a_finger_landed_on_the_top_is_retried_toward_its_side(tmp_path: Path) -
     side. The retry moves the approach point toward that side; the grasp then seats on the true seat."""
     error = {"dx": 0.0069418468896836295, "dy": 0.0031060574856323787, "dz": 0.0004188648523619316,
              "rx": -0.06915713949313629, "ry": -0.05970121674958084, "rz": 0.11285602082396952}
-    overrides = [f"drivers.ft.options.scene.error.{k}={v!r}" for k, v in error.items()]
-    session = Session(load_profile("twin", [*overrides, "drivers.ft.options.seed=5", "record.figures=false"]),
-                      "grasp", out=tmp_path)
-    report = Report(session)
-    with session:
-        steps = grasp(session)
-        report.measure()
-    summary, _ = report.finish(steps, "verify")
+    steps, summary = _grasp(tmp_path, error=error, seed=5)
     names = [s.step for s in steps]
     first = names.index("check height")
     assert not steps[first].ok and steps[first].evidence["dz_mm"] > 25.0
@@ -108,13 +103,7 @@ def test_beyond_the_bound_the_retries_never_make_a_success(tmp_path: Path) -> No
     """1.5 × Table 3.1's X bound (thesis 3.3: beyond a bound the design guarantees no grasp): whatever the retries
     do, the grasp is reported failed — the re-positions are bounded by the same tolerance, and verify compares the
     seat with where the lug should be."""
-    session = Session(load_profile("twin", ["drivers.ft.options.scene.error.dx=14.1 mm", "record.figures=false"]),
-                      "grasp", out=tmp_path)
-    report = Report(session)
-    with session:
-        steps = grasp(session)
-        report.measure()
-    summary, _ = report.finish(steps, "verify")
+    steps, summary = _grasp(tmp_path, error={"dx": 0.0141})
     assert not summary["ok"]
     retries = [s for s in steps if s.step == "retry"]
     assert retries and all(abs(v) <= 0.37 * INCH * 1e3 for s in retries for v in s.evidence["offset_mm"])
