@@ -107,3 +107,64 @@ def test_beyond_the_bound_the_retries_never_make_a_success(tmp_path: Path) -> No
     assert not summary["ok"]
     retries = [s for s in steps if s.step == "retry"]
     assert retries and all(abs(v) <= 0.37 * INCH * 1e3 for s in retries for v in s.evidence["offset_mm"])
+
+
+# --- what each failure says, without the twin ----------------------------------------------------------------------
+class _Arm:
+    def __init__(self, flange: Any) -> None:
+        self.flange = flange
+
+    def read(self) -> Any:
+        return self
+
+
+def _session(flange: Any = None) -> Any:
+    import types
+
+    import numpy as np
+
+    return types.SimpleNamespace(profile=load_profile("twin"), tool_start=np.eye(4), E=np.eye(4),
+                                 arm=_Arm(np.eye(4) if flange is None else flange))
+
+
+def _approach(ok: bool, reason: str, wrench: list[float], **evidence: Any) -> StepResult:
+    return StepResult("approach", ok, reason, {"wrench": wrench, **evidence})
+
+
+@pytest.mark.parametrize(("steps", "move_mm"), [
+    # across the approach: 3 mm (strategy.retry_shift) along the side force
+    ([StepResult("open", True, "open"), _approach(False, "lateral force ...", [33.0, 0.0, -10.0, 0, 0, 0],
+                                                  failure="lateral")], (3.0, 0.0)),
+    # met 26 mm early with the moment of a contact 60 mm out along −X (τ = r × F: τy = −rx·fz): toward −X
+    ([StepResult("open", True, "open"), _approach(True, "contact", [0.0, 0.0, -10.0, 0.0, -0.6, 0.0]),
+      StepResult("check height", False, "the lug is not where it should be", {"dz_mm": 26.0})], (-3.0, 0.0)),
+    # a held contact that slid, 40 mm out along +Y (τx = ry·fz): toward +Y
+    ([StepResult("open", True, "open"),
+      _approach(False, "contact, then the hold did not settle: ...", [0.0, 0.0, -10.0, -0.4, 0.0, 0.0])], (0.0, 3.0)),
+])
+def test_each_explained_failure_moves_the_approach_point_its_way(steps: list[StepResult],
+                                                                 move_mm: tuple[float, float]) -> None:
+    from ftgrasp.strategy.grasp import _diagnose
+
+    found = _diagnose(_session(), steps, None)
+    assert found is not None
+    assert [round(float(v) * 1e3, 3) for v in found[1][:2]] == pytest.approx(list(move_mm), abs=1e-6)
+
+
+def test_the_close_that_moved_the_tool_is_followed_and_the_unexplained_are_not() -> None:
+    import numpy as np
+
+    from ftgrasp import spatial
+    from ftgrasp.strategy.grasp import _diagnose
+
+    moved = spatial.transform(spatial.rot_z(math.radians(2.0)), (0.004, -0.002, 0.0))
+    inward = [StepResult("open", True, "open"), StepResult("inward finger motion", False, "not at rest")]
+    found = _diagnose(_session(moved), inward, np.eye(4))
+    assert found is not None
+    assert found[1] == pytest.approx([0.004, -0.002, math.radians(2.0)])
+    assert _diagnose(_session(), inward, np.eye(4)) is None  # the close moved nothing: no idea where the lug is
+    near_axis = [StepResult("open", True, "open"), _approach(True, "contact", [0.0, 0.0, -10.0, 0.0, 0.05, 0.0]),
+                 StepResult("check height", False, "the lug is not where it should be", {"dz_mm": 26.0})]
+    assert _diagnose(_session(), near_axis, None) is None  # 5 mm off the axis: no finger's edge
+    levelled = [StepResult("open", True, "open"), StepResult("check contact", False, "beyond rx", {"rx_deg": 12.0})]
+    assert _diagnose(_session(), levelled, None) is None  # beyond the design's bound: never retried
