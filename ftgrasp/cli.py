@@ -665,6 +665,49 @@ def _sweep_lines(summary: dict[str, Any], folder: Any) -> list[str]:
     return lines
 
 
+def _progress_printer(stream: Any = None) -> Callable[[Any, dict[str, Any] | None], None]:
+    """A progress display: a rich bar on a terminal, else a line every twentieth of the sweep."""
+    import sys
+
+    if stream is None:
+        stream = sys.stderr
+    isatty = getattr(stream, "isatty", None)
+    if callable(isatty) and isatty():
+        from rich.console import Console
+        from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import Progress as Bar
+
+        bar = Bar(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/{task.total} done"),
+                  TextColumn("{task.fields[failed]} failed"), TextColumn("{task.fields[rate]:.1f} trials/min"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=Console(file=stream), transient=False)
+        task: list[Any] = []
+
+        def show(p: Any, row: dict[str, Any] | None) -> None:
+            if not task:
+                bar.start()
+                task.append(bar.add_task("sweep", total=p.total, completed=p.done, failed=p.failed, rate=0.0))
+            bar.update(task[0], completed=p.done, failed=p.failed, rate=p.rate_per_min)
+            if p.done >= p.total:
+                bar.stop()
+
+        return show
+
+    step = 1
+
+    def line(p: Any, row: dict[str, Any] | None) -> None:
+        nonlocal step
+        if row is None:
+            step = max(1, (p.total - p.done) // 20)
+            if p.resumed:
+                click.echo(f"sweep: resuming, {p.resumed} of {p.total} trials already done", file=stream)
+            return
+        if p.ran % step == 0 or p.done >= p.total:
+            click.echo(f"sweep: {p.done}/{p.total} done, {p.failed} failed, {p.rate_per_min:.1f} trials/min",
+                       file=stream)
+
+    return line
+
+
 @sweep_group.command("run")
 @click.argument("spec_file", metavar="SPEC.yaml", type=click.Path(dir_okay=False, path_type=str))
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=str), default=None,
@@ -679,11 +722,10 @@ def sweep_run(spec_file: str, out: str | None, scheduler: str | None, workers: i
     from pathlib import Path
 
     from ftgrasp.sweep import load_spec, run_sweep, write_report
-    from ftgrasp.sweep.run import progress_printer
 
     spec = load_spec(spec_file)
     folder = Path(out) if out is not None else Path("sweeps") / spec.name
-    result = run_sweep(spec, folder, scheduler=scheduler, workers=workers, on_progress=progress_printer())
+    result = run_sweep(spec, folder, scheduler=scheduler, workers=workers, on_progress=_progress_printer())
     with stopping.deferred():
         summary = write_report(result.folder, spec)
     summary.update(folder=str(result.folder), ran=result.ran, resumed=result.resumed,

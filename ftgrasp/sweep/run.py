@@ -16,7 +16,6 @@ import contextlib
 import logging
 import math
 import os
-import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -310,42 +309,3 @@ def trial_of(spec: SweepSpec, row: dict[str, Any]) -> Trial:
     fraction = sign * float(row.get("fraction_probe") or 0.0)
     return Trial(int(row["row"]), {axis: fraction}, {axis: fraction * spec.bounds_si()[axis]}, {},
                  int(row.get("repeat") or 0), int(row["seed"]), probe, int(row.get("round") or 0))
-
-
-def progress_printer(stream: Any = None) -> Callable[[Progress, dict[str, Any] | None], None]:
-    """A progress display: a rich bar on a terminal, else a line every twentieth of the sweep."""
-    stream = stream or sys.stderr
-    if getattr(stream, "isatty", lambda: False)():
-        from rich.console import Console
-        from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-        from rich.progress import Progress as Bar
-
-        bar = Bar(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/{task.total} done"),
-                  TextColumn("{task.fields[failed]} failed"), TextColumn("{task.fields[rate]:.1f} trials/min"),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=Console(file=stream), transient=False)
-        task: list[Any] = []
-
-        def show(p: Progress, row: dict[str, Any] | None) -> None:
-            if not task:
-                bar.start()
-                task.append(bar.add_task("sweep", total=p.total, completed=p.done, failed=p.failed, rate=0.0))
-            bar.update(task[0], completed=p.done, failed=p.failed, rate=p.rate_per_min)
-            if p.done >= p.total:
-                bar.stop()
-
-        return show
-
-    step = 1
-
-    def line(p: Progress, row: dict[str, Any] | None) -> None:
-        nonlocal step
-        if row is None:
-            step = max(1, (p.total - p.done) // 20)
-            if p.resumed:
-                print(f"sweep: resuming, {p.resumed} of {p.total} trials already done", file=stream, flush=True)
-            return
-        if p.ran % step == 0 or p.done >= p.total:
-            print(f"sweep: {p.done}/{p.total} done, {p.failed} failed, {p.rate_per_min:.1f} trials/min",
-                  file=stream, flush=True)
-
-    return line
