@@ -3,8 +3,12 @@
 A 20 s scenario at 28 ms control ticks with 1 kHz physics: the arm holds still for the first half, then the tool
 moves slowly (a 10 mm, 0.1 Hz circle in the horizontal plane plus a 5 mm vertical sway). Every tick reads the
 F/T sensor and the arm and writes a flange setpoint through the drivers, as a session does. The time inside
-``stepSimulation`` is measured separately, so the report says what dominates. The gripper rests, as it does
-through a session's approach and levelling (its jaws on the open or closed stop).
+``stepSimulation`` is measured separately, so the report says what dominates: each repeat runs the scenario
+twice, in fresh worlds, one after the other: once with ``stepSimulation`` wrapped in a timer (``inside``) and
+once as it is (the wall time, so the timer's own cost, about 0.3 µs a step, is not counted as the twin's); the
+two runs take the same physics steps (the same scenario, no randomness but the sensor's seeded noise). The
+gripper rests, as it does through a session's approach and levelling (its jaws on the open or closed stop).
+``ratio_to_stepSimulation`` is the twin's time per physics step over the time inside ``stepSimulation``.
 
 The scenario runs ``--repeat`` times, each in a fresh world, and the figures are those of the median run (this
 machine is shared: one run can be slowed by another process); ``runs`` lists every run's factor. Prints one JSON
@@ -28,6 +32,25 @@ from ftgrasp.hal import DriverContext
 
 
 def run(seconds: float, period: float, scene: str = "lug") -> dict[str, Any]:
+    """One repeat: the scenario timed as it is, then again with ``stepSimulation`` timed; the figures of both."""
+    plain = _run(seconds, period, scene, timed=False)
+    timed = _run(seconds, period, scene, timed=True)
+    steps = timed["physics_steps"]
+    if plain["physics_steps"] != steps or plain["final_tracking_error_mm"] != timed["final_tracking_error_mm"]:
+        raise RuntimeError("the timed and the plain run of the scenario differ: the comparison would not hold")
+    wall = plain["wall_seconds"]
+    return {
+        **plain,
+        "realtime_factor": round(plain["sim_seconds"] / wall, 1),
+        "us_per_physics_step": round(wall / steps * 1e6, 1),
+        "us_in_stepSimulation": timed["us_in_stepSimulation"],
+        "fraction_in_stepSimulation": round(timed["inside_seconds"] / wall, 3),
+        "ratio_to_stepSimulation": round(wall / timed["inside_seconds"], 3),
+        "timed_run_us_per_physics_step": timed["us_per_physics_step"],
+    }
+
+
+def _run(seconds: float, period: float, scene: str, timed: bool) -> dict[str, Any]:
     context = DriverContext()
     options = TwinForceTorqueSensor.Options.model_validate({"scene": {"name": scene}})
     ft, arm, gripper = TwinForceTorqueSensor(options, context), TwinArm(None, context), TwinGripper(None, context)
@@ -49,7 +72,8 @@ def run(seconds: float, period: float, scene: str = "lug") -> dict[str, Any]:
         inside[0] += time.perf_counter() - t
         return out
 
-    p.stepSimulation = timed_step
+    if timed:
+        p.stepSimulation = timed_step
     start = arm.read().flange.copy()
     ticks = round(seconds / period)
     t0 = time.perf_counter()
@@ -79,7 +103,7 @@ def run(seconds: float, period: float, scene: str = "lug") -> dict[str, Any]:
         "sim_seconds": round(sim, 3), "wall_seconds": round(wall, 3), "ticks": ticks, "physics_steps": steps,
         "us_per_physics_step": round(wall / steps * 1e6, 1),
         "us_in_stepSimulation": round(inside[0] / steps * 1e6, 1),
-        "fraction_in_stepSimulation": round(inside[0] / wall, 3),
+        "inside_seconds": inside[0],
         "build_seconds": round(build, 3),
         "final_tracking_error_mm": round(tracking * 1e3, 3),
         "jaws_locked_on_a_stop": bool(getattr(world, "fingers_locked", False)),
@@ -99,7 +123,9 @@ def main() -> None:
     runs = sorted((run(args.seconds, args.period, args.scene) for _ in range(args.repeat)),
                   key=lambda r: r["realtime_factor"])
     median = runs[len(runs) // 2]
-    print(json.dumps({"scene": args.scene, **median, "runs": [r["realtime_factor"] for r in runs]}))
+    median.pop("inside_seconds", None)
+    print(json.dumps({"scene": args.scene, **median, "runs": [r["realtime_factor"] for r in runs],
+                      "ratios": [r["ratio_to_stepSimulation"] for r in runs]}))
 
 
 if __name__ == "__main__":

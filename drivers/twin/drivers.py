@@ -270,6 +270,8 @@ class TwinGripper(_TwinDriver, Gripper):
     def lose_pressure(self) -> None:
         """Inject a supply pressure loss now (the ``pressure_loss_at`` option injects one at a set time)."""
         self.model.lose_pressure()
+        if self._jaws is not None:
+            self._jaws.wake()
 
     def capabilities(self) -> GripperCapabilities:
         """End switches always; the opening readout unless ``opening_readout: false`` (switches only)."""

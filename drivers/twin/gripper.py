@@ -42,8 +42,13 @@ from drivers.twin.puma_urdf import FINGER_LINKS
 from ftgrasp.hal import GripperCommand
 from ftgrasp.quantities import Length, Pressure, Time
 
-#: Jaws at rest on an end stop are left alone for this many physics steps and looked at on the next (every 8 ms).
+#: Jaws at rest (stalled on a part, held by their motors) are left alone for this many physics steps and looked at
+#: on the next (every 8 ms).
 REST_STEPS = 7
+#: Jaws locked on an end stop (`Jaws.lock`) are left alone for this many steps (every 28 ms, a control period):
+#: nothing but the valve (which wakes them, `JawDrive.wake`) or the supply (a scheduled loss ends the rest at its
+#: time) can move them off it.
+LOCKED_REST_STEPS = 27
 
 
 class TwinGripperOptions(BaseModel):
@@ -322,8 +327,8 @@ class JawDrive:
     def __init__(self, model: PneumaticGripperModel, jaws: Jaws, clock: Callable[[], float]) -> None:
         self.model, self.jaws, self.clock = model, jaws, clock
         self._rest = 0  # physics steps left before a jaw at rest is looked at again
+        self._rested = 0  # the length of the rest that is under way (steps)
         self._woken = False
-        self._resting = False
         model.opening = jaws.opening()
 
     def wake(self) -> None:
@@ -335,8 +340,14 @@ class JawDrive:
             self._rest -= 1
             return
         self._woken = False
-        dt = TIME_STEP * (1 + REST_STEPS) if self._rest == 0 and self._resting else TIME_STEP
+        dt = TIME_STEP * (1 + self._rested)
         model, clock = self.model, self.clock
-        held = self.jaws.drive(lambda opening: _halved(model.drive(dt, clock() + TIME_STEP, opening)))
-        self._resting = held
-        self._rest = REST_STEPS if held else 0
+        now = clock() + TIME_STEP
+        held = self.jaws.drive(lambda opening: _halved(model.drive(dt, now, opening)))
+        rest = 0
+        if held:
+            rest = LOCKED_REST_STEPS if self.jaws.locked else REST_STEPS
+            loss = model.options.pressure_loss_at
+            if model.supply_ok and loss is not None:  # looked at again on the step the loss is due
+                rest = max(0, min(rest, math.ceil((loss - now) / TIME_STEP - 1e-9) - 1))
+        self._rest = self._rested = rest

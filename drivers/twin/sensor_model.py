@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Literal, NamedTuple, Protocol
 
 import numpy as np
@@ -72,7 +72,7 @@ class SensedWorld(Protocol):
 
     def read_reaction(self) -> Array: ...
 
-    def tool_rotation_and_velocity(self) -> tuple[Array, Array]: ...
+    def tool_motion(self) -> tuple[Sequence[float], Sequence[float]]: ...
 
 
 #: What a model that does not read the truth it is given (`SensorModel.reads_truth` False) is given instead.
@@ -211,7 +211,7 @@ class TestbedSensorModel:
         self.options = options
         self.rng = np.random.default_rng(0 if seed is None else int(seed))
         self.period = 1.0 / options.rate
-        self._window: deque[Array] = deque(maxlen=options.window if options.window_filter else 1)
+        self._window: deque[list[float]] = deque(maxlen=options.window if options.window_filter else 1)
         self._outputs: deque[Output] = deque(maxlen=64)
         self.dt = TIME_STEP
         self.vibration = Vibration(self.rng, options.vibration_frequency, options.vibration_damping, TIME_STEP,
@@ -220,11 +220,12 @@ class TestbedSensorModel:
         self._quantum_inverse = 1.0 / self._quantum
         self._drift = np.zeros(3)
         self._speed = 0.0
-        self._velocity: Array | None = None
+        self._velocity: Sequence[float] | None = None
         self._velocity_time = world.time
-        self._accel = np.zeros(3)
+        self._accel: tuple[float, float, float] = (0.0, 0.0, 0.0)
         # The sensor frame's orientation relative to the tool link's (constant): one link query per sample.
         self._R_tool_sensor = (spatial.inverse(world.E) @ world.flange_to_sensor)[:3, :3]
+        self._R_ts = tuple(float(v) for v in self._R_tool_sensor.reshape(9))
         self._window_total = [0.0] * 6  # the window's running sum, per axis
         self._quantum_list = [float(v) for v in self._quantum]
         self.samples = 0  # internal samples taken
@@ -254,24 +255,29 @@ class TestbedSensorModel:
         # Plain float arithmetic on the few values of a sample: numpy's per-call cost on 3- and 6-vectors was most
         # of the sample's time. The draws are the same, in the same order, as with the arrays.
         vib = self.vibration.at(w.steps).tolist()
-        R_tool, lin_array = w.tool_rotation_and_velocity()
-        lin = lin_array.tolist()
+        r, lin = w.tool_motion()  # the tool link's rotation (row-major) and velocity
+        vx, vy, vz = lin
         if self._velocity is not None and t > self._velocity_time:
             inv = 1.0 / (t - self._velocity_time)
             v0 = self._velocity
-            self._accel = np.array([(lin[0] - v0[0]) * inv, (lin[1] - v0[1]) * inv, (lin[2] - v0[2]) * inv])
-        self._velocity, self._velocity_time = lin_array, t
-        speed = self._speed = math.sqrt(lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2])
-        # Rᵀ·a, R = R_tool · R_tool_sensor: the tool's acceleration in the sensor frame
-        R = (R_tool @ self._R_tool_sensor).tolist()
-        ax, ay, az = self._accel.tolist()
+            self._accel = ((vx - v0[0]) * inv, (vy - v0[1]) * inv, (vz - v0[2]) * inv)
+        self._velocity, self._velocity_time = lin, t
+        speed = self._speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        # The tool's acceleration in the sensor frame: R_tool_sensorᵀ · R_toolᵀ · a
+        ax, ay, az = self._accel
+        u0 = r[0] * ax + r[3] * ay + r[6] * az
+        u1 = r[1] * ax + r[4] * ay + r[7] * az
+        u2 = r[2] * ax + r[5] * ay + r[8] * az
+        c = self._R_ts  # R_tool_sensor, row-major
+        a_s = (c[0] * u0 + c[3] * u1 + c[6] * u2, c[1] * u0 + c[4] * u1 + c[7] * u2, c[2] * u0 + c[5] * u1 + c[8] * u2)
         x = w.read_reaction().tolist()
         noise = self.rng.standard_normal(6).tolist()
         gain = o.vibration_gain * speed
         m, fn, tn, lever = o.start_mass, o.force_noise, o.torque_noise, o.vibration_lever
-        for i in range(3):
-            x[i] += fn * noise[i] + gain * vib[i] - m * (R[0][i] * ax + R[1][i] * ay + R[2][i] * az)
-            x[3 + i] += tn * noise[3 + i] + lever * gain * vib[3 + i]
+        lg = lever * gain
+        x = [x[0] + fn * noise[0] + gain * vib[0] - m * a_s[0], x[1] + fn * noise[1] + gain * vib[1] - m * a_s[1],
+             x[2] + fn * noise[2] + gain * vib[2] - m * a_s[2], x[3] + tn * noise[3] + lg * vib[3],
+             x[4] + tn * noise[4] + lg * vib[4], x[5] + tn * noise[5] + lg * vib[5]]
         if o.bias_drift > 0.0:
             self._drift += o.bias_drift * math.sqrt(self.period) * self.rng.standard_normal(3)
             for i in range(3):
@@ -280,11 +286,11 @@ class TestbedSensorModel:
         total = self._window_total
         if len(window) == window.maxlen:
             oldest = window[0]
-            for i in range(6):
-                total[i] -= oldest[i]
+            total = [total[i] - oldest[i] + x[i] for i in range(6)]
+        else:
+            total = [total[i] + x[i] for i in range(6)]
+        self._window_total = total
         window.append(x)
-        for i in range(6):
-            total[i] += x[i]
         n = len(window)
         if o.quantise:
             q = self._quantum_list

@@ -58,9 +58,15 @@ class ArmServo:
     OMEGA_MAX = 2.0 * math.pi * 60.0  # rad/s
     #: The integral term is updated every this many physics steps (250 Hz), from the error then, when its gain
     #: per update ω_i·Δt stays under `INTEGRAL_STEP_GAIN` (the default 0.2 Hz gives 0.005); a faster integral is
-    #: updated every step.
+    #: updated every step. (Every 8 or 16 steps the updates' steps in the motor targets shake the arm enough to
+    #: show: a static wrist torque off by 1.5-2 % of the tool's weight torque, against 0.8 % here.)
     INTEGRAL_STEPS = 4
     INTEGRAL_STEP_GAIN = 0.02
+    #: The ramped reference is set on the motors every this many physics steps (500 Hz), to the mean of the
+    #: per-step references over those steps: it follows the ramp with no lag and a ripple of ± half a step's
+    #: travel (25 µm at the tool at limits.max_speed, 50 mm/s), far above the servos' 10-60 Hz bandwidths.
+    #: Once the ramp has ended, the motors hold the target.
+    RAMP_BLOCK = 2
     #: M(q) and g(q), for the gains and the feed-forward, are evaluated again when a command's joints (or the
     #: fingers' positions, m) are this far from where they last were. g(q) is a sum of sines and cosines of the
     #: joints, so over 0.005 rad the feed-forward moves by at most 0.5 % of its largest value (0.002° of joint 2's
@@ -84,6 +90,8 @@ class ArmServo:
         self._integral = [0.0] * 6
         self._ramp = 0  # physics steps taken since the last command
         self._ramp_steps = 1
+        self._block = 0  # steps left of the current block of the ramp (`RAMP_BLOCK`)
+        self._motor_ref = list(self._target)  # the reference on the motors
         self._joints = list(puma_urdf.ARM_JOINTS)
         self._forces = list(puma_urdf.TORQUE_LIMITS)
         self._kp = [0.0] * 6
@@ -100,13 +108,22 @@ class ArmServo:
 
     def command(self, q: Array, steps: int) -> None:
         """Move to joint vector ``q`` (rad) over the next ``steps`` physics steps (ramped, or at once)."""
+        if self._ramp < self._ramp_steps:  # from where the ramp under way is now
+            s = self._ramp / self._ramp_steps
+            a, span = self._from, self._span
+            self._reference = [a[j] + s * span[j] for j in range(6)]
         self._from = list(self._reference)
         self._target = [float(v) for v in q]
         self._span = [b - a for a, b in zip(self._from, self._target, strict=True)]
         self._ramp = 0
+        self._block = 0
         self._ramp_steps = max(1, steps) if self.interpolate else 1
         if self._target == self._from:
             self._ramp = self._ramp_steps  # held where it is: nothing to ramp
+            if self._motor_ref == self._target:
+                self._motor_ref = self._target
+        else:
+            self._reference = list(self._target)  # where the ramp ends
         self._tune(self._target)
 
     def _tune(self, q: list[float]) -> None:
@@ -130,28 +147,48 @@ class ArmServo:
         self._feedforward = [float(v) for v in FF_SCALE * np.linalg.solve(M, g) / omega**2]
 
     def before_step(self) -> None:
-        """The servos' work before a physics step (the world's ``pre_step`` hook): the ramp's reference every step,
+        """The servos' work before a physics step (the world's ``pre_step`` hook): the ramp's reference every block,
         the integral every `INTEGRAL_STEPS`; the motors' targets are set again when either changed."""
-        ramping = self._ramp < self._ramp_steps
-        if ramping:
-            self._ramp += 1
-            s = self._ramp / self._ramp_steps
-            a, span = self._from, self._span
-            ref = self._reference = [a[0] + s * span[0], a[1] + s * span[1], a[2] + s * span[2],
-                                     a[3] + s * span[3], a[4] + s * span[4], a[5] + s * span[5]]
-        else:
-            ref = self._reference
         self._count += 1
+        ramp, steps = self._ramp, self._ramp_steps
+        if ramp >= steps and self._count < self._integral_steps and self._motor_ref is self._target:
+            return  # held, between the integral's updates: the motors keep their targets
+        moved = False
+        if ramp < steps:
+            self._ramp = ramp = ramp + 1
+            if self._block > 0:
+                self._block -= 1
+            else:  # a new block of up to RAMP_BLOCK steps: the mean of its steps' references
+                n = min(self.RAMP_BLOCK, steps - ramp + 1)
+                self._block = n - 1
+                a, span = self._from, self._span
+                if n == 1 and ramp == steps:  # a block of the last step alone: the target itself
+                    self._motor_ref = list(self._target)
+                else:
+                    s = (ramp + 0.5 * (n - 1)) / steps
+                    self._motor_ref = [a[0] + s * span[0], a[1] + s * span[1], a[2] + s * span[2],
+                                       a[3] + s * span[3], a[4] + s * span[4], a[5] + s * span[5]]
+                moved = True
+        elif self._motor_ref is not self._target:  # the ramp's last block ended: the target itself
+            self._motor_ref = self._target
+            moved = True
+        ref = self._motor_ref
         integral = self._integral
         p = self.p
         if self._count >= self._integral_steps:
             self._count = 0
             states = p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
             ki, lim = self.ki * self._integral_steps, self.INTEGRAL_LIMIT
+            if ramp < steps:  # the error against this step's reference
+                s = ramp / steps
+                a, span = self._from, self._span
+                exact = [a[j] + s * span[j] for j in range(6)]
+            else:
+                exact = self._target
             for j in range(6):
-                z = integral[j] + ki * (ref[j] - states[j][0])
+                z = integral[j] + ki * (exact[j] - states[j][0])
                 integral[j] = lim if z > lim else -lim if z < -lim else z
-        elif not ramping:
+        elif not moved:
             return  # the motors keep their targets
         ff = self._feedforward
         motor = [ref[0] + ff[0] + integral[0], ref[1] + ff[1] + integral[1], ref[2] + ff[2] + integral[2],

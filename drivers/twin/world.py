@@ -23,6 +23,7 @@ payload's Newton-Euler balance (`PayloadBalance`: contacts, weight, inertia of p
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import math
 import os
@@ -78,7 +79,38 @@ class PayloadBalance:
         self.steps = steps
         self._mass = [float(m) for m in self.mass]
         self._inertia = [tuple(float(v) for v in d) for d in self.inertia]
-        self._records: list[tuple[int, Any, Any]] = []  # (step, COM velocities, angular velocities), ≤ 2
+        self._records: list[tuple[int, Any, Any]] = []  # (step, COM velocities, [the palm's ω]), ≤ 2
+        # One link query per physics step for the payload's links and the sensor's, shared by the balance, the
+        # velocity record and the tool's motion (`states`): the same call with the same flags as separate ones.
+        self._query = [*self.links, puma_urdf.SENSOR_LINK]
+        self._states: tuple[int, Any] | None = None  # (step, the states of ``_query``)
+        self._index = {link: i for i, link in enumerate(self.links)}
+        # The links below the first (the palm) are on prismatic joints (the fingers): they turn with it, so their
+        # I·α + ω × I·ω sum to that of one inertia, constant in the palm's inertial frame: Σ R_i diag(d_i) R_iᵀ
+        # with R_i each link's inertial frame relative to the palm's.
+        for k in self.links[1:]:
+            kind = p.getJointInfo(robot, k, physicsClientId=client)[2]
+            if kind not in (p.JOINT_PRISMATIC, p.JOINT_FIXED):
+                raise ValueError(f"payload link {k} turns relative to link {self.links[0]}: one inertia would be wrong")
+        frames = p.getLinkStates(robot, self.links, computeForwardKinematics=1, physicsClientId=client)
+        R = [np.reshape(p.getMatrixFromQuaternion(st[1]), (3, 3)) for st in frames]
+        total = sum(R[0].T @ Ri @ np.diag(d) @ Ri.T @ R[0] for Ri, d in zip(R, self.inertia, strict=True))
+        self._inertia_palm = tuple(float(v) for v in np.reshape(total, 9))  # row-major, palm inertial frame
+
+    def forget(self) -> None:
+        """Drop the step's link query: the state was changed without a step (a reset, the settling run)."""
+        self._states = None
+
+    def states(self) -> Any:
+        """``getLinkStates`` of the payload's links and then the sensor's (with velocities and forward kinematics),
+        queried once per physics step."""
+        now = self.steps()
+        cached = self._states
+        if cached is None or cached[0] != now:
+            cached = self._states = (now, self.p.getLinkStates(self.robot, self._query, computeLinkVelocity=1,
+                                                               computeForwardKinematics=1,
+                                                               physicsClientId=self.client))
+        return cached[1]
 
     def _state(self) -> tuple[Array, Array, Array, list[Array]]:
         """COM positions, COM velocities, angular velocities (n × 3, base frame) and the inertial frames' rotations."""
@@ -92,9 +124,8 @@ class PayloadBalance:
 
     def after_step(self) -> None:
         """Record the links' velocities after a physics step."""
-        states = self.p.getLinkStates(self.robot, self.links, computeLinkVelocity=1, computeForwardKinematics=1,
-                                      physicsClientId=self.client)
-        self._records = [*self._records[-1:], (self.steps(), [st[6] for st in states], [st[7] for st in states])]
+        states = self.states()[:-1]
+        self._records = [*self._records[-1:], (self.steps(), [st[6] for st in states], [states[0][7]])]
 
     def wrench(self) -> Array:
         """The wrench the payload exerts on the sensor now (N, N·m, sensor frame, torque about its origin).
@@ -102,27 +133,50 @@ class PayloadBalance:
         Plain float arithmetic on the few links and contacts: numpy's per-call cost on 3-vectors was most of the
         twin's time per read (360 µs a call, against tens here)."""
         p, cid, robot = self.p, self.client, self.robot
-        states = p.getLinkStates(robot, self.links, computeLinkVelocity=1, computeForwardKinematics=1,
-                                 physicsClientId=cid)
+        states = self.states()
         now = self.steps()
         before = [r for r in self._records if r[0] < now]  # the state after the previous physics step
         prev_v = before[-1][1] if before else None
         prev_w = before[-1][2] if before else None
         # One step back, as the world records it before a read; were it older, the mean acceleration since then.
         inv_dt = 1.0 / (TIME_STEP * (now - before[-1][0])) if before else 0.0
-        s = p.getLinkState(robot, puma_urdf.SENSOR_LINK, computeForwardKinematics=True, physicsClientId=cid)
+        s = states[-1]  # the sensor link's
         ox, oy, oz = s[4]
+        # One contact query for the robot, split by link (the per-link queries filter the same list, in order).
+        contacts: list[list[Any]] = [[] for _ in self.links]
+        index = self._index
+        for c in p.getContactPoints(bodyA=robot, physicsClientId=cid):
+            i = index.get(c[3])
+            if i is not None:
+                contacts[i].append(c)
         fx = fy = fz = tx = ty = tz = 0.0
-        for i, link in enumerate(self.links):
+        # I·α + ω × I·ω of the whole payload, turning as one body with the palm: I = R J Rᵀ (J `_inertia_palm`,
+        # R the palm's inertial frame, row-major), applied to α and to ω, written out (a call per product cost
+        # more than the arithmetic)
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = p.getMatrixFromQuaternion(states[0][1])
+        j0, j1, j2, j3, j4, j5, j6, j7, j8 = self._inertia_palm
+        wx, wy, wz = states[0][7]
+        if prev_w is not None:
+            bx, by, bz = ((wx - prev_w[0][0]) * inv_dt, (wy - prev_w[0][1]) * inv_dt, (wz - prev_w[0][2]) * inv_dt)
+        else:
+            bx = by = bz = 0.0
+        u0, u1, u2 = r0 * bx + r3 * by + r6 * bz, r1 * bx + r4 * by + r7 * bz, r2 * bx + r5 * by + r8 * bz
+        u0, u1, u2 = j0 * u0 + j1 * u1 + j2 * u2, j3 * u0 + j4 * u1 + j5 * u2, j6 * u0 + j7 * u1 + j8 * u2
+        ia0, ia1, ia2 = r0 * u0 + r1 * u1 + r2 * u2, r3 * u0 + r4 * u1 + r5 * u2, r6 * u0 + r7 * u1 + r8 * u2
+        u0, u1, u2 = r0 * wx + r3 * wy + r6 * wz, r1 * wx + r4 * wy + r7 * wz, r2 * wx + r5 * wy + r8 * wz
+        u0, u1, u2 = j0 * u0 + j1 * u1 + j2 * u2, j3 * u0 + j4 * u1 + j5 * u2, j6 * u0 + j7 * u1 + j8 * u2
+        iw0, iw1, iw2 = r0 * u0 + r1 * u1 + r2 * u2, r3 * u0 + r4 * u1 + r5 * u2, r6 * u0 + r7 * u1 + r8 * u2
+        tx -= ia0 + (wy * iw2 - wz * iw1)
+        ty -= ia1 + (wz * iw0 - wx * iw2)
+        tz -= ia2 + (wx * iw1 - wy * iw0)
+        for i in range(len(self.links)):
             st = states[i]
             cx, cy, cz = st[0][0] - ox, st[0][1] - oy, st[0][2] - oz
             vx, vy, vz = st[6]
-            wx, wy, wz = st[7]
-            if prev_v is not None and prev_w is not None:
+            if prev_v is not None:
                 ax, ay, az = ((vx - prev_v[i][0]) * inv_dt, (vy - prev_v[i][1]) * inv_dt, (vz - prev_v[i][2]) * inv_dt)
-                bx, by, bz = ((wx - prev_w[i][0]) * inv_dt, (wy - prev_w[i][1]) * inv_dt, (wz - prev_w[i][2]) * inv_dt)
             else:
-                ax = ay = az = bx = by = bz = 0.0
+                ax = ay = az = 0.0
             m = self._mass[i]
             gx, gy, gz = m * -ax, m * -ay, m * (GRAVITY - az)
             fx += gx
@@ -131,15 +185,7 @@ class PayloadBalance:
             tx += cy * gz - cz * gy
             ty += cz * gx - cx * gz
             tz += cx * gy - cy * gx
-            # I (world) = R diag(I) Rᵀ: I·α + ω × I·ω
-            r = p.getMatrixFromQuaternion(st[1])
-            d0, d1, d2 = self._inertia[i]
-            ia = _rotated(r, d0, d1, d2, bx, by, bz)
-            iw = _rotated(r, d0, d1, d2, wx, wy, wz)
-            tx -= ia[0] + (wy * iw[2] - wz * iw[1])
-            ty -= ia[1] + (wz * iw[0] - wx * iw[2])
-            tz -= ia[2] + (wx * iw[1] - wy * iw[0])
-            for c in p.getContactPoints(bodyA=robot, linkIndexA=link, physicsClientId=cid):
+            for c in contacts[i]:
                 n, f1, d1v, f2, d2v = c[9], c[10], c[11], c[12], c[13]
                 qx = n * c[7][0] + f1 * d1v[0] + f2 * d2v[0]
                 qy = n * c[7][1] + f1 * d1v[1] + f2 * d2v[1]
@@ -156,15 +202,6 @@ class PayloadBalance:
             R[0] * fx + R[3] * fy + R[6] * fz, R[1] * fx + R[4] * fy + R[7] * fz, R[2] * fx + R[5] * fy + R[8] * fz,
             R[0] * tx + R[3] * ty + R[6] * tz, R[1] * tx + R[4] * ty + R[7] * tz, R[2] * tx + R[5] * ty + R[8] * tz])
         return out
-
-
-def _rotated(r: Any, d0: float, d1: float, d2: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """R · diag(d) · Rᵀ · (x, y, z) for a row-major 3 × 3 ``r`` (a tuple of 9)."""
-    u0 = r[0] * x + r[3] * y + r[6] * z
-    u1 = r[1] * x + r[4] * y + r[7] * z
-    u2 = r[2] * x + r[5] * y + r[8] * z
-    u0, u1, u2 = d0 * u0, d1 * u1, d2 * u2
-    return (r[0] * u0 + r[1] * u1 + r[2] * u2, r[3] * u0 + r[4] * u1 + r[5] * u2, r[6] * u0 + r[7] * u1 + r[8] * u2)
 
 
 class TwinWorld:
@@ -303,6 +340,8 @@ class TwinWorld:
             for hook in self.pre_step:
                 hook()
             self.p.stepSimulation(physicsClientId=self.client)
+        if self._payload is not None:
+            self._payload.forget()  # the settling steps do not count as steps
 
     def set_solver_iterations(self, iterations: int) -> None:
         """Cap PyBullet's contact solver at ``iterations`` per step (its default, which the twin keeps: 50).
@@ -356,8 +395,8 @@ class TwinWorld:
         exact there (`read_reaction`): how a reader that samples at its own rate, not every step, is hooked."""
         self._require_open()
         self._timer_order += 1
-        self._timers.append((max(int(step), self._steps + 1), self._timer_order, callback))
-        self._timers.sort(key=lambda item: (item[0], item[1]))
+        bisect.insort(self._timers, (max(int(step), self._steps + 1), self._timer_order, callback),
+                      key=lambda item: (item[0], item[1]))
 
     @property
     def wrench(self) -> Array:
@@ -418,12 +457,15 @@ class TwinWorld:
         s = self.p.getLinkState(self.robot, link, computeForwardKinematics=True, physicsClientId=self.client)
         return pose_of(s[4], s[5], self.p)
 
-    def tool_rotation_and_velocity(self) -> tuple[Array, Array]:
-        """The tool link frame's rotation (3x3) and linear velocity (m/s), base frame, from one link query."""
-        s = self.p.getLinkState(self.robot, puma_urdf.TOOL_LINK, computeLinkVelocity=1, computeForwardKinematics=True,
-                                physicsClientId=self.client)
-        R = np.reshape(self.p.getMatrixFromQuaternion(s[5]), (3, 3))
-        return R, np.asarray(s[6], dtype=float)
+    def tool_motion(self) -> tuple[tuple[float, ...], tuple[float, float, float]]:
+        """The tool link frame's rotation (9 floats, row-major) and linear velocity (m/s), base frame, from the
+        step's link query."""
+        if self._payload is not None:  # the tool link is the payload's first: its query of this step
+            s = self._payload.states()[0]
+        else:
+            s = self.p.getLinkState(self.robot, puma_urdf.TOOL_LINK, computeLinkVelocity=1,
+                                    computeForwardKinematics=True, physicsClientId=self.client)
+        return self.p.getMatrixFromQuaternion(s[5]), s[6]
 
     def tool_contact_force(self) -> Array:
         """Sum of the contact forces the scene exerts on the tool (N, base frame), normal and friction."""
