@@ -9,9 +9,15 @@ arm takes the fingers (open) to where a seated lug would have them if the lug we
 (``strategy.approach_height − seat_offset`` below the approach point), the lug really being displaced by e on
 that one axis, and the fingers close with the grasp's direct force feedback on the axes of thesis 5.4 (X, Y, Z
 and about Z; about X and Y the levelling of the real sequence has already aligned them). A trial is within the
-tolerance when the features engaged as the fingers came to rest (`features_engaged`, from the twin's ground
-truth): every wedge's apex reached its lug face between the V-groove's mouth edges at both ends, and every
-ridge's between the notch's. Then the center step (all six axes) removes the remaining error, and each trial
+tolerance when the features engaged as the fingers first stopped on the lug (`features_engaged` at `first_stop`,
+from the twin's ground truth): every wedge's apex reached its lug face between the V-groove's mouth edges at both
+ends, and every ridge's between the notch's. The first stop, not the end of the inward motion, because that is
+where the geometry decides: past it, a lug turned about Y (which the levelling of the real sequence takes out, and
+which the arm here does not give way to) leaves the near wedge low on its groove's lower flank and the far one
+high on its upper flank, and the Z force feedback walks the tool up by the residual (about 25 N, 5-6 mm over
+15-20 s) until the near wedge is centred and the far one out of its groove: judged at rest, about Y came out at
+5.0° against 6.2° at the first stop; on the other five axes the two agree to a bisection step.
+Then the center step (all six axes) removes the remaining error, and each trial
 also reports whether the tool ended seated, within 0.5 mm and 0.5° of the true seat with the opening in
 ``strategy.opening_window``: the full law can seat beyond the features' reach (a lug turned about Y, whose
 wedges rest on its faces, is turned in by the center step's torque feedback). The tolerance is the largest e
@@ -97,6 +103,38 @@ def features_engaged(world: Any) -> dict[str, Any]:
     return {"engaged": bool(margin > 0.0), "margin_mm": round(margin * 1e3, 3)}
 
 
+def _wedge_on_the_lug(world: Any, link: int) -> bool:
+    """Whether finger ``link`` touches the lug with its wedge (a contact at the wedge's height in the finger)."""
+    o = world.scene.lug
+    zw = o.seat_gap + o.groove_depth_z
+    F_inv = spatial.inverse(world.link_pose(link))
+    for body in world.scene.bodies:
+        for c in world.p.getContactPoints(bodyA=world.robot, bodyB=body, linkIndexA=link,
+                                          physicsClientId=world.client):
+            if abs((F_inv @ np.array([*c[5], 1.0]))[2] - zw) < o.groove_half_height + o.fit + 0.001:
+                return True
+    return False
+
+
+def first_stop(world: Any, stopped: float) -> tuple[Any, dict[str, Any]]:
+    """An ``on_sample`` watcher for the inward motion and what it found: `features_engaged` at the fingers'
+    first stop, the first tick after both wedges have touched the lug at which the opening changed by less than
+    ``stopped`` (m a tick)."""
+    state: dict[str, Any] = {"both": False, "last": None, "engagement": None}
+
+    def watch(raw: Any, flange: Any) -> None:
+        if state["engagement"] is not None or world.jaws is None:
+            return
+        opening = world.jaws.opening()
+        if not state["both"]:
+            state["both"] = all(_wedge_on_the_lug(world, link) for link in puma_urdf.FINGER_LINKS)
+        elif state["last"] is not None and abs(opening - state["last"]) < stopped:
+            state["engagement"] = features_engaged(world)
+        state["last"] = opening
+
+    return watch, state
+
+
 def capture(profile: Any, out: str) -> dict[str, Any]:
     """One trial (a sweep's own, ``trial: twin_tolerance:capture``): the lug displaced as ``profile`` says; did the
     closing fingers engage it? The row's verdict: ``ok`` (engaged), the reason (with whether it also seated)."""
@@ -121,8 +159,11 @@ def capture(profile: Any, out: str) -> dict[str, Any]:
             if peak[0] > LANDED:  # a wedge or ridge came down on the lug: the fingers cannot get there
                 return {"ok": False, "failed_step": "pre-grasp move",
                         "reason": f"fingers landed on the lug ({peak[0]:.0f} N)"}
-            closed = inward(session)
-            engagement = features_engaged(session.context.shared["twin.world"])
+            world = session.context.shared["twin.world"]
+            watch, stop = first_stop(world, profile.motions.grasp.stopped_speed * profile.loop.period)
+            closed = inward(session, on_sample=watch)
+            at_rest = features_engaged(world)
+            engagement = stop["engagement"] or at_rest
             centred = center(session) if closed.ok else closed
             seat = seat_error(session)
             g = session.gripper.read() if session.gripper is not None else None
@@ -131,12 +172,13 @@ def capture(profile: Any, out: str) -> dict[str, Any]:
     assert seat is not None
     opening = g.opening if g is not None else None
     lo, hi = s.opening_window
-    engaged = closed.ok and engagement["engaged"]
+    engaged = engagement["engaged"] and (closed.ok or stop["engagement"] is not None)
     seated = (seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG and opening is not None
               and lo <= opening <= hi)
     return {"ok": bool(engaged), "failed_step": None if engaged else "inward finger motion",
-            "reason": f"{'seated' if seated else 'not seated'}; margin {engagement['margin_mm']} mm; "
-                      f"inward: {closed.reason}; center: {centred.reason}",
+            "reason": f"{'seated' if seated else 'not seated'}; margin {engagement['margin_mm']} mm at the "
+                      f"first stop, {at_rest['margin_mm']} mm at rest; inward: {closed.reason}; "
+                      f"center: {centred.reason}",
             "seat_position_mm": seat["position_mm"], "seat_rotation_deg": seat["rotation_deg"]}
 
 

@@ -49,7 +49,7 @@ motions:
     max_ticks: 2000
   grasp:
     force_gain: [3e-7 m/N, 3e-7 m/N, 3e-7 m/N]
-    torque_gain: [1e-4 rad/(N*m), 2e-4 rad/(N*m), 3e-5 rad/(N*m)]
+    torque_gain: [1e-4 rad/(N*m), 1e-4 rad/(N*m), 3e-5 rad/(N*m)]  # as thesis.yaml (see there)
     max_ticks: 1000
   force_feedback:
     settle_force: 8 N

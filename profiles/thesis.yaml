@@ -59,13 +59,14 @@ motions:
     max_ticks: 536
   # Inward finger motion and center (5.4, 4.5): the thesis gives no gains. twin: the jaws press the lug's 45°
   # flanks with a constant pneumatic force, a stiff clamp (about 7e5 N/m) seen through a sensor two ticks late, so
-  # the gains stay small: K·k·lag < 0.5. 3e-7 m/N per tick moves 0.03 mm a tick under 100 N. About Y, 2e-4
-  # rad/(N·m) against the clamp's rigid-body 4500 N·m/rad would be a loop gain of 0.9; the arm's wrist compliance
-  # in series makes it less, and it turns a lug tilted 5° into its seat as the jaws close. About Z the faces (A)
-  # align the lug anyway. The schema's defaults (5e-6 m/N, 5e-5 rad/(N·m)) fault on the torque ceiling.
+  # the gains stay small: K·k·lag < 0.5. 3e-7 m/N per tick moves 0.03 mm a tick under 100 N. About X and Y,
+  # 1e-4 rad/(N·m) against the clamp's rigid-body 4500 N·m/rad is a loop gain of 0.45 (2e-4, 0.9, rocked the tool
+  # about Y at 17.9 Hz, half the tick rate, once the jaws pressed with the cylinder's whole force, and the fingers
+  # never came to rest). About Z the faces (A) align the lug anyway. The schema's defaults (5e-6 m/N, 5e-5
+  # rad/(N·m)) fault on the torque ceiling.
   grasp:
     force_gain: [3e-7 m/N, 3e-7 m/N, 3e-7 m/N]
-    torque_gain: [1e-4 rad/(N*m), 2e-4 rad/(N*m), 3e-5 rad/(N*m)]
+    torque_gain: [1e-4 rad/(N*m), 1e-4 rad/(N*m), 3e-5 rad/(N*m)]
     max_ticks: 1000
   # The center step: the residual averaged over settle_ticks. twin: the clamp chatters by a few newtons about the
   # seat (a pneumatic jaw on a flank is a relay), so the schema's 2 N / 0.05 N·m never settles.

@@ -45,9 +45,9 @@ motions:
   grasp:
     max_ticks: 14000   # thesis 1000 × 28 ms = 28 s
     settle_ticks: 140  # 10 × 28 ms = 280 ms
-    # thesis.yaml's per-tick gains × 2/28 (3e-7 m/N; 1e-4, 2e-4, 3e-5 rad/(N*m) per 28 ms tick)
+    # thesis.yaml's per-tick gains × 2/28 (3e-7 m/N; 1e-4, 1e-4, 3e-5 rad/(N*m) per 28 ms tick)
     force_gain: [2.142857e-8 m/N, 2.142857e-8 m/N, 2.142857e-8 m/N]
-    torque_gain: [7.142857e-6 rad/(N*m), 1.428571e-5 rad/(N*m), 2.142857e-6 rad/(N*m)]
+    torque_gain: [7.142857e-6 rad/(N*m), 7.142857e-6 rad/(N*m), 2.142857e-6 rad/(N*m)]
   force_feedback:
     max_ticks: 7000    # thesis 500 × 28 ms = 14 s
     settle_ticks: 280  # thesis 20 × 28 ms = 560 ms

@@ -51,16 +51,43 @@ def test_the_lug_is_static_unless_asked_and_a_free_one_stays_in_the_clamp(tmp_pa
         assert np.allclose(truth["lug_pose"], world.scene.part_pose())
 
 
-def test_the_twin_clamps_at_less_than_half_the_design_force_so_80_percent_of_its_resisted_fx_slips(
-        tmp_path: Path) -> None:
+@pytest.mark.parametrize("iterations", [10, 50])
+def test_the_seated_jaws_press_with_the_cylinders_force_whatever_the_solvers_iterations(
+        tmp_path: Path, iterations: int) -> None:
+    """p·A per jaw (TwinGripperOptions.bore: "the finger force"): 5 bar × π (20 mm)² / 4 = 157.08 N, the design
+    file's closing force; also at the 10 iterations the emulated cell runs at (a velocity motor held against the
+    part pressed with 18 N there and 66 N at 50)."""
+    design = load_design(shipped_design())
+    assert Geometry.of(design).force == pytest.approx(5e5 * np.pi * 0.020**2 / 4, rel=1e-9)
+    with Session(load_profile("twin", [*SEATED, "drivers.ft.options.scene.free_part=true"]), "t",
+                 out=tmp_path) as s:
+        world = world_of(s)
+        world.set_solver_iterations(iterations)
+        readings = []
+        for _ in range(5):
+            world.advance(0.1)
+            readings.append(checks._squeeze(world))
+    assert np.abs(np.array(readings) - 157.08).max() < 0.02 * 157.08
+
+
+def test_the_fingers_friction_is_one_so_a_lug_faces_mu_is_the_pairs(tmp_path: Path) -> None:
+    """Bullet multiplies the two bodies' coefficients: the design file's μ (0.4) is set on the lug's faces and
+    acts as the pair's only with the fingers at 1 (PyBullet's URDF default is 0.5)."""
+    with Session(load_profile("twin", SEATED), "t", out=tmp_path) as s:
+        world = world_of(s)
+        for link in (puma_urdf.TOOL_LINK, *puma_urdf.FINGER_LINKS):
+            assert world.p.getDynamicsInfo(world.robot, link, physicsClientId=world.client)[1] == 1.0
+
+
+def test_the_grasp_holds_80_percent_of_its_resisted_fx_and_slips_at_150(tmp_path: Path) -> None:
     design = load_design(shipped_design())
     fx = resisted(Geometry.of(design))["Fx"]["+"]
     assert fx == pytest.approx(314.159, abs=1e-3)  # 2F, F = 5 bar x pi (20 mm)^2 / 4 (ftgrasp design --json)
-    case = checks.closure_case(design, "Fx", 1.0, 0.8, fx, _centroid(), str(tmp_path))
-    # The twin's jaws each stall at half the cylinder's p*A (gripper.JawDrive); measured 68.6 N against 157.1 N.
-    assert 60.0 < case["twin_squeeze_N"] < 80.0
-    assert case["moved_mm"] > 5.0 and not case["arrested"]  # slipped out along X
-    assert case["agree"] is False
+    held = checks.closure_case(design, "Fx", 1.0, 0.8, fx, _centroid(), str(tmp_path / "a"))
+    assert abs(held["twin_squeeze_N"] - 157.08) < 0.02 * 157.08
+    assert held["moved_mm"] < 0.5 and held["agree"] is True  # the grasp's seated criterion: 0.5 mm
+    beyond = checks.closure_case(design, "Fx", 1.0, 1.5, fx, _centroid(), str(tmp_path / "b"))
+    assert beyond["moved_mm"] > 5.0 and beyond["agree"] is True  # slipped out along X
 
 
 def test_scaled_to_the_twin_squeeze_fx_holds_at_80_percent_and_slips_at_150(tmp_path: Path) -> None:
@@ -79,8 +106,7 @@ def test_the_groove_pair_slides_in_below_the_flip_and_jams_well_above_it(tmp_pat
     design = load_design(shipped_design())
     below = checks.slip_case(design, "dz", 0.8, str(tmp_path / "a"))
     assert below["computed_slides"] and below["twin_slides"]  # mu 0.8: drawn into the seat, 48.5 mm opening
-    # At 1.25 x the flip the twin's outcome flips with the last bit of mu (1.25 jams, 1.2499999999999998 seats):
-    # well above it, 1.6, it jams on the flanks some 6 mm open (two wedges 3 mm up 45 deg flanks).
-    above = checks.slip_case(design, "dz", 1.6, str(tmp_path / "b"))
+    # At 1.25 x the flip it jams on the flanks some 5 mm open (two wedges 3 mm up 45 deg flanks).
+    above = checks.slip_case(design, "dz", 1.25, str(tmp_path / "b"))
     assert not above["computed_slides"] and not above["twin_slides"]
     assert above["opening_mm"] > 52.0

@@ -156,8 +156,11 @@ def test_move_to_a_named_pose_and_what_it_refuses(tmp_path: Path) -> None:
 
 
 def test_move_stops_on_an_unexpected_force(tmp_path: Path) -> None:
-    # The lug's top is 50 mm below the approach point (strategy.approach_height): a 60 mm move runs into it.
-    code, out, data = _cli("move", "--dz", "60mm", "--out", str(tmp_path))
+    # The lug's top is 50 mm below the approach point (strategy.approach_height): a 60 mm move runs into it. At
+    # 10 mm/s: at the default 20 mm/s the feet land on the lug's top with 1.2 mm of travel still to come in the
+    # sensing delay (the LORD's 83 Hz window filter and a 28 ms tick, some 60 ms), which into its 1.4e6 N/m can
+    # reach the 400 N ceiling, a fault rather than a back off (a safe stop as well).
+    code, out, data = _cli("move", "--dz", "60mm", "--set", "motions.move.speed=10 mm/s", "--out", str(tmp_path))
     assert code == 1, out
     step, back = data["steps"]
     ev = step["evidence"]

@@ -37,7 +37,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.twin.lug import FingerGeometry
-from drivers.twin.physics import COLLISION_MARGIN, TIME_STEP
+from drivers.twin.physics import TIME_STEP
 from drivers.twin.puma_urdf import FINGER_LINKS
 from ftgrasp.hal import GripperCommand
 from ftgrasp.quantities import Length, Pressure, Time
@@ -182,7 +182,7 @@ class PneumaticGripperModel:
 
 class Jaws:
     """The two finger joints of the lug scene's gripper (`puma_urdf.FINGER_LINKS`, half gaps in m), driven by the
-    cylinder through their velocity motors (`drive`).
+    cylinder through their velocity motors, and pressing a part with its force as joint forces (`drive`).
 
     At construction they are put where the valve's ``rest`` state puts them (open or closed) and held there on
     their end stop (`lock`) until the gripper drives them.
@@ -196,6 +196,11 @@ class Jaws:
     CUSHION = 50.0
     #: A jaw at rest within this of an end stop (m) is on it (`lock`).
     STOP_BAND = 1e-6
+    #: The jaws have stalled on a part once the motors push with this share of the cylinder's force and move at
+    #: under that share of the flow's speed (away from the end stops): from then on they press with the force
+    #: itself (`drive`). Closing freely the motors push with the jaws' inertia, well under a newton.
+    PRESS_FORCE = 0.05
+    PRESS_SPEED = 0.25
 
     def __init__(self, p: Any, client: int, robot: int, geometry: FingerGeometry,
                  rest: Literal["open", "closed"]) -> None:
@@ -205,16 +210,39 @@ class Jaws:
         start = geometry.q_open if rest == "open" else geometry.q_closed  # where the spring-return valve holds them
         for link in self.links:
             p.resetJointState(robot, link, start, 0.0, physicsClientId=client)
-            p.changeDynamics(robot, link, lateralFriction=1.0, linearDamping=0.0, angularDamping=0.0,
-                             collisionMargin=COLLISION_MARGIN, physicsClientId=client)
+            # The friction in a call of its own: PyBullet (3.2.7) puts a link's lateralFriction on the body's base
+            # when the same call also sets damping or a collision margin (measured: the fingers kept the URDF's
+            # 0.5, so a lug face's μ acted at half its value). The fingers are boxes, whose margin is inside them.
+            p.changeDynamics(robot, link, lateralFriction=1.0, physicsClientId=client)
         # Pressed on their stop by the pressurised cylinder until the gripper driver drives them.
         self._locked: float | None = None
         self.lock(start)
+        self._pressing = 0.0  # the drive's direction while the jaws press with the cylinder's force (`drive`)
+        self._gear: int | None = None  # the rack as a gear constraint while they press
 
     @property
     def locked(self) -> bool:
         """Whether the jaws are held on an end stop by their joint limits (`lock`)."""
         return self._locked is not None
+
+    def _press(self, force: float) -> None:
+        """This step: both jaws pushed with ``force`` (N, + opening) as joint forces, the rack a gear constraint."""
+        p, cid, robot = self.p, self.client, self.robot
+        if self._gear is None:
+            p.setJointMotorControlArray(robot, self.links, p.VELOCITY_CONTROL, targetVelocities=[0.0, 0.0],
+                                        forces=[0.0, 0.0], physicsClientId=cid)
+            self._gear = p.createConstraint(robot, self.links[0], robot, self.links[1], p.JOINT_GEAR, [1, 0, 0],
+                                            [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+            p.changeConstraint(self._gear, gearRatio=-1.0, maxForce=self.RACK_STRENGTH * abs(force), erp=0.2,
+                               physicsClientId=cid)
+        p.setJointMotorControlArray(robot, self.links, p.TORQUE_CONTROL, forces=[force, force], physicsClientId=cid)
+
+    def _release(self) -> None:
+        """Back to the velocity motors: the gear constraint removed."""
+        if self._gear is not None:
+            self.p.removeConstraint(self._gear, physicsClientId=self.client)
+            self._gear = None
+        self._pressing = 0.0
 
     def half_gaps(self) -> tuple[float, float]:
         """Each finger's measured half gap (m): its inner face's distance from S's Z axis."""
@@ -262,18 +290,23 @@ class Jaws:
         """The cylinder drives the jaws: ``cylinder(opening)`` gives, for the measured opening (m), the speed
         ``velocity`` (m/s of half gap, + opening) the flow allows and the force ``force`` (N per jaw) it stalls at.
 
-        A pneumatic cylinder behind a flow restrictor slows as its load grows and stalls at p·A: the common speed
-        is ``velocity`` · (1 − push / ``force``), push being what the jaw motors pushed with in the last step
-        along the drive (a jaw on the lug stops and presses with the cylinder's force; a larger load drives it
-        back). The jaws of a parallel gripper are synchronised by a rack and pinion, so one that is held back holds
-        the other: each jaw's speed is corrected by ``SYNC_GAIN`` times its lead on the other, and the motors may
-        push up to ``RACK_STRENGTH`` × ``force`` to keep them together. All of it is done with the jaws' velocity
-        motors: PyBullet's gear constraint and TORQUE_CONTROL joint forces both leak into the wrist sensor's joint
-        reaction although they are internal to the tool (measured: 0.3 N holding and 10 N on an end stop with the
-        gear; the whole applied force with TORQUE_CONTROL, bullet3 #2966's kin). The motors' and the joint limits'
-        rows misread a finger's load along its axis in that reaction too (`TwinWorld.joint_reaction`), so on the
-        lug the world reports the payload's Newton-Euler balance instead (`world.PayloadBalance`), which no
-        internal force enters. End-of-stroke cushions slow a jaw near its stop. Jaws at rest on a stop the cylinder
+        A pneumatic cylinder behind a flow restrictor slows as its load grows and stalls at p·A: while the jaws move,
+        the common speed is ``velocity`` · (1 − push / ``force``), push being what the jaw motors pushed with in the
+        last step along the drive. The jaws of a parallel gripper are synchronised by a rack and pinion, so one that
+        is held back holds the other: each jaw's speed is corrected by ``SYNC_GAIN`` times its lead on the other,
+        and the motors may push up to ``RACK_STRENGTH`` × ``force`` to keep them together. Once the jaws have
+        stalled on a part (`PRESS_FORCE`, `PRESS_SPEED`) they *press*: each is pushed with ``force`` itself as a
+        joint force, the motors off, and the rack is a gear constraint between the two joints. A velocity motor
+        held against a part presses with whatever PyBullet's iterative solver leaves it at when its iterations
+        run out, not with its limit (measured on the seated lug: 18 N at 10 iterations, 66 N at the default 50
+        and 270-340 N at 200, against the cylinder's 157 N); a joint force is exact in the dynamics (157.1 N at
+        10 and at 50). They press until the valve turns, the supply is gone, the part gives way (the jaws then
+        move faster than the flow allows) or they come within the cushion of an end stop. The joint forces, the
+        motors and the gear are internal to the tool: PyBullet's joint reaction would show them (the gear 0.3 N
+        holding and 10 N on an end stop; the whole joint force, bullet3 #2966's kin), and the motors' and the
+        joint limits' rows misread a finger's load along its axis (`TwinWorld.joint_reaction`), so on the lug the
+        world reports the payload's Newton-Euler balance instead (`world.PayloadBalance`), which no internal
+        force enters. End-of-stroke cushions slow a jaw near its stop. Jaws at rest on a stop the cylinder
         presses them on are held there by their joint limits, motors off (`lock`), until it stops pressing them on it
         (the valve switched, the supply lost). Returns whether the jaws are at rest and held.
         """
@@ -286,11 +319,25 @@ class Jaws:
             if force > 1e-6 and velocity * toward > 0.0:
                 return True  # still pressed on its stop
             self.unlock()
+        direction = 1.0 if velocity > 0.0 else -1.0 if velocity < 0.0 else 0.0
+        along = direction * 0.5 * (vr + vl)  # the jaws' common speed along the drive
+        # How far the jaws are from the end stop they are driven toward (m): within the cushion they are not pressing
+        # a part but arriving at the stop.
+        room = min(f.q_open - qr, f.q_open - ql) if direction > 0.0 else min(qr - f.q_closed, ql - f.q_closed)
+        clear = room > 2.0 * abs(velocity) / self.CUSHION
+        if self._pressing:
+            if self._pressing == direction and force > 1e-6 and along <= abs(velocity) and clear:
+                self._press(direction * force)
+                return False
+            self._release()
         common = velocity
         if force > 1e-6 and velocity != 0.0:
-            direction = 1.0 if velocity > 0.0 else -1.0
             push = direction * 0.5 * (fr + fl)
             common = velocity * max(-1.0, 1.0 - push / force)
+            if push > self.PRESS_FORCE * force and along < self.PRESS_SPEED * abs(velocity) and clear:
+                self._pressing = direction  # stalled on the part: press with the force itself
+                self._press(direction * force)
+                return False
         targets = []
         for q, other in ((qr, ql), (ql, qr)):
             v = common - self.SYNC_GAIN * (q - other)
@@ -311,15 +358,19 @@ class Jaws:
         return held
 
 
-def _halved(drive: tuple[float, float]) -> tuple[float, float]:
-    return 0.5 * drive[0], 0.5 * drive[1]
+def _per_jaw(drive: tuple[float, float]) -> tuple[float, float]:
+    """The cylinder's (opening rate, force) as each jaw's (speed, force): half the rate and the whole force."""
+    return 0.5 * drive[0], drive[1]
 
 
 class JawDrive:
     """The pre-step hook through which the cylinder model drives physical jaws: ``model.drive`` at the world time
     ``clock()`` + one step, `Jaws.drive` with what it gives.
 
-    One cylinder drives both jaws through the rack: half the rate and half the force each. Jaws at rest on an end
+    One cylinder drives both jaws through the rack: each moves at half the opening rate and presses with the
+    cylinder's whole force p·A (`TwinGripperOptions.bore`: "the finger force"). By virtual work, a piston whose
+    stroke is the opening's delivers F·v to two jaws each moving at v/2, so each takes F (half the force each
+    would lose half the cylinder's work). Jaws at rest on an end
     stop keep their motor settings; they are looked at again every `REST_STEPS` + 1 steps (the model then advanced
     by that many steps at once), or at once when the valve is switched (`wake`).
     """
@@ -343,7 +394,7 @@ class JawDrive:
         dt = TIME_STEP * (1 + self._rested)
         model, clock = self.model, self.clock
         now = clock() + TIME_STEP
-        held = self.jaws.drive(lambda opening: _halved(model.drive(dt, now, opening)))
+        held = self.jaws.drive(lambda opening: _per_jaw(model.drive(dt, now, opening)))
         rest = 0
         if held:
             rest = LOCKED_REST_STEPS if self.jaws.locked else REST_STEPS

@@ -29,9 +29,11 @@ Every step ends in a `StepResult`; the first failure stops the sequence, named w
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ftgrasp import spatial
 from ftgrasp.control.grasp import FingerClose
@@ -40,6 +42,8 @@ from ftgrasp.hal import GripperCommand
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.approach import RETRY_END, StepResult, finished
 from ftgrasp.strategy.level import level
+
+Array = NDArray[np.float64]
 
 AXES = ("dx", "dy", "dz", "rx", "ry", "rz")
 #: The span (s) over which the fingers' motion is judged stopped (`FingerClose`): the testbed's 28 ms tick, longer
@@ -229,8 +233,9 @@ def stroke_time(session: Session) -> float:
     return timeout if declared is None else min(float(declared), timeout)
 
 
-def inward(session: Session) -> StepResult:
+def inward(session: Session, on_sample: Callable[[Array, Array], None] | None = None) -> StepResult:
     """Close the fingers while direct force feedback lets the arm follow the grooves (thesis 5.4).
+    ``on_sample`` is handed every good sample of the motion, as `Session.run` hands it.
 
     With an opening readout the motion ends when the opening settles. With reed switches only it ends when the
     stroke time has passed with the wrench settled (the gripper's own, `GripperCapabilities.stroke_time`, else
@@ -243,7 +248,7 @@ def inward(session: Session) -> StepResult:
     stall = None if readout else math.ceil(stroke / p.loop.period)
     motion = _finger_motion(session, follow=True, settle=g, name="inward finger motion", stall_ticks=stall)
     session.gripper_command(GripperCommand.CLOSE)
-    end = session.run(motion)
+    end = session.run(motion, on_sample=on_sample)
     evidence = {k: v for k, v in end.data.items() if k in ("opening", "residual", "z_followed", "ticks", "note")}
     lost = _pressure_lost(session)
     if lost is not None:
