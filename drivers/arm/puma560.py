@@ -259,16 +259,19 @@ def _fit(j: int, theta: float, near: float | None, cfg: Configuration) -> float:
     """``theta`` + 2πk within joint j's limits: the one nearest ``near``, else the one of smallest magnitude."""
     lo, hi = _LIMITS[j]
     base = math.remainder(theta, 2.0 * math.pi)
-    cands = [c for c in (base - 2.0 * math.pi, base, base + 2.0 * math.pi)
-             if lo - _LIMIT_SLACK <= c <= hi + _LIMIT_SLACK]
-    if not cands:
+    best, gap = 0.0, math.inf  # the first candidate nearest ``near`` (or 0), as min() picks it
+    for c in (base - 2.0 * math.pi, base, base + 2.0 * math.pi):
+        if lo - _LIMIT_SLACK <= c <= hi + _LIMIT_SLACK:
+            d = abs(c - near) if near is not None else abs(c)
+            if d < gap:
+                best, gap = c, d
+    if gap == math.inf:
         shown = min((base - 2.0 * math.pi, base, base + 2.0 * math.pi), key=lambda c: max(lo - c, c - hi))
         limit = (f"beyond its limit of ±{math.degrees(hi):g}°" if lo == -hi
                  else f"outside its range {math.degrees(lo):g}° to {math.degrees(hi):g}°")
         raise KinematicsError(f"PUMA 560 IK ({cfg}): joint {j + 1} would be {_deg(shown)}, {limit}; try another "
                               "configuration (ikine_all lists those that fit) or move the target",
                               "joint_limit", j + 1)
-    best = min(cands, key=(lambda c: abs(c - near)) if near is not None else abs)
     return min(max(best, lo), hi)
 
 

@@ -224,6 +224,8 @@ class TwinPhysics:
                     self._jaws.wake()
             elif kind == "pressure":
                 self.gripper.lose_pressure()
+                if self._jaws is not None:
+                    self._jaws.wake()
         return following
 
     def _step(self, n: int) -> None:

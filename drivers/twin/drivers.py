@@ -166,6 +166,7 @@ class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
             self.model = TestbedSensorModel(self.world, o.testbed, o.noise_seed)
         elif o.model == "ati":
             self.model = AtiSensorModel(self.world, o.ati, o.noise_seed)
+        self.world.truth_at_end = self.model.reads_truth
 
     @property
     def filter_delay(self) -> float:

@@ -182,7 +182,7 @@ class PneumaticGripperModel:
 
 class Jaws:
     """The two finger joints of the lug scene's gripper (`puma_urdf.FINGER_LINKS`, half gaps in m), driven by the
-    cylinder through their velocity motors, and pressing a part with its force as joint forces (`drive`).
+    cylinder through their velocity motors (`drive`).
 
     At construction they are put where the valve's ``rest`` state puts them (open or closed) and held there on
     their end stop (`lock`) until the gripper drives them.
@@ -196,11 +196,6 @@ class Jaws:
     CUSHION = 50.0
     #: A jaw at rest within this of an end stop (m) is on it (`lock`).
     STOP_BAND = 1e-6
-    #: The jaws have stalled on a part once the motors push with this share of the cylinder's force and move at
-    #: under that share of the flow's speed (away from the end stops): from then on they press with the force
-    #: itself (`drive`). Closing freely the motors push with the jaws' inertia, well under a newton.
-    PRESS_FORCE = 0.05
-    PRESS_SPEED = 0.25
 
     def __init__(self, p: Any, client: int, robot: int, geometry: FingerGeometry,
                  rest: Literal["open", "closed"]) -> None:
@@ -217,32 +212,11 @@ class Jaws:
         # Pressed on their stop by the pressurised cylinder until the gripper driver drives them.
         self._locked: float | None = None
         self.lock(start)
-        self._pressing = 0.0  # the drive's direction while the jaws press with the cylinder's force (`drive`)
-        self._gear: int | None = None  # the rack as a gear constraint while they press
 
     @property
     def locked(self) -> bool:
         """Whether the jaws are held on an end stop by their joint limits (`lock`)."""
         return self._locked is not None
-
-    def _press(self, force: float) -> None:
-        """This step: both jaws pushed with ``force`` (N, + opening) as joint forces, the rack a gear constraint."""
-        p, cid, robot = self.p, self.client, self.robot
-        if self._gear is None:
-            p.setJointMotorControlArray(robot, self.links, p.VELOCITY_CONTROL, targetVelocities=[0.0, 0.0],
-                                        forces=[0.0, 0.0], physicsClientId=cid)
-            self._gear = p.createConstraint(robot, self.links[0], robot, self.links[1], p.JOINT_GEAR, [1, 0, 0],
-                                            [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-            p.changeConstraint(self._gear, gearRatio=-1.0, maxForce=self.RACK_STRENGTH * abs(force), erp=0.2,
-                               physicsClientId=cid)
-        p.setJointMotorControlArray(robot, self.links, p.TORQUE_CONTROL, forces=[force, force], physicsClientId=cid)
-
-    def _release(self) -> None:
-        """Back to the velocity motors: the gear constraint removed."""
-        if self._gear is not None:
-            self.p.removeConstraint(self._gear, physicsClientId=self.client)
-            self._gear = None
-        self._pressing = 0.0
 
     def half_gaps(self) -> tuple[float, float]:
         """Each finger's measured half gap (m): its inner face's distance from S's Z axis."""
@@ -294,18 +268,18 @@ class Jaws:
         the common speed is ``velocity`` · (1 − push / ``force``), push being what the jaw motors pushed with in the
         last step along the drive. The jaws of a parallel gripper are synchronised by a rack and pinion, so one that
         is held back holds the other: each jaw's speed is corrected by ``SYNC_GAIN`` times its lead on the other,
-        and the motors may push up to ``RACK_STRENGTH`` × ``force`` to keep them together. Once the jaws have
-        stalled on a part (`PRESS_FORCE`, `PRESS_SPEED`) they *press*: each is pushed with ``force`` itself as a
-        joint force, the motors off, and the rack is a gear constraint between the two joints. A velocity motor
-        held against a part presses with whatever PyBullet's iterative solver leaves it at when its iterations
-        run out, not with its limit (measured on the seated lug: 18 N at 10 iterations, 66 N at the default 50
-        and 270-340 N at 200, against the cylinder's 157 N); a joint force is exact in the dynamics (157.1 N at
-        10 and at 50). They press until the valve turns, the supply is gone, the part gives way (the jaws then
-        move faster than the flow allows) or they come within the cushion of an end stop. The joint forces, the
-        motors and the gear are internal to the tool: PyBullet's joint reaction would show them (the gear 0.3 N
-        holding and 10 N on an end stop; the whole joint force, bullet3 #2966's kin), and the motors' and the
-        joint limits' rows misread a finger's load along its axis (`TwinWorld.joint_reaction`), so on the lug the
-        world reports the payload's Newton-Euler balance instead (`world.PayloadBalance`), which no internal
+        and the motors may push up to ``RACK_STRENGTH`` × ``force`` to keep them together. All of it is done with
+        the jaws' velocity motors. A velocity motor held against a part presses with what PyBullet's iterative
+        solver has reached when its iterations run out, not with its limit or the stall's force: measured on the
+        seated lug, 18 N at 10 iterations, 66 N at the default 50 and 270-340 N at 200, against the cylinder's
+        157 N; so the twin's clamp is softer than its cylinder. (Pressing with the force itself as a joint force,
+        the rack a gear constraint, held 157 N on average but chattered by ±30 N at 1 kHz on the light fingers,
+        which shook the center step's residual past its bounds.) PyBullet's gear constraint and TORQUE_CONTROL
+        joint forces would leak into the wrist sensor's joint reaction although they are internal to the tool
+        (measured: 0.3 N holding and 10 N on an end stop with the gear; the whole applied force with
+        TORQUE_CONTROL, bullet3 #2966's kin). The motors' and the joint limits' rows misread a finger's load along
+        its axis in that reaction too (`TwinWorld.joint_reaction`), so on the lug the world reports the payload's
+        Newton-Euler balance instead (`world.PayloadBalance`), which no internal
         force enters. End-of-stroke cushions slow a jaw near its stop. Jaws at rest on a stop the cylinder
         presses them on are held there by their joint limits, motors off (`lock`), until it stops pressing them on it
         (the valve switched, the supply lost). Returns whether the jaws are at rest and held.
@@ -319,25 +293,11 @@ class Jaws:
             if force > 1e-6 and velocity * toward > 0.0:
                 return True  # still pressed on its stop
             self.unlock()
-        direction = 1.0 if velocity > 0.0 else -1.0 if velocity < 0.0 else 0.0
-        along = direction * 0.5 * (vr + vl)  # the jaws' common speed along the drive
-        # How far the jaws are from the end stop they are driven toward (m): within the cushion they are not pressing
-        # a part but arriving at the stop.
-        room = min(f.q_open - qr, f.q_open - ql) if direction > 0.0 else min(qr - f.q_closed, ql - f.q_closed)
-        clear = room > 2.0 * abs(velocity) / self.CUSHION
-        if self._pressing:
-            if self._pressing == direction and force > 1e-6 and along <= abs(velocity) and clear:
-                self._press(direction * force)
-                return False
-            self._release()
         common = velocity
         if force > 1e-6 and velocity != 0.0:
+            direction = 1.0 if velocity > 0.0 else -1.0
             push = direction * 0.5 * (fr + fl)
             common = velocity * max(-1.0, 1.0 - push / force)
-            if push > self.PRESS_FORCE * force and along < self.PRESS_SPEED * abs(velocity) and clear:
-                self._pressing = direction  # stalled on the part: press with the force itself
-                self._press(direction * force)
-                return False
         targets = []
         for q, other in ((qr, ql), (ql, qr)):
             v = common - self.SYNC_GAIN * (q - other)

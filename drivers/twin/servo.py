@@ -62,6 +62,11 @@ class ArmServo:
     #: show: a static wrist torque off by 1.5-2 % of the tool's weight torque, against 0.8 % here.)
     INTEGRAL_STEPS = 4
     INTEGRAL_STEP_GAIN = 0.02
+    #: While commands stream in, the integral is updated at each command instead (when `INTEGRAL_STEPS` have passed
+    #: since its last update), from the error then, and its change is ramped in over the command's period with the
+    #: reference, so the motor targets take no step; a period whose update would be more than this gain (ω_i·T) is
+    #: left to the per-step updates. The default 0.2 Hz gives 0.035 a 28 ms tick.
+    INTEGRAL_TICK_GAIN = 0.1
     #: The ramped reference is set on the motors every this many physics steps (500 Hz), to the mean of the
     #: per-step references over those steps: it follows the ramp with no lag and a ripple of ± half a step's
     #: travel (25 µm at the tool at limits.max_speed, 50 mm/s), far above the servos' 10-60 Hz bandwidths.
@@ -87,10 +92,13 @@ class ArmServo:
         self._reference = list(self._target)  # the ramped reference of the current step (rad)
         self._from = list(self._target)
         self._span = [0.0] * 6
-        self._integral = [0.0] * 6
+        self._integral = [0.0] * 6  # the integral term (rad); while a ramp runs, its value at the ramp's start
+        self._zspan = [0.0] * 6  # its change over the ramp under way (rad)
+        self._motor_z = list(self._integral)  # the integral on the motors
         self._ramp = 0  # physics steps taken since the last command
         self._ramp_steps = 1
         self._block = 0  # steps left of the current block of the ramp (`RAMP_BLOCK`)
+        self._block_steps = self.RAMP_BLOCK
         self._motor_ref = list(self._target)  # the reference on the motors
         self._joints = list(puma_urdf.ARM_JOINTS)
         self._forces = list(puma_urdf.TORQUE_LIMITS)
@@ -108,17 +116,33 @@ class ArmServo:
 
     def command(self, q: Array, steps: int) -> None:
         """Move to joint vector ``q`` (rad) over the next ``steps`` physics steps (ramped, or at once)."""
+        z = self._integral
         if self._ramp < self._ramp_steps:  # from where the ramp under way is now
             s = self._ramp / self._ramp_steps
-            a, span = self._from, self._span
+            a, span, dz = self._from, self._span, self._zspan
             self._reference = [a[j] + s * span[j] for j in range(6)]
+            z = self._integral = [z[j] + s * dz[j] for j in range(6)]
+        ramp_steps = max(1, steps) if self.interpolate else 1
+        znew = z
+        if self._count >= self._integral_steps and self.ki * ramp_steps <= self.INTEGRAL_TICK_GAIN:
+            # the integral's update at this command, from the error now, ramped in over the period
+            states = self.p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
+            ki, lim, ref = self.ki * self._count, self.INTEGRAL_LIMIT, self._reference
+            znew = []
+            for j in range(6):
+                v = z[j] + ki * (ref[j] - states[j][0])
+                znew.append(lim if v > lim else -lim if v < -lim else v)
+            self._count = 0
+        self._zspan = [b - a for a, b in zip(z, znew, strict=True)]
         self._from = list(self._reference)
         self._target = [float(v) for v in q]
         self._span = [b - a for a, b in zip(self._from, self._target, strict=True)]
         self._ramp = 0
         self._block = 0
-        self._ramp_steps = max(1, steps) if self.interpolate else 1
-        if self._target == self._from:
+        self._ramp_steps = ramp_steps
+        # a ramp of the integral alone (the target held) is set on the motors every INTEGRAL_STEPS, as it would be
+        self._block_steps = self._integral_steps if self._target == self._from else self.RAMP_BLOCK
+        if self._target == self._from and znew == z:
             self._ramp = self._ramp_steps  # held where it is: nothing to ramp
             if self._motor_ref == self._target:
                 self._motor_ref = self._target
@@ -154,45 +178,49 @@ class ArmServo:
         if ramp >= steps and self._count < self._integral_steps and self._motor_ref is self._target:
             return  # held, between the integral's updates: the motors keep their targets
         moved = False
-        if ramp < steps:
+        ramping = ramp < steps
+        if ramping:
             self._ramp = ramp = ramp + 1
             if self._block > 0:
                 self._block -= 1
-            else:  # a new block of up to RAMP_BLOCK steps: the mean of its steps' references
-                n = min(self.RAMP_BLOCK, steps - ramp + 1)
+            else:  # a new block of up to RAMP_BLOCK steps: the mean of its steps' references (and integrals)
+                n = min(self._block_steps, steps - ramp + 1)
                 self._block = n - 1
-                a, span = self._from, self._span
-                if n == 1 and ramp == steps:  # a block of the last step alone: the target itself
+                a, span, z, dz = self._from, self._span, self._integral, self._zspan
+                s = 1.0 if n == 1 and ramp == steps else (ramp + 0.5 * (n - 1)) / steps
+                if s == 1.0:  # a block of the last step alone: the target itself
                     self._motor_ref = list(self._target)
+                    self._motor_z = [z[j] + dz[j] for j in range(6)]
                 else:
-                    s = (ramp + 0.5 * (n - 1)) / steps
                     self._motor_ref = [a[0] + s * span[0], a[1] + s * span[1], a[2] + s * span[2],
                                        a[3] + s * span[3], a[4] + s * span[4], a[5] + s * span[5]]
+                    self._motor_z = [z[0] + s * dz[0], z[1] + s * dz[1], z[2] + s * dz[2],
+                                     z[3] + s * dz[3], z[4] + s * dz[4], z[5] + s * dz[5]]
                 moved = True
+            if ramp == steps:  # the ramp's end: the integral where it ramped to
+                z, dz = self._integral, self._zspan
+                self._integral = [z[j] + dz[j] for j in range(6)]
+                self._zspan = [0.0] * 6
         elif self._motor_ref is not self._target:  # the ramp's last block ended: the target itself
             self._motor_ref = self._target
+            self._motor_z = list(self._integral)
             moved = True
         ref = self._motor_ref
-        integral = self._integral
         p = self.p
-        if self._count >= self._integral_steps:
-            self._count = 0
+        if not ramping and self._count >= self._integral_steps:  # no commands coming: the integral per step
+            integral = self._integral
             states = p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
-            ki, lim = self.ki * self._integral_steps, self.INTEGRAL_LIMIT
-            if ramp < steps:  # the error against this step's reference
-                s = ramp / steps
-                a, span = self._from, self._span
-                exact = [a[j] + s * span[j] for j in range(6)]
-            else:
-                exact = self._target
+            ki, lim, exact = self.ki * self._count, self.INTEGRAL_LIMIT, self._target
             for j in range(6):
                 z = integral[j] + ki * (exact[j] - states[j][0])
                 integral[j] = lim if z > lim else -lim if z < -lim else z
+            self._count = 0
+            self._motor_z = list(integral)
         elif not moved:
             return  # the motors keep their targets
-        ff = self._feedforward
-        motor = [ref[0] + ff[0] + integral[0], ref[1] + ff[1] + integral[1], ref[2] + ff[2] + integral[2],
-                 ref[3] + ff[3] + integral[3], ref[4] + ff[4] + integral[4], ref[5] + ff[5] + integral[5]]
+        ff, iz = self._feedforward, self._motor_z
+        motor = [ref[0] + ff[0] + iz[0], ref[1] + ff[1] + iz[1], ref[2] + ff[2] + iz[2],
+                 ref[3] + ff[3] + iz[3], ref[4] + ff[4] + iz[4], ref[5] + ff[5] + iz[5]]
         p.setJointMotorControlArray(self.robot, self._joints, p.POSITION_CONTROL, targetPositions=motor,
                                     forces=self._forces, positionGains=self._kp, velocityGains=self._kd,
                                     physicsClientId=self.client)

@@ -79,7 +79,7 @@ class PayloadBalance:
         self.steps = steps
         self._mass = [float(m) for m in self.mass]
         self._inertia = [tuple(float(v) for v in d) for d in self.inertia]
-        self._records: list[tuple[int, Any, Any]] = []  # (step, COM velocities, [the palm's ω]), ≤ 2
+        self._records: list[tuple[int, Any]] = []  # (step, its link states), the last two
         # One link query per physics step for the payload's links and the sensor's, shared by the balance, the
         # velocity record and the tool's motion (`states`): the same call with the same flags as separate ones.
         self._query = [*self.links, puma_urdf.SENSOR_LINK]
@@ -124,8 +124,7 @@ class PayloadBalance:
 
     def after_step(self) -> None:
         """Record the links' velocities after a physics step."""
-        states = self.states()[:-1]
-        self._records = [*self._records[-1:], (self.steps(), [st[6] for st in states], [states[0][7]])]
+        self._records = [*self._records[-1:], (self.steps(), self.states())]
 
     def wrench(self) -> Array:
         """The wrench the payload exerts on the sensor now (N, N·m, sensor frame, torque about its origin).
@@ -136,8 +135,7 @@ class PayloadBalance:
         states = self.states()
         now = self.steps()
         before = [r for r in self._records if r[0] < now]  # the state after the previous physics step
-        prev_v = before[-1][1] if before else None
-        prev_w = before[-1][2] if before else None
+        prev = before[-1][1] if before else None  # the link states then
         # One step back, as the world records it before a read; were it older, the mean acceleration since then.
         inv_dt = 1.0 / (TIME_STEP * (now - before[-1][0])) if before else 0.0
         s = states[-1]  # the sensor link's
@@ -156,8 +154,9 @@ class PayloadBalance:
         r0, r1, r2, r3, r4, r5, r6, r7, r8 = p.getMatrixFromQuaternion(states[0][1])
         j0, j1, j2, j3, j4, j5, j6, j7, j8 = self._inertia_palm
         wx, wy, wz = states[0][7]
-        if prev_w is not None:
-            bx, by, bz = ((wx - prev_w[0][0]) * inv_dt, (wy - prev_w[0][1]) * inv_dt, (wz - prev_w[0][2]) * inv_dt)
+        if prev is not None:
+            px, py, pz = prev[0][7]
+            bx, by, bz = (wx - px) * inv_dt, (wy - py) * inv_dt, (wz - pz) * inv_dt
         else:
             bx = by = bz = 0.0
         u0, u1, u2 = r0 * bx + r3 * by + r6 * bz, r1 * bx + r4 * by + r7 * bz, r2 * bx + r5 * by + r8 * bz
@@ -173,8 +172,9 @@ class PayloadBalance:
             st = states[i]
             cx, cy, cz = st[0][0] - ox, st[0][1] - oy, st[0][2] - oz
             vx, vy, vz = st[6]
-            if prev_v is not None:
-                ax, ay, az = ((vx - prev_v[i][0]) * inv_dt, (vy - prev_v[i][1]) * inv_dt, (vz - prev_v[i][2]) * inv_dt)
+            if prev is not None:
+                ux, uy, uz = prev[i][6]
+                ax, ay, az = (vx - ux) * inv_dt, (vy - uy) * inv_dt, (vz - uz) * inv_dt
             else:
                 ax = ay = az = 0.0
             m = self._mass[i]
@@ -235,6 +235,10 @@ class TwinWorld:
         self._closed = False
         self._users: set[int] = set()
         self._last_truth: dict[str, Any] = {}
+        #: Whether the wrench is read at the end of every advance (a sensor model that reads the truth there): the
+        #: wrist balance then records the velocities the step before. Without, a read there (the ground truth of
+        #: a report) takes the payload's mean acceleration since the last record, a sensor sample's at most.
+        self.truth_at_end = True
         p = self.p
         if context.gui and os.name == "posix" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise ConfigError("twin: --gui needs a display (DISPLAY is not set); run without --gui, or under a "
@@ -373,6 +377,7 @@ class TwinWorld:
         p, cid = self.p, self.client
         step = p.stepSimulation
         pre, post, timers, payload = self.pre_step, self.post_step, self._timers, self._payload
+        at_end = self.truth_at_end
         end = self._steps + n
         for _ in range(n):
             for hook in pre:
@@ -386,7 +391,8 @@ class TwinWorld:
             # The wrist balance differences the payload's velocities over the last step: they are recorded after
             # the steps before a read (the advance's end, a timer's step) or after every step while a per-step
             # reader is hooked, and nowhere else (a record costs a link query of a sixth of a step).
-            if payload is not None and (post or s + 1 == end or (timers and timers[0][0] == s + 1)):
+            if payload is not None and (post or (s + 1 == end and at_end)
+                                        or (timers and timers[0][0] == s + 1)):
                 payload.after_step()
         self.seq += 1
 
