@@ -106,6 +106,7 @@ class TwinPhysics:
         self.sensor: SensorModel = IdealSensorModel()
         if self.sensor_options.model == "testbed":
             self.sensor = TestbedSensorModel(w, self.sensor_options.testbed, self.sensor_options.noise_seed)
+        w.truth_at_end = self.sensor.reads_truth
         self.gripper = PneumaticGripperModel(self.gripper_options)
         self._jaws: JawDrive | None = None
         hook: Callable[[], None]
@@ -113,7 +114,7 @@ class TwinPhysics:
             def hook() -> None:
                 self.gripper.step(TIME_STEP, w.time + TIME_STEP)
         else:
-            self._jaws = JawDrive(self.gripper, w.jaws, lambda: w.time)
+            self._jaws = JawDrive(self.gripper, w.jaws, lambda: w.time, lambda: w.hook_steps)
             hook = self._jaws
         w.pre_step.append(hook)
         self.q_start = np.asarray(w.q_start, dtype=float).copy()
