@@ -629,6 +629,9 @@ class StrategySettings(Section):
     retries: int = Field(0, ge=0, le=10, description="recovery: how many times a capture that failed in a way its "
                                                      "evidence explains is tried again from a re-positioned "
                                                      "approach point (0: never)")
+    recloses: int = Field(0, ge=0, le=10, description="recovery: how many times fingers that stopped wider than a "
+                                                      "seated lug gives are opened and closed again where the arm "
+                                                      "has complied to, before a retry (0: never)")
     retry_shift: Length = Field(0.003, ge=0, description="recovery: the sideways re-position after a wedge met the "
                                                          "lug sideways, along the side force it felt")
     retry_clearance: Length = Field(0.01, gt=0, description="recovery: how far the open fingers rise above where "

@@ -45,6 +45,9 @@ strategy:
   # from the approach point re-positioned by what was learnt, at most twice, never beyond Table 3.1's X, Y and
   # Z-turn tolerances (docs/design.md, Recovery).
   retries: 2
+  # Fingers that stopped wider than a seated lug gives (a wedge or ridge held on a face or flank by friction, the
+  # arm already complied toward the lug) are opened and closed again from there, at most twice, before a retry.
+  recloses: 2
 # Named tool poses for `ftgrasp move NAME` (the tool frame S in the base frame): the approach point the twin
 # starts at (drivers.arm.options.start_xyz, the tool pointing down), and 50 mm above it.
 poses:

@@ -141,6 +141,11 @@ def _approach(ok: bool, reason: str, wrench: list[float], **evidence: Any) -> St
     # a held contact that slid, 40 mm out along +Y (τx = ry·fz): toward +Y
     ([StepResult("open", True, "open"),
       _approach(False, "contact, then the hold did not settle: ...", [0.0, 0.0, -10.0, -0.4, 0.0, 0.0])], (0.0, 3.0)),
+    # relieved along the approach but still pressed sideways (a finger against the lug's side): along the force
+    ([StepResult("open", True, "open"), _approach(True, "contact", [0.0, 0.0, -10.0, 0, 0, 0]),
+      StepResult("relieve", False, "no relief: ... still 23.3 N sideways ...",
+                 {"backdrive_reason": "relieved", "lateral_force": 23.3, "wrench": [0.0, -23.3, -1.0, 0, 0, 0]})],
+     (0.0, -3.0)),
 ])
 def test_each_explained_failure_moves_the_approach_point_its_way(steps: list[StepResult],
                                                                  move_mm: tuple[float, float]) -> None:
@@ -168,3 +173,23 @@ def test_the_close_that_moved_the_tool_is_followed_and_the_unexplained_are_not()
     assert _diagnose(_session(), near_axis, None) is None  # 5 mm off the axis: no finger's edge
     levelled = [StepResult("open", True, "open"), StepResult("check contact", False, "beyond rx", {"rx_deg": 12.0})]
     assert _diagnose(_session(), levelled, None) is None  # beyond the design's bound: never retried
+
+
+@pytest.mark.long
+def test_fingers_held_off_the_seat_by_friction_are_closed_again_and_seat(tmp_path: Path) -> None:
+    """A corner at 0.6 × every bound (dx, dy, dz, rx, ry +, rz −; sensor seed 18) where the first close stops with
+    the fingers 58.9 mm apart, a wedge or ridge held on the lug's face by friction (μ 0.4) with the arm already
+    complied 9.7 mm toward the lug, too far for a retry within Table 3.1's X bound: opened and closed again from
+    there (strategy.recloses), it seats against the twin's true seat."""
+    error = {"dx": 0.6 * 0.37 * INCH, "dy": -0.6 * 0.34 * INCH, "dz": 0.6 * 0.25 * INCH,
+             "rx": 0.6 * math.radians(11.1), "ry": 0.6 * math.radians(6.3), "rz": -0.6 * math.radians(8.6)}
+    steps, summary = _grasp(tmp_path, error=error, seed=18)
+    names = [s.step for s in steps]
+    assert "open to close again" in names
+    first = steps[names.index("verify")]
+    assert not first.ok and first.evidence["opening_mm"] > 50.0  # strategy.opening_window's top
+    assert summary["ok"] and names[-1] == "verify" and steps[-1].ok
+    seat = summary["seat_error"]
+    assert seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG
+    _, without = _grasp(tmp_path / "without", "strategy.recloses=0", "strategy.retries=0", error=error, seed=18)
+    assert not without["ok"]

@@ -433,14 +433,28 @@ def _attempt(session: Session) -> tuple[list[StepResult], np.ndarray | None]:
         if not unloaded.ok:
             return steps, None
     contact = measured_tool(session)
-    closed = inward(session)
-    steps.append(closed)
-    if not closed.ok:
-        steps.append(verify(session, closed, contact))
-        return steps, contact
-    centred = center(session)
-    steps += [centred, verify(session, centred, contact)]
+    for reclose in range(1 + session.profile.strategy.recloses):
+        if reclose:  # the fingers stopped short of the seat, held by friction where the arm has complied to
+            opened = wait_gripper(session, GripperCommand.OPEN, "open to close again")
+            steps.append(opened)
+            if not opened.ok:
+                return steps, contact
+        closed = inward(session)
+        steps.append(closed)
+        if not closed.ok:
+            steps.append(verify(session, closed, contact))
+        else:
+            centred = center(session)
+            steps += [centred, verify(session, centred, contact)]
+        if steps[-1].ok or not _jammed(session):
+            break
     return steps, contact
+
+
+def _jammed(session: Session) -> bool:
+    """Whether the fingers stopped wider than a seated lug gives (a wedge or ridge held on a face or flank)."""
+    g = session.gripper.read() if session.gripper is not None else None
+    return g is not None and g.opening is not None and g.opening > session.profile.strategy.opening_window[1]
 
 
 #: A close that moved the tool less than this (m) sideways says nothing about where the lug is.
@@ -455,14 +469,18 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         return None
     s = session.profile.strategy
     start_R = session.tool_start[:3, :3]
-    if failed.step == "approach" and failed.evidence.get("failure") == "lateral":
+    met_sideways = failed.step == "approach" and failed.evidence.get("failure") == "lateral"
+    # relieved along the approach but still pressed sideways: a finger against the lug's side, as on the approach
+    pressed_sideways = failed.step == "relieve" and failed.evidence.get("backdrive_reason") == "relieved"
+    if met_sideways or pressed_sideways:
         w = np.asarray(failed.evidence.get("wrench", [0.0] * 6), dtype=float)
         side = start_R.T @ (measured_tool(session)[:3, :3] @ np.array([w[0], w[1], 0.0]))
         norm = float(np.hypot(side[0], side[1]))
         if norm <= 0.0:
             return None
         move = np.array([side[0] / norm * s.retry_shift, side[1] / norm * s.retry_shift, 0.0])
-        return (f"a wedge met the lug sideways ({norm:.1f} N): the approach point moves {s.retry_shift * 1e3:.1f} mm "
+        what = "met the lug sideways" if met_sideways else "still pressed the lug sideways once relieved"
+        return (f"a wedge {what} ({norm:.1f} N): the approach point moves {s.retry_shift * 1e3:.1f} mm "
                 "along the side force", move)
     sliding = failed.step == "approach" and failed.reason.startswith("contact, then the hold did not settle")
     early = failed.step == "check height" and steps[1].step == "approach" and steps[1].ok
