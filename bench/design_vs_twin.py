@@ -27,10 +27,12 @@ Three comparisons, one JSON object:
                                    [--pairs dx:rz,dz:ry --grid 7 --span 1.3 | --capture capture.json]
                                    [--checks] [--workers 1]
 
-Measured on 1 worker (7-step bisection, 7 x 7 grids at ± 1.3 x, about 8 min in all): ``tolerance_error_pct_max``
-23.7 (case V, ry: 6.21° computed, 5.02° measured; `ftgrasp.design`'s doc says why); ``capture_agreement`` 0.912
-over 147 points: dx:rz 0.980, dy:rz 0.980, dz:ry 0.776 (the twin seats 8 points outside the polygon, where a turn
-about Y lets the first wedge in and the Z feedback draws the tool after it, and misses 3 inside it).
+Measured on 2 workers (7-step bisection judged at the fingers' first stop, 7 x 7 grids at ± 1.3 x for dx:rz,
+dy:rz and dz:ry, the checks; 5 min in all): ``tolerance_error_pct_max`` 10.97 (case VI, rz: 8.97° computed, 10.08°
+measured: the arm gives way about Z while the fingers close, which the rigid model does not; ry 6.21° against
+6.79°, 8.6 %); ``capture_agreement`` 0.912 over 147 points: dx:rz 0.980, dy:rz 0.898, dz:ry 0.857 (the twin seats
+points outside the polygon, where a turn about Y lets the first wedge in and the Z feedback draws the tool after
+it); ``closure_disagreements`` 12, ``slip_disagreements`` 0.
 """
 
 from __future__ import annotations

@@ -15,8 +15,8 @@ ends, and every ridge's between the notch's. The first stop, not the end of the 
 where the geometry decides: past it, a lug turned about Y (which the levelling of the real sequence takes out, and
 which the arm here does not give way to) leaves the near wedge low on its groove's lower flank and the far one
 high on its upper flank, and the Z force feedback walks the tool up by the residual (about 25 N, 5-6 mm over
-15-20 s) until the near wedge is centred and the far one out of its groove: judged at rest, about Y came out at
-5.0° against 6.2° at the first stop; on the other five axes the two agree to a bisection step.
+15-20 s) until the near wedge is centred and the far one out of its groove, which judged at rest takes about a
+fifth off the tolerance about Y; on the other five axes the two agree to a bisection step.
 Then the center step (all six axes) removes the remaining error, and each trial
 also reports whether the tool ended seated, within 0.5 mm and 0.5° of the true seat with the opening in
 ``strategy.opening_window``: the full law can seat beyond the features' reach (a lug turned about Y, whose
@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -73,6 +74,13 @@ THESIS_5_4 = "[true, true, true, false, false, true]"
 LANDED = 20.0
 #: A wedge or ridge whose apex is within this (m) of the lug's face line has reached it.
 REACHED = 0.0005
+#: When a trial judges engagement (``--judge``; the environment carries it to the sweep's workers): ``first-stop``
+#: (the default, see the module doc), ``first-reach`` (each feature as its apex arrived at its face) or ``rest``
+#: (the end of the inward motion). Measured on the shipped design, 7 steps: first-stop dz 6.350 mm, ry 6.79°, rz
+#: 10.08°; first-reach dz 0.60 mm (+: a ridge end arrives outside its notch before the clamp has pushed it in), ry
+#: 5.41°, rz 8.87°; rest ry 5.32-6.20° (with the trials' noise seeds of a six-case and a one-case run), rz 9.27°;
+#: the other axes within a bisection step of first-stop.
+JUDGE_ENV = "FTGRASP_TOLERANCE_JUDGE"
 
 
 def features_engaged(world: Any) -> dict[str, Any]:
@@ -84,23 +92,50 @@ def features_engaged(world: Any) -> dict[str, Any]:
     |y| < n. Inside a mouth the flanks, larger by the fit, hold the apex where the clamp has pushed it. ``margin_mm``
     is the smallest slack: negative when a feature missed (−1000 when one has not reached its face).
     """
+    slack = [value if reached else -1.0 for reached, value in feature_slack(world)]
+    margin = min(slack)
+    return {"engaged": bool(margin > 0.0), "margin_mm": round(margin * 1e3, 3)}
+
+
+def feature_slack(world: Any) -> list[tuple[bool, float]]:
+    """Per wedge end and ridge end (each finger's, 8 in all): whether its apex has reached its lug face, and its
+    slack in its mouth (m, negative outside it): `features_engaged`'s terms."""
     o = world.scene.lug
     L_inv = spatial.inverse(world.scene.pose)
     a, h, n, zc = o.half_width, o.groove_half_height, o.notch_half_width, -o.groove_depth_z
     zw = o.seat_gap + o.groove_depth_z  # the wedge's line in S's z
     z0, z1 = o.seat_gap + 0.001, o.seat_gap + o.groove_depth_z - 2.0 * h - 0.0005  # the ridge's ends
     wedge, ridge = h + o.fit, n + o.fit
-    slack = []
+    out: list[tuple[bool, float]] = []
     for link in puma_urdf.FINGER_LINKS:
         T = L_inv @ world.link_pose(link)
         for y in (-0.5 * o.finger_width, 0.5 * o.finger_width):
             x_l, _, z_l = (T @ np.array([-wedge, y, zw, 1.0]))[:3]
-            slack.append(h - abs(z_l - zc) if abs(x_l) < a + REACHED else -1.0)
+            out.append((bool(abs(x_l) < a + REACHED), float(h - abs(z_l - zc))))
         for z in (z0, z1):
             x_l, y_l, _ = (T @ np.array([-ridge, 0.0, z, 1.0]))[:3]
-            slack.append(n - abs(y_l) if abs(x_l) < a + REACHED else -1.0)
-    margin = min(slack)
-    return {"engaged": bool(margin > 0.0), "margin_mm": round(margin * 1e3, 3)}
+            out.append((bool(abs(x_l) < a + REACHED), float(n - abs(y_l))))
+    return out
+
+
+def first_reach(world: Any) -> tuple[Any, dict[str, Any]]:
+    """An ``on_sample`` watcher for the inward motion and what it found: each feature's slack at the tick its
+    apex first reached its lug face, the design's own criterion (the tool as it was when each apex arrived);
+    ``engagement`` once every feature has arrived (None while one has not)."""
+    state: dict[str, Any] = {"slack": {}, "engagement": None}
+
+    def watch(raw: Any, flange: Any) -> None:
+        if state["engagement"] is not None:
+            return
+        first = state["slack"]
+        for i, (reached, value) in enumerate(feature_slack(world)):
+            if reached and i not in first:
+                first[i] = value
+        if len(first) == 8:
+            margin = min(first.values())
+            state["engagement"] = {"engaged": bool(margin > 0.0), "margin_mm": round(margin * 1e3, 3)}
+
+    return watch, state
 
 
 def _wedge_on_the_lug(world: Any, link: int) -> bool:
@@ -160,10 +195,18 @@ def capture(profile: Any, out: str) -> dict[str, Any]:
                 return {"ok": False, "failed_step": "pre-grasp move",
                         "reason": f"fingers landed on the lug ({peak[0]:.0f} N)"}
             world = session.context.shared["twin.world"]
-            watch, stop = first_stop(world, profile.motions.grasp.stopped_speed * profile.loop.period)
-            closed = inward(session, on_sample=watch)
+            watch_stop, stop = first_stop(world, profile.motions.grasp.stopped_speed * profile.loop.period)
+            watch_reach, reach = first_reach(world)
+
+            def watch_both(raw: Any, flange: Any) -> None:
+                watch_stop(raw, flange)
+                watch_reach(raw, flange)
+
+            closed = inward(session, on_sample=watch_both)
             at_rest = features_engaged(world)
-            engagement = stop["engagement"] or at_rest
+            judge = os.environ.get(JUDGE_ENV, "first-stop")
+            judged = reach if judge == "first-reach" else stop if judge == "first-stop" else {"engagement": None}
+            engagement = judged["engagement"] or at_rest
             centred = center(session) if closed.ok else closed
             seat = seat_error(session)
             g = session.gripper.read() if session.gripper is not None else None
@@ -172,12 +215,14 @@ def capture(profile: Any, out: str) -> dict[str, Any]:
     assert seat is not None
     opening = g.opening if g is not None else None
     lo, hi = s.opening_window
-    engaged = engagement["engaged"] and (closed.ok or stop["engagement"] is not None)
+    engaged = engagement["engaged"] and (closed.ok or judged["engagement"] is not None)
     seated = (seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG and opening is not None
               and lo <= opening <= hi)
     return {"ok": bool(engaged), "failed_step": None if engaged else "inward finger motion",
-            "reason": f"{'seated' if seated else 'not seated'}; margin {engagement['margin_mm']} mm at the "
-                      f"first stop, {at_rest['margin_mm']} mm at rest; inward: {closed.reason}; "
+            "reason": f"{'seated' if seated else 'not seated'}; margin {engagement['margin_mm']} mm as judged, "
+                      f"{(reach['engagement'] or {}).get('margin_mm')} mm as each apex arrived, "
+                      f"{(stop['engagement'] or {}).get('margin_mm')} mm at the first stop, "
+                      f"{at_rest['margin_mm']} mm at rest; inward: {closed.reason}; "
                       f"center: {centred.reason}",
             "seat_position_mm": seat["position_mm"], "seat_rotation_deg": seat["rotation_deg"]}
 
@@ -191,7 +236,10 @@ def main() -> None:
     ap.add_argument("--scheduler", default=None, help="an existing Dask cluster (tcp://HOST:8786)")
     ap.add_argument("--out", default=None, help="keep the sweep's folder here")
     ap.add_argument("--verbose", action="store_true", help="include every trial")
+    ap.add_argument("--judge", choices=("first-stop", "first-reach", "rest"), default="first-stop",
+                    help="when engagement is judged (see JUDGE_ENV)")
     args = ap.parse_args()
+    os.environ[JUDGE_ENV] = args.judge  # the sweep's local workers inherit it
     wanted = [c for c in CASES if c[0] in set(args.cases.split(","))]
     spec = {"name": "twin-tolerance", "command": "grasp", "trial": "twin_tolerance:capture", "seed": args.seed,
             "set": ["drivers.ft.options.scene.lug.colliding_feet=false", f"motions.grasp.select={THESIS_5_4}"],
