@@ -175,30 +175,6 @@ def test_start_pose_points_the_tool_down_at_start_xyz(cell: Cell) -> None:
     assert q is not None and abs(q[4]) > math.radians(40)  # well clear of the wrist singularity
 
 
-def test_a_pre_step_hook_is_not_called_before_its_idle_until(cell: Cell) -> None:
-    """The world's scheduling of its pre-step hooks: one that says it has nothing to do for 4 steps after each
-    call is called every 5th step of a 28 ms advance, and the physics still takes its 28 steps of 1 ms."""
-    world = cell.world
-    calls: list[int] = []
-
-    class Every5:
-        idle_until = 0
-
-        def __call__(self) -> None:
-            calls.append(world.hook_steps)
-            self.idle_until = world.hook_steps + 5
-
-    hook = Every5()
-    world.pre_step.append(hook)
-    try:
-        h0, s0 = world.hook_steps, world.steps
-        world.advance(0.028)
-    finally:
-        world.pre_step.remove(hook)
-    assert calls == list(range(h0, h0 + 28, 5))
-    assert world.steps == s0 + 28 and world.hook_steps == h0 + 28
-
-
 # --- the wrist sensor --------------------------------------------------------------------------------------------
 
 ORIENTATIONS = {

@@ -114,7 +114,7 @@ class TwinPhysics:
             def hook() -> None:
                 self.gripper.step(TIME_STEP, w.time + TIME_STEP)
         else:
-            self._jaws = JawDrive(self.gripper, w.jaws, lambda: w.time, lambda: w.hook_steps)
+            self._jaws = JawDrive(self.gripper, w.jaws, lambda: w.time)
             hook = self._jaws
         w.pre_step.append(hook)
         self.q_start = np.asarray(w.q_start, dtype=float).copy()

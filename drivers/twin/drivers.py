@@ -257,7 +257,7 @@ class TwinGripper(_TwinDriver, Gripper):
         if world.jaws is None:
             self._hook = lambda: self.model.step(TIME_STEP, world.time + TIME_STEP)
         else:
-            self._jaws = JawDrive(self.model, world.jaws, lambda: world.time, lambda: world.hook_steps)
+            self._jaws = JawDrive(self.model, world.jaws, lambda: world.time)
             self._hook = self._jaws
         world.pre_step.append(self._hook)
 

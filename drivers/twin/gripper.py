@@ -335,26 +335,23 @@ class JawDrive:
     by that many steps at once), or at once when the valve is switched (`wake`).
     """
 
-    def __init__(self, model: PneumaticGripperModel, jaws: Jaws, clock: Callable[[], float],
-                 steps: Callable[[], int] | None = None) -> None:
+    def __init__(self, model: PneumaticGripperModel, jaws: Jaws, clock: Callable[[], float]) -> None:
         self.model, self.jaws, self.clock = model, jaws, clock
-        #: The world's step count (``TwinWorld.hook_steps``) before which there is nothing to do: the world does not
-        #: call the hook until then (`TwinWorld.advance`); a call before it does nothing.
-        self.idle_until = 0
-        self._steps = steps if steps is not None else (lambda: round(clock() / TIME_STEP))
-        self._looked = self._steps()  # the step count at the last look, where the model was advanced to
+        self._rest = 0  # physics steps left before a jaw at rest is looked at again
+        self._rested = 0  # the length of the rest that is under way (steps)
+        self._woken = False
         model.opening = jaws.opening()
 
     def wake(self) -> None:
-        """The valve was switched (or the supply lost): look at the jaws before the next step."""
-        self.idle_until = 0
+        """The valve was switched: look at the jaws before the next step."""
+        self._woken = True
 
     def __call__(self) -> None:
-        count = self._steps()
-        if count < self.idle_until:
+        if self._rest > 0 and not self._woken:
+            self._rest -= 1
             return
-        dt = TIME_STEP * (count + 1 - self._looked)  # the model advanced over the steps since the last look
-        self._looked = count + 1
+        self._woken = False
+        dt = TIME_STEP * (1 + self._rested)
         model, clock = self.model, self.clock
         now = clock() + TIME_STEP
         held = self.jaws.drive(lambda opening: _per_jaw(model.drive(dt, now, opening)))
@@ -364,4 +361,4 @@ class JawDrive:
             loss = model.options.pressure_loss_at
             if model.supply_ok and loss is not None:  # looked at again on the step the loss is due
                 rest = max(0, min(rest, math.ceil((loss - now) / TIME_STEP - 1e-9) - 1))
-        self.idle_until = count + 1 + rest
+        self._rest = self._rested = rest

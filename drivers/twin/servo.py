@@ -26,7 +26,7 @@ FF_SCALE = 0.9
 
 class ArmServo:
     """The six joint position servos: PyBullet ``POSITION_CONTROL`` (the PD part), gravity feed-forward and a
-    slow integral term, with the PUMA's torque limits. The world calls `before_step` before a physics step with work;
+    slow integral term, with the PUMA's torque limits. The world calls `before_step` before every physics step;
     ``held`` gives the positions of the robot's further joints (the lug scene's fingers) where M(q) and g(q) are
     evaluated.
 
@@ -79,22 +79,9 @@ class ArmServo:
     RETUNE = 0.005
 
     def __init__(self, p: Any, client: int, robot: int, options: TwinArmOptions, q0: Array,
-                 held: Callable[[], tuple[float, ...]] | None = None, steps: Callable[[], int] | None = None) -> None:
+                 held: Callable[[], tuple[float, ...]] | None = None) -> None:
         self.p, self.client, self.robot = p, client, robot
         self.held = held
-        # The world's physics step count (``TwinWorld.hook_steps``): the ramp and the integral's updates are timed
-        # on it, so the world may leave the hook uncalled until ``idle_until`` (a call before it does nothing).
-        self._counter: list[int] | None = None
-        if steps is None:
-            taken = [0]
-
-            def counted() -> int:
-                return taken[0]
-
-            self._counter = taken
-            steps = counted
-        self._now = steps
-        self.idle_until = 0
         self.omega = 2.0 * math.pi * options.servo_frequency
         self.zeta = options.servo_damping
         self.ki = 2.0 * math.pi * options.servo_integral_frequency * TIME_STEP  # per step
@@ -108,8 +95,9 @@ class ArmServo:
         self._integral = [0.0] * 6  # the integral term (rad); while a ramp runs, its value at the ramp's start
         self._zspan = [0.0] * 6  # its change over the ramp under way (rad)
         self._motor_z = list(self._integral)  # the integral on the motors
-        self._t0 = steps()  # the step count at the last command
-        self._ramp_steps = 0  # its ramp's length (steps): none yet
+        self._ramp = 0  # physics steps taken since the last command
+        self._ramp_steps = 1
+        self._block = 0  # steps left of the current block of the ramp (`RAMP_BLOCK`)
         self._block_steps = self.RAMP_BLOCK
         self._motor_ref = list(self._target)  # the reference on the motors
         self._joints = list(puma_urdf.ARM_JOINTS)
@@ -118,7 +106,7 @@ class ArmServo:
         self._kd = [0.0] * 6
         self._feedforward = [0.0] * 6
         self._tuned: list[float] | None = None  # the joints (and fingers) M and g were last evaluated at
-        self._z_mark = steps()  # the step count at the integral's last update
+        self._count = 0  # physics steps since the integral's last update
         self._tune(self._target)
 
     @property
@@ -126,50 +114,40 @@ class ArmServo:
         """The last commanded joint vector (rad)."""
         return np.array(self._target)
 
-    def _integral_now(self, done: int) -> list[float]:
-        """The integral term after ``done`` steps of the ramp under way (rad)."""
-        z, dz, n = self._integral, self._zspan, self._ramp_steps
-        if done >= n:
-            return [z[j] + dz[j] for j in range(6)]
-        s = done / n
-        return [z[j] + s * dz[j] for j in range(6)]
-
     def command(self, q: Array, steps: int) -> None:
         """Move to joint vector ``q`` (rad) over the next ``steps`` physics steps (ramped, or at once)."""
-        now = self._now()
-        done = now - self._t0
-        if done < self._ramp_steps:  # from where the ramp under way is now
-            s = done / self._ramp_steps
-            a, span = self._from, self._span
+        z = self._integral
+        if self._ramp < self._ramp_steps:  # from where the ramp under way is now
+            s = self._ramp / self._ramp_steps
+            a, span, dz = self._from, self._span, self._zspan
             self._reference = [a[j] + s * span[j] for j in range(6)]
-        z = self._integral = self._integral_now(done)
+            z = self._integral = [z[j] + s * dz[j] for j in range(6)]
         ramp_steps = max(1, steps) if self.interpolate else 1
         znew = z
-        since = now - self._z_mark
-        if since >= self._integral_steps and self.ki * ramp_steps <= self.INTEGRAL_TICK_GAIN:
+        if self._count >= self._integral_steps and self.ki * ramp_steps <= self.INTEGRAL_TICK_GAIN:
             # the integral's update at this command, from the error now, ramped in over the period
             states = self.p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
-            ki, lim, ref = self.ki * since, self.INTEGRAL_LIMIT, self._reference
+            ki, lim, ref = self.ki * self._count, self.INTEGRAL_LIMIT, self._reference
             znew = []
             for j in range(6):
                 v = z[j] + ki * (ref[j] - states[j][0])
                 znew.append(lim if v > lim else -lim if v < -lim else v)
-            self._z_mark = now
+            self._count = 0
         self._zspan = [b - a for a, b in zip(z, znew, strict=True)]
         self._from = list(self._reference)
         self._target = [float(v) for v in q]
         self._span = [b - a for a, b in zip(self._from, self._target, strict=True)]
-        self._t0 = now
+        self._ramp = 0
+        self._block = 0
         self._ramp_steps = ramp_steps
         # a ramp of the integral alone (the target held) is set on the motors every INTEGRAL_STEPS, as it would be
         self._block_steps = self._integral_steps if self._target == self._from else self.RAMP_BLOCK
         if self._target == self._from and znew == z:
-            self._t0 = now - ramp_steps  # held where it is: nothing to ramp
+            self._ramp = self._ramp_steps  # held where it is: nothing to ramp
             if self._motor_ref == self._target:
                 self._motor_ref = self._target
         else:
             self._reference = list(self._target)  # where the ramp ends
-        self.idle_until = 0
         self._tune(self._target)
 
     def _tune(self, q: list[float]) -> None:
@@ -192,29 +170,24 @@ class ArmServo:
         self._kd = [float(v) for v in 2.0 * self.zeta * omega * TIME_STEP]
         self._feedforward = [float(v) for v in FF_SCALE * np.linalg.solve(M, g) / omega**2]
 
-    def __call__(self) -> None:
-        self.before_step()
-
     def before_step(self) -> None:
         """The servos' work before a physics step (the world's ``pre_step`` hook): the ramp's reference every block,
-        the integral every `INTEGRAL_STEPS`; the motors' targets are set again when either changed. Sets
-        ``idle_until``, the step count of the next step with work."""
-        if self._counter is not None:  # no world's count: this servo counts the calls, one a step
-            self._counter[0] += 1
-            now = self._counter[0] - 1
-        else:
-            now = self._now()
-        if now < self.idle_until:
-            return
-        r, steps = now + 1 - self._t0, self._ramp_steps  # this step's place in the ramp (1: its first)
-        ramping = r <= steps
+        the integral every `INTEGRAL_STEPS`; the motors' targets are set again when either changed."""
+        self._count += 1
+        ramp, steps = self._ramp, self._ramp_steps
+        if ramp >= steps and self._count < self._integral_steps and self._motor_ref is self._target:
+            return  # held, between the integral's updates: the motors keep their targets
         moved = False
+        ramping = ramp < steps
         if ramping:
-            bs = self._block_steps
-            if (r - 1) % bs == 0:  # a new block of up to bs steps: the mean of its steps' references (and integrals)
-                n = min(bs, steps - r + 1)
+            self._ramp = ramp = ramp + 1
+            if self._block > 0:
+                self._block -= 1
+            else:  # a new block of up to RAMP_BLOCK steps: the mean of its steps' references (and integrals)
+                n = min(self._block_steps, steps - ramp + 1)
+                self._block = n - 1
                 a, span, z, dz = self._from, self._span, self._integral, self._zspan
-                s = 1.0 if n == 1 and r == steps else (r + 0.5 * (n - 1)) / steps
+                s = 1.0 if n == 1 and ramp == steps else (ramp + 0.5 * (n - 1)) / steps
                 if s == 1.0:  # a block of the last step alone: the target itself
                     self._motor_ref = list(self._target)
                     self._motor_z = [z[j] + dz[j] for j in range(6)]
@@ -224,30 +197,26 @@ class ArmServo:
                     self._motor_z = [z[0] + s * dz[0], z[1] + s * dz[1], z[2] + s * dz[2],
                                      z[3] + s * dz[3], z[4] + s * dz[4], z[5] + s * dz[5]]
                 moved = True
-            # the next block's first step, or the first after the ramp
-            self.idle_until = min(self._t0 + r - ((r - 1) % bs) + bs - 1, self._t0 + steps)
+            if ramp == steps:  # the ramp's end: the integral where it ramped to
+                z, dz = self._integral, self._zspan
+                self._integral = [z[j] + dz[j] for j in range(6)]
+                self._zspan = [0.0] * 6
         elif self._motor_ref is not self._target:  # the ramp's last block ended: the target itself
             self._motor_ref = self._target
-            self._motor_z = self._integral = self._integral_now(steps)
-            self._zspan = [0.0] * 6
+            self._motor_z = list(self._integral)
             moved = True
         ref = self._motor_ref
         p = self.p
-        if not ramping:
-            since = now + 1 - self._z_mark
-            if since >= self._integral_steps:  # no commands coming: the integral per step
-                integral = self._integral = self._integral_now(steps)
-                self._zspan = [0.0] * 6
-                states = p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
-                ki, lim, exact = self.ki * since, self.INTEGRAL_LIMIT, self._target
-                for j in range(6):
-                    z = integral[j] + ki * (exact[j] - states[j][0])
-                    integral[j] = lim if z > lim else -lim if z < -lim else z
-                self._z_mark = now + 1
-                self._motor_z = list(integral)
-                moved = True
-            self.idle_until = self._z_mark + self._integral_steps - 1
-        if not moved:
+        if not ramping and self._count >= self._integral_steps:  # no commands coming: the integral per step
+            integral = self._integral
+            states = p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
+            ki, lim, exact = self.ki * self._count, self.INTEGRAL_LIMIT, self._target
+            for j in range(6):
+                z = integral[j] + ki * (exact[j] - states[j][0])
+                integral[j] = lim if z > lim else -lim if z < -lim else z
+            self._count = 0
+            self._motor_z = list(integral)
+        elif not moved:
             return  # the motors keep their targets
         ff, iz = self._feedforward, self._motor_z
         motor = [ref[0] + ff[0] + iz[0], ref[1] + ff[1] + iz[1], ref[2] + ff[2] + iz[2],

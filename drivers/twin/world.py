@@ -231,8 +231,6 @@ class TwinWorld:
         self.seq = 0
         self.last_advance_steps = 0  # physics steps of the latest advance: one control period
         self._steps = 0
-        #: Physics steps taken, the settling run's included: what the pre-step hooks time themselves on.
-        self.hook_steps = 0
         self._pending = 0.0
         self._closed = False
         self._users: set[int] = set()
@@ -318,8 +316,8 @@ class TwinWorld:
     def _servo(self, q: Array) -> ArmServo:
         """New joint servos holding ``q`` (rad), run before every physics step (the fingers held where they are)."""
         held = self.jaws.half_gaps if self.jaws is not None else None
-        servo = ArmServo(self.p, self.client, self.robot, self.arm_options, q, held, lambda: self.hook_steps)
-        self.pre_step.append(servo)  # called as its before_step, and not before its idle_until
+        servo = ArmServo(self.p, self.client, self.robot, self.arm_options, q, held)
+        self.pre_step.append(servo.before_step)
         return servo
 
     def _start_seated(self) -> None:
@@ -335,7 +333,7 @@ class TwinWorld:
         for j, v in zip(puma_urdf.ARM_JOINTS, q, strict=True):
             p.resetJointState(self.robot, j, float(v), 0.0, physicsClientId=cid)
         self.jaws.seat()  # held where they are until the gripper driver presses them on the lug
-        self.pre_step.remove(self.servo)
+        self.pre_step.remove(self.servo.before_step)
         self.q_start = q
         self.servo = self._servo(q)
         self._settle()
@@ -346,7 +344,6 @@ class TwinWorld:
             for hook in self.pre_step:
                 hook()
             self.p.stepSimulation(physicsClientId=self.client)
-            self.hook_steps += 1
         if self._payload is not None:
             self._payload.forget()  # the settling steps do not count as steps
 
@@ -382,35 +379,11 @@ class TwinWorld:
         pre, post, timers, payload = self.pre_step, self.post_step, self._timers, self._payload
         at_end = self.truth_at_end
         end = self._steps + n
-        # A pre-step hook with an ``idle_until`` (a step count of ``hook_steps``) is not called before it; between
-        # the steps where a hook, a timer, a per-step reader or a velocity record has work, the physics steps run
-        # back to back.
-        offset = self.hook_steps - self._steps
-        s = self._steps
-        while s < end:
-            h = s + offset
-            stop = end
+        for _ in range(n):
             for hook in pre:
-                until = getattr(hook, "idle_until", None)
-                if until is None:
-                    hook()
-                    stop = s + 1
-                    continue
-                if until <= h:
-                    hook()
-                    until = hook.idle_until  # type: ignore[attr-defined]
-                stop = min(stop, max(until - offset, s + 1))
-            if post:
-                stop = s + 1
-            if timers:
-                due = timers[0][0]
-                stop = min(stop, due - 1 if due - 1 > s else max(due, s + 1))
-            if at_end and payload is not None and end - 1 > s:
-                stop = min(stop, end - 1)
-            for _ in range(stop - s):
-                step(physicsClientId=cid)
-            self.hook_steps += stop - s
-            self._steps = s = stop
+                hook()
+            step(physicsClientId=cid)
+            self._steps = s = self._steps + 1
             for hook in post:
                 hook()
             while timers and timers[0][0] <= s:
