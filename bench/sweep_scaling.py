@@ -3,11 +3,12 @@
 The same ``--trials`` trials (a ``uniform`` design within ± 0.5 × Table 3.1, each a whole ``--command`` on the twin
 profile) run twice on a local Dask cluster, first with one worker process, then with two, each into a folder of
 its own. Throughput is trials per minute of wall time from the sweep's start (cluster start-up included) to its
-last row. The distributed path's overhead per trial is what the wall time holds beyond the trials' own:
+last row (16 trials by default: with 3 s grasps, 8 left a worker idle at the end for a tenth of the run). The
+distributed path's overhead per trial is what the wall time holds beyond the trials' own:
 (wall × workers − Σ trial wall) / trials, against the mean trial's wall time (the cluster's start, the scheduling,
 the rows' transfer and writes, a worker idle at the end).
 
-    python bench/sweep_scaling.py [--trials 8] [--command grasp]
+    python bench/sweep_scaling.py [--trials 16] [--command grasp]
 
 Prints one JSON object: per worker count the wall time, throughput and overhead; ``speedup_2_vs_1`` and
 ``overhead_fraction_2`` (the targets: at least 1.7 and at most 0.10).
@@ -44,7 +45,7 @@ def one(spec: dict[str, Any], workers: int) -> dict[str, Any]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trials", type=int, default=8)
+    ap.add_argument("--trials", type=int, default=16)
     ap.add_argument("--command", default="grasp", choices=["grasp", "level", "approach"])
     args = ap.parse_args()
     spec = {"name": "scaling", "command": args.command,
