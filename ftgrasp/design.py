@@ -33,16 +33,15 @@ What is computed, and the model behind each:
   (``formula``): Δx = clearance, Δy = n, Δz = h, Δθx = asin(2h / w_f), Δθy = asin(h / a), Δθz = atan(n / a)
   (a the lug's half-width, w_f the finger width); the exact values differ from them by the pivot's offset (the
   rotations are about the top's centre, not the groove line). The tool is held still until each apex reaches its
-  face: what the fingers' geometry allows, not what a controller then does with the contacts. About Y the twin's
-  ``bench/twin_tolerance.py`` takes less (5.0° against 6.2°) for a reason outside this model: it closes from the
-  pre-grasp pose without levelling and without yielding about Y, and judges the features once the fingers have come
-  to rest. Turned by ry about the top's centre, one groove stands 2d·sin ry further out along the closing
-  direction than the other (d the grooves' depth below the top), so its wedge meets it first; the two wedges then
-  jam on opposite flanks with a couple about Y the arm does not turn to, and over the inward step (17 s at 5.5°)
-  the Z force feedback walks the tool along its Z until the near wedge is centred, which carries the far one
-  2a·tan ry above its groove (10.9 mm at 5.5°; 2a·tan ry = 10.97). When the far apex reached its face it was
-  inside the mouth (0.4 mm of rise). With the levelling of the whole grasp the twin seated at 5.5°; with the
-  bench's procedure yielding about all six axes it seated at 5.5°, ±6.0° and 6.4°.
+  face: what the fingers' geometry allows, not what a controller then does with the contacts. The twin's
+  ``bench/twin_tolerance.py`` closes from the pre-grasp pose without levelling, the arm giving way on X, Y, Z and
+  about Z, and judges the features when the fingers first stop: about Z it takes more (10.1° against 9.0°), the
+  arm turning with the first contacts, which this model holds still. Judged at the end of the inward step instead,
+  about Y can take less: turned by ry about the top's centre, one groove stands 2d·sin ry further out along the
+  closing direction than the other (d the grooves' depth below the top), so its wedge meets it first; the two
+  wedges then jam on opposite flanks with a couple about Y the arm does not turn to, and the Z force feedback walks
+  the tool along its Z until the near wedge is centred, which carries the far one 2a·tan ry above its groove
+  (10.9 mm at 5.5°). With the levelling of the whole grasp the twin seated at 5.5°.
 - `capture`: for a pair of axes, the region of the pair's plane where all features still engage, as a polygon:
   the boundary is found along 48 rays from the origin, so the region is taken to be star-shaped about it.
 - `closure`: the seated contacts, each flank-on-flank contact a line along the flank's middle (where a uniform
