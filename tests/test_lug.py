@@ -357,3 +357,55 @@ def test_the_strategy_must_believe_the_lug_the_twin_builds() -> None:
                                                            "drivers.ft.options.scene.name=pin"])) == []
     options = {"ft": TwinSensorOptions()}
     assert TwinForceTorqueSensor.profile_problems(load_profile("twin"), options) == []
+
+
+# --- the jaws at rest, woken mid-rest ----------------------------------------------------------------------------
+def _cylinder_after(event: str, into: int, rest: str) -> tuple[float, float, bool]:
+    """The cylinder model's (speed, force) one step after ``event`` (``close`` or ``loss``) ``into`` steps into a
+    rest of the jaws locked on their stop, and whether the gripper then reads the supply lost."""
+    from drivers.twin.drivers import TwinArm, TwinGripper
+    from ftgrasp.hal import DriverContext
+
+    context = DriverContext()
+    ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options.model_validate({"scene": {"name": "lug"}}), context)
+    arm = TwinArm(None, context)
+    gripper = TwinGripper(TwinGripper.Options.model_validate({"rest": rest}), context)
+    drivers = (ft, arm, gripper)
+    try:
+        for d in drivers:
+            d.configure()
+        for d in drivers:
+            d.activate()
+        world, model = arm.world, gripper.model
+        world.advance(0.056)  # two whole rests of 28 ms
+        world.advance(0.001 * into)
+        if event == "close":
+            gripper.write(GripperCommand.CLOSE)
+        else:
+            gripper.lose_pressure()
+        world.advance(0.001)
+        return model.speed, model.force, not gripper.read().pressure_ok
+    finally:
+        for d in reversed(drivers):
+            d.close()
+
+
+@pytest.mark.parametrize("into", [1, 13, 26])
+@pytest.mark.parametrize(("event", "rest"), [("close", "open"), ("loss", "closed")])
+def test_the_cylinder_woken_mid_rest_is_the_cylinder_looked_at_every_step(
+        into: int, event: str, rest: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Jaws locked on a stop are looked at every 28 ms, an optimisation the physics must not see: a valve switched
+    or a supply lost ``into`` steps into such a rest leaves the cylinder's flow speed and force, one step later,
+    as a cylinder looked at every step has them (the flow's first-order lag and the pressure's decay run from the
+    event, not from the rest's start)."""
+    from drivers.twin import gripper as jaws
+
+    rested = _cylinder_after(event, into, rest)
+    monkeypatch.setattr(jaws, "LOCKED_REST_STEPS", 0)
+    monkeypatch.setattr(jaws, "REST_STEPS", 0)
+    every_step = _cylinder_after(event, into, rest)
+    assert rested[0] == pytest.approx(every_step[0], rel=1e-9, abs=1e-12)
+    assert rested[1] == pytest.approx(every_step[1], rel=1e-9)
+    assert rested[2] == every_step[2] == (event == "loss")
+    if event == "loss":  # p·A (5 bar × π (20 mm)² / 4 = 157.08 N) one 1 ms step into its decay, τ the flow lag
+        assert rested[1] == pytest.approx(5e5 * math.pi * 0.020**2 / 4 * math.exp(-0.001 / 0.02), rel=1e-9)

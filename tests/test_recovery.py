@@ -185,7 +185,8 @@ def test_fingers_held_off_the_seat_by_friction_are_closed_again_and_seat(tmp_pat
              "rx": 0.6 * math.radians(11.1), "ry": 0.6 * math.radians(6.3), "rz": -0.6 * math.radians(8.6)}
     steps, summary = _grasp(tmp_path, error=error, seed=18)
     names = [s.step for s in steps]
-    assert "open to close again" in names
+    assert "open to close again" in names and "retry" not in names  # seated by the re-close, without a retry
+    assert summary["attempts"] == 1
     first = steps[names.index("verify")]
     assert not first.ok and first.evidence["opening_mm"] > 50.0  # strategy.opening_window's top
     assert summary["ok"] and names[-1] == "verify" and steps[-1].ok

@@ -602,3 +602,41 @@ def test_options_reject_typos() -> None:
         TwinArmOptions.model_validate({"start": (0.6, 0.0, 0.3)})
     with pytest.raises(ValueError):
         TwinSensorOptions.model_validate({"scene": {"error": {"dw": "1 mm"}}})
+
+
+@pytest.mark.parametrize(("integral_hz", "period_ms", "ramp_steps"), [
+    (0.2, 28, 28), (2.0, 28, 28), (0.2, 100, 100), (0.2, 28, 56), (0.2, 2, 2)])
+def test_the_servo_integral_takes_up_a_steady_load_while_commands_stream(
+        integral_hz: float, period_ms: int, ramp_steps: int) -> None:
+    """A steady 30/20/−30 N push on the tool while the same joints are commanded every period (with a 1 µrad
+    nudge): the servos' integral term removes the sag it causes. After 4 s the joints are within 0.05 mrad of the
+    command (0.01 mm at the tool's 0.2 m lever), for an integral updated at the commands (0.2 Hz at 28 ms), per
+    step (2 Hz, whose gain over a period is too large to take at once), over 100 ms periods, with ramps longer than
+    the period (56 steps in 28), and on a 2 ms loop."""
+    context = DriverContext()
+    ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options.model_validate({"scene": {"name": "lug"}}), context)
+    arm = TwinArm(TwinArm.Options.model_validate({"servo_integral_frequency": integral_hz}), context)
+    gripper = TwinGripper(None, context)
+    drivers = (ft, arm, gripper)
+    try:
+        for d in drivers:
+            d.configure()
+        for d in drivers:
+            d.activate()
+        world, servo = arm.world, arm.world.servo
+        p = world.p
+
+        def push() -> None:
+            p.applyExternalForce(world.robot, puma_urdf.TOOL_LINK, [30.0, 20.0, -30.0], [0.0, 0.0, 0.0],
+                                 p.LINK_FRAME, physicsClientId=world.client)
+
+        world.pre_step.append(push)
+        q0 = np.array(servo.target)
+        for k in range(round(4.0 / (period_ms / 1000))):
+            servo.command(q0 + 1e-6 * (k % 2), ramp_steps)
+            world.advance(period_ms / 1000)
+        error = np.abs(np.array(servo.target) - world.joint_positions()).max()
+        assert error < 0.05e-3
+    finally:
+        for d in reversed(drivers):
+            d.close()

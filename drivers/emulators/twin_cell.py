@@ -106,7 +106,6 @@ class TwinPhysics:
         self.sensor: SensorModel = IdealSensorModel()
         if self.sensor_options.model == "testbed":
             self.sensor = TestbedSensorModel(w, self.sensor_options.testbed, self.sensor_options.noise_seed)
-        w.truth_at_end = self.sensor.reads_truth
         self.gripper = PneumaticGripperModel(self.gripper_options)
         self._jaws: JawDrive | None = None
         hook: Callable[[], None]
@@ -220,13 +219,13 @@ class TwinPhysics:
             if kind == "arm":
                 self.world.servo.command(value[0], value[1])
             elif kind == "valve" and value is not self.gripper.valve:
+                if self._jaws is not None:
+                    self._jaws.wake()
                 self.gripper.command(value)
-                if self._jaws is not None:
-                    self._jaws.wake()
             elif kind == "pressure":
-                self.gripper.lose_pressure()
                 if self._jaws is not None:
                     self._jaws.wake()
+                self.gripper.lose_pressure()
         return following
 
     def _step(self, n: int) -> None:

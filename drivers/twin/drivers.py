@@ -166,7 +166,6 @@ class TwinForceTorqueSensor(_TwinDriver, ForceTorqueSensor):
             self.model = TestbedSensorModel(self.world, o.testbed, o.noise_seed)
         elif o.model == "ati":
             self.model = AtiSensorModel(self.world, o.ati, o.noise_seed)
-        self.world.truth_at_end = self.model.reads_truth
 
     @property
     def filter_delay(self) -> float:
@@ -270,9 +269,9 @@ class TwinGripper(_TwinDriver, Gripper):
 
     def lose_pressure(self) -> None:
         """Inject a supply pressure loss now (the ``pressure_loss_at`` option injects one at a set time)."""
-        self.model.lose_pressure()
         if self._jaws is not None:
             self._jaws.wake()
+        self.model.lose_pressure()
 
     def capabilities(self) -> GripperCapabilities:
         """End switches always; the opening readout unless ``opening_readout: false`` (switches only)."""
@@ -290,6 +289,6 @@ class TwinGripper(_TwinDriver, Gripper):
 
     def _write(self, command: GripperCommand) -> None:
         self._commanded = command
-        self.model.command(command)
         if self._jaws is not None:
             self._jaws.wake()
+        self.model.command(command)

@@ -151,6 +151,7 @@ class PneumaticGripperModel:
         self.time = time
         if self.supply_ok and o.pressure_loss_at is not None and time >= o.pressure_loss_at:
             self.lose_pressure()
+            dt = min(dt, max(0.0, time - o.pressure_loss_at))  # the pressure decays from the loss on
         decay = math.exp(-dt / o.flow_lag) if o.flow_lag > 0 else 0.0
         if not self.supply_ok:
             self.cylinder_pressure *= decay
@@ -343,7 +344,12 @@ class JawDrive:
         model.opening = jaws.opening()
 
     def wake(self) -> None:
-        """The valve was switched: look at the jaws before the next step."""
+        """The valve or the supply is about to change: the model brought up to now with the inputs it had, and the
+        jaws looked at before the next step. Call it before changing the model."""
+        elapsed = self._rested - self._rest  # steps since the last look, of a rest cut short
+        if elapsed > 0:
+            self.model.drive(TIME_STEP * elapsed, self.clock(), self.model.opening)
+            self._rested = self._rest
         self._woken = True
 
     def __call__(self) -> None:
@@ -351,7 +357,7 @@ class JawDrive:
             self._rest -= 1
             return
         self._woken = False
-        dt = TIME_STEP * (1 + self._rested)
+        dt = TIME_STEP * (1 + self._rested - self._rest)  # the steps since the last look (a wake cuts a rest short)
         model, clock = self.model, self.clock
         now = clock() + TIME_STEP
         held = self.jaws.drive(lambda opening: _per_jaw(model.drive(dt, now, opening)))

@@ -99,6 +99,7 @@ class ArmServo:
         self._ramp_steps = 1
         self._block = 0  # steps left of the current block of the ramp (`RAMP_BLOCK`)
         self._block_steps = self.RAMP_BLOCK
+        self._tick = False  # the integral updated at each command (`command`)
         self._motor_ref = list(self._target)  # the reference on the motors
         self._joints = list(puma_urdf.ARM_JOINTS)
         self._forces = list(puma_urdf.TORQUE_LIMITS)
@@ -117,20 +118,27 @@ class ArmServo:
     def command(self, q: Array, steps: int) -> None:
         """Move to joint vector ``q`` (rad) over the next ``steps`` physics steps (ramped, or at once)."""
         z = self._integral
+        dz = self._zspan
+        ahead = [z[j] + dz[j] for j in range(6)]  # where the integral's ramp under way goes
         if self._ramp < self._ramp_steps:  # from where the ramp under way is now
             s = self._ramp / self._ramp_steps
-            a, span, dz = self._from, self._span, self._zspan
+            a, span = self._from, self._span
             self._reference = [a[j] + s * span[j] for j in range(6)]
             z = self._integral = [z[j] + s * dz[j] for j in range(6)]
+        else:
+            z = self._integral = ahead
         ramp_steps = max(1, steps) if self.interpolate else 1
-        znew = z
-        if self._count >= self._integral_steps and self.ki * ramp_steps <= self.INTEGRAL_TICK_GAIN:
-            # the integral's update at this command, from the error now, ramped in over the period
+        # The integral at each command while its gain over a period is small (else at every INTEGRAL_STEPS steps,
+        # ramps or not), from the error now, ramped in over the period from where it is, the part of the last
+        # update not yet ramped in kept.
+        self._tick = self.ki * ramp_steps <= self.INTEGRAL_TICK_GAIN
+        znew = ahead
+        if self._tick and self._count >= self._integral_steps:
             states = self.p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
             ki, lim, ref = self.ki * self._count, self.INTEGRAL_LIMIT, self._reference
             znew = []
             for j in range(6):
-                v = z[j] + ki * (ref[j] - states[j][0])
+                v = ahead[j] + ki * (ref[j] - states[j][0])
                 znew.append(lim if v > lim else -lim if v < -lim else v)
             self._count = 0
         self._zspan = [b - a for a, b in zip(z, znew, strict=True)]
@@ -175,7 +183,8 @@ class ArmServo:
         the integral every `INTEGRAL_STEPS`; the motors' targets are set again when either changed."""
         self._count += 1
         ramp, steps = self._ramp, self._ramp_steps
-        if ramp >= steps and self._count < self._integral_steps and self._motor_ref is self._target:
+        if ramp >= steps and self._motor_ref is self._target and self._count < (
+                self._integral_steps if not self._tick else steps + self._integral_steps):
             return  # held, between the integral's updates: the motors keep their targets
         moved = False
         ramping = ramp < steps
@@ -207,15 +216,27 @@ class ArmServo:
             moved = True
         ref = self._motor_ref
         p = self.p
-        if not ramping and self._count >= self._integral_steps:  # no commands coming: the integral per step
-            integral = self._integral
+        # The integral per step: every INTEGRAL_STEPS when it is not updated at the commands, else once commands
+        # have stopped coming (a ramp's length and INTEGRAL_STEPS more without one), catching up the steps since.
+        due = self._count >= (self._integral_steps if not self._tick else steps + self._integral_steps)
+        if due and (not ramping or not self._tick):
+            integral = self._integral = [self._integral[j] + self._zspan[j] for j in range(6)]
+            self._zspan = [0.0] * 6
             states = p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
-            ki, lim, exact = self.ki * self._count, self.INTEGRAL_LIMIT, self._target
+            ki, lim = self.ki * self._count, self.INTEGRAL_LIMIT
+            if ramping:  # the error against this step's reference
+                s = ramp / steps
+                a, span = self._from, self._span
+                exact = [a[j] + s * span[j] for j in range(6)]
+            else:
+                exact = self._target
             for j in range(6):
                 z = integral[j] + ki * (exact[j] - states[j][0])
                 integral[j] = lim if z > lim else -lim if z < -lim else z
             self._count = 0
             self._motor_z = list(integral)
+            if not ramping:
+                self._tick = False  # commands have stopped: every INTEGRAL_STEPS from now on
         elif not moved:
             return  # the motors keep their targets
         ff, iz = self._feedforward, self._motor_z

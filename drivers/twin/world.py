@@ -235,10 +235,6 @@ class TwinWorld:
         self._closed = False
         self._users: set[int] = set()
         self._last_truth: dict[str, Any] = {}
-        #: Whether the wrench is read at the end of every advance (a sensor model that reads the truth there): the
-        #: wrist balance then records the velocities the step before. Without, a read there (the ground truth of
-        #: a report) takes the payload's mean acceleration since the last record, a sensor sample's at most.
-        self.truth_at_end = True
         p = self.p
         if context.gui and os.name == "posix" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise ConfigError("twin: --gui needs a display (DISPLAY is not set); run without --gui, or under a "
@@ -377,7 +373,6 @@ class TwinWorld:
         p, cid = self.p, self.client
         step = p.stepSimulation
         pre, post, timers, payload = self.pre_step, self.post_step, self._timers, self._payload
-        at_end = self.truth_at_end
         end = self._steps + n
         for _ in range(n):
             for hook in pre:
@@ -391,8 +386,7 @@ class TwinWorld:
             # The wrist balance differences the payload's velocities over the last step: they are recorded after
             # the steps before a read (the advance's end, a timer's step) or after every step while a per-step
             # reader is hooked, and nowhere else (a record costs a link query of a sixth of a step).
-            if payload is not None and (post or (s + 1 == end and at_end)
-                                        or (timers and timers[0][0] == s + 1)):
+            if payload is not None and (post or s + 1 == end or (timers and timers[0][0] == s + 1)):
                 payload.after_step()
         self.seq += 1
 

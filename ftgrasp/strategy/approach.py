@@ -39,12 +39,16 @@ class StepResult:
 
 #: The step that ends a retry's re-positioning (`ftgrasp.strategy.grasp.recover`): an attempt starts after it.
 RETRY_END = "re-position"
+#: The step that opens fingers held off the seat to close them again (``strategy.recloses``): a close starts
+#: after it.
+RECLOSE = "open to close again"
 
 
 def final_attempt(steps: list[StepResult]) -> list[StepResult]:
-    """The steps of the last attempt of a sequence that may have retried (those after the last re-position):
-    what decides whether it succeeded; earlier attempts' failures are what the retries answered."""
-    last = max((i for i, s in enumerate(steps) if s.step == RETRY_END and s.ok), default=-1)
+    """The steps of the last attempt of a sequence that may have retried or closed again (those after the last
+    re-position or re-opening): what decides whether it succeeded; earlier failures are what the retries and
+    re-closes answered."""
+    last = max((i for i, s in enumerate(steps) if s.step in (RETRY_END, RECLOSE) and s.ok), default=-1)
     return steps[last + 1:]
 
 

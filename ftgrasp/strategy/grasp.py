@@ -40,7 +40,7 @@ from ftgrasp.control.grasp import FingerClose
 from ftgrasp.control.move import PositionMove
 from ftgrasp.hal import GripperCommand
 from ftgrasp.session import Hold, Session
-from ftgrasp.strategy.approach import RETRY_END, StepResult, finished
+from ftgrasp.strategy.approach import RECLOSE, RETRY_END, StepResult, final_attempt, finished
 from ftgrasp.strategy.level import level
 
 Array = NDArray[np.float64]
@@ -402,7 +402,8 @@ def grasp(session: Session) -> list[StepResult]:
     for attempt in range(1 + session.profile.strategy.retries):
         tried, contact = _attempt(session)
         steps += tried
-        if all(s.ok for s in tried) and tried[-1].step == "verify":
+        last = final_attempt(tried)  # after a re-close, the close that followed it decides
+        if last and all(s.ok for s in last) and last[-1].step == "verify":
             return steps
         if attempt == session.profile.strategy.retries:
             break
@@ -435,7 +436,7 @@ def _attempt(session: Session) -> tuple[list[StepResult], np.ndarray | None]:
     contact = measured_tool(session)
     for reclose in range(1 + session.profile.strategy.recloses):
         if reclose:  # the fingers stopped short of the seat, held by friction where the arm has complied to
-            opened = wait_gripper(session, GripperCommand.OPEN, "open to close again")
+            opened = wait_gripper(session, GripperCommand.OPEN, RECLOSE)
             steps.append(opened)
             if not opened.ok:
                 return steps, contact
