@@ -35,7 +35,7 @@ What is computed, and the model behind each:
   rotations are about the top's centre, not the groove line). The tool is held still until each apex reaches its
   face: what the fingers' geometry allows, not what a controller then does with the contacts. The twin's
   ``bench/twin_tolerance.py`` closes from the pre-grasp pose without levelling, the arm giving way on X, Y, Z and
-  about Z, and judges the features when the fingers first stop: about Z it takes more (10.1° against 9.0°), the
+  about Z, and judges the features when the fingers first stop: about Z it takes more (10.1-10.5° against 9.0°), the
   arm turning with the first contacts, which this model holds still. Judged at the end of the inward step instead,
   about Y can take less: turned by ry about the top's centre, one groove stands 2d·sin ry further out along the
   closing direction than the other (d the grooves' depth below the top), so its wedge meets it first; the two
