@@ -25,7 +25,7 @@ from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.grasp import check_contact, check_height, grasp, open_for_approach, release
 from ftgrasp.strategy.level import level
 from tests.fixtures import world_of
-from tests.fixtures.twin import contact_wrench
+from tests.fixtures.twin import contact_wrench, lug_cell
 
 IDEAL = ["drivers.ft.options.model=ideal"]
 
@@ -363,19 +363,7 @@ def test_the_strategy_must_believe_the_lug_the_twin_builds() -> None:
 def _cylinder_after(event: str, into: int, rest: str) -> tuple[float, float, bool]:
     """The cylinder model's (speed, force) one step after ``event`` (``close`` or ``loss``) ``into`` steps into a
     rest of the jaws locked on their stop, and whether the gripper then reads the supply lost."""
-    from drivers.twin.drivers import TwinArm, TwinGripper
-    from ftgrasp.hal import DriverContext
-
-    context = DriverContext()
-    ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options.model_validate({"scene": {"name": "lug"}}), context)
-    arm = TwinArm(None, context)
-    gripper = TwinGripper(TwinGripper.Options.model_validate({"rest": rest}), context)
-    drivers = (ft, arm, gripper)
-    try:
-        for d in drivers:
-            d.configure()
-        for d in drivers:
-            d.activate()
+    with lug_cell(gripper={"rest": rest}) as (_, arm, gripper):
         world, model = arm.world, gripper.model
         world.advance(0.056)  # two whole rests of 28 ms
         world.advance(0.001 * into)
@@ -385,9 +373,6 @@ def _cylinder_after(event: str, into: int, rest: str) -> tuple[float, float, boo
             gripper.lose_pressure()
         world.advance(0.001)
         return model.speed, model.force, not gripper.read().pressure_ok
-    finally:
-        for d in reversed(drivers):
-            d.close()
 
 
 @pytest.mark.parametrize("into", [1, 13, 26])

@@ -40,6 +40,7 @@ from ftgrasp.report import Report
 from ftgrasp.session import Session
 from ftgrasp.strategy.approach import approach
 from tests.fixtures import world_of
+from tests.fixtures.twin import lug_cell
 
 G = np.array([0.0, 0.0, -9.80665])
 PERIOD = 0.028
@@ -613,16 +614,7 @@ def test_the_servo_integral_takes_up_a_steady_load_while_commands_stream(
     command (0.01 mm at the tool's 0.2 m lever), for an integral updated at the commands (0.2 Hz at 28 ms), per
     step (2 Hz, whose gain over a period is too large to take at once), over 100 ms periods, with ramps longer than
     the period (56 steps in 28), and on a 2 ms loop."""
-    context = DriverContext()
-    ft = TwinForceTorqueSensor(TwinForceTorqueSensor.Options.model_validate({"scene": {"name": "lug"}}), context)
-    arm = TwinArm(TwinArm.Options.model_validate({"servo_integral_frequency": integral_hz}), context)
-    gripper = TwinGripper(None, context)
-    drivers = (ft, arm, gripper)
-    try:
-        for d in drivers:
-            d.configure()
-        for d in drivers:
-            d.activate()
+    with lug_cell(arm={"servo_integral_frequency": integral_hz}) as (_, arm, _):
         world, servo = arm.world, arm.world.servo
         p = world.p
 
@@ -636,7 +628,4 @@ def test_the_servo_integral_takes_up_a_steady_load_while_commands_stream(
             servo.command(q0 + 1e-6 * (k % 2), ramp_steps)
             world.advance(period_ms / 1000)
         error = np.abs(np.array(servo.target) - world.joint_positions()).max()
-        assert error < 0.05e-3
-    finally:
-        for d in reversed(drivers):
-            d.close()
+    assert error < 0.05e-3
