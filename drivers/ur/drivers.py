@@ -105,12 +105,21 @@ class _RtdeDriver:
     """What the three drivers share: the connection, its set-up, and fresh packages."""
 
     name: str
+    options: BaseModel
     link: UrLinkOptions
     client: RtdeClient
     input: Recipe | None
     version: tuple[int, int, int, int]
     #: the oldest PolyScope 5 minor version the driver works with, and why (PolyScope X, 10.x, is newer)
     MIN_VERSION: ClassVar[tuple[int, str]] = (10, "PolyScope 5.10 or newer")
+    #: the driver's name when the profile gives none
+    DEFAULT_NAME: ClassVar[str] = ""
+
+    def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
+                 name: str | None = None) -> None:
+        super().__init__(options, context, name or self.DEFAULT_NAME)  # type: ignore[call-arg]
+        assert isinstance(self.options, UrLinkOptions)
+        self.link = self.options
 
     def _open(self, outputs: Sequence[str], inputs: Sequence[str] = ()) -> None:
         o = self.link
@@ -188,12 +197,13 @@ class UrRtdeArm(_RtdeDriver, Arm):
         "timestamp", "actual_q", "actual_TCP_pose", "tcp_offset", "robot_mode", "safety_mode", "runtime_state",
         "speed_scaling", prog.ACTED_ON, prog.STATE)
 
+    DEFAULT_NAME: ClassVar[str] = "ur-rtde"
+
     def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
                  name: str | None = None) -> None:
-        super().__init__(options, context, name or "ur-rtde")
+        super().__init__(options, context, name)
         assert isinstance(self.options, UrRtdeArmOptions)
         self.opts: UrRtdeArmOptions = self.options
-        self.link = self.opts
         self._seq = 0
         self._last: Array | None = None
 
@@ -347,11 +357,7 @@ class UrForceTorque(_RtdeDriver, ForceTorqueSensor):
     OUTPUTS: ClassVar[tuple[str, ...]] = ("timestamp", "actual_TCP_force", "actual_TCP_pose", "tcp_offset")
     MIN_VERSION: ClassVar[tuple[int, str]] = (0, "PolyScope 5.0 or newer, the e-Series' wrist sensor")
 
-    def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
-                 name: str | None = None) -> None:
-        super().__init__(options, context, name or "ur-ft")
-        assert isinstance(self.options, UrForceTorqueOptions)
-        self.link = self.options
+    DEFAULT_NAME: ClassVar[str] = "ur-ft"
 
     @property
     def filter_delay(self) -> float:
@@ -409,11 +415,12 @@ class UrToolValve(_RtdeDriver, ValveGripper):
     INPUTS: ClassVar[tuple[str, ...]] = ("tool_digital_output_mask", "tool_digital_output")
     MIN_VERSION: ClassVar[tuple[int, str]] = (0, "PolyScope 5.0 or newer")
 
+    DEFAULT_NAME: ClassVar[str] = "ur-tool-valve"
+
     def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
                  name: str | None = None) -> None:
-        super().__init__(options, context, name or "ur-tool-valve")
+        super().__init__(options, context, name)
         assert isinstance(self.options, UrToolValveOptions)
-        self.link = self.options
         self.tool_opts: UrToolValveOptions = self.options
 
     def _on_configure(self) -> None:
