@@ -89,7 +89,7 @@ class ArmServo:
         self.interpolate = options.interpolate
         # The per-step work is on plain lists of six floats: numpy's per-call overhead would dominate it.
         self._target = [float(v) for v in q0]  # the last commanded joint vector (rad)
-        self._reference = list(self._target)  # the ramped reference of the current step (rad)
+        self._reference = list(self._target)  # where the ramp under way ends, or stood when it was cut short (rad)
         self._from = list(self._target)
         self._span = [0.0] * 6
         self._integral = [0.0] * 6  # the integral term (rad); while a ramp runs, its value at the ramp's start
@@ -100,6 +100,7 @@ class ArmServo:
         self._block = 0  # steps left of the current block of the ramp (`RAMP_BLOCK`)
         self._block_steps = self.RAMP_BLOCK
         self._tick = False  # the integral updated at each command (`command`)
+        self._due_after = self._integral_steps  # steps since its last update after which it is updated per step
         self._motor_ref = list(self._target)  # the reference on the motors
         self._joints = list(puma_urdf.ARM_JOINTS)
         self._forces = list(puma_urdf.TORQUE_LIMITS)
@@ -132,6 +133,9 @@ class ArmServo:
         # ramps or not), from the error now, ramped in over the period from where it is, the part of the last
         # update not yet ramped in kept.
         self._tick = self.ki * ramp_steps <= self.INTEGRAL_TICK_GAIN
+        # per step: every INTEGRAL_STEPS, or with the updates at the commands, once a ramp and INTEGRAL_STEPS more
+        # have passed without one
+        self._due_after = self._integral_steps + (ramp_steps if self._tick else 0)
         znew = ahead
         if self._tick and self._count >= self._integral_steps:
             states = self.p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
@@ -183,8 +187,7 @@ class ArmServo:
         the integral every `INTEGRAL_STEPS`; the motors' targets are set again when either changed."""
         self._count += 1
         ramp, steps = self._ramp, self._ramp_steps
-        if ramp >= steps and self._motor_ref is self._target and self._count < (
-                self._integral_steps if not self._tick else steps + self._integral_steps):
+        if ramp >= steps and self._motor_ref is self._target and self._count < self._due_after:
             return  # held, between the integral's updates: the motors keep their targets
         moved = False
         ramping = ramp < steps
@@ -218,8 +221,7 @@ class ArmServo:
         p = self.p
         # The integral per step: every INTEGRAL_STEPS when it is not updated at the commands, else once commands
         # have stopped coming (a ramp's length and INTEGRAL_STEPS more without one), catching up the steps since.
-        due = self._count >= (self._integral_steps if not self._tick else steps + self._integral_steps)
-        if due and (not ramping or not self._tick):
+        if self._count >= self._due_after and (not ramping or not self._tick):
             integral = self._integral = [self._integral[j] + self._zspan[j] for j in range(6)]
             self._zspan = [0.0] * 6
             states = p.getJointStates(self.robot, self._joints, physicsClientId=self.client)
@@ -237,6 +239,7 @@ class ArmServo:
             self._motor_z = list(integral)
             if not ramping:
                 self._tick = False  # commands have stopped: every INTEGRAL_STEPS from now on
+                self._due_after = self._integral_steps
         elif not moved:
             return  # the motors keep their targets
         ff, iz = self._feedforward, self._motor_z
