@@ -118,13 +118,22 @@ class _Arm:
         return self
 
 
-def _session(flange: Any = None) -> Any:
+class _Gripper:
+    def __init__(self, opening: float | None) -> None:
+        self.opening = opening
+
+    def read(self) -> Any:
+        return self
+
+
+def _session(flange: Any = None, opening: float | None = None) -> Any:
+    """A session's face for `_diagnose`: the twin profile, the arm's flange, the (closed) gripper's opening."""
     import types
 
     import numpy as np
 
     return types.SimpleNamespace(profile=load_profile("twin"), tool_start=np.eye(4), E=np.eye(4),
-                                 arm=_Arm(np.eye(4) if flange is None else flange))
+                                 arm=_Arm(np.eye(4) if flange is None else flange), gripper=_Gripper(opening))
 
 
 def _approach(ok: bool, reason: str, wrench: list[float], **evidence: Any) -> StepResult:
@@ -175,15 +184,39 @@ def test_the_close_that_moved_the_tool_is_followed_and_the_unexplained_are_not()
     assert _diagnose(_session(), levelled, None) is None  # beyond the design's bound: never retried
 
 
+@pytest.mark.parametrize(("moved_mm", "opening_mm", "expected_mm"), [
+    # the twin profile's window is 47-50 mm around the seated 48.5 mm: 58.9 mm is one finger held off by 10.4 mm
+    # (its ridge on a face), the tool 5.2 mm past the lug's centre toward it, along the closing axis X
+    ((9.6, 1.0), 58.9, (4.4, 1.0)),
+    ((-9.6, 1.0), 58.9, (-4.4, 1.0)),
+    ((3.0, -2.0), 58.9, (0.0, -2.0)),  # never back past where the close started
+    ((9.6, 1.0), 49.0, (9.6, 1.0)),  # seated width: the tool is where the lug is
+    ((9.6, 1.0), None, (9.6, 1.0)),  # no opening readout: nothing to correct by
+])
+def test_a_close_stopped_wide_is_followed_to_the_lugs_centre(moved_mm: tuple[float, float], opening_mm: float | None,
+                                                             expected_mm: tuple[float, float]) -> None:
+    from ftgrasp import spatial
+    from ftgrasp.strategy.grasp import _diagnose
+
+    moved = spatial.transform(None, (moved_mm[0] * 1e-3, moved_mm[1] * 1e-3, 0.0))
+    verify = [StepResult("open", True, "open"), StepResult("verify", False, "finger opening ... is wider ...")]
+    import numpy as np
+
+    found = _diagnose(_session(moved, None if opening_mm is None else opening_mm * 1e-3), verify, np.eye(4))
+    assert found is not None
+    assert [round(float(v) * 1e3, 3) for v in found[1][:2]] == pytest.approx(list(expected_mm), abs=1e-6)
+
+
 @pytest.mark.long
 def test_fingers_held_off_the_seat_by_friction_are_closed_again_and_seat(tmp_path: Path) -> None:
-    """A corner at 0.6 × every bound (dx, dy, dz, rx, ry +, rz −; sensor seed 18) where the first close stops with
-    the fingers 58.9 mm apart, a wedge or ridge held on the lug's face by friction (μ 0.4) with the arm already
-    complied 9.7 mm toward the lug, too far for a retry within Table 3.1's X bound: opened and closed again from
-    there (strategy.recloses), it seats against the twin's true seat."""
-    error = {"dx": 0.6 * 0.37 * INCH, "dy": -0.6 * 0.34 * INCH, "dz": 0.6 * 0.25 * INCH,
-             "rx": 0.6 * math.radians(11.1), "ry": 0.6 * math.radians(6.3), "rz": -0.6 * math.radians(8.6)}
-    steps, summary = _grasp(tmp_path, error=error, seed=18)
+    """A corner at 0.6 × every bound (dx, dy +, dz, rx −, ry +, rz −; sensor seed 14) where the first close stops
+    with the fingers 58.8 mm apart: one finger's wedge or ridge held on the lug's face by friction (μ 0.4), 10 mm
+    off its groove, while the arm has already complied toward the lug. Opened and closed again from there
+    (strategy.recloses), it seats against the twin's true seat, without a retry; without re-closes and retries the
+    same corner fails."""
+    error = {"dx": 0.6 * 0.37 * INCH, "dy": 0.6 * 0.34 * INCH, "dz": -0.6 * 0.25 * INCH,
+             "rx": -0.6 * math.radians(11.1), "ry": 0.6 * math.radians(6.3), "rz": -0.6 * math.radians(8.6)}
+    steps, summary = _grasp(tmp_path, error=error, seed=14)
     names = [s.step for s in steps]
     assert "open to close again" in names and "retry" not in names  # seated by the re-close, without a retry
     assert summary["attempts"] == 1
@@ -192,5 +225,23 @@ def test_fingers_held_off_the_seat_by_friction_are_closed_again_and_seat(tmp_pat
     assert summary["ok"] and names[-1] == "verify" and steps[-1].ok
     seat = summary["seat_error"]
     assert seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG
-    _, without = _grasp(tmp_path / "without", "strategy.recloses=0", "strategy.retries=0", error=error, seed=18)
+    _, without = _grasp(tmp_path / "without", "strategy.recloses=0", "strategy.retries=0", error=error, seed=14)
     assert not without["ok"]
+
+
+@pytest.mark.long
+def test_a_finger_held_off_after_the_re_closes_is_retried_from_the_lugs_centre_and_seats(tmp_path: Path) -> None:
+    """A corner at 0.6 × every bound (dx +, dy −, dz −, rx +, ry +, rz −; sensor seed 26) whose closes all stop
+    about 10.4 mm wider than the seated 48.5 mm: one finger held off its groove by a wedge or ridge on a face, the
+    arm complied 9.6 mm along X, past the X bound of 9.4 mm (Table 3.1: 0.37 in). On the rack the tool then sits
+    half the excess opening past the lug's centre, so the retry goes 5.2 mm less far, within the bound, and
+    seats."""
+    error = {"dx": 0.6 * 0.37 * INCH, "dy": -0.6 * 0.34 * INCH, "dz": -0.6 * 0.25 * INCH,
+             "rx": 0.6 * math.radians(11.1), "ry": 0.6 * math.radians(6.3), "rz": -0.6 * math.radians(8.6)}
+    steps, summary = _grasp(tmp_path, error=error, seed=26)
+    retries = [s for s in steps if s.step == "retry"]
+    assert retries and retries[0].ok and "wider than seated" in retries[0].reason
+    assert all(abs(v) <= 0.37 * INCH * 1e3 for s in retries for v in s.evidence["offset_mm"])
+    assert summary["ok"] and steps[-1].step == "verify" and steps[-1].ok
+    seat = summary["seat_error"]
+    assert seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG

@@ -162,25 +162,25 @@ def _vibration(seed: int = 1) -> Vibration:
     return Vibration(np.random.default_rng(seed), o.vibration_frequency, o.vibration_damping, TIME_STEP)
 
 
-def test_the_vibration_caught_up_at_a_sample_is_the_per_step_recursion() -> None:
-    """k steps at once (at the internal samples) give what k single steps of the AR(2) recursion give."""
-    v = _vibration()
-    rng = np.random.default_rng(3)
-    for k in (1, 9, 12, 13, 40):
-        state = rng.standard_normal((2, 6))
-        draws = rng.standard_normal((k, 6))
-        x1, x2 = state[0].copy(), state[1].copy()
-        for w in draws:
-            x1, x2 = v.a1 * x1 + v.a2 * x2 + v.gain * w, x1
-        Ak, G = v.propagator(k)
-        out = Ak @ state + G @ draws
-        assert np.abs(out[0] - x1).max() < 1e-12
-        assert np.abs(out[1] - x2).max() < 1e-12
-    # Caught up in one go or step by step, from the same draws: the same process (to rounding).
-    once, stepwise = _vibration(5), _vibration(5)
-    for n in range(1, 200):
-        stepwise.at(n)
-    assert np.abs(once.at(199) - stepwise.at(199)).max() < 1e-9
+def test_the_vibration_at_the_samples_is_the_per_step_recursion_across_blocks() -> None:
+    """The process filtered a block at a time and asked for at sample steps (every 12th, as the 83 Hz sensor
+    does, past two block ends) is the AR(2) recursion x[n+1] = a1·x[n] + a2·x[n−1] + gain·w[n+1] run step by step
+    from zero on the same draws in the same order."""
+    v = _vibration(5)
+    rng = np.random.default_rng(5)  # the same stream the process draws from, a block of 4096 rows at a time
+    n = 9000
+    draws = np.vstack([rng.standard_normal((4096, 6)) for _ in range(3)])[:n]
+    x1, x2 = np.zeros(6), np.zeros(6)
+    expected = []
+    for w in draws:
+        x1, x2 = v.a1 * x1 + v.a2 * x2 + v.gain * w, x1
+        expected.append(x1)
+    for step in range(0, n + 1, 12):
+        got = v.at(step)
+        want = np.zeros(6) if step == 0 else expected[step - 1]
+        assert np.abs(got - want).max() < 1e-9, step
+    # never back in time: an earlier step gives the latest one asked for
+    assert np.array_equal(v.at(12), v.at(n - n % 12))
 
 
 def test_the_vibration_has_unit_rms_and_its_band_at_the_set_frequency() -> None:

@@ -147,9 +147,11 @@ def _joints(q: ArrayLike, name: str = "q") -> FloatArray:
 
 def _pose(T: ArrayLike) -> FloatArray:
     a = np.asarray(T, dtype=np.float64)
-    if a.shape != (4, 4) or not np.all(np.isfinite(a)):
+    rows = a.tolist()
+    # finite: a NaN or an infinity makes the sum one (a sum of finite entries that overflows is no rigid pose either)
+    if a.shape != (4, 4) or not math.isfinite(sum(rows[0]) + sum(rows[1]) + sum(rows[2]) + sum(rows[3])):
         raise ValueError(f"T must be a finite 4x4 pose, got shape {a.shape}")
-    (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _), bottom = a.tolist()
+    (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _), bottom = rows
     # RᵀR − I and det R, on floats (numpy's per-call cost on a 3x3 was most of the IK's time)
     gram = (r00 * r00 + r10 * r10 + r20 * r20 - 1.0, r01 * r01 + r11 * r11 + r21 * r21 - 1.0,
             r02 * r02 + r12 * r12 + r22 * r22 - 1.0, r00 * r01 + r10 * r11 + r20 * r21,

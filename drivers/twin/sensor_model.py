@@ -40,6 +40,7 @@ from typing import Literal, NamedTuple, Protocol
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy import signal
 
 from drivers.twin.physics import TIME_STEP
 from ftgrasp import spatial
@@ -135,9 +136,9 @@ class Vibration:
     step ``dt`` with poles r·e^{±jωdt} (ω = 2π·``frequency``, r = e^{−ζω·dt}, ζ = ``damping``):
     x[n+1] = a1·x[n] + a2·x[n−1] + gain·w[n+1], w unit-normal draws from ``rng``.
 
-    The state is brought up to date only when a sample needs it (`at`): k steps of the recursion at once, from the
-    same unit-normal draws in the same order, so the process is the one a per-step update gives (to rounding) at a
-    fraction of the cost.
+    The process is filtered a block of `_BLOCK` steps at a time (``scipy.signal.lfilter``, from the block's draws
+    and the two values before it) when a sample first needs a step of the block (`at`): the recursion a per-step
+    update runs, from the same draws in the same order, at a fraction of its cost (a sample only indexes it).
     """
 
     def __init__(self, rng: np.random.Generator, frequency: float, damping: float, dt: float, step: int = 0) -> None:
@@ -149,44 +150,32 @@ class Vibration:
         a1, a2 = self.a1, self.a2
         var = (1.0 - a2) / ((1.0 + a2) * ((1.0 - a2) ** 2 - a1**2))
         self.gain = 1.0 / math.sqrt(var)  # the unit-RMS normalisation of the recursion's variance
-        # The state (x[n], x[n − 1]) per axis, as a 2x6 array, at physics step ``_step``.
-        self._state = np.zeros((2, 6))
-        self._step = step
-        self._noise = np.empty((0, 6))
-        self._i = 0
-        self._A = np.array([[self.a1, self.a2], [1.0, 0.0]])  # s[n+1] = A·s[n] + b·w[n+1]
-        self._b = np.array([[self.gain], [0.0]])
-        self._powers: list[tuple[Array, Array]] = [(np.eye(2), np.zeros((2, 0)))]  # (A^k, gains of k draws)
+        # x from physics step ``_first`` on (one block), and the two values before it (x[first−1], x[first−2])
+        self._first = step + 1
+        self._x = np.zeros((0, 6))
+        self._before = np.zeros((2, 6))
+        self._asked = step  # the latest step asked for
 
-    def propagator(self, k: int) -> tuple[Array, Array]:
-        """(A^k, G_k): k steps of s[n+1] = A·s[n] + b·w[n+1] give s[n+k] = A^k·s[n] + G_k·(w[n+1] … w[n+k])."""
-        A, b = self._A, self._b
-        while len(self._powers) <= k:
-            Ak, G = self._powers[-1]
-            self._powers.append((A @ Ak, np.hstack([A @ G, b])))
-        return self._powers[k]
-
-    def _draws(self, k: int) -> Array:
-        """The next k unit-normal rows of the noise, drawn in blocks of `_BLOCK`."""
-        parts = []
-        while k > 0:
-            if self._i >= len(self._noise):
-                self._noise = self.rng.standard_normal((_BLOCK, 6))
-                self._i = 0
-            take = min(k, len(self._noise) - self._i)
-            parts.append(self._noise[self._i:self._i + take])
-            self._i += take
-            k -= take
-        return parts[0] if len(parts) == 1 else np.vstack(parts)
+    def _extend(self) -> None:
+        """The next block of the process, from the block's draws and the last two values."""
+        if len(self._x):
+            self._first += len(self._x)
+            self._before = self._x[[-1, -2]] if len(self._x) > 1 else np.vstack([self._x[-1], self._before[0]])
+        y1, y2 = self._before
+        a1, a2 = self.a1, self.a2
+        # lfilter's direct form II transposed state that continues the recursion from y[−1] = y1, y[−2] = y2
+        zi = np.vstack([a1 * y1 + a2 * y2, a2 * y1])
+        draws = self.rng.standard_normal((_BLOCK, 6))
+        self._x, _ = signal.lfilter([self.gain], [1.0, -a1, -a2], draws, axis=0, zi=zi)
 
     def at(self, step: int) -> Array:
         """The vibration (unit RMS, 6 axes) at physics step ``step`` (not before the latest asked for)."""
-        k = step - self._step
-        if k > 0:
-            Ak, G = self.propagator(k)
-            self._state = Ak @ self._state + G @ self._draws(k)
-            self._step += k
-        x: Array = self._state[0]
+        step = self._asked = max(step, self._asked)
+        i = step - self._first
+        while i >= len(self._x):
+            self._extend()
+            i = step - self._first
+        x: Array = self._x[i] if i >= 0 else self._before[-1 - i]
         return x
 
 

@@ -67,11 +67,17 @@ class ArmServo:
     #: reference, so the motor targets take no step; a period whose update would be more than this gain (ω_i·T) is
     #: left to the per-step updates. The default 0.2 Hz gives 0.035 a 28 ms tick.
     INTEGRAL_TICK_GAIN = 0.1
-    #: The ramped reference is set on the motors every this many physics steps (500 Hz), to the mean of the
-    #: per-step references over those steps: it follows the ramp with no lag and a ripple of ± half a step's
-    #: travel (25 µm at the tool at limits.max_speed, 50 mm/s), far above the servos' 10-60 Hz bandwidths.
-    #: Once the ramp has ended, the motors hold the target.
-    RAMP_BLOCK = 2
+    #: The ramped reference is set on the motors every this many physics steps (250 Hz), to the mean of the
+    #: per-step references over those steps: it follows the ramp with no lag and a ripple of ± 1.5 steps' travel
+    #: (75 µm at the tool at limits.max_speed, 50 mm/s; 9 µm on twin_speed's circle), at 4 times the servos' 60 Hz
+    #: cap, whose response takes it down to a few µm. Measured against every 2 steps: the same tracking of
+    #: twin_speed's circle (a mean lag of 0.083 mm), the same static wrist readings (0.3 % of the tool's weight
+    #: torque), 0.4 µs a physics step less. Once the ramp has ended, the motors hold the target.
+    RAMP_BLOCK = 4
+    #: A ramp of the integral alone (the target held, as while a streamed pose holds still) is set on the motors
+    #: every this many steps, twice in a 28 ms period: its change over a period is at most
+    #: `INTEGRAL_TICK_GAIN` of the error then (a few µrad), far under what shook the arm (see `INTEGRAL_STEPS`).
+    HOLD_BLOCK = 14
     #: M(q) and g(q), for the gains and the feed-forward, are evaluated again when a command's joints (or the
     #: fingers' positions, m) are this far from where they last were. g(q) is a sum of sines and cosines of the
     #: joints, so over 0.005 rad the feed-forward moves by at most 0.5 % of its largest value (0.002° of joint 2's
@@ -152,8 +158,8 @@ class ArmServo:
         self._ramp = 0
         self._block = 0
         self._ramp_steps = ramp_steps
-        # a ramp of the integral alone (the target held) is set on the motors every INTEGRAL_STEPS, as it would be
-        self._block_steps = self._integral_steps if self._target == self._from else self.RAMP_BLOCK
+        # a ramp of the integral alone (the target held) is set on the motors every HOLD_BLOCK steps
+        self._block_steps = self.HOLD_BLOCK if self._target == self._from else self.RAMP_BLOCK
         if self._target == self._from and znew == z:
             self._ramp = self._ramp_steps  # held where it is: nothing to ramp
             if self._motor_ref == self._target:
@@ -195,7 +201,7 @@ class ArmServo:
             self._ramp = ramp = ramp + 1
             if self._block > 0:
                 self._block -= 1
-            else:  # a new block of up to RAMP_BLOCK steps: the mean of its steps' references (and integrals)
+            else:  # a new block of up to RAMP_BLOCK (HOLD_BLOCK) steps: the mean of its steps' references, integrals
                 n = min(self._block_steps, steps - ramp + 1)
                 self._block = n - 1
                 a, span, z, dz = self._from, self._span, self._integral, self._zspan

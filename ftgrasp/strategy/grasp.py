@@ -462,6 +462,32 @@ def _jammed(session: Session) -> bool:
 COMPLIED_MIN = 0.5e-3
 
 
+def _held_off(session: Session, closing: np.ndarray, shift: np.ndarray) -> np.ndarray | None:
+    """For a close whose fingers stopped wider than a seated lug gives (the gripper's opening, still closed, past
+    ``opening_window``'s top): the correction (x, y m in S0, and the excess opening δ m) from where the close took
+    the tool to where the lug's centre is. The jaws are on a rack, so one finger held off its groove by a wedge or
+    ridge resting on a face puts the tool δ/2 off the lug's centre along the closing axis (``closing``, the tool's
+    X in S0), toward that finger; and that finger is the one the tool moved toward, since the first jaw to touch
+    pushes the arm its way until the other meets the lug. So the correction is δ/2 back along the closing axis
+    against the close's motion along it (``shift``), never more than that motion. None when the opening is not
+    known or not wider than the window."""
+    g = session.gripper.read() if session.gripper is not None else None
+    opening = g.opening if g is not None else None
+    s = session.profile.strategy
+    lo, hi = s.opening_window
+    if opening is None or opening <= hi:
+        return None
+    excess = opening - 0.5 * (lo + hi)  # from the seated opening, the window's middle
+    axis = np.array([closing[0], closing[1], 0.0])
+    norm = float(np.hypot(axis[0], axis[1]))
+    if norm <= 0.0:
+        return None
+    axis /= norm
+    along = float(axis @ np.array([shift[0], shift[1], 0.0]))
+    back = -math.copysign(min(0.5 * excess, abs(along)), along)
+    return np.array([back * axis[0], back * axis[1], excess])
+
+
 def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | None) -> tuple[str, np.ndarray] | None:
     """What the failed attempt says about where the lug is, as a change of the approach point (x, y m and the
     turn about Z rad, in the start tool frame S0), with the reason; None when the evidence explains nothing."""
@@ -512,7 +538,15 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         move = np.array([shift[0], shift[1], float(turn[2])])
         if float(np.hypot(move[0], move[1])) < COMPLIED_MIN and abs(move[2]) < math.radians(0.5):
             return None
-        return (f"the close moved the tool {np.hypot(move[0], move[1]) * 1e3:.1f} mm and "
+        moved = float(np.hypot(move[0], move[1]))
+        held = _held_off(session, start_R.T @ now[:3, 0], shift)
+        if held is not None:
+            move[:2] += held[:2]
+            return (f"the close moved the tool {moved * 1e3:.1f} mm and {math.degrees(move[2]):+.1f} deg toward the "
+                    f"lug with the fingers stopped {held[2] * 1e3:.1f} mm wider than seated (one held off by its "
+                    f"wedge or ridge, the tool half that past the lug's centre): the approach point follows to "
+                    f"{np.hypot(move[0], move[1]) * 1e3:.1f} mm", move)
+        return (f"the close moved the tool {moved * 1e3:.1f} mm and "
                 f"{math.degrees(move[2]):+.1f} deg toward the lug: the approach point follows", move)
     return None
 
