@@ -14,7 +14,7 @@ from ftgrasp import spatial
 from ftgrasp.profile import load_profile
 from ftgrasp.report import steps_lines
 from ftgrasp.strategy.approach import StepResult
-from ftgrasp.strategy.grasp import lug_error, seat_lift_tolerance
+from ftgrasp.strategy.grasp import check_contact, lug_error, seat_lift_tolerance
 
 STRATEGY = load_profile("twin").strategy  # approach_height 5 cm (thesis 5.2), seat_offset 0.5 mm (the lug's gap)
 START = spatial.transform(spatial.rot_x(math.pi), (0.3, 0.1, 0.4))  # any start pose of the tool frame S
@@ -56,6 +56,52 @@ def test_levelled_on_the_top_dz_rx_ry_are_the_lugs_and_dx_dy_rz_unobserved() -> 
     # along the tilted X, 30 mm · sin ry = 2.6 mm different).
     assert est["dz"] == pytest.approx(error["dz"], abs=1e-9)
     assert all(math.isnan(est[a]) for a in ("dx", "dy", "rz"))
+
+
+TABLE_3_1 = {"dx": 0.37 * 0.0254, "dy": 0.34 * 0.0254, "dz": 0.25 * 0.0254, "rx": math.radians(11.1),
+             "ry": math.radians(6.3), "rz": math.radians(8.6)}  # thesis Table 3.1 (in, deg)
+
+
+def _levelled_on(error: dict[str, float]) -> Any:
+    """A session whose tool stands levelled on the top of the lug displaced by ``error``, at the lug's axis."""
+    session = session_at(true_lug(error) @ spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, 0.0)))
+    session.profile = SimpleNamespace(strategy=STRATEGY, loop=SimpleNamespace(period=0.028))
+    return session
+
+
+@pytest.mark.parametrize("signs", [(1, 1, 1, 1, 1, 1), (1, -1, -1, 1, -1, 1), (-1, 1, 1, -1, 1, -1),
+                                   (-1, -1, -1, -1, -1, -1)])
+def test_a_lug_at_a_corner_of_the_tolerance_box_passes_the_levelled_check(signs: tuple[int, ...],
+                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """At a corner of Table 3.1's box the top's normal, read in L0 with rz unobserved, mixes rx and ry by the turn
+    about Z (ry 6.3° reads 7.9° with rx 11.1° and rz 8.6°), and the top's height on L0's axis differs from dz by
+    the sideways offset times the tilt (up to 2.9 mm): a lug within every tolerance is not refused."""
+    import ftgrasp.strategy.grasp as grasp_module
+
+    monkeypatch.setattr(grasp_module, "finished", lambda session, step, ok, reason, evidence: StepResult(
+        step, ok, reason, evidence))
+    error = {a: s * 0.999 * TABLE_3_1[a] for a, s in zip(TABLE_3_1, signs, strict=True)}
+    est = lug_error(_levelled_on(error))
+    assert max(abs(est["rx"]) - TABLE_3_1["rx"], abs(est["ry"]) - TABLE_3_1["ry"]) > math.radians(0.5) or \
+        abs(est["dz"]) > TABLE_3_1["dz"] + 0.001  # read per axis in L0 it would have been refused
+    result = check_contact(_levelled_on(error))
+    assert result.ok, result.reason
+
+
+@pytest.mark.parametrize(("axis", "factor"), [("rx", 1.2), ("ry", 1.3), ("dz", 1.5)])
+def test_a_lug_beyond_the_box_on_a_checked_axis_is_refused_at_every_turn(axis: str, factor: float,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """Beyond the box on rx or ry, the others at the corner: the top tilts by more than any lug within every
+    tolerance can (a turn about Z only moves tilt between rx and ry; the corner's is 12.8° in all, these 13.3° and
+    13.8°). Beyond it on dz by half the bound: more than the widest sideways offset times the tilt adds (2.9 mm)."""
+    import ftgrasp.strategy.grasp as grasp_module
+
+    monkeypatch.setattr(grasp_module, "finished", lambda session, step, ok, reason, evidence: StepResult(
+        step, ok, reason, evidence))
+    error = {a: 0.999 * TABLE_3_1[a] for a in TABLE_3_1}
+    error[axis] = factor * TABLE_3_1[axis]
+    result = check_contact(_levelled_on(error))
+    assert not result.ok and axis in result.reason, result.reason
 
 
 def test_the_seat_lift_window_splits_a_seated_lift_from_none() -> None:

@@ -174,13 +174,58 @@ def _pressure_lost(session: Session) -> str | None:
     return None
 
 
+#: Turns about Z tried (over ± the Z-turn tolerance) for a top's normal that the check reads without rz.
+_RZ_SAMPLES = 181
+
+
+def top_within(change: dict[str, float], tol: dict[str, float]) -> tuple[dict[str, float], float | None]:
+    """Whether some lug within every tolerance gives the top plane measured (``change``: `lug_error` before the
+    fingers close, rx, ry and dz read in L0 with dx, dy and rz unobserved), and the bounds it was checked against.
+
+    The top's normal n is the lug's Z, Rz(rz)·Ry(ry)·Rx(rx)·ẑ in L0: a lug turned about Z by rz shows its rx and
+    ry mixed in L0 (at the corner of the box, rx 11.1° and ry 6.3° turned by 8.6° read as ry 7.9°). So the tilt
+    fits when, for some |rz| within its tolerance, Rz(−rz)·n reads within the rx and ry tolerances; the turn found
+    is returned (None: none fits). The top plane's height on L0's Z axis is dz + (nx·dx + ny·dy)/nz, so a tilted lug
+    off sideways within the X and Y tolerances reads up to (|nx|·tol_dx + |ny|·tol_dy)/nz more or less than its dz:
+    the returned bounds' dz is widened by that."""
+    rx, ry = change["rx"], change["ry"]
+    n = np.array([math.cos(rx) * math.sin(ry), -math.sin(rx), math.cos(rx) * math.cos(ry)])
+    bounds = dict(tol)
+    bounds["dz"] = tol["dz"] + (abs(float(n[0])) * tol["dx"] + abs(float(n[1])) * tol["dy"]) / float(n[2])
+    best: tuple[float, float] | None = None  # (worst ratio to its tolerance, rz)
+    for rz in np.linspace(-tol["rz"], tol["rz"], _RZ_SAMPLES):
+        c, s_ = math.cos(rz), math.sin(rz)
+        x, y = c * n[0] + s_ * n[1], -s_ * n[0] + c * n[1]  # Rz(−rz)·n
+        worst = max(abs(math.asin(max(-1.0, min(1.0, -y)))) / tol["rx"], abs(math.atan2(x, n[2])) / tol["ry"])
+        if best is None or worst < best[0] - 1e-12 or (abs(worst - best[0]) <= 1e-12 and abs(rz) < abs(best[1])):
+            best = (worst, float(rz))
+    assert best is not None
+    return bounds, best[1] if best[0] <= 1.0 else None
+
+
 def _check(session: Session, step: str, axes: tuple[str, ...], tol: dict[str, float] | None = None) -> StepResult:
-    """The lug's estimated error (`lug_error`, feet on its top) on ``axes`` against the tolerances, per axis."""
+    """The lug's estimated error (`lug_error`, feet on its top) on ``axes`` against the tolerances: per axis, and
+    for the top's tilt and height as some lug within every tolerance could give them (`top_within`)."""
     s = session.profile.strategy
     tol = s.tolerances.model_dump() if tol is None else tol
     change = lug_error(session)
-    beyond = _beyond(change, tol, axes)
     evidence = {**_evidence_change(change), "checked": list(axes)}
+    if "rx" in axes or "ry" in axes:
+        bounds, turn = top_within(change, tol)
+        evidence["dz_bound_mm"] = round(bounds["dz"] * 1e3, 3)
+        beyond = _beyond(change, bounds, tuple(a for a in axes if a not in ("rx", "ry")))
+        if turn is None:
+            beyond += [a for a in ("rx", "ry") if a in axes]
+        else:
+            evidence["fits_with_rz_deg"] = round(math.degrees(turn), 3)
+        if beyond:
+            why = "the lug is not where it should be: " + _describe(change, bounds, beyond)
+            if turn is None:
+                why += (f"; no turn about Z within {math.degrees(tol['rz']):.2f} deg reads the tilt within rx "
+                        f"{math.degrees(tol['rx']):.2f} and ry {math.degrees(tol['ry']):.2f} deg")
+            return finished(session, step, False, why, evidence)
+        return finished(session, step, True, "within the design's tolerances", evidence)
+    beyond = _beyond(change, tol, axes)
     if beyond:
         return finished(session, step, False, "the lug is not where it should be: " + _describe(change, tol, beyond),
                         evidence)
