@@ -104,6 +104,33 @@ def test_a_lug_beyond_the_box_on_a_checked_axis_is_refused_at_every_turn(axis: s
     assert not result.ok and axis in result.reason, result.reason
 
 
+def test_every_lug_inside_the_box_passes_the_levelled_check_however_it_is_turned() -> None:
+    """Lugs drawn inside Table 3.1's box, many near its faces and corners (each axis at ± 0.95-1.0 × its bound,
+    or uniform): the top they give, read in L0, is always taken as some lug within the box could give it."""
+    from ftgrasp.strategy.grasp import top_within
+
+    rng = np.random.default_rng(7)
+    tol = STRATEGY.tolerances.model_dump()
+    for k in range(2000):
+        f = rng.uniform(0.95, 0.9999, 6) * rng.choice([-1.0, 1.0], 6) if k % 2 else rng.uniform(-0.9999, 0.9999, 6)
+        e = dict(zip(TABLE_3_1, f * np.array([tol[a] for a in TABLE_3_1]), strict=True))
+        n = (spatial.rot_z(e["rz"]) @ spatial.rot_y(e["ry"]) @ spatial.rot_x(e["rx"]))[:, 2]
+        # what lug_error reads: the tilt from the normal, the height on L0's axis (dz + (nx dx + ny dy) / nz)
+        change = {"rx": math.asin(-n[1]), "ry": math.atan2(n[0], n[2]),
+                  "dz": e["dz"] + (n[0] * e["dx"] + n[1] * e["dy"]) / n[2]}
+        bounds, turn = top_within(change, tol)
+        assert turn is not None and abs(change["dz"]) <= bounds["dz"], (e, change)
+
+
+def test_a_zero_tilt_tolerance_refuses_any_tilt_and_takes_none() -> None:
+    from ftgrasp.strategy.grasp import top_within
+
+    tol = {**STRATEGY.tolerances.model_dump(), "ry": 0.0}
+    assert top_within({"rx": 0.0, "ry": 0.0, "dz": 0.0}, tol)[1] is not None
+    assert top_within({"rx": 0.0, "ry": math.radians(1.0), "dz": 0.0}, {**tol, "rz": 0.0})[1] is None
+    assert top_within({"rx": math.nan, "ry": 0.0, "dz": 0.0}, tol)[1] is None
+
+
 def test_the_seat_lift_window_splits_a_seated_lift_from_none() -> None:
     tol = seat_lift_tolerance(STRATEGY)
     assert tol == pytest.approx(0.15e-3)  # the twin lug's fit (drivers.twin.lug.LugOptions.fit): 0.15 mm

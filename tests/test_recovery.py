@@ -199,12 +199,32 @@ def test_a_close_stopped_wide_is_followed_to_the_lugs_centre(moved_mm: tuple[flo
     from ftgrasp.strategy.grasp import _diagnose
 
     moved = spatial.transform(None, (moved_mm[0] * 1e-3, moved_mm[1] * 1e-3, 0.0))
-    verify = [StepResult("open", True, "open"), StepResult("verify", False, "finger opening ... is wider ...")]
+    verify = [StepResult("open", True, "open"), StepResult("inward finger motion", True, "closed"),
+              StepResult("center", True, "settled"), StepResult("verify", False, "finger opening ... is wider ...")]
     import numpy as np
 
     found = _diagnose(_session(moved, None if opening_mm is None else opening_mm * 1e-3), verify, np.eye(4))
     assert found is not None
     assert [round(float(v) * 1e3, 3) for v in found[1][:2]] == pytest.approx(list(expected_mm), abs=1e-6)
+
+
+def test_only_fingers_that_came_to_rest_closed_are_taken_as_one_held_off() -> None:
+    """A close whose budget ran out (the fingers still moving, or never closed) says nothing of a finger held off:
+    the approach point follows the tool as it is; and a correction that leaves less than the 0.5 mm a retry needs
+    (the close moved 3 mm along X with one finger 10.4 mm off: the lug is where the close began) is no retry."""
+    import numpy as np
+
+    from ftgrasp import spatial
+    from ftgrasp.strategy.grasp import _diagnose
+
+    moved = spatial.transform(None, (0.0096, 0.001, 0.0))
+    timed_out = [StepResult("open", True, "open"), StepResult("inward finger motion", False, "not at rest")]
+    found = _diagnose(_session(moved, 0.0589), timed_out, np.eye(4))
+    assert found is not None and found[1][:2] == pytest.approx([0.0096, 0.001])
+    closed = [StepResult("open", True, "open"), StepResult("inward finger motion", True, "closed"),
+              StepResult("verify", False, "finger opening ... is wider ...")]
+    short = spatial.transform(None, (0.003, 0.0, 0.0))
+    assert _diagnose(_session(short, 0.0589), closed, np.eye(4)) is None
 
 
 @pytest.mark.long

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import optimize
 
 from ftgrasp import spatial
 from ftgrasp.control.grasp import FingerClose
@@ -101,13 +102,16 @@ def _beyond(change: dict[str, float], tolerances: dict[str, float], axes: tuple[
     return [a for a in axes if math.isfinite(change[a]) and abs(change[a]) > tolerances[a]]
 
 
-def _describe(change: dict[str, float], tolerances: dict[str, float], axes: list[str]) -> str:
+def _describe(change: dict[str, float], tolerances: dict[str, float], axes: list[str],
+              words: dict[str, str] | None = None) -> str:
+    """Each of ``axes`` as read against its bound, called ``words[axis]`` (default: tolerance)."""
     parts = []
     for a in axes:
+        word = (words or {}).get(a, "tolerance")
         if a.startswith("d"):
-            parts.append(f"{a} {change[a] * 1e3:+.2f} mm (tolerance {tolerances[a] * 1e3:.2f} mm)")
+            parts.append(f"{a} {change[a] * 1e3:+.2f} mm ({word} {tolerances[a] * 1e3:.2f} mm)")
         else:
-            parts.append(f"{a} {math.degrees(change[a]):+.2f} deg (tolerance {math.degrees(tolerances[a]):.2f} deg)")
+            parts.append(f"{a} {math.degrees(change[a]):+.2f} deg ({word} {math.degrees(tolerances[a]):.2f} deg)")
     return ", ".join(parts)
 
 
@@ -192,15 +196,31 @@ def top_within(change: dict[str, float], tol: dict[str, float]) -> tuple[dict[st
     n = np.array([math.cos(rx) * math.sin(ry), -math.sin(rx), math.cos(rx) * math.cos(ry)])
     bounds = dict(tol)
     bounds["dz"] = tol["dz"] + (abs(float(n[0])) * tol["dx"] + abs(float(n[1])) * tol["dy"]) / float(n[2])
-    best: tuple[float, float] | None = None  # (worst ratio to its tolerance, rz)
-    for rz in np.linspace(-tol["rz"], tol["rz"], _RZ_SAMPLES):
+    if not all(math.isfinite(v) for v in (*n, bounds["dz"])) or n[2] <= 0.0:
+        return bounds, None  # no reading, or a top facing away: nothing within the box gives it
+
+    def ratio(value: float, limit: float) -> float:
+        return abs(value) / limit if limit > 0.0 else (0.0 if value == 0.0 else math.inf)
+
+    def worst(rz: float) -> float:
         c, s_ = math.cos(rz), math.sin(rz)
         x, y = c * n[0] + s_ * n[1], -s_ * n[0] + c * n[1]  # Rz(−rz)·n
-        worst = max(abs(math.asin(max(-1.0, min(1.0, -y)))) / tol["rx"], abs(math.atan2(x, n[2])) / tol["ry"])
-        if best is None or worst < best[0] - 1e-12 or (abs(worst - best[0]) <= 1e-12 and abs(rz) < abs(best[1])):
-            best = (worst, float(rz))
-    assert best is not None
-    return bounds, best[1] if best[0] <= 1.0 else None
+        return max(ratio(math.asin(max(-1.0, min(1.0, -y))), tol["rx"]), ratio(math.atan2(x, n[2]), tol["ry"]))
+
+    # the grid's best turn, then the best within a grid step of it (the worst ratio is smooth there, or a kink
+    # where its two terms cross: bounded minimisation finds either to 1e-9 rad)
+    grid = np.linspace(-tol["rz"], tol["rz"], _RZ_SAMPLES)
+    ratios = [worst(float(rz)) for rz in grid]
+    i = int(np.argmin(ratios))
+    best_rz, best = float(grid[i]), ratios[i]
+    if tol["rz"] > 0.0:
+        step = float(grid[1] - grid[0])
+        found = optimize.minimize_scalar(worst, bounds=(max(-tol["rz"], best_rz - step),
+                                                        min(tol["rz"], best_rz + step)),
+                                         method="bounded", options={"xatol": 1e-9})
+        if found.fun < best:
+            best_rz, best = float(found.x), float(found.fun)
+    return bounds, best_rz if best <= 1.0 else None
 
 
 def _check(session: Session, step: str, axes: tuple[str, ...], tol: dict[str, float] | None = None) -> StepResult:
@@ -219,7 +239,8 @@ def _check(session: Session, step: str, axes: tuple[str, ...], tol: dict[str, fl
         else:
             evidence["fits_with_rz_deg"] = round(math.degrees(turn), 3)
         if beyond:
-            why = "the lug is not where it should be: " + _describe(change, bounds, beyond)
+            words = {"dz": "bound for a top so tilted, off sideways within the X and Y tolerances"}
+            why = "the lug is not where it should be: " + _describe(change, bounds, beyond, words)
             if turn is None:
                 why += (f"; no turn about Z within {math.degrees(tol['rz']):.2f} deg reads the tilt within rx "
                         f"{math.degrees(tol['rx']):.2f} and ry {math.degrees(tol['ry']):.2f} deg")
@@ -244,7 +265,9 @@ def check_height(session: Session) -> StepResult:
 
 
 def check_contact(session: Session) -> StepResult:
-    """After levelling: the contact within the Z tolerance and the turn within X's and Y's."""
+    """After levelling: the top's tilt and height as a lug within every tolerance could give them (`top_within`:
+    the turn within X's and Y's for some turn about Z within Z's, the height within the Z tolerance widened by what
+    a tilted lug off sideways within X's and Y's adds)."""
     return _check(session, "check contact", ("dz", "rx", "ry"))
 
 
@@ -520,8 +543,8 @@ def _held_off(session: Session, closing: np.ndarray, shift: np.ndarray) -> np.nd
     opening = g.opening if g is not None else None
     s = session.profile.strategy
     lo, hi = s.opening_window
-    if opening is None or opening <= hi:
-        return None
+    if opening is None or opening <= hi or getattr(g, "open_switch", False):
+        return None  # no readout, seated width, or not closed at all
     excess = opening - 0.5 * (lo + hi)  # from the seated opening, the window's middle
     axis = np.array([closing[0], closing[1], 0.0])
     norm = float(np.hypot(axis[0], axis[1]))
@@ -581,12 +604,15 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         shift = start_R.T @ (now[:3, 3] - contact[:3, 3])
         turn = spatial.log_so3(contact[:3, :3].T @ now[:3, :3])
         move = np.array([shift[0], shift[1], float(turn[2])])
-        if float(np.hypot(move[0], move[1])) < COMPLIED_MIN and abs(move[2]) < math.radians(0.5):
-            return None
         moved = float(np.hypot(move[0], move[1]))
-        held = _held_off(session, start_R.T @ now[:3, 0], shift)
+        closed = next((x for x in reversed(steps) if x.step == "inward finger motion"), None)
+        # one finger held off its groove: only for fingers that came to rest closed on the lug
+        held = _held_off(session, start_R.T @ now[:3, 0], shift) if closed is not None and closed.ok else None
         if held is not None:
             move[:2] += held[:2]
+        if float(np.hypot(move[0], move[1])) < COMPLIED_MIN and abs(move[2]) < math.radians(0.5):
+            return None
+        if held is not None:
             return (f"the close moved the tool {moved * 1e3:.1f} mm and {math.degrees(move[2]):+.1f} deg toward the "
                     f"lug with the fingers stopped {held[2] * 1e3:.1f} mm wider than seated (one held off by its "
                     f"wedge or ridge, the tool half that past the lug's centre): the approach point follows to "
