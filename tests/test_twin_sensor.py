@@ -162,11 +162,20 @@ def _vibration(seed: int = 1) -> Vibration:
     return Vibration(np.random.default_rng(seed), o.vibration_frequency, o.vibration_damping, TIME_STEP)
 
 
-def test_the_vibration_at_the_samples_is_the_per_step_recursion_across_blocks() -> None:
-    """The process filtered a block at a time and asked for at sample steps (every 12th, as the 83 Hz sensor
+@pytest.mark.parametrize(("frequency", "damping"), [
+    (None, None),  # the default model: 40 Hz, 0.08
+    (400.0, 0.9),  # a heavily damped high band: chunks of 4 steps
+    (500.0, 0.08),  # the band at the 1 kHz step's Nyquist rate: a real pole, stepped one by one
+    (1.0, 0.01),  # a slow, lightly damped one: one chunk a block
+])
+def test_the_vibration_at_the_samples_is_the_per_step_recursion_across_blocks(frequency: float | None,
+                                                                              damping: float | None) -> None:
+    """The process computed a block at a time and asked for at sample steps (every 12th, as the 83 Hz sensor
     does, past two block ends) is the AR(2) recursion x[n+1] = a1·x[n] + a2·x[n−1] + gain·w[n+1] run step by step
     from zero on the same draws in the same order."""
-    v = _vibration(5)
+    o = TwinSensorOptions().testbed
+    v = Vibration(np.random.default_rng(5), frequency or o.vibration_frequency, damping or o.vibration_damping,
+                  TIME_STEP)
     rng = np.random.default_rng(5)  # the same stream the process draws from, a block of 4096 rows at a time
     n = 9000
     draws = np.vstack([rng.standard_normal((4096, 6)) for _ in range(3)])[:n]
@@ -178,7 +187,7 @@ def test_the_vibration_at_the_samples_is_the_per_step_recursion_across_blocks() 
     for step in range(0, n + 1, 12):
         got = v.at(step)
         want = np.zeros(6) if step == 0 else expected[step - 1]
-        assert np.abs(got - want).max() < 1e-9, step
+        assert np.abs(got - want).max() < 1e-9 * max(1.0, float(np.abs(want).max())), step
     # never back in time: an earlier step gives the latest one asked for
     assert np.array_equal(v.at(12), v.at(n - n % 12))
 

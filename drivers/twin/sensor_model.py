@@ -40,7 +40,6 @@ from typing import Literal, NamedTuple, Protocol
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
-from scipy import signal
 
 from drivers.twin.physics import TIME_STEP
 from ftgrasp import spatial
@@ -136,20 +135,33 @@ class Vibration:
     step ``dt`` with poles r·e^{±jωdt} (ω = 2π·``frequency``, r = e^{−ζω·dt}, ζ = ``damping``):
     x[n+1] = a1·x[n] + a2·x[n−1] + gain·w[n+1], w unit-normal draws from ``rng``.
 
-    The process is filtered a block of `_BLOCK` steps at a time (``scipy.signal.lfilter``, from the block's draws
-    and the two values before it) when a sample first needs a step of the block (`at`): the recursion a per-step
-    update runs, from the same draws in the same order, at a fraction of its cost (a sample only indexes it).
+    The process is computed a block of `_BLOCK` steps at a time, when a sample first needs a step of the block
+    (`at`), from the block's draws and the two values before it: the recursion a per-step update runs, from the
+    same draws in the same order (to rounding), at a fraction of its cost (a sample only indexes it). With the poles
+    p, p̄ the recursion is the first-order complex one y[n] = p·y[n−1] + gain·w[n] of y[n] = x[n] − p̄·x[n−1], and
+    x[n] = Im(p·y[n]) / Im(p); over a chunk of L steps y[n0+m] = p^m·(y[n0] + gain·Σ_{j≤m} p^−j·w[n0+j]), a
+    cumulative sum, with L short enough that |p|^−L stays under e^10 (rounding grows by at most that). Written out
+    on numpy because ``scipy.signal.lfilter``, as fast, costs 0.45 s of import at every session's start.
     """
+
+    #: |p|^−L, the growth of the chunk's terms, is kept under e^this.
+    CHUNK_GROWTH = 10.0
 
     def __init__(self, rng: np.random.Generator, frequency: float, damping: float, dt: float, step: int = 0) -> None:
         self.rng = rng
         w = 2.0 * math.pi * frequency * dt
-        r = math.exp(-damping * 2.0 * math.pi * frequency * dt)
+        decay = damping * 2.0 * math.pi * frequency * dt
+        r = math.exp(-decay)
         self.a1 = 2.0 * r * math.cos(w)
         self.a2 = -r * r
         a1, a2 = self.a1, self.a2
         var = (1.0 - a2) / ((1.0 + a2) * ((1.0 - a2) ** 2 - a1**2))
         self.gain = 1.0 / math.sqrt(var)  # the unit-RMS normalisation of the recursion's variance
+        self._pole = complex(r * math.cos(w), r * math.sin(w))
+        self._chunk = max(1, min(_BLOCK, int(self.CHUNK_GROWTH / decay))) if decay > 0.0 else _BLOCK
+        m = np.arange(1, self._chunk + 1)
+        self._up = self._pole ** m  # p^m
+        self._down = self._pole ** (-m.astype(float))  # p^−m
         # x from physics step ``_first`` on (one block), and the two values before it (x[first−1], x[first−2])
         self._first = step + 1
         self._x = np.zeros((0, 6))
@@ -161,12 +173,23 @@ class Vibration:
         if len(self._x):
             self._first += len(self._x)
             self._before = self._x[[-1, -2]] if len(self._x) > 1 else np.vstack([self._x[-1], self._before[0]])
-        y1, y2 = self._before
-        a1, a2 = self.a1, self.a2
-        # lfilter's direct form II transposed state that continues the recursion from y[−1] = y1, y[−2] = y2
-        zi = np.vstack([a1 * y1 + a2 * y2, a2 * y1])
         draws = self.rng.standard_normal((_BLOCK, 6))
-        self._x, _ = signal.lfilter([self.gain], [1.0, -a1, -a2], draws, axis=0, zi=zi)
+        p, g = self._pole, self.gain
+        x = np.empty((_BLOCK, 6))
+        if abs(p.imag) < 1e-9:  # a pole on the real axis (the band at 0 or at the Nyquist rate): step by step
+            x1, x2 = self._before
+            for n in range(_BLOCK):
+                x1, x2 = self.a1 * x1 + self.a2 * x2 + g * draws[n], x1
+                x[n] = x1
+        else:
+            y = self._before[0] - p.conjugate() * self._before[1]  # y[first − 1]
+            L = self._chunk
+            for start in range(0, _BLOCK, L):
+                k = min(L, _BLOCK - start)
+                ys = self._up[:k, None] * (y + g * np.cumsum(self._down[:k, None] * draws[start:start + k], axis=0))
+                x[start:start + k] = (p * ys).imag / p.imag
+                y = ys[-1]
+        self._x = x
 
     def at(self, step: int) -> Array:
         """The vibration (unit RMS, 6 axes) at physics step ``step`` (not before the latest asked for)."""
@@ -175,8 +198,8 @@ class Vibration:
         while i >= len(self._x):
             self._extend()
             i = step - self._first
-        x: Array = self._x[i] if i >= 0 else self._before[-1 - i]
-        return x
+        out: Array = self._x[i] if i >= 0 else self._before[-1 - i]
+        return out
 
 
 class Output(NamedTuple):

@@ -34,7 +34,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize
 
 from ftgrasp import spatial
 from ftgrasp.control.grasp import FingerClose
@@ -189,9 +188,10 @@ def top_within(change: dict[str, float], tol: dict[str, float]) -> tuple[dict[st
     The top's normal n is the lug's Z, Rz(rz)·Ry(ry)·Rx(rx)·ẑ in L0: a lug turned about Z by rz shows its rx and
     ry mixed in L0 (at the corner of the box, rx 11.1° and ry 6.3° turned by 8.6° read as ry 7.9°). So the tilt
     fits when, for some |rz| within its tolerance, Rz(−rz)·n reads within the rx and ry tolerances; the turn found
-    is returned (None: none fits). The top plane's height on L0's Z axis is dz + (nx·dx + ny·dy)/nz, so a tilted lug
-    off sideways within the X and Y tolerances reads up to (|nx|·tol_dx + |ny|·tol_dy)/nz more or less than its dz:
-    the returned bounds' dz is widened by that."""
+    is returned (0 when the tilt fits as read, else the one that fits best; None: none fits). The top plane's
+    height on L0's Z axis is dz + (nx·dx + ny·dy)/nz, so a tilted lug off sideways within the X and Y tolerances
+    reads up to (|nx|·tol_dx + |ny|·tol_dy)/nz more or less than its dz: the returned bounds' dz is widened by
+    that."""
     rx, ry = change["rx"], change["ry"]
     n = np.array([math.cos(rx) * math.sin(ry), -math.sin(rx), math.cos(rx) * math.cos(ry)])
     bounds = dict(tol)
@@ -206,6 +206,10 @@ def top_within(change: dict[str, float], tol: dict[str, float]) -> tuple[dict[st
         c, s_ = math.cos(rz), math.sin(rz)
         x, y = c * n[0] + s_ * n[1], -s_ * n[0] + c * n[1]  # Rz(−rz)·n
         return max(ratio(math.asin(max(-1.0, min(1.0, -y))), tol["rx"]), ratio(math.atan2(x, n[2]), tol["ry"]))
+
+    if worst(0.0) <= 1.0:
+        return bounds, 0.0  # read as it is, no turn about Z needed
+    from scipy import optimize  # (here: 0.2 s of import that a session whose check needs no turn does not pay)
 
     # the grid's best turn, then the best within a grid step of it (the worst ratio is smooth there, or a kink
     # where its two terms cross: bounded minimisation finds either to 1e-9 rad)
@@ -236,7 +240,7 @@ def _check(session: Session, step: str, axes: tuple[str, ...], tol: dict[str, fl
         beyond = _beyond(change, bounds, tuple(a for a in axes if a not in ("rx", "ry")))
         if turn is None:
             beyond += [a for a in ("rx", "ry") if a in axes]
-        else:
+        elif turn != 0.0:  # within the tolerances only for a lug turned about Z (at least this much)
             evidence["fits_with_rz_deg"] = round(math.degrees(turn), 3)
         if beyond:
             words = {"dz": "bound for a top so tilted, off sideways within the X and Y tolerances"}
