@@ -174,6 +174,10 @@ def _failing_steps(summary: dict[str, Any], path: Path) -> Path | None:
         names = list(steps)
         ax.barh(names, [steps[n] for n in names], color="tab:red", alpha=0.8)
         ax.invert_yaxis()
+    else:  # nothing to draw: say so rather than leave empty axes
+        ax.set_axis_off()
+        ax.text(0.5, 0.5, "every trial succeeded" if summary["trials"] else "no trials", ha="center", va="center",
+                fontsize=12, transform=ax.transAxes)
     ax.set_xlabel("trials")
     ax.set_title(f"where the {summary['trials'] - summary['success']} unsuccessful trials ended "
                  f"(of {summary['trials']})", fontsize=10)
