@@ -239,11 +239,14 @@ def main() -> None:
     ap.add_argument("--verbose", action="store_true", help="include every trial")
     ap.add_argument("--judge", choices=("first-stop", "first-reach", "rest"), default="first-stop",
                     help="when engagement is judged (see JUDGE_ENV)")
+    ap.add_argument("--select", default=THESIS_5_4,
+                    help="the axes the arm gives way on while the fingers close (motions.grasp.select; default "
+                         "thesis 5.4's: X, Y, Z and about Z)")
     args = ap.parse_args()
     os.environ[JUDGE_ENV] = args.judge  # the sweep's local workers inherit it
     wanted = [c for c in CASES if c[0] in set(args.cases.split(","))]
     spec = {"name": "twin-tolerance", "command": "grasp", "trial": "twin_tolerance:capture", "seed": args.seed,
-            "set": ["drivers.ft.options.scene.lug.colliding_feet=false", f"motions.grasp.select={THESIS_5_4}"],
+            "set": ["drivers.ft.options.scene.lug.colliding_feet=false", f"motions.grasp.select={args.select}"],
             "design": {"kind": "bisect", "axes": [c[1] for c in wanted], "low": 0.0, "high": 2.0,
                        "steps": args.steps}}
     rows = sweep(spec, args.out, args.workers, args.scheduler)
