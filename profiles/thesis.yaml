@@ -61,8 +61,8 @@ motions:
   # flanks with a constant pneumatic force, a stiff clamp (about 7e5 N/m) seen through a sensor two ticks late, so
   # the gains stay small: K·k·lag < 0.5. 3e-7 m/N per tick moves 0.03 mm a tick under 100 N. About X and Y,
   # 1e-4 rad/(N·m) against the clamp's rigid-body 4500 N·m/rad is a loop gain of 0.45 (2e-4, 0.9, rocked the tool
-  # about Y at 17.9 Hz, half the tick rate, once the jaws pressed with the cylinder's whole force, and the fingers
-  # never came to rest). About Z the faces (A) align the lug anyway. The schema's defaults (5e-6 m/N, 5e-5
+  # about Y at 17.9 Hz, half the tick rate, with the twin's jaws made to press with the cylinder's whole 157 N,
+  # and the fingers never came to rest; they hold with about 64 N now: drivers/twin/gripper.py). About Z the faces (A) align the lug anyway. The schema's defaults (5e-6 m/N, 5e-5
   # rad/(N·m)) fault on the torque ceiling.
   grasp:
     force_gain: [3e-7 m/N, 3e-7 m/N, 3e-7 m/N]
