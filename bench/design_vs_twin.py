@@ -28,12 +28,13 @@ Three comparisons, one JSON object:
                                    [--checks] [--workers 1]
 
 Measured on 2 workers (7-step bisection judged at the fingers' first stop, 7 x 7 grids at ± 1.3 x for dx:rz,
-dy:rz and dz:ry, the checks; 5 min in all): ``tolerance_error_pct_max`` 14.39 (case VI, rz: 8.97° computed,
-10.48° measured: the arm gives way about Z while the fingers close, which the rigid model does not; ry 6.21°
-against 6.89°, 9.9 %); ``capture_agreement`` 0.918 over 147 points: dx:rz 0.980, dy:rz 0.918, dz:ry 0.857 (the
-twin seats points outside the polygon, where a turn about Y lets the first wedge in and the Z feedback draws the
-tool after it); ``closure_disagreements`` 12, ``slip_disagreements`` 1 (the cutout pair at 1.25 × its flip drawn
-in, 49.4 mm open, the tool rocking about Y on the stuck ridges).
+dy:rz and dz:ry, the checks; 5 min in all): ``tolerance_error_pct_max`` 16.53 (case VI, rz: 8.97° computed,
+10.75° measured: the arm gives way about Z while the fingers close, which the model does not; held about Z the
+twin takes 4.57°, `twin_tolerance.py --select`; ry 6.21° against 6.89°, 9.9 %); ``capture_agreement`` 0.912 over
+147 points: dx:rz 0.980, dy:rz 0.918, dz:ry 0.837 (the twin seats points outside the polygon, where a turn about Y
+lets the first wedge in and the Z feedback draws the tool after it); ``closure_disagreements`` 12,
+``slip_disagreements`` 1 (the cutout pair at 1.25 × its flip drawn in, the tool rocking about Y on the stuck
+ridges).
 """
 
 from __future__ import annotations
