@@ -77,10 +77,10 @@ REACHED = 0.0005
 #: When a trial judges engagement (``--judge``; the environment carries it to the sweep's workers): ``first-stop``
 #: (the default, see the module doc), ``first-reach`` (each feature as its apex arrived at its face) or ``rest``
 #: (the end of the inward motion). Measured on the shipped design, 7 steps: first-stop dz 6.35-6.45 mm, ry
-#: 6.79-6.89°, rz 10.08-10.48° (two runs); first-reach dz 0.60 mm (+: a ridge end arrives outside its notch before
-#: the clamp has pushed it in), ry
-#: 5.41°, rz 8.87°; rest ry 5.32-6.20° (with the trials' noise seeds of a six-case and a one-case run), rz 9.27°;
-#: the other axes within a bisection step of first-stop.
+#: 6.79-6.89°, rz 10.08-10.75° (three runs, as the twin's servo timing changed); first-reach dz 0.60 mm (+: a
+#: ridge end arrives outside its notch before the clamp has pushed it in), ry 5.41°, rz 8.87°; rest ry 5.32-6.20°
+#: (with the trials' noise seeds of a six-case and a one-case run), rz 9.27°; the other axes within a bisection
+#: step of first-stop.
 JUDGE_ENV = "FTGRASP_TOLERANCE_JUDGE"
 
 
