@@ -225,6 +225,37 @@ def test_only_fingers_that_came_to_rest_closed_are_taken_as_one_held_off() -> No
               StepResult("verify", False, "finger opening ... is wider ...")]
     short = spatial.transform(None, (0.003, 0.0, 0.0))
     assert _diagnose(_session(short, 0.0589), closed, np.eye(4)) is None
+    # a re-close that could not open: the opening read is not of fingers at rest closed
+    reopen_failed = [*closed, StepResult("open to close again", False, "the open switch did not make")]
+    found = _diagnose(_session(moved, 0.0589), reopen_failed, np.eye(4))
+    assert found is not None and found[1][:2] == pytest.approx([0.0096, 0.001])
+
+
+def test_after_a_re_close_the_finger_held_off_is_judged_by_that_close() -> None:
+    """The first close began at x = −9 mm and stopped wide; the re-close began where that one ended, at +2 mm (its
+    −X finger now held off, 4 mm wide: the tool moved −4 mm in it, ending at −2 mm). The lug's centre lies δ/2 =
+    (52.5 − 48.5)/2 = 2 mm back along the re-close's motion, at 0: the approach point follows the whole motion
+    since the first contact (+7 mm) corrected by +2 mm, to +9 mm from the first contact, i.e. 0 in the start
+    frame when the first contact was at −9 mm."""
+
+    from ftgrasp import spatial
+    from ftgrasp.strategy.grasp import _diagnose
+
+    first = spatial.transform(None, (-0.009, 0.0, 0.0))
+    reclose_start = spatial.transform(None, (0.002, 0.0, 0.0))
+    now = spatial.transform(None, (-0.002, 0.0, 0.0))
+    steps = [StepResult("open", True, "open"), StepResult("inward finger motion", True, "closed"),
+             StepResult("verify", False, "finger opening ... is wider ..."),
+             StepResult("open to close again", True, "open"), StepResult("inward finger motion", True, "closed"),
+             StepResult("verify", False, "finger opening ... is wider ...")]
+    found = _diagnose(_session(now, 0.0525), steps, first, [first, reclose_start])
+    assert found is not None
+    assert [round(float(v) * 1e3, 3) for v in found[1][:2]] == pytest.approx([9.0, 0.0], abs=1e-6)
+    # a re-close that moved nothing (it began and ended at −2 mm) leaves the first close's motion to judge by:
+    # +7 mm toward the +X finger, so the lug's centre is δ/2 = 2 mm back of where the tool is, at +5 mm
+    found = _diagnose(_session(now, 0.0525), steps, first, [first, now])
+    assert found is not None
+    assert [round(float(v) * 1e3, 3) for v in found[1][:2]] == pytest.approx([5.0, 0.0], abs=1e-6)
 
 
 @pytest.mark.long

@@ -146,6 +146,9 @@ class Vibration:
 
     #: |p|^−L, the growth of the chunk's terms, is kept under e^this.
     CHUNK_GROWTH = 10.0
+    #: A pole closer than this to the real axis (|Im p|) is stepped (a band within about 0.016 Hz of 0 or of the
+    #: step's Nyquist rate).
+    MIN_IMAG = 1e-4
 
     def __init__(self, rng: np.random.Generator, frequency: float, damping: float, dt: float, step: int = 0) -> None:
         self.rng = rng
@@ -158,10 +161,14 @@ class Vibration:
         var = (1.0 - a2) / ((1.0 + a2) * ((1.0 - a2) ** 2 - a1**2))
         self.gain = 1.0 / math.sqrt(var)  # the unit-RMS normalisation of the recursion's variance
         self._pole = complex(r * math.cos(w), r * math.sin(w))
+        # Near the real axis Im(p) is small and x = Im(p·y)/Im(p) loses digits (about eps/|Im p|): there, and for a
+        # pole r that underflows, the recursion is stepped one step at a time instead.
+        self._stepped = abs(self._pole.imag) < self.MIN_IMAG or r == 0.0
         self._chunk = max(1, min(_BLOCK, int(self.CHUNK_GROWTH / decay))) if decay > 0.0 else _BLOCK
-        m = np.arange(1, self._chunk + 1)
-        self._up = self._pole ** m  # p^m
-        self._down = self._pole ** (-m.astype(float))  # p^−m
+        if not self._stepped:
+            m = np.arange(1, self._chunk + 1)
+            self._up = self._pole ** m  # p^m
+            self._down = self._pole ** (-m.astype(float))  # p^−m
         # x from physics step ``_first`` on (one block), and the two values before it (x[first−1], x[first−2])
         self._first = step + 1
         self._x = np.zeros((0, 6))
@@ -176,7 +183,7 @@ class Vibration:
         draws = self.rng.standard_normal((_BLOCK, 6))
         p, g = self._pole, self.gain
         x = np.empty((_BLOCK, 6))
-        if abs(p.imag) < 1e-9:  # a pole on the real axis (the band at 0 or at the Nyquist rate): step by step
+        if self._stepped:  # a pole on or near the real axis (see MIN_IMAG): step by step
             x1, x2 = self._before
             for n in range(_BLOCK):
                 x1, x2 = self.a1 * x1 + self.a2 * x2 + g * draws[n], x1

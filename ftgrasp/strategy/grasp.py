@@ -472,14 +472,14 @@ def grasp(session: Session) -> list[StepResult]:
     steps: list[StepResult] = []
     offset = np.zeros(3)  # the approach point's re-position so far: x, y (m) and the turn about Z (rad), frame S0
     for attempt in range(1 + session.profile.strategy.retries):
-        tried, contact = _attempt(session)
+        tried, contact, close_starts = _attempt(session)
         steps += tried
         last = final_attempt(tried)  # after a re-close, the close that followed it decides
         if last and all(s.ok for s in last) and last[-1].step == "verify":
             return steps
         if attempt == session.profile.strategy.retries:
             break
-        moved, offset_next = recover(session, tried, contact, offset)
+        moved, offset_next = recover(session, tried, contact, offset, close_starts)
         steps += moved
         if offset_next is None or not all(s.ok for s in moved):
             break
@@ -487,31 +487,34 @@ def grasp(session: Session) -> list[StepResult]:
     return steps
 
 
-def _attempt(session: Session) -> tuple[list[StepResult], np.ndarray | None]:
-    """One capture from the approach point: the steps, and the tool pose where the fingers began to close."""
+def _attempt(session: Session) -> tuple[list[StepResult], np.ndarray | None, list[np.ndarray]]:
+    """One capture from the approach point: the steps, the tool pose where the fingers began to close, and the
+    poses where each close began (the first, then each re-close's)."""
     opened = wait_gripper(session, GripperCommand.OPEN, "open")
     steps = [opened]
     if not opened.ok:
-        return steps, None
+        return steps, None, []
     steps += level(session, after_contact=check_height)
     if not all(s.ok for s in steps):
-        return steps, None
+        return steps, None, []
     checked = check_contact(session)
     steps.append(checked)
     if not checked.ok:
-        return steps, None
+        return steps, None, []
     if not _has_opening(session):  # the seat lift is then the evidence: measure it from an unloaded contact
         unloaded = unload(session)
         steps.append(unloaded)
         if not unloaded.ok:
-            return steps, None
+            return steps, None, []
     contact = measured_tool(session)
+    starts = [contact]
     for reclose in range(1 + session.profile.strategy.recloses):
         if reclose:  # the fingers stopped short of the seat, held by friction where the arm has complied to
             opened = wait_gripper(session, GripperCommand.OPEN, RECLOSE)
             steps.append(opened)
             if not opened.ok:
-                return steps, contact
+                return steps, contact, starts
+            starts.append(measured_tool(session))
         closed = inward(session)
         steps.append(closed)
         if not closed.ok:
@@ -521,7 +524,7 @@ def _attempt(session: Session) -> tuple[list[StepResult], np.ndarray | None]:
             steps += [centred, verify(session, centred, contact)]
         if steps[-1].ok or not _jammed(session):
             break
-    return steps, contact
+    return steps, contact, starts
 
 
 def _jammed(session: Session) -> bool:
@@ -534,6 +537,17 @@ def _jammed(session: Session) -> bool:
 COMPLIED_MIN = 0.5e-3
 
 
+def _last_motion(start_R: np.ndarray, now: np.ndarray, starts: list[np.ndarray]) -> np.ndarray:
+    """The tool's motion (m, S0) from the start of the last close that moved it (0.5 mm or more, `COMPLIED_MIN`)
+    to now: a re-close that found the fingers held where they were moves nothing and says nothing of which finger
+    is held off; the close before it does. All of them since the first when none moved that much."""
+    ends = [*starts[1:], now]  # a re-close begins where the close before it ended (opening moves no arm)
+    for start, end in zip(reversed(starts), reversed(ends), strict=True):
+        if float(np.linalg.norm((end[:3, 3] - start[:3, 3])[:2])) >= COMPLIED_MIN:
+            return np.asarray(start_R.T @ (now[:3, 3] - start[:3, 3]), dtype=float)
+    return np.asarray(start_R.T @ (now[:3, 3] - starts[0][:3, 3]), dtype=float)
+
+
 def _held_off(session: Session, closing: np.ndarray, shift: np.ndarray) -> np.ndarray | None:
     """For a close whose fingers stopped wider than a seated lug gives (the gripper's opening, still closed, past
     ``opening_window``'s top): the correction (x, y m in S0, and the excess opening δ m) from where the close took
@@ -541,8 +555,8 @@ def _held_off(session: Session, closing: np.ndarray, shift: np.ndarray) -> np.nd
     ridge resting on a face puts the tool δ/2 off the lug's centre along the closing axis (``closing``, the tool's
     X in S0), toward that finger; and that finger is the one the tool moved toward, since the first jaw to touch
     pushes the arm its way until the other meets the lug. So the correction is δ/2 back along the closing axis
-    against the close's motion along it (``shift``), never more than that motion. None when the opening is not
-    known or not wider than the window."""
+    against the motion along it since the last close that moved the tool (``shift``, S0, `_last_motion`), never
+    more than that motion. None when the opening is not known or not wider than the window."""
     g = session.gripper.read() if session.gripper is not None else None
     opening = g.opening if g is not None else None
     s = session.profile.strategy
@@ -560,9 +574,12 @@ def _held_off(session: Session, closing: np.ndarray, shift: np.ndarray) -> np.nd
     return np.array([back * axis[0], back * axis[1], excess])
 
 
-def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | None) -> tuple[str, np.ndarray] | None:
+def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | None,
+              close_starts: list[np.ndarray] | None = None) -> tuple[str, np.ndarray] | None:
     """What the failed attempt says about where the lug is, as a change of the approach point (x, y m and the
-    turn about Z rad, in the start tool frame S0), with the reason; None when the evidence explains nothing."""
+    turn about Z rad, in the start tool frame S0), with the reason; None when the evidence explains nothing.
+    ``contact`` is the tool pose where the fingers first began to close, ``close_starts`` where each close began
+    (the first, then each re-close's; None: the first alone)."""
     failed = next((s for s in steps if not s.ok), None)
     if failed is None:
         return None
@@ -609,9 +626,14 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         turn = spatial.log_so3(contact[:3, :3].T @ now[:3, :3])
         move = np.array([shift[0], shift[1], float(turn[2])])
         moved = float(np.hypot(move[0], move[1]))
-        closed = next((x for x in reversed(steps) if x.step == "inward finger motion"), None)
-        # one finger held off its groove: only for fingers that came to rest closed on the lug
-        held = _held_off(session, start_R.T @ now[:3, 0], shift) if closed is not None and closed.ok else None
+        # one finger held off its groove: only for fingers that came to rest closed on the lug in the last close,
+        # judged by the motion of that close (the finger the tool moved toward, never back past where it began)
+        names = [x.step for x in steps]
+        last_close = max((i for i, n in enumerate(names) if n == "inward finger motion"), default=-1)
+        reopened = max((i for i, n in enumerate(names) if n == RECLOSE), default=-1)
+        rested = last_close > reopened and steps[last_close].ok
+        held = _held_off(session, start_R.T @ now[:3, 0], _last_motion(start_R, now, close_starts or [contact])) \
+            if rested else None
         if held is not None:
             move[:2] += held[:2]
         if float(np.hypot(move[0], move[1])) < COMPLIED_MIN and abs(move[2]) < math.radians(0.5):
@@ -627,7 +649,8 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
 
 
 def recover(session: Session, steps: list[StepResult], contact: np.ndarray | None,
-            offset: np.ndarray) -> tuple[list[StepResult], np.ndarray | None]:
+            offset: np.ndarray, close_starts: list[np.ndarray] | None = None
+            ) -> tuple[list[StepResult], np.ndarray | None]:
     """After a failed capture: if its evidence says where the lug is (`_diagnose`), open the fingers, rise
     ``strategy.retry_clearance`` along the tool's −Z, and go to the approach point moved by what was learnt (the
     start pose's orientation, turned about Z by the learnt turn). Refused, with the step saying why, when the
@@ -635,7 +658,7 @@ def recover(session: Session, steps: list[StepResult], contact: np.ndarray | Non
     or out of the workspace. Returns the steps and the new offset (None: no retry)."""
     p = session.profile
     s, period = p.strategy, p.loop.period
-    found = _diagnose(session, steps, contact)
+    found = _diagnose(session, steps, contact, close_starts)
     if found is None:
         return [], None
     why, move = found
