@@ -166,6 +166,8 @@ def _vibration(seed: int = 1) -> Vibration:
     (None, None),  # the default model: 40 Hz, 0.08
     (400.0, 0.9),  # a heavily damped high band: chunks of 4 steps
     (500.0, 0.08),  # the band at the 1 kHz step's Nyquist rate: a real pole, stepped one by one
+    (499.9999, 0.01),  # a pole 6e-7 off the real axis, where Im(p·y)/Im(p) would lose digits: stepped too
+    (0.01, 0.5),  # the same near 0 Hz
     (1.0, 0.01),  # a slow, lightly damped one: one chunk a block
 ])
 def test_the_vibration_at_the_samples_is_the_per_step_recursion_across_blocks(frequency: float | None,
