@@ -251,9 +251,10 @@ def test_after_a_re_close_the_finger_held_off_is_judged_by_that_close() -> None:
     found = _diagnose(_session(now, 0.0525), steps, first, [first, reclose_start])
     assert found is not None
     assert [round(float(v) * 1e3, 3) for v in found[1][:2]] == pytest.approx([9.0, 0.0], abs=1e-6)
-    # a re-close that moved nothing (it began and ended at −2 mm) leaves the first close's motion to judge by:
-    # +7 mm toward the +X finger, so the lug's centre is δ/2 = 2 mm back of where the tool is, at +5 mm
-    found = _diagnose(_session(now, 0.0525), steps, first, [first, now])
+    # a re-close that moved less than δ/4 = 1 mm (it began at −1.5 mm and ended at −2 mm) began with the same finger
+    # held off: the first close's motion judges, +7 mm toward the +X finger, so the lug's centre is δ/2 = 2 mm back of
+    # where the tool is: the approach point follows +7 − 2 = +5 mm
+    found = _diagnose(_session(now, 0.0525), steps, first, [first, spatial.transform(None, (-0.0015, 0.0, 0.0))])
     assert found is not None
     assert [round(float(v) * 1e3, 3) for v in found[1][:2]] == pytest.approx([5.0, 0.0], abs=1e-6)
 

@@ -537,40 +537,41 @@ def _jammed(session: Session) -> bool:
 COMPLIED_MIN = 0.5e-3
 
 
-def _last_motion(start_R: np.ndarray, now: np.ndarray, starts: list[np.ndarray]) -> np.ndarray:
-    """The tool's motion (m, S0) from the start of the last close that moved it (0.5 mm or more, `COMPLIED_MIN`)
-    to now: a re-close that found the fingers held where they were moves nothing and says nothing of which finger
-    is held off; the close before it does. All of them since the first when none moved that much."""
-    ends = [*starts[1:], now]  # a re-close begins where the close before it ended (opening moves no arm)
-    for start, end in zip(reversed(starts), reversed(ends), strict=True):
-        if float(np.linalg.norm((end[:3, 3] - start[:3, 3])[:2])) >= COMPLIED_MIN:
-            return np.asarray(start_R.T @ (now[:3, 3] - start[:3, 3]), dtype=float)
-    return np.asarray(start_R.T @ (now[:3, 3] - starts[0][:3, 3]), dtype=float)
-
-
-def _held_off(session: Session, closing: np.ndarray, shift: np.ndarray) -> np.ndarray | None:
+def _held_off(session: Session, start_R: np.ndarray, now: np.ndarray, starts: list[np.ndarray]) -> np.ndarray | None:
     """For a close whose fingers stopped wider than a seated lug gives (the gripper's opening, still closed, past
-    ``opening_window``'s top): the correction (x, y m in S0, and the excess opening δ m) from where the close took
-    the tool to where the lug's centre is. The jaws are on a rack, so one finger held off its groove by a wedge or
-    ridge resting on a face puts the tool δ/2 off the lug's centre along the closing axis (``closing``, the tool's
-    X in S0), toward that finger; and that finger is the one the tool moved toward, since the first jaw to touch
-    pushes the arm its way until the other meets the lug. So the correction is δ/2 back along the closing axis
-    against the motion along it since the last close that moved the tool (``shift``, S0, `_last_motion`), never
-    more than that motion. None when the opening is not known or not wider than the window."""
+    ``opening_window``'s top by δ from its middle): the correction (x, y m in S0, and δ m) from where the closes
+    took the tool (``now``) to where the lug's centre is; ``starts`` are the tool poses where each close began.
+
+    The jaws are on a rack, so one finger held off its groove by a wedge or ridge resting on a face puts the tool
+    δ/2 off the lug's centre along the closing axis (the tool's X), toward that finger; and that finger is the one
+    the tool moved toward, since the first jaw to touch pushes the arm its way until the other meets the lug. A
+    re-close that moved the tool less than δ/4 along the axis began with the same finger held off as it ended, and
+    says nothing of which; one that moved more set it (from the centre it moves δ/2, from the other finger held off
+    δ). So the motion is taken from the start of the last close that moved the tool at least δ/4 along the axis
+    (the first close otherwise), and the correction is δ/2 back against it, never more than that motion. None when
+    the opening is not known or not wider than the window."""
     g = session.gripper.read() if session.gripper is not None else None
     opening = g.opening if g is not None else None
     s = session.profile.strategy
     lo, hi = s.opening_window
-    if opening is None or opening <= hi or getattr(g, "open_switch", False):
+    if opening is None or opening <= hi or getattr(g, "open_switch", False) or not starts:
         return None  # no readout, seated width, or not closed at all
     excess = opening - 0.5 * (lo + hi)  # from the seated opening, the window's middle
+    closing = start_R.T @ now[:3, 0]
     axis = np.array([closing[0], closing[1], 0.0])
     norm = float(np.hypot(axis[0], axis[1]))
     if norm <= 0.0:
         return None
     axis /= norm
-    along = float(axis @ np.array([shift[0], shift[1], 0.0]))
-    back = -math.copysign(min(0.5 * excess, abs(along)), along)
+
+    def along(a: np.ndarray, b: np.ndarray) -> float:  # the motion from pose a to pose b along the axis (m)
+        return float(axis @ (start_R.T @ (b[:3, 3] - a[:3, 3])))
+
+    ends = [*starts[1:], now]  # a re-close begins where the close before it ended (opening moves no arm)
+    begin = next((a for a, b in zip(reversed(starts), reversed(ends), strict=True)
+                  if abs(along(a, b)) >= 0.25 * excess), starts[0])
+    moved = along(begin, now)
+    back = -math.copysign(min(0.5 * excess, abs(moved)), moved)
     return np.array([back * axis[0], back * axis[1], excess])
 
 
@@ -632,8 +633,7 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         last_close = max((i for i, n in enumerate(names) if n == "inward finger motion"), default=-1)
         reopened = max((i for i, n in enumerate(names) if n == RECLOSE), default=-1)
         rested = last_close > reopened and steps[last_close].ok
-        held = _held_off(session, start_R.T @ now[:3, 0], _last_motion(start_R, now, close_starts or [contact])) \
-            if rested else None
+        held = _held_off(session, start_R, now, close_starts or [contact]) if rested else None
         if held is not None:
             move[:2] += held[:2]
         if float(np.hypot(move[0], move[1])) < COMPLIED_MIN and abs(move[2]) < math.radians(0.5):
