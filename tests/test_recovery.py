@@ -225,6 +225,12 @@ def test_only_fingers_that_came_to_rest_closed_are_taken_as_one_held_off() -> No
               StepResult("verify", False, "finger opening ... is wider ...")]
     short = spatial.transform(None, (0.003, 0.0, 0.0))
     assert _diagnose(_session(short, 0.0589), closed, np.eye(4)) is None
+    # a center step that did not settle: the fingers were still sliding in, the opening is not of fingers at rest
+    unsettled = [StepResult("open", True, "open"), StepResult("inward finger motion", True, "closed"),
+                 StepResult("center", False, "the residual wrench did not settle"),
+                 StepResult("verify", False, "finger opening ... is wider ...")]
+    found = _diagnose(_session(moved, 0.0534), unsettled, np.eye(4))
+    assert found is not None and found[1][:2] == pytest.approx([0.0096, 0.001])
     # a re-close that could not open: the opening read is not of fingers at rest closed
     reopen_failed = [*closed, StepResult("open to close again", False, "the open switch did not make")]
     found = _diagnose(_session(moved, 0.0589), reopen_failed, np.eye(4))

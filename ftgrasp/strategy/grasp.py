@@ -632,7 +632,9 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         names = [x.step for x in steps]
         last_close = max((i for i, n in enumerate(names) if n == "inward finger motion"), default=-1)
         reopened = max((i for i, n in enumerate(names) if n == RECLOSE), default=-1)
-        rested = last_close > reopened and steps[last_close].ok
+        # at rest: the close came to rest and its center step settled (a wrench still moving is fingers sliding in)
+        rested = (last_close > reopened and steps[last_close].ok
+                  and all(x.ok for x in steps[last_close + 1:] if x.step == "center"))
         held = _held_off(session, start_R, now, close_starts or [contact]) if rested else None
         if held is not None:
             move[:2] += held[:2]
