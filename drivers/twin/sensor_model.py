@@ -179,7 +179,7 @@ class Vibration:
         """The next block of the process, from the block's draws and the last two values."""
         if len(self._x):
             self._first += len(self._x)
-            self._before = self._x[[-1, -2]] if len(self._x) > 1 else np.vstack([self._x[-1], self._before[0]])
+            self._before = self._x[[-1, -2]]  # (a block is _BLOCK steps long)
         draws = self.rng.standard_normal((_BLOCK, 6))
         p, g = self._pole, self.gain
         x = np.empty((_BLOCK, 6))

@@ -627,8 +627,8 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         turn = spatial.log_so3(contact[:3, :3].T @ now[:3, :3])
         move = np.array([shift[0], shift[1], float(turn[2])])
         moved = float(np.hypot(move[0], move[1]))
-        # one finger held off its groove: only for fingers that came to rest closed on the lug in the last close,
-        # judged by the motion of that close (the finger the tool moved toward, never back past where it began)
+        # one finger held off its groove (`_held_off`): only for fingers that came to rest closed on the lug in the
+        # last close
         names = [x.step for x in steps]
         last_close = max((i for i, n in enumerate(names) if n == "inward finger motion"), default=-1)
         reopened = max((i for i, n in enumerate(names) if n == RECLOSE), default=-1)
