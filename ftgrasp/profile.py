@@ -608,13 +608,22 @@ class StrategySettings(Section):
     ``tolerances`` are the finger/lug design's single-axis error bounds (Table 3.1) in the lug frame: a contact
     further than ``dz`` from where the lug should be, a levelling turn beyond ``rx``/``ry``, or a seated pose
     beyond any bound fails the grasp, because beyond them the design guarantees no grasp and the wrench of a
-    failed grasp can look like a good one's (3.3). ``opening_window`` is the finger opening a seated lug gives."""
+    failed grasp can look like a good one's (3.3). Each reading is compared with its tolerance plus
+    ``tolerance_allowance``, the reading's own uncertainty: a lug exactly on a bound reads a few hundredths of a
+    millimetre or degree either side of it, and without the allowance each such axis would refuse it half the
+    time. ``opening_window`` is the finger opening a seated lug gives."""
 
     approach_height: Length = Field(0.05, description="approach point above the lug frame (thesis 5.2)")
     opening_window: tuple[Length, Length] = Field(
         (0.0, 1.0), description="finger opening a seated lug gives; outside it the grasp failed (3.3)")
     tolerances: PoseErrorSettings = Field(default_factory=_table_3_1,
                                           description="Table 3.1: beyond these the grasp is reported failed")
+    tolerance_allowance: PoseErrorSettings = Field(
+        default_factory=PoseErrorSettings,
+        description="how far past a tolerance a reading may lie and still count as within it: what the readings "
+                    "themselves are uncertain by, so that a lug on a bound is not refused by a coin flip of its "
+                    "readings (0: none; thesis.yaml: the lug's 0.15 mm fit, and 0.15 deg, that fit across its "
+                    "114 mm width)")
     seat_offset: Length = Field(0.0, description="seated finger bottoms above the lug top (the grooves set it)")
     seat_lift_tolerance: Length = Field(
         0.15e-3, gt=0, description="with end switches only, verify wants the tool lifted seat_offset ± this off the "
@@ -636,6 +645,16 @@ class StrategySettings(Section):
                                                          "lug sideways, along the side force it felt")
     retry_clearance: Length = Field(0.01, gt=0, description="recovery: how far the open fingers rise above where "
                                                             "they met the lug before moving sideways")
+
+    @field_validator("tolerance_allowance")
+    @classmethod
+    def _allowance(cls, v: PoseErrorSettings) -> PoseErrorSettings:
+        bad = [a for a, x in v.model_dump().items() if not (math.isfinite(x) and x >= 0.0)]
+        if bad:
+            a = bad[0]
+            raise ValueError(f"{a} must be finite and at least 0 (a reading's uncertainty), got "
+                             f"{getattr(v, a)!r} {'m' if a[0] == 'd' else 'rad'}")
+        return v
 
 
 class CalibrateSettings(Section):
@@ -798,6 +817,12 @@ ENVELOPE: tuple[Bound, ...] = (
     _b("strategy.gripper_timeout", None, 30.0, "time", "F: 15 × the twin's 2 s stroke (thesis.yaml)"),
     _b("strategy.retries", None, 3, "count", "F: each retry is a whole approach, level and close again"),
     _b("strategy.retry_shift", None, 0.0094, "length", "Table 3.1's X tolerance, 0.37 in: a larger step leaves it"),
+    # An allowance is a reading's uncertainty, not a wider design: past a tenth of the smallest tolerance (Table
+    # 3.1's 6.35 mm in Z, 6.3 deg about Y) it is a second tolerance.
+    *(_b(f"strategy.tolerance_allowance.{a}", 0.0, 0.635e-3, "length", "a tenth of Table 3.1's ΔZ, 0.25 in")
+      for a in ("dx", "dy", "dz")),
+    *(_b(f"strategy.tolerance_allowance.{a}", 0.0, math.radians(0.63), "angle", "a tenth of Table 3.1's ΔΘY, 6.3°")
+      for a in ("rx", "ry", "rz")),
     _b("strategy.retry_clearance", None, 0.05, "length", "the thesis's 5 cm approach point (§5.2)"),
     # The speed limits hold at the tool frame S: a longer lever moves the flange faster than they say when the
     # tool turns, and a payload's COM or a sensor mounted far out is a model error, not a tool a PUMA carries.

@@ -93,3 +93,9 @@ strategy:
     rx: 11.1 deg
     ry: 6.3 deg
     rz: 8.6 deg
+  # A reading is within a tolerance when within it plus this: its own uncertainty. Seated, the fingers locate the
+  # lug to its 0.15 mm fit each side; the two fits taken opposite ways across the 114 mm between its grooved faces
+  # turn it by 0.15 deg. A lug exactly on a bound
+  # read 0.003-0.08 mm and 0.01-0.04 deg past it on the twin; without the allowance each axis on its bound refused
+  # it about half the time, all six (a corner of Table 3.1's box) nearly always.
+  tolerance_allowance: {dx: 0.15 mm, dy: 0.15 mm, dz: 0.15 mm, rx: 0.15 deg, ry: 0.15 deg, rz: 0.15 deg}

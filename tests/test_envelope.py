@@ -163,6 +163,9 @@ CASES: list[tuple[str, str, str, tuple[str, ...], str]] = [
     ("strategy.retries", "4", "3", (), "sim"),
     ("strategy.retry_shift", "9.5 mm", "9.3 mm", (), "sim"),
     ("strategy.retry_clearance", "51 mm", "49 mm", (), "sim"),
+    # A tenth of Table 3.1's smallest tolerances: 0.25 in (6.35 mm) in Z, 6.3° about Y.
+    *((f"strategy.tolerance_allowance.{a}", "0.64 mm", "0.63 mm", (), "sim") for a in ("dx", "dy", "dz")),
+    *((f"strategy.tolerance_allowance.{a}", "0.64 deg", "0.62 deg", (), "sim") for a in ("rx", "ry", "rz")),
     # ftgrasp's own (F): 3 × App. A's 162.4 mm tool length; a sensor at the flange (App. A: 0); a payload's COM
     # and offsets within the tool's and the force ceiling's bounds (695 N, above).
     ("tool.flange_to_tool.xyz", "[0 m, 0 m, 0.51 m]", "[0 m, 0 m, 0.49 m]", (), "sim"),

@@ -88,12 +88,13 @@ def test_a_lug_at_a_corner_of_the_tolerance_box_passes_the_levelled_check(signs:
     assert result.ok, result.reason
 
 
-@pytest.mark.parametrize(("axis", "factor"), [("rx", 1.2), ("ry", 1.3), ("dz", 1.5)])
+@pytest.mark.parametrize(("axis", "factor"), [("rx", 1.2), ("ry", 1.3), ("dz", 1.6)])
 def test_a_lug_beyond_the_box_on_a_checked_axis_is_refused_at_every_turn(axis: str, factor: float,
                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
     """Beyond the box on rx or ry, the others at the corner: the top tilts by more than any lug within every
     tolerance can (a turn about Z only moves tilt between rx and ry; the corner's is 12.8° in all, these 13.3° and
-    13.8°). Beyond it on dz by half the bound: more than the widest sideways offset times the tilt adds (2.9 mm)."""
+    13.8°). Beyond it on dz by 0.6 of the bound (3.8 mm): more than the widest sideways offset times the tilt adds
+    (2.9 mm) and the readings' allowance (thesis.yaml: 0.15 mm, and 0.15 mm on X and Y times the tilt)."""
     import ftgrasp.strategy.grasp as grasp_module
 
     monkeypatch.setattr(grasp_module, "finished", lambda session, step, ok, reason, evidence: StepResult(
@@ -120,6 +121,60 @@ def test_every_lug_inside_the_box_passes_the_levelled_check_however_it_is_turned
                   "dz": e["dz"] + (n[0] * e["dx"] + n[1] * e["dy"]) / n[2]}
         bounds, turn = top_within(change, tol)
         assert turn is not None and abs(change["dz"]) <= bounds["dz"], (e, change)
+
+
+#: thesis.yaml's strategy.tolerance_allowance: the lug's 0.15 mm fit, 0.15° across its 114 mm.
+ALLOWANCE = {"dx": 0.15e-3, "dy": 0.15e-3, "dz": 0.15e-3, "rx": math.radians(0.15), "ry": math.radians(0.15),
+             "rz": math.radians(0.15)}
+
+
+def _seated_on(error: dict[str, float]) -> Any:
+    """A session seated on the lug displaced by ``error`` (the other axes 0): the fingers in the window a seated
+    lug gives."""
+    error = {**dict.fromkeys(TABLE_3_1, 0.0), **error}
+    session = session_at(true_lug(error) @ spatial.transform(spatial.rot_x(math.pi), (0.0, 0.0, STRATEGY.seat_offset)))
+    lo, hi = STRATEGY.opening_window
+    state = SimpleNamespace(opening=0.5 * (lo + hi), open_switch=False, closed_switch=False, pressure_ok=True)
+    session.gripper = SimpleNamespace(read=lambda: state)
+    return session
+
+
+def _step_as_is(monkeypatch: pytest.MonkeyPatch) -> None:
+    import ftgrasp.strategy.grasp as grasp_module
+
+    monkeypatch.setattr(grasp_module, "finished", lambda session, step, ok, reason, evidence: StepResult(
+        step, ok, reason, evidence))
+
+
+@pytest.mark.parametrize("axis", list(TABLE_3_1))
+def test_a_seated_lug_read_just_past_a_bound_is_taken_within_the_allowance_and_refused_past_it(
+        axis: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A lug on a bound reads a few hundredths of a millimetre or degree either side of it (0.003-0.08 mm and
+    0.01-0.04° on the twin's corners): two thirds of the allowance past the bound is taken, one and a third
+    refused, and the reason names the bound and the allowance."""
+    from ftgrasp.strategy.grasp import verify
+
+    _step_as_is(monkeypatch)
+    assert STRATEGY.tolerance_allowance.model_dump() == pytest.approx(ALLOWANCE)
+    centred = StepResult("center", True, "settled", {})
+    for sign in (1.0, -1.0):
+        near = verify(_seated_on({axis: sign * (TABLE_3_1[axis] + 2 / 3 * ALLOWANCE[axis])}), centred)
+        assert near.ok, near.reason
+        past = verify(_seated_on({axis: sign * (TABLE_3_1[axis] + 4 / 3 * ALLOWANCE[axis])}), centred)
+        assert not past.ok and past.reason.startswith(f"implausible pose change: {axis} "), past.reason
+        assert "allowance" in past.reason
+
+
+def test_a_levelled_top_read_just_past_the_height_bound_is_taken_within_the_allowance(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same for the levelled check's height: a level top (nothing to widen the bound by) 0.1 mm past Table
+    3.1's 0.25 in is taken, 0.2 mm past it refused."""
+    _step_as_is(monkeypatch)
+    for sign in (1.0, -1.0):
+        level = dict.fromkeys(TABLE_3_1, 0.0)
+        assert check_contact(_levelled_on({**level, "dz": sign * (TABLE_3_1["dz"] + 0.1e-3)})).ok
+        past = check_contact(_levelled_on({**level, "dz": sign * (TABLE_3_1["dz"] + 0.2e-3)}))
+        assert not past.ok and "dz" in past.reason and "0.15 mm allowance" in past.reason, past.reason
 
 
 def test_a_zero_tilt_tolerance_refuses_any_tilt_and_takes_none() -> None:

@@ -101,16 +101,26 @@ def _beyond(change: dict[str, float], tolerances: dict[str, float], axes: tuple[
     return [a for a in axes if math.isfinite(change[a]) and abs(change[a]) > tolerances[a]]
 
 
+def allowed(tolerances: dict[str, float], allowance: dict[str, float]) -> dict[str, float]:
+    """Each tolerance widened by its reading's ``allowance`` (``strategy.tolerance_allowance``)."""
+    return {a: tolerances[a] + allowance.get(a, 0.0) for a in tolerances}
+
+
 def _describe(change: dict[str, float], tolerances: dict[str, float], axes: list[str],
-              words: dict[str, str] | None = None) -> str:
-    """Each of ``axes`` as read against its bound, called ``words[axis]`` (default: tolerance)."""
+              words: dict[str, str] | None = None, allowance: dict[str, float] | None = None) -> str:
+    """Each of ``axes`` as read against its bound, called ``words[axis]`` (default: tolerance), and the
+    ``allowance`` it was given on top (when not 0)."""
     parts = []
     for a in axes:
         word = (words or {}).get(a, "tolerance")
+        extra = (allowance or {}).get(a, 0.0)
         if a.startswith("d"):
-            parts.append(f"{a} {change[a] * 1e3:+.2f} mm ({word} {tolerances[a] * 1e3:.2f} mm)")
+            plus = f" + {extra * 1e3:.2f} mm allowance" if extra > 0.0 else ""
+            parts.append(f"{a} {change[a] * 1e3:+.2f} mm ({word} {tolerances[a] * 1e3:.2f} mm{plus})")
         else:
-            parts.append(f"{a} {math.degrees(change[a]):+.2f} deg ({word} {math.degrees(tolerances[a]):.2f} deg)")
+            plus = f" + {math.degrees(extra):.2f} deg allowance" if extra > 0.0 else ""
+            parts.append(f"{a} {math.degrees(change[a]):+.2f} deg ({word} {math.degrees(tolerances[a]):.2f} deg"
+                         f"{plus})")
     return ", ".join(parts)
 
 
@@ -232,10 +242,12 @@ def _check(session: Session, step: str, axes: tuple[str, ...], tol: dict[str, fl
     for the top's tilt and height as some lug within every tolerance could give them (`top_within`)."""
     s = session.profile.strategy
     tol = s.tolerances.model_dump() if tol is None else tol
+    allowance = s.tolerance_allowance.model_dump()
+    wide = allowed(tol, allowance)
     change = lug_error(session)
     evidence = {**_evidence_change(change), "checked": list(axes)}
     if "rx" in axes or "ry" in axes:
-        bounds, turn = top_within(change, tol)
+        bounds, turn = top_within(change, wide)
         evidence["dz_bound_mm"] = round(bounds["dz"] * 1e3, 3)
         beyond = _beyond(change, bounds, tuple(a for a in axes if a not in ("rx", "ry")))
         if turn is None:
@@ -244,16 +256,17 @@ def _check(session: Session, step: str, axes: tuple[str, ...], tol: dict[str, fl
             evidence["fits_with_rz_deg"] = round(math.degrees(turn), 3)
         if beyond:
             words = {"dz": "bound for a top so tilted, off sideways within the X and Y tolerances"}
-            why = "the lug is not where it should be: " + _describe(change, bounds, beyond, words)
+            shown = {a: bounds[a] - allowance[a] for a in bounds}
+            why = "the lug is not where it should be: " + _describe(change, shown, beyond, words, allowance)
             if turn is None:
-                why += (f"; no turn about Z within {math.degrees(tol['rz']):.2f} deg reads the tilt within rx "
-                        f"{math.degrees(tol['rx']):.2f} and ry {math.degrees(tol['ry']):.2f} deg")
+                why += (f"; no turn about Z within {math.degrees(wide['rz']):.2f} deg reads the tilt within rx "
+                        f"{math.degrees(wide['rx']):.2f} and ry {math.degrees(wide['ry']):.2f} deg")
             return finished(session, step, False, why, evidence)
         return finished(session, step, True, "within the design's tolerances", evidence)
-    beyond = _beyond(change, tol, axes)
+    beyond = _beyond(change, wide, axes)
     if beyond:
-        return finished(session, step, False, "the lug is not where it should be: " + _describe(change, tol, beyond),
-                        evidence)
+        return finished(session, step, False, "the lug is not where it should be: "
+                        + _describe(change, tol, beyond, allowance=allowance), evidence)
     return finished(session, step, True, "within the design's tolerances", evidence)
 
 
@@ -447,10 +460,11 @@ def verify(session: Session, centred: StepResult, contact: np.ndarray | None = N
     if not centred.ok:
         return finished(session, "verify", False, "the wrench did not settle", evidence)
     decided.append("pose change")
-    beyond = _beyond(change, tol, AXES)
+    allowance = s.tolerance_allowance.model_dump()
+    beyond = _beyond(change, allowed(tol, allowance), AXES)
     if beyond:
-        return finished(session, "verify", False, "implausible pose change: " + _describe(change, tol, beyond),
-                        evidence)
+        return finished(session, "verify", False, "implausible pose change: "
+                        + _describe(change, tol, beyond, allowance=allowance), evidence)
     return finished(session, "verify", True, "seated", evidence)
 
 
