@@ -695,6 +695,14 @@ def move_cmd(name: str | None, dx: str | None, dy: str | None, dz: str | None, r
     if name is not None and given:
         raise click.UsageError(f"either a pose NAME or a relative step, not both ({name} and "
                                f"{', '.join('--' + k for k in given)})")
+    for k, text in given.items():
+        try:
+            float(text)
+        except ValueError:
+            continue
+        # a bare number is SI in a profile, but a step typed here is mm or deg far more often than m or rad
+        raise click.UsageError(f"--{k} {text.strip()}: give a unit, e.g. --{k} {text.strip()}"
+                               f"{'mm' if k[0] == 'd' else 'deg'}")
     step = tuple(to_si(steps[k], "length" if k[0] == "d" else "angle", f"--{k}") if steps[k] is not None else 0.0
                  for k in ("dx", "dy", "dz", "rx", "ry", "rz"))
 

@@ -14,6 +14,7 @@ Two units of the original testbed are defined here (``docs/thesis-numbers.md``):
 from __future__ import annotations
 
 import math
+import re
 import reprlib
 from functools import lru_cache
 from typing import Any
@@ -101,6 +102,74 @@ def to_si(value: Any, kind: str, key: str = "value") -> float:
     return number
 
 
+#: A number as Python writes one (nan and inf included: `to_si` then says they are not finite).
+_NUMBER = re.compile(r"[+-]?(?:(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|nan|inf(?:inity)?)", re.IGNORECASE)
+#: What a unit expression is made of: unit names (letters of any script: mm, µm, Ω), °, %, the operators
+#: pint reads (* / · and a space between names), powers (** or ^ with an integer, ² ³) and parentheses.
+_UNIT_TOKEN = re.compile(r"\s*(?:(?P<name>(?:[^\W\d]|[°%])+)|(?P<op>\*\*|\^|[*/·])|(?P<open>\()|(?P<close>\))"
+                         r"|(?P<sup>[²³])|(?P<int>(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?))")
+
+
+def well_formed(text: str) -> bool:
+    """Whether ``text`` is one number followed by at most a unit expression, and nothing else: pint reads more
+    (it drops what it cannot read, ``"5 mm!"`` is 5 mm, ``"∞ mm"`` 1 mm, and it multiplies numbers written side
+    by side, ``"2 5 mm"`` is 10 mm), which for a length an arm is sent by is a wrong move, not a guess."""
+    m = _NUMBER.match(text.strip())
+    if m is None:
+        return False
+    rest = text.strip()[m.end():]
+    tokens: list[tuple[str, str]] = []
+    pos = 0
+    while pos < len(rest):
+        t = _UNIT_TOKEN.match(rest, pos)
+        if t is None or t.end() == pos:
+            return False
+        kind = t.lastgroup or ""
+        tokens.append((kind, t.group(kind)))
+        pos = t.end()
+    return _unit_expression(tokens)
+
+
+def _unit_expression(tokens: list[tuple[str, str]]) -> bool:
+    """Whether ``tokens`` form a unit expression: factors (a name or a parenthesised expression, each with an
+    optional power) joined by * · / or by nothing (a space), optionally led by a /; or nothing at all. Inside
+    parentheses a factor may also be a number where one may start ("0.1 mm/(28 ms)"), never beside another."""
+    depth = 0
+    expect_factor = True  # at the start, after an operator or an opening parenthesis
+    i = 0
+    if tokens and tokens[0] == ("op", "/"):
+        i = 1
+    while i < len(tokens):
+        kind, text = tokens[i]
+        if kind == "name":
+            expect_factor = False
+        elif kind == "open":
+            depth += 1
+            expect_factor = True
+        elif kind == "close":
+            if expect_factor or depth == 0:
+                return False
+            depth -= 1
+        elif kind == "sup":
+            if expect_factor:
+                return False
+        elif kind == "op" and text in ("**", "^"):
+            if expect_factor or i + 1 >= len(tokens) or not tokens[i + 1][1].isdigit():
+                return False
+            i += 1  # the power's integer
+        elif kind == "int" and i >= 1 and tokens[i - 1][0] == "open" and (
+                i == 1 or tokens[i - 2][0] in ("op", "open")):
+            expect_factor = False  # a number opening a parenthesised quantity after an operator: "/(28 ms)"
+        elif kind == "op":
+            if expect_factor:
+                return False
+            expect_factor = True
+        else:  # a number where a unit goes
+            return False
+        i += 1
+    return depth == 0 and (not expect_factor or not tokens)
+
+
 def _number(value: Any, kind: str, key: str, expected: str) -> float:
     if isinstance(value, int | float):
         return float(value)
@@ -112,6 +181,8 @@ def _number(value: Any, kind: str, key: str, expected: str) -> float:
     if len(text) > MAX_QUANTITY_TEXT:
         raise UnitError(f"{key}: {shown(value)} is {len(text)} characters, longer than any quantity "
                         f"({MAX_QUANTITY_TEXT} at most); expected {expected}")
+    if not well_formed(text):
+        raise UnitError(f"{key}: cannot read {shown(value)} as a quantity; expected {expected}")
     try:
         parsed: Any = ureg.parse_expression(text)
     except OverflowError:

@@ -151,7 +151,13 @@ def test_move_to_a_named_pose_and_what_it_refuses(tmp_path: Path) -> None:
     assert neither.exit_code == 2 and "say where" in neither.output
     no_unit = runner.invoke(cli, ["move", "--dz", "ten mm"])
     assert no_unit.exit_code == 2 and "--dz" in no_unit.output
-    for r in (unknown, outside, both, neither, no_unit):
+    # a bare number would be SI (0.5 rad: 28.6°) where a person typed degrees or millimetres
+    bare = runner.invoke(cli, ["move", "--rz", "0.5", "--out", str(tmp_path)])
+    assert bare.exit_code == 2 and "give a unit, e.g. --rz 0.5deg" in bare.output, bare.output
+    # pint reads "5 mm!" as 5 mm and "2 5mm" as 10 mm: a move by a misread step is refused instead
+    stray = [runner.invoke(cli, ["move", "--dz", text, "--out", str(tmp_path)]) for text in ("5 mm!", "2 5mm", "∞mm")]
+    assert all(r.exit_code == 2 and "cannot read" in r.output for r in stray), [r.output for r in stray]
+    for r in (unknown, outside, both, neither, no_unit, bare, *stray):
         assert "Traceback" not in r.output and len(r.output.strip().splitlines()) <= 2
 
 

@@ -26,6 +26,26 @@ def test_ftu_is_five_ounce_force() -> None:
     assert to_si("-8 FTU", "force") == pytest.approx(-8 * FTU, rel=1e-12)  # BACK_THRESHOLD, −11.12 N
 
 
+@pytest.mark.parametrize("text", ["5 mm!", "∞ mm", "2 5 mm", "5 mm/s 3", "28 ms=3", "5 cm = 3", "5 mm §", "5 mm 😀",
+                                  "1 mm/(28 29 ms)", "1 mm (2)", "mm", "5 mm;", "1,5 mm", "5 mm/", "5 (mm"])
+def test_a_quantity_is_one_number_and_its_unit_and_nothing_else(text: str) -> None:
+    """pint drops what it cannot read and multiplies numbers written side by side ("5 mm!" is 5 mm, "∞ mm" 1 mm,
+    "2 5 mm" 10 mm, "28 ms=3" 84 ms): for a step the arm is sent by, a misread number is a wrong move."""
+    with pytest.raises(UnitError, match="cannot read"):
+        to_si(text, "length")
+
+
+def test_the_quantities_people_write_are_read() -> None:
+    assert to_si("0.1 mm/(28 ms)", "speed") == pytest.approx(1e-4 / 0.028, rel=1e-12)  # the appendix's for_drive
+    assert to_si("1e-4 rad / (N*m)", "torque_gain") == pytest.approx(1e-4, rel=1e-12)
+    assert to_si("0.5 m/s**2", "acceleration") == to_si("0.5 m/s^2", "acceleration") == pytest.approx(0.5)
+    assert to_si("3.1 cm²", "area") == pytest.approx(3.1e-4, rel=1e-12)
+    assert to_si("1.766 N·m", "torque") == to_si("1.766 N m", "torque") == pytest.approx(1.766, rel=1e-12)
+    assert to_si("11.1°", "angle") == pytest.approx(math.radians(11.1), rel=1e-12)
+    assert to_si("9 µm", "length") == pytest.approx(9e-6, rel=1e-12)
+    assert to_si(".5e1 mm", "length") == pytest.approx(5e-3, rel=1e-12)
+
+
 def test_ltu_is_a_quarter_ftu_inch() -> None:
     assert to_si("1 LTU", "torque") == pytest.approx(FTU * INCH / 4, rel=1e-12)  # x = −(Ty·4)/Fz in inches
     assert to_si("200 LTU", "torque") == pytest.approx(200 * FTU * INCH / 4, rel=1e-12)  # ROT_THRESHOLD, 1.765 N·m
