@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ftgrasp import stopping
 from ftgrasp.errors import ConfigError
 from ftgrasp.record import SessionLog, check_session_folder, read_session
 
@@ -317,6 +318,7 @@ class _Plot:
 def _save(fig: Figure, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
+    stopping.check()  # a stop Python dropped inside a callback of the drawing (`ftgrasp.stopping`) ends it here
     FigureCanvasAgg(fig)
     # Through a temporary file renamed over it: a full disk leaves no cut-off figure behind.
     tmp = path.with_name(f".{path.name}.tmp")

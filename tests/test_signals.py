@@ -1,4 +1,5 @@
-"""SIGINT and SIGTERM stop the controller safely in every phase, from start-up to exit.
+"""SIGINT and SIGTERM (and SIGHUP, the terminal closed) stop the controller safely in every phase, from start-up
+to exit.
 
 Each case runs ``ftgrasp approach`` on the kinematic cell in a child process and sends the signal to itself
 from a hook at one exact phase (never after a timed sleep): while the profile is loaded, once the drivers are
@@ -111,13 +112,15 @@ PHASES = ("startup", "opened", "motion", "between", "gripper", "figures", "secon
 
 def _run_child(tmp_path: Path, phase: str, signame: str, inherit_ignored: bool = False,
                extra: tuple[str, ...] = ()) -> tuple[subprocess.CompletedProcess[str], dict[str, Any], Path]:
+    """The child run, signalled with ``signame`` at ``phase``; ``inherit_ignored``: that signal is ignored in the
+    disposition it inherits (a job started with ``&`` from a script for SIGINT, ``nohup`` for SIGHUP)."""
     out = tmp_path / "sessions"
     seen_path = tmp_path / "seen.json"
     env = {**os.environ, "FTGRASP_SEEN": str(seen_path),
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
 
-    def ignore_sigint() -> None:  # what a shell does for a job started with `&` from a script
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    def ignore_sigint() -> None:  # what a shell does for a job started with `&` from a script, or nohup
+        signal.signal(getattr(signal, signame), signal.SIG_IGN)
 
     # Twenty-second cap on a run that takes about two: a hung stop fails the test instead of the suite.
     proc = subprocess.run([sys.executable, "-c", CHILD, phase, signame, "approach", "--profile", "sim",
@@ -185,6 +188,46 @@ def test_a_sigint_inherited_as_ignored_still_stops(tmp_path: Path) -> None:
     proc, seen, out = _run_child(tmp_path, "motion", "SIGINT", inherit_ignored=True)
     _assert_one_line(proc, "SIGINT")
     _assert_recorded_stop(out, seen, "SIGINT")
+
+
+@pytest.mark.parametrize("phase", ["motion", "figures"])
+def test_a_sighup_stops_as_the_others_do(tmp_path: Path, phase: str) -> None:
+    """The terminal a run was started from closed (SIGHUP, whose default ends the process on the spot, the
+    drivers left open and the session unrecorded): the same safe stop."""
+    extra = ("--set", "record.figures=true") if phase == "figures" else ()
+    proc, seen, out = _run_child(tmp_path, phase, "SIGHUP", extra=extra)
+    _assert_one_line(proc, "SIGHUP")
+    if phase == "motion":
+        _assert_recorded_stop(out, seen, "SIGHUP")
+
+
+def test_a_sighup_inherited_as_ignored_is_left_ignored(tmp_path: Path) -> None:
+    """``nohup ftgrasp ...`` asks for a run that outlives its terminal: the hangup is ignored, the run ends well."""
+    proc, seen, out = _run_child(tmp_path, "motion", "SIGHUP", inherit_ignored=True)
+    assert proc.returncode == 0 and seen["fired"] == 1, proc.stderr
+    (folder,) = [p for p in out.iterdir() if p.is_dir()]
+    log = read_session(folder)
+    assert log.summary is not None and log.summary["ok"] is True and log.summary.get("fault") is None
+
+
+def test_a_stop_python_cannot_pass_on_is_dropped_silently_and_raised_at_the_next_safe_point() -> None:
+    """A signal that lands in a garbage collector's callback or a ``__del__`` (a figure being drawn) raises there,
+    where Python prints "Exception ignored" and goes on: printed nothing, and the stop is raised at `check`."""
+    code = ("import os, signal, sys\n"
+            "from ftgrasp import stopping\n"
+            "stopping.install()\n"
+            "class Dropping:\n"
+            "    def __del__(self):\n"
+            "        os.kill(os.getpid(), signal.SIGTERM)\n"
+            "x = Dropping(); del x\n"
+            "print('went on')\n"
+            "try:\n"
+            "    stopping.check()\n"
+            "except stopping.Stopped as exc:\n"
+            "    print(exc)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.stdout.split("\n")[:2] == ["went on", "stopped by SIGTERM"], (proc.stdout, proc.stderr)
+    assert proc.stderr == ""
 
 
 def test_a_library_session_handles_sigterm_for_its_lifetime_only(tmp_path: Path) -> None:
