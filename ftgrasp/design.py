@@ -80,7 +80,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ftgrasp import spatial
 from ftgrasp.errors import ConfigError, ProfileError
-from ftgrasp.profile import format_validation_error, safe_load
+from ftgrasp.profile import format_validation_error, read_limited, safe_load
 from ftgrasp.quantities import Angle, Force, Length, Mass, Number, Pressure
 
 Array = NDArray[np.float64]
@@ -281,13 +281,8 @@ def load_design(path: str | Path) -> Design:
     """Read and check the design file ``path``."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DesignError(f"{p}: no such design file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DesignError(f"{p}: cannot read the design ({exc})") from None
-    try:
-        data = safe_load(text, str(p), kind="design")  # the profiles' budget: size, depth, aliases, nodes
+        # the profiles' budget: a regular file, its size read bounded, depth, aliases, nodes, no duplicate key
+        data = safe_load(read_limited(p, "design"), str(p), kind="design")
     except ProfileError as exc:
         raise DesignError(str(exc)) from None
     except yaml.YAMLError as exc:

@@ -16,6 +16,7 @@ read within size, depth and alias limits (`safe_load`). docs/envelope.md lists e
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import difflib
 import math
@@ -98,8 +99,56 @@ class _LimitedLoader(yaml.SafeLoader):
             self._depth -= 1
 
 
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        # PyYAML keeps the last of two equal keys: a profile's second `loop:` would silently replace the first
+        seen: dict[Any, Any] = {}
+        for key_node, _ in node.value:
+            if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = (key_node.tag, key_node.value)
+            if key in seen:
+                first = seen[key].start_mark
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {clip(repr(key_node.value), 60)} (first at line {first.line + 1}): "
+                    "the later would silently replace the first", key_node.start_mark)
+            seen[key] = key_node
+        return super().construct_mapping(node, deep=deep)
+
+
 class _YamlLimit(Exception):
     """A YAML document beyond `_LimitedLoader`'s budget."""
+
+
+def read_limited(path: Path, kind: str = "profile") -> str:
+    """The text of the ``kind`` file ``path``, read at most `MAX_PROFILE_BYTES` at a time whatever its size says:
+    `ProfileError` for a missing file, a folder, anything not a regular file (a device such as /dev/zero, which
+    never ends; a pipe, which waits for a writer), one too large, or not UTF-8."""
+    import stat
+
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise ProfileError(f"{path}: no such {kind} file") from None
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot read the {kind} ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise ProfileError(f"{path}: is a folder, not a {kind} file")
+    if not stat.S_ISREG(info.st_mode):
+        raise ProfileError(f"{path}: not a regular file (a device, a pipe or a socket); a {kind} is a YAML file")
+    too_large = f"{path}: more than a {kind} may have ({MAX_PROFILE_BYTES} bytes)"
+    if info.st_size > MAX_PROFILE_BYTES:
+        raise ProfileError(too_large)
+    try:
+        with path.open("rb") as f:
+            data = f.read(MAX_PROFILE_BYTES + 1)
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot read the {kind} ({exc.strerror or exc})") from None
+    if len(data) > MAX_PROFILE_BYTES:
+        raise ProfileError(too_large)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ProfileError(f"{path}: not UTF-8 text; a {kind} is a YAML file") from None
 
 
 def safe_load(text: str, where: str, kind: str = "profile") -> Any:
@@ -1126,19 +1175,7 @@ class Profile(Section):
 
 # --- loading -------------------------------------------------------------------------------------------
 def _read_yaml(path: Path) -> dict[str, Any]:
-    try:
-        size = path.stat().st_size
-        if size > MAX_PROFILE_BYTES:
-            raise ProfileError(f"{path}: {size} bytes, more than a profile may have ({MAX_PROFILE_BYTES})")
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ProfileError(f"{path}: no such profile file") from None
-    except IsADirectoryError:
-        raise ProfileError(f"{path}: is a folder, not a profile file") from None
-    except UnicodeDecodeError:
-        raise ProfileError(f"{path}: not UTF-8 text; a profile is a YAML file") from None
-    except OSError as exc:
-        raise ProfileError(f"{path}: cannot read the profile ({exc.strerror})") from exc
+    text = read_limited(path)
     try:
         data = safe_load(text, str(path))
     except yaml.YAMLError as exc:
@@ -1177,6 +1214,10 @@ def find_profile(name: str, relative_to: Path | None = None) -> Path:
                 return c.resolve()
         except (OSError, RuntimeError):  # a name the file system refuses, a symlink loop: not this candidate
             continue
+    for c in candidates:
+        with contextlib.suppress(OSError, RuntimeError):
+            if c == raw and c.exists():  # the path itself names something that is no file: say what it is
+                read_limited(c)
     shipped = ", ".join(sorted(p.stem for p in SHIPPED.glob("*.yaml"))) or "none"
     looked = clip(", ".join(str(c) for c in candidates[:3]), 60)
     # the shipped names first: when a long name makes the line too long, the cut falls on the paths looked at

@@ -296,3 +296,48 @@ def test_nan_seconds_and_an_empty_profile_name_are_usage_errors() -> None:
         assert result.exit_code == 2, result.output
         lines = result.output.splitlines()
         assert len(lines) == 1 and lines[0].startswith("ftgrasp: error:")
+
+
+# --- files that are no file, and keys given twice --------------------------------------------------------------
+def _not_files(tmp_path: Path) -> list[Path]:
+    import os
+
+    fifo = tmp_path / "pipe.yaml"
+    os.mkfifo(fifo)  # a named pipe with no writer: opening it to read would wait for ever
+    folder = tmp_path / "folder.yaml"
+    folder.mkdir()
+    return [Path("/dev/zero"), fifo, folder]  # /dev/zero: a read_text() never ends, memory runs out
+
+
+@pytest.mark.parametrize("command", [["profile", "check"], ["design"], ["sweep", "run"]])
+def test_a_device_a_pipe_or_a_folder_is_refused_without_reading_it(command: list[str], tmp_path: Path) -> None:
+    for path in _not_files(tmp_path):
+        start = time.monotonic()
+        line = assert_one_line_error(run(*command, str(path)))
+        assert time.monotonic() - start < 5.0, line
+        assert str(path) in line and ("not a regular file" in line or "folder" in line or "directory" in line), line
+
+
+@pytest.mark.parametrize(("command", "text", "key", "at"), [
+    (["profile", "check"], "extends: sim\nloop: {period: 28 ms}\nloop: {period: 5 ms}\n", "loop", 3),
+    (["profile", "check"], "extends: sim\nlimits:\n  max_force: 400 N\n  max_force: 4000 N\n", "max_force", 4),
+    (["sweep", "run"], "name: a\nname: b\ndesign: {kind: points, points: [{dx: 1 mm}]}\n", "name", 2),
+])
+def test_a_key_given_twice_is_refused_not_silently_replaced(command: list[str], text: str, key: str, at: int,
+                                                           write_profile: Write) -> None:
+    """PyYAML keeps the last of two equal keys: a second `loop:` would replace the first without a word."""
+    line = assert_one_line_error(run(*command, str(write_profile(text))))
+    assert f"duplicate key '{key}'" in line and f"line {at}" in line, line
+
+
+def test_a_design_with_a_key_given_twice_is_refused(tmp_path: Path) -> None:
+    from ftgrasp.design import shipped_design
+
+    path = tmp_path / "d.yaml"
+    path.write_text(shipped_design().read_text(encoding="utf-8") + "friction: 0.9\n", encoding="utf-8")
+    assert "duplicate key 'friction'" in assert_one_line_error(run("design", str(path)))
+
+
+def test_a_deeply_nested_sweep_spec_is_one_line(write_profile: Write, tmp_path: Path) -> None:
+    path = write_profile("name: a\nset: " + "[" * 3000 + "]" * 3000 + "\n", "spec.yaml")
+    assert "nested" in assert_one_line_error(run("sweep", "run", str(path), "--out", str(tmp_path / "s")))

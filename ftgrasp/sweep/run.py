@@ -27,7 +27,7 @@ import yaml
 from ftgrasp import stopping
 from ftgrasp.errors import ConfigError
 from ftgrasp.sweep.design import Trial, bisection_rounds, trials
-from ftgrasp.sweep.spec import SweepSpec, load_spec, spec_from_dict
+from ftgrasp.sweep.spec import SweepSpec, load_spec, read_yaml_file, spec_from_dict
 from ftgrasp.sweep.table import Table, read_rows
 from ftgrasp.sweep.trial import run_trial, trial_row
 
@@ -80,9 +80,9 @@ def prepare(spec: SweepSpec | str | Path, folder: str | Path) -> tuple[SweepSpec
     data = spec.model_dump(mode="json")
     if stored.exists():
         try:
-            previous = yaml.safe_load(stored.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-            raise ConfigError(f"{stored}: cannot read the sweep this folder holds: {exc}") from None
+            previous = read_yaml_file(stored, "sweep spec")
+        except ConfigError as exc:
+            raise ConfigError(f"cannot read the sweep this folder holds: {exc}") from None
         if previous != data:
             raise ConfigError(f"{out} holds another sweep ({SPEC_FILE} differs from this spec); give another "
                               "folder, or delete it to start over")
@@ -101,10 +101,7 @@ def folder_spec(folder: str | Path) -> SweepSpec:
     path = Path(folder) / SPEC_FILE
     if not path.exists():
         raise ConfigError(f"{folder}: no sweep here ({SPEC_FILE} is missing)")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read: {str(exc).splitlines()[0]}") from None
+    data = read_yaml_file(path, "sweep spec")
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: not a sweep spec (a mapping: name, command, design, ...)")
     return spec_from_dict(data, str(path))

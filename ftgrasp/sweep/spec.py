@@ -188,19 +188,24 @@ class SweepSpec(BaseModel):
 def load_spec(path: str | Path) -> SweepSpec:
     """``path`` read and checked; anything wrong is one `ConfigError` line naming the file and the field."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the sweep spec: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{p}: not text (UTF-8): byte {exc.start}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not YAML: {str(exc).splitlines()[0]}") from None
+    data = read_yaml_file(p, "sweep spec")
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: a sweep spec is a mapping (name, command, design, ...)")
     return spec_from_dict(data, str(p))
+
+
+def read_yaml_file(path: Path, kind: str) -> Any:
+    """The YAML document of the ``kind`` file ``path``, read as profiles are (`ftgrasp.profile.read_limited`, then
+    its loader's budget: depth, aliases, nodes, no duplicate key); anything wrong is one `ConfigError` line."""
+    from ftgrasp.profile import read_limited, safe_load
+
+    try:
+        return safe_load(read_limited(path, kind), str(path), kind=kind)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" line {mark.line + 1}:" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{path}:{at} YAML: {problem}") from None
 
 
 def spec_from_dict(data: dict[str, Any], where: str = "sweep spec") -> SweepSpec:
