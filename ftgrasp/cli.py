@@ -18,7 +18,7 @@ import click
 import yaml
 
 from ftgrasp import __version__, stopping  # stopping first: in the command, it handles signals from here on
-from ftgrasp.errors import ConfigError, DriverError, FtgraspError, ProfileError
+from ftgrasp.errors import ConfigError, DriverError, FtgraspError, OutputError, ProfileError
 from ftgrasp.profile import DEFAULT_PROFILE, Profile, load_profile
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -55,7 +55,8 @@ class FtgraspClickError(click.ClickException):
         self.exit_code = exc.exit_code  # type: ignore[misc]
 
     def show(self, file: Any = None) -> None:
-        click.echo(f"ftgrasp: error: {one_line(self.format_message())}", err=True)
+        kind = "error" if self.exit_code == 2 else "fault"  # README, exit codes: error 2, fault 1
+        click.echo(f"ftgrasp: {kind}: {one_line(self.format_message())}", err=True)
 
 
 class FtgraspUsageError(click.UsageError):
@@ -139,6 +140,9 @@ class FtgraspGroup(click.Group):
             raise _usage(exc) from exc
         except stopping.Stopped as exc:  # before a session opened (a command's imports): click would say "Aborted!"
             raise StoppedExit(exc) from exc
+        except OSError as exc:  # a figure, a table, a report that cannot be written: a full disk, a folder in the way
+            where = f"{exc.filename}" if exc.filename else "an output file"
+            raise FtgraspClickError(OutputError(f"cannot write {where}: {exc.strerror or exc}")) from exc
 
 
 @click.group(cls=FtgraspGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -872,6 +876,9 @@ def sweep_run(spec_file: str, out: str | None, scheduler: str | None, workers: i
                    wall_s=round(result.wall_s, 2), workers=result.workers,
                    trials_per_min=round(60.0 * result.ran / result.wall_s, 2) if result.wall_s > 0 else None)
     click.echo(json.dumps(summary, default=str) if as_json else "\n".join(_sweep_lines(summary, result.folder)))
+    for missing in summary.get("figures_not_written", []):
+        click.echo(f"ftgrasp: warning: figure not written: {missing}; `ftgrasp sweep report {result.folder}` "
+                   "draws it again", err=True)
     if summary["false_success"]:
         click.echo(f"ftgrasp: fault: {summary['false_success']} false successes (rows "
                    f"{', '.join(map(str, summary['false_success_rows'][:10]))}): reported done, not so in truth",
@@ -912,6 +919,14 @@ def sweep_report(folder: str, as_json: bool) -> None:
 
     summary = write_report(folder, folder_spec(folder))
     click.echo(json.dumps(summary, default=str) if as_json else "\n".join(_sweep_lines(summary, folder)))
+    unreadable = summary.get("unreadable_rows", [])
+    if unreadable:
+        shown = ", ".join(unreadable[:5]) + (f" and {len(unreadable) - 5} more" if len(unreadable) > 5 else "")
+        click.echo(f"ftgrasp: warning: {len(unreadable)} rows could not be read and are left out ({shown}); "
+                   f"`ftgrasp sweep run` on this folder's spec runs their trials again", err=True)
+    missing = summary.get("figures_not_written", [])
+    if missing:  # drawing them is what this command is for
+        raise OutputError(f"{len(missing)} figures not written: {'; '.join(missing)}")
 
 
 @cli.command("design")

@@ -82,5 +82,10 @@ class Interrupted(SafetyFault):
     """The user pressed Ctrl-C (SIGINT) or the process got SIGTERM; handled as a fault: motion stops."""
 
 
+class OutputError(FtgraspError):
+    """A figure, a table or a report that could not be written (a full disk, a folder where a file goes, no
+    permission): the run it reports on is over; what was written before is kept."""
+
+
 class StrategyFailure(FtgraspError):
     """A grasp step ended without reaching its goal (no contact, tilt not removed, lug not seated)."""

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ftgrasp import stopping
-from ftgrasp.errors import ConfigError
+from ftgrasp.errors import ConfigError, OutputError
 from ftgrasp.record import SessionLog, check_session_folder, read_session
 
 if TYPE_CHECKING:
@@ -325,9 +325,11 @@ def _save(fig: Figure, path: Path) -> Path:
     try:
         fig.savefig(tmp, dpi=DPI, format="png")
         tmp.replace(path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise OutputError(f"{path}: cannot write the figure ({exc.strerror or exc})") from exc
         raise
     return path
 

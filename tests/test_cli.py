@@ -95,7 +95,8 @@ def test_a_runtime_error_exits_1_with_one_line(monkeypatch: pytest.MonkeyPatch) 
     result = run("drivers")
     assert result.exit_code == 1
     assert "Traceback" not in result.output
-    assert result.stderr.startswith("ftgrasp: error: the driver registry (ftgrasp_test_no_such_registry) "
+    # README, exit codes: "ftgrasp: error:" is exit 2 (usage, profile), "ftgrasp: fault:" exit 1 (at run time)
+    assert result.stderr.startswith("ftgrasp: fault: the driver registry (ftgrasp_test_no_such_registry) "
                                     "is not installed")
     assert result.stderr.count("\n") == 1
 

@@ -200,3 +200,33 @@ def test_cli_plot_of_a_non_session_exits_2_with_one_line(tmp_path: Path, kind: s
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("ftgrasp: error: ") and str(target) in lines[0]
     assert "Traceback" not in result.output and result.stdout == ""
+
+
+def _full_disk(*args: object, **kwargs: object) -> None:
+    raise OSError(28, "No space left on device")  # errno ENOSPC, what PIL's write gets on a full file system
+
+
+def test_a_figure_that_cannot_be_written_is_one_fault_line_and_leaves_no_part_behind(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from matplotlib.figure import Figure
+
+    folder = _session(tmp_path / "s", [("hold", 4, 0.0), ("approach", 20, 0.0)])
+    monkeypatch.setattr(Figure, "savefig", _full_disk)
+    result = CliRunner().invoke(cli, ["plot", str(folder)])
+    assert result.exit_code == 1, result.output  # README: a record that cannot be written is a fault
+    assert result.stderr.splitlines() == [f"ftgrasp: fault: {folder / 'force.png'}: cannot write the figure (No "
+                                          "space left on device)"]
+    assert not list(folder.glob("*.png")) and not list(folder.glob(".*.tmp"))
+
+
+def test_a_design_plot_that_cannot_be_written_is_one_fault_line(tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    from matplotlib.figure import Figure
+
+    from ftgrasp.design import shipped_design
+
+    monkeypatch.setattr(Figure, "savefig", _full_disk)
+    result = CliRunner().invoke(cli, ["design", str(shipped_design()), "--plot", "dx:rz", "-o", str(tmp_path)])
+    assert result.exit_code == 1, result.output
+    assert result.stderr.splitlines() == [f"ftgrasp: fault: {tmp_path / 'capture-dx-rz.png'}: cannot write the "
+                                          "figure (No space left on device)"]

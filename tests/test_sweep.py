@@ -149,6 +149,41 @@ def test_the_table_keeps_every_whole_row_and_drops_a_cut_one(tmp_path: Path, kin
     assert [r["row"] for r in read_rows(tmp_path)] == [0, 1, 2]
 
 
+def test_a_report_says_which_rows_it_could_not_read_and_keeps_its_json_when_a_figure_fails(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A damaged part (a copy cut short, a disk error) is left out of the report, which names it; a figure that
+    cannot be written (a full disk) leaves report.json whole, and `sweep report`, whose work it is, exits 1."""
+    import yaml
+    from matplotlib.figure import Figure
+
+    from ftgrasp.sweep.run import SPEC_FILE
+
+    spec = spec_from_dict({"name": "r", "design": {"kind": "points", "points": [{"dx": "1 mm"}]}})
+    (tmp_path / SPEC_FILE).write_text(yaml.safe_dump(spec.model_dump(mode="json")), encoding="utf-8")
+    table = Table(tmp_path, "parquet")
+    table.append(_row(0))
+    table.append(_row(1))
+    (tmp_path / "results" / "row-000001.parquet").write_bytes(b"")  # a part that is no longer whole
+    ok = CliRunner().invoke(cli, ["sweep", "report", str(tmp_path)])
+    assert ok.exit_code == 0, ok.output
+    assert ok.stderr.splitlines() == ["ftgrasp: warning: 1 rows could not be read and are left out "
+                                      "(row-000001.parquet); `ftgrasp sweep run` on this folder's spec runs their "
+                                      "trials again"]
+
+    drawn = len(json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))["figures"])
+    assert drawn >= 2  # success against error size, the failing steps (one axis: no capture map)
+
+    def full(*args: object, **kwargs: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", full)
+    failed = CliRunner().invoke(cli, ["sweep", "report", str(tmp_path)])
+    assert failed.exit_code == 1 and "Traceback" not in failed.output
+    assert failed.stderr.splitlines()[-1].startswith(f"ftgrasp: fault: {drawn} figures not written: ")
+    report = json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))
+    assert report["trials"] == 1 and report["figures"] == [] and len(report["figures_not_written"]) == drawn
+
+
 # --- on Dask --------------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def client() -> Any:

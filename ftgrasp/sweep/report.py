@@ -13,12 +13,15 @@ A *success* is the controller's verdict where the twin's truth agrees (``ok`` an
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from ftgrasp import stopping
+from ftgrasp.errors import OutputError
 from ftgrasp.sweep.design import bisection_rounds
 from ftgrasp.sweep.spec import AXES, TABLE_3_1, SweepSpec
 from ftgrasp.sweep.table import read_rows
@@ -76,20 +79,52 @@ def summarize(spec: SweepSpec, rows: list[dict[str, Any]]) -> dict[str, Any]:
 def write_report(folder: str | Path, spec: SweepSpec) -> dict[str, Any]:
     """Summarize the table in ``folder`` and draw its figures; returns the summary (also ``report.json``)."""
     folder = Path(folder)
-    rows = read_rows(folder)
+    skipped: list[str] = []
+    rows = read_rows(folder, skipped)
     summary = summarize(spec, rows)
+    if skipped:  # cut short by a kill, or damaged: left out here, and run again when the sweep resumes
+        summary["unreadable_rows"] = skipped
+    summary["figures"] = []
+    _write_json(folder / "report.json", summary)  # first: a figure that cannot be drawn does not take it along
     figures = folder / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
-    drawn = [_success_vs_fraction(rows, figures / "success_vs_fraction.png"),
-             _capture_maps(spec, rows, figures / "capture_maps.png"),
-             _failing_steps(summary, figures / "failing_steps.png")]
+    draws: list[tuple[Any, tuple[Any, ...], Path]] = [
+        (_success_vs_fraction, (rows,), figures / "success_vs_fraction.png"),
+        (_capture_maps, (spec, rows), figures / "capture_maps.png"),
+        (_failing_steps, (summary,), figures / "failing_steps.png")]
     if "tolerances" in summary:
-        drawn.append(_tolerances(summary["tolerances"], figures / "tolerances.png"))
-    summary["figures"] = [str(p) for p in drawn if p is not None]
-    tmp = folder / "report.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
-    tmp.replace(folder / "report.json")
+        draws.append((_tolerances, (summary["tolerances"],), figures / "tolerances.png"))
+    failed: list[str] = []
+    try:
+        figures.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        failed.append(f"{figures}: {exc.strerror or exc}")
+        draws = []
+    for draw, args, path in draws:
+        try:
+            drawn = draw(*args, path)
+        except OSError as exc:
+            failed.append(f"{path}: {exc.strerror or exc}")
+            continue
+        if drawn is not None:
+            summary["figures"].append(str(drawn))
+    if failed:
+        summary["figures_not_written"] = failed
+    _write_json(folder / "report.json", summary)
     return summary
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    """``data`` into ``path`` through a temporary file renamed over it (a full disk leaves the old one whole)."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(json.dumps(data, indent=1, default=str), encoding="utf-8")
+        tmp.replace(path)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise OutputError(f"{path}: cannot write the sweep's report ({exc.strerror or exc})") from None
+        raise
 
 
 def _figure(width: float, height: float) -> Any:
@@ -101,8 +136,16 @@ def _figure(width: float, height: float) -> Any:
 def _save(fig: Any, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
+    stopping.check()  # a stop Python dropped inside a callback of the drawing ends it here (`ftgrasp.stopping`)
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=DPI)
+    tmp = path.with_name(f".{path.name}.tmp")  # renamed over it: a full disk leaves no cut-off figure behind
+    try:
+        fig.savefig(tmp, dpi=DPI, format="png")
+        tmp.replace(path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

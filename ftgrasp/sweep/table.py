@@ -121,10 +121,12 @@ def _parse(column: str, text: str) -> Any:
     return text
 
 
-def read_rows(folder: str | Path) -> list[dict[str, Any]]:
+def read_rows(folder: str | Path, skipped: list[str] | None = None) -> list[dict[str, Any]]:
     """The rows in ``folder``'s table (either kind), by row number. A part or a line cut short by a kill is skipped
-    (its trial runs again); a table written by another version (other columns) is refused."""
+    (its trial runs again), and named in ``skipped`` when given; a table written by another version (other
+    columns) is refused."""
     folder = Path(folder)
+    skipped = [] if skipped is None else skipped
     found: dict[int, dict[str, Any]] = {}
     parts = folder / "results"
     if parts.is_dir():
@@ -134,6 +136,7 @@ def read_rows(folder: str | Path) -> list[dict[str, Any]]:
             try:
                 table = pq.read_table(path)
             except Exception:  # unreadable: not a whole part (a rename makes parts whole), its trial runs again
+                skipped.append(path.name)
                 continue
             if table.schema.names != list(COLUMNS):
                 raise ConfigError(f"{path}: a table from another version of ftgrasp (its columns differ); give "
@@ -141,6 +144,8 @@ def read_rows(folder: str | Path) -> list[dict[str, Any]]:
             for r in table.to_pylist():
                 if isinstance(r.get("row"), int):
                     found[int(r["row"])] = r
+                else:
+                    skipped.append(path.name)
     path = folder / "results.csv"
     if path.exists():
         try:
@@ -156,13 +161,17 @@ def read_rows(folder: str | Path) -> list[dict[str, Any]]:
         if records and records[0] != list(COLUMNS):
             raise ConfigError(f"{path}: a table from another version of ftgrasp (its columns differ); give the "
                               "sweep another folder")
-        for values in records[1:]:
+        for line, values in enumerate(records[1:], start=2):
             if len(values) != len(COLUMNS):
+                skipped.append(f"{path.name} line {line}")
                 continue
             try:
                 r = {c: _parse(c, v) for c, v in zip(COLUMNS, values, strict=True)}
             except ValueError:
+                skipped.append(f"{path.name} line {line}")
                 continue
             if isinstance(r.get("row"), int) and r.get("key"):
                 found[int(r["row"])] = r
+            else:
+                skipped.append(f"{path.name} line {line}")
     return [found[k] for k in sorted(found)]
