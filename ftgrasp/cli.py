@@ -206,22 +206,10 @@ def profile_show(name: str, overrides: tuple[str, ...], si: bool, with_drivers: 
 @click.option("--set", "overrides", multiple=True, metavar="KEY.PATH=VALUE", help="override one value")
 def profile_check(file: str, overrides: tuple[str, ...]) -> None:
     """Validate a profile, including each driver's name and options, without opening any device."""
-    from ftgrasp.registry import driver_class, require_consistent, validate_options
+    from ftgrasp.registry import check_drivers
 
     profile = _load(file, overrides)
-    lines = []
-    for role in ("ft", "arm", "gripper"):
-        settings = getattr(profile.drivers, role)
-        if settings is None:
-            continue
-        where = f"{file}: drivers.{role}.options"
-        try:
-            cls = driver_class(settings.driver, role)
-        except FtgraspError as exc:
-            raise ProfileError(f"{file}: drivers.{role}.driver: {exc}") from None
-        validate_options(cls, settings.options, where)
-        lines.append(f"  {role:<8} {settings.driver}")
-    require_consistent(profile, file)
+    lines = [f"  {role:<8} {driver}" for role, driver in check_drivers(profile, file)]
     for line in profile.widened():
         warn(f"{file}: {line}")
     click.echo(f"{file}: ok ({profile.name}, period {profile.loop.period * 1e3:g} ms)")
@@ -879,6 +867,12 @@ def sweep_run(spec_file: str, out: str | None, scheduler: str | None, workers: i
     for missing in summary.get("figures_not_written", []):
         click.echo(f"ftgrasp: warning: figure not written: {missing}; `ftgrasp sweep report {result.folder}` "
                    "draws it again", err=True)
+    if summary.get("crashed"):  # not a grasp's outcome: the trial itself could not run
+        first = next((r for r in result.rows if r.get("crashed")), {})
+        click.echo(f"ftgrasp: fault: {summary['crashed']} of {summary['trials']} trials crashed (row "
+                   f"{first.get('row')}: {one_line(str(first.get('crashed')), 200)}); `ftgrasp sweep rerun "
+                   f"{result.folder} {first.get('row')}` runs it again on its own", err=True)
+        raise SystemExit(1)
     if summary["false_success"]:
         click.echo(f"ftgrasp: fault: {summary['false_success']} false successes (rows "
                    f"{', '.join(map(str, summary['false_success_rows'][:10]))}): reported done, not so in truth",

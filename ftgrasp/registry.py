@@ -108,6 +108,25 @@ def profile_problems(profile: Any, where: str | None = None) -> list[str]:
     return list(dict.fromkeys(problems))  # a problem several drivers see is one problem
 
 
+def check_drivers(profile: Any, where: str) -> list[tuple[str, str]]:
+    """Each configured driver of ``profile`` found and its options valid for it, and the drivers consistent with
+    each other, as `ftgrasp profile check` checks them (nothing is opened): `ProfileError` naming ``where``.
+    Returns (role, driver name) for each."""
+    found = []
+    for role in ("ft", "arm", "gripper"):
+        settings = getattr(profile.drivers, role)
+        if settings is None:
+            continue
+        try:
+            cls = driver_class(settings.driver, role)
+        except FtgraspError as exc:
+            raise ProfileError(f"{where}: drivers.{role}.driver: {exc}") from None
+        validate_options(cls, settings.options, f"{where}: drivers.{role}.options")
+        found.append((role, settings.driver))
+    require_consistent(profile, where)
+    return found
+
+
 def require_consistent(profile: Any, where: str | None = None) -> None:
     """Raise `ProfileError` with every line of `profile_problems` (none: return)."""
     problems = profile_problems(profile, where)

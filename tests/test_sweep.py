@@ -347,3 +347,41 @@ def test_a_refused_scheduler_is_said_at_once() -> None:
     with pytest.raises(SweepError, match="no Dask scheduler answers"), dask_client("tcp://127.0.0.1:9"):
         pass
     assert time.monotonic() - t0 < 10.0  # a refused connection needs no 30 s timeout
+
+
+def test_a_sweep_whose_profile_cannot_stage_a_trial_is_refused_before_any_runs(tmp_path: Path) -> None:
+    """A trial is a twin session whose pose error and seed are the twin's scene options: the kinematic cell
+    (sim) stages no scene, so every trial would fault the same way; one line and exit 2 instead."""
+    spec = tmp_path / "s.yaml"
+    spec.write_text("name: a\nprofile: sim\ndesign: {kind: points, points: [{dx: 1 mm}]}\n", encoding="utf-8")
+    result = CliRunner().invoke(cli, ["sweep", "run", str(spec), "--out", str(tmp_path / "out"), "--workers", "1"])
+    assert result.exit_code == 2, result.output
+    assert result.stderr.startswith("ftgrasp: error: sweep: a trial's profile does not load (profile sim: "
+                                    "drivers.ft.options: scene: unknown key") and len(result.stderr.splitlines()) == 1
+    assert not (tmp_path / "out" / "results").exists()
+
+
+def test_a_sweep_with_a_crashed_trial_exits_1_naming_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A crash is no grasp's outcome but a trial that could not run (a bench's trial function that does not take
+    a profile and a folder): the sweep says which and how to run it again, and exits 1."""
+    import ftgrasp.sweep as sweep_package
+    from ftgrasp.sweep.run import SweepResult, prepare
+
+    spec_path = tmp_path / "s.yaml"
+    spec_path.write_text("name: a\ndesign: {kind: points, points: [{dx: 1 mm}, {dx: 2 mm}]}\n", encoding="utf-8")
+    out = tmp_path / "out"
+    spec, _ = prepare(load_spec(spec_path), out)
+    table = Table(out, spec.table)
+    table.append(_row(0))
+    crashed = {**_row(1), "ok": False, "crashed": "TypeError: system() takes at most 1 argument (2 given)"}
+    table.append(crashed)
+
+    def ran(*args: object, **kwargs: object) -> SweepResult:
+        return SweepResult(out, read_rows(out), 2, 0, 1.0, 1)
+
+    monkeypatch.setattr(sweep_package, "run_sweep", ran)
+    result = CliRunner().invoke(cli, ["sweep", "run", str(spec_path), "--out", str(out)])
+    assert result.exit_code == 1, result.output
+    assert result.stderr.splitlines()[-1] == (
+        f"ftgrasp: fault: 1 of 2 trials crashed (row 1: TypeError: system() takes at most 1 argument (2 given)); "
+        f"`ftgrasp sweep rerun {out} 1` runs it again on its own")

@@ -177,6 +177,7 @@ def check_profiles(spec: SweepSpec) -> None:
     """Every parameter combination loads as a profile (one line naming the bad value, before anything runs).
     Beyond 200 combinations each value is checked on its own."""
     from ftgrasp.profile import load_profile
+    from ftgrasp.registry import check_drivers
     from ftgrasp.sweep.design import _combinations
 
     combos = _combinations(spec.parameters)
@@ -184,6 +185,16 @@ def check_profiles(spec: SweepSpec) -> None:
         combos = [{k: v} for k, values in spec.parameters.items() for v in values]
     for combo in combos:
         load_profile(spec.profile, [*spec.set, *(f"{k}={v}" for k, v in combo.items())])
+    # and one trial's whole profile, its pose error and seed as the twin's scene options: a profile whose drivers
+    # stage no scene (sim, real devices) refuses them here, once, not in every trial
+    first = trials(spec)[:1] if spec.design.kind != "bisect" else bisection_rounds(spec, [])[0][:1]
+    for trial in first:
+        try:
+            check_drivers(load_profile(spec.profile, trial.overrides(spec)), f"profile {spec.profile}")
+        except ConfigError as exc:
+            raise ConfigError(f"sweep: a trial's profile does not load ({exc}); a trial is a twin session whose "
+                              "pose error and seed are the twin's scene options (drivers.ft.options.scene), so the "
+                              "profile's drivers must be the twin's") from None
 
 
 def _workers(client: Any) -> int:
