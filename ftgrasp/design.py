@@ -241,6 +241,11 @@ def check(d: Design) -> None:
             raise DesignError(f"the {name} ({m:g} deg) is sharper than its {what} ({f:g} deg): its apex would "
                               f"bottom in the {what} instead of seating on its flanks")
     geo = Geometry.of(d)
+    bottom = d.groove.depth_below_top + d.groove.half_height
+    if bottom >= d.lug.height:
+        raise DesignError(f"the groove reaches {_mm(bottom)} below the top (its centre {_mm(d.groove.depth_below_top)}"
+                          f" + its half-height {_mm(d.groove.half_height)}), past the lug's {_mm(d.lug.height)} "
+                          "height: raise the groove or make the lug taller")
     if d.groove.depth_below_top <= geo.h_w:
         raise DesignError(f"the groove's centre ({_mm(d.groove.depth_below_top)} below the top) leaves no room "
                           f"above it for the wedge ({_mm(geo.h_w)} half-height): lower the groove")

@@ -720,8 +720,15 @@ class CalibrateSettings(Section):
 
 
 class RecordSettings(Section):
-    out: str = "sessions"
+    out: str = Field("sessions", description="folder the session records go under (--out gives it per run)")
     figures: bool = True
+
+    @field_validator("out")
+    @classmethod
+    def _out(cls, v: str) -> str:
+        if not v.strip():  # Path("") is the current folder: the records would land among whatever is there
+            raise ValueError("names no folder; give a folder for the session records (default sessions)")
+        return v
 
 
 # --- the plausibility envelope ---------------------------------------------------------------------------
@@ -1410,7 +1417,14 @@ def load_profile(name_or_path: str | Path | None = None, overrides: list[str] | 
     try:
         profile = Profile.model_validate(data)
     except ValidationError as exc:
-        raise ProfileError(format_validation_error(str(path), exc)) from None
+        # a value an override gave (--set, a sweep's set) is the override's, not the file's
+        keys = [o.split("=", 1)[0].strip() for o in overrides or []]
+        errors = exc.errors()
+        loc = ".".join(str(part) for part in errors[0]["loc"]) if errors else ""
+        given = next((k for k in reversed(keys) if loc == k or loc.startswith(k + ".") or k.startswith(loc + ".")),
+                     None)
+        where = f"{path} + override {clip(given, 80)}" if given else str(path)
+        raise ProfileError(format_validation_error(where, exc)) from None
     profile._written = written_units(data)
     return profile
 

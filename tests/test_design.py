@@ -216,6 +216,9 @@ def test_the_flank_pairs_slide_in_below_the_flip_and_jam_above(geo: Geometry, ra
     ({"fingers__fit": "-0.1 mm"}, "fingers.fit is -0.1 mm: a length cannot be negative"),
     ({"groove__colour": "red"}, "groove.colour: unknown key"),
     ({"groove__half_height": "6 N"}, "groove.half_height"),
+    # the twin's lug is 50 mm tall: a groove whose centre is 45 mm down reaches 51.35 mm with its 6.35 mm half-mouth
+    ({"groove__depth_below_top": "45 mm"}, "the groove reaches 51.35 mm below the top"),
+    ({"groove__depth_below_top": "500 mm"}, "past the lug's 50 mm height"),
 ])
 def test_bad_designs_are_refused_in_one_line(raw: dict[str, Any], changes: dict[str, Any], message: str) -> None:
     with pytest.raises(DesignError) as info:

@@ -341,3 +341,12 @@ def test_a_design_with_a_key_given_twice_is_refused(tmp_path: Path) -> None:
 def test_a_deeply_nested_sweep_spec_is_one_line(write_profile: Write, tmp_path: Path) -> None:
     path = write_profile("name: a\nset: " + "[" * 3000 + "]" * 3000 + "\n", "spec.yaml")
     assert "nested" in assert_one_line_error(run("sweep", "run", str(path), "--out", str(tmp_path / "s")))
+
+
+def test_an_empty_record_folder_is_refused_and_an_override_is_named_as_such() -> None:
+    """record.out '' would put the session folders into the current directory, among whatever is there; and the
+    bad value came from the command line, which the line says, not from the profile file."""
+    line = assert_one_line_error(run("approach", "--set", "record.out=''"))
+    assert "+ override record.out: record.out: names no folder" in line, line
+    line = assert_one_line_error(run("profile", "check", "twin", "--set", "loop.period=3 furlong"))
+    assert "twin.yaml + override loop.period: loop.period: '3 furlong' has units of [length]" in line, line
