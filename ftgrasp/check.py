@@ -86,7 +86,7 @@ def check_profile(profile: Profile, seconds: float = 2.0, min_rate_hz: float = 1
             with contextlib.suppress(DriverError):
                 driver.configure()  # failures are reported below, per role
         for role, name, driver in built:
-            reports.append(_check_one(role, name, driver, context, seconds, min_rate_hz))
+            reports.append(_check_one(role, name, driver, context, seconds, min_rate_hz, profile))
     finally:
         for _, _, driver in built:
             with contextlib.suppress(Exception):
@@ -95,8 +95,27 @@ def check_profile(profile: Profile, seconds: float = 2.0, min_rate_hz: float = 1
     return sorted(reports, key=lambda r: order[r.role])
 
 
+def _stale(measured: dict[str, Any], profile: Profile) -> str | None:
+    """What would stop every motion on its first ticks, as the loop judges samples (`ftgrasp.watchdog`): samples
+    older than ``loop.max_sample_age``, or new ones further apart than the sequence number may stand still
+    (``loop.stale_ticks`` ticks and ``loop.stale_time``); None when neither."""
+    loop = profile.loop
+    age = measured.get("age_ms_p99")
+    if age is not None and age > loop.max_sample_age * 1e3:
+        return (f"samples arrive {age:g} ms old (p99), older than loop.max_sample_age "
+                f"{loop.max_sample_age * 1e3:g} ms: every motion would stop on a stale sample; check the link's "
+                "latency, or raise loop.max_sample_age")
+    rate = float(measured.get("rate_hz") or 0.0)
+    allowed = max(loop.stale_ticks * loop.period, loop.stale_time)
+    if rate > 0.0 and 1.0 / rate > allowed:
+        return (f"new samples {1e3 / rate:.0f} ms apart ({rate:g} Hz), longer than the loop lets the sequence "
+                f"number stand still ({allowed * 1e3:g} ms: loop.stale_ticks x loop.period, loop.stale_time): "
+                "every motion would stop as if the sensor had; check the sensor's output rate")
+    return None
+
+
 def _check_one(role: str, name: str, driver: Driver, context: DriverContext, seconds: float,
-               min_rate_hz: float) -> RoleReport:
+               min_rate_hz: float, profile: Profile | None = None) -> RoleReport:
     report = RoleReport(role, name, True)
     try:
         if driver.state.value == "unconfigured":
@@ -110,6 +129,10 @@ def _check_one(role: str, name: str, driver: Driver, context: DriverContext, sec
                 report.exit_code = 1
                 report.problem = (f"no new samples ({report.measured['rate_hz']} Hz over {seconds:g} s): "
                                   "the sensor is not streaming; check its link and power")
+            elif profile is not None:
+                stale = _stale(report.measured, profile)
+                if stale is not None:
+                    report.ok, report.exit_code, report.problem = False, 1, stale
         elif isinstance(driver, Arm):
             state = driver.read()
             report.measured = {"flange_xyz_mm": [round(float(v) * 1e3, 2) for v in state.flange[:3, 3]],

@@ -10,6 +10,8 @@ import contextlib
 import json
 import logging
 import math
+import os
+import sys
 import warnings
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -140,6 +142,10 @@ class FtgraspGroup(click.Group):
             raise _usage(exc) from exc
         except stopping.Stopped as exc:  # before a session opened (a command's imports): click would say "Aborted!"
             raise StoppedExit(exc) from exc
+        except BrokenPipeError:  # the reader of stdout went away (`| head`): nothing more to say, to anyone
+            with contextlib.suppress(OSError):
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+            raise SystemExit(1) from None
         except OSError as exc:  # a figure, a table, a report that cannot be written: a full disk, a folder in the way
             where = f"{exc.filename}" if exc.filename else "an output file"
             raise FtgraspClickError(OutputError(f"cannot write {where}: {exc.strerror or exc}")) from exc

@@ -222,3 +222,14 @@ def test_monitor_on_the_twin_reports_its_sensors_83_hz() -> None:
     assert result.exit_code == 0, result.output
     rate = float(result.output.rsplit("(sensor ", 1)[1].split(" Hz")[0])
     assert rate == pytest.approx(THESIS_FILTERED_HZ, abs=2.0)
+
+
+def test_check_fails_a_sensor_whose_samples_every_motion_would_refuse_as_stale() -> None:
+    """The twin's sensor handing over samples 0.4 s late: older than loop.max_sample_age (150 ms in the twin
+    profile), so every motion would stop on its first ticks; check says so instead of "ok"."""
+    result = CliRunner().invoke(cli, ["check", "--set", "drivers.ft.options.testbed.latency=0.4 s",
+                                      "--seconds", "0.6", "--json"])
+    assert result.exit_code == 1, result.output
+    ft = json.loads(result.stdout)["roles"][0]
+    assert ft["ok"] is False and ft["measured"]["age_ms_p99"] > 400.0
+    assert "older than loop.max_sample_age 150 ms" in ft["problem"]

@@ -350,3 +350,11 @@ def test_an_empty_record_folder_is_refused_and_an_override_is_named_as_such() ->
     assert "+ override record.out: record.out: names no folder" in line, line
     line = assert_one_line_error(run("profile", "check", "twin", "--set", "loop.period=3 furlong"))
     assert "twin.yaml + override loop.period: loop.period: '3 furlong' has units of [length]" in line, line
+
+
+def test_a_start_the_arm_cannot_reach_is_a_profile_error(tmp_path: Path) -> None:
+    """The PUMA 560's shoulder is offset 0.15 m from its joint-1 axis (App. A): no configuration puts the tool on
+    that axis. A value of the profile found before anything moved: exit 2, as every profile error."""
+    line = assert_one_line_error(run("approach", "--set", "drivers.arm.options.start_xyz=[0, 0, 0]",
+                                     "--out", str(tmp_path)))
+    assert "start_xyz (0.0, 0.0, 0.0) m: PUMA 560 IK" in line and "drivers.arm.options.start_xyz" in line, line

@@ -292,10 +292,11 @@ class TwinWorld:
         self.tool_start = spatial.transform(spatial.rot_x(math.pi), np.asarray(self.arm_options.start_xyz))
         try:
             self.q_start = puma560.ikine(self.tool_start @ spatial.inverse(self.E), self.arm_options.configuration)
-        except ValueError as exc:
-            raise DriverError(f"twin-arm: configuration {self.arm_options.configuration!r}: {exc}") from exc
+        except ValueError as exc:  # the profile's, found before anything moved: exit 2
+            raise ConfigError(f"twin-arm: configuration {self.arm_options.configuration!r}: {exc}") from exc
         except puma560.KinematicsError as exc:
-            raise DriverError(f"twin-arm: start_xyz {tuple(self.arm_options.start_xyz)} m: {exc}") from exc
+            raise ConfigError(f"twin-arm: start_xyz {tuple(self.arm_options.start_xyz)} m: {exc}; give a start the "
+                              "arm reaches (drivers.arm.options.start_xyz)") from exc
         for j, q in zip(puma_urdf.ARM_JOINTS, self.q_start, strict=True):
             p.resetJointState(self.robot, j, float(q), 0.0, physicsClientId=cid)
         self.servo = self._servo(self.q_start)
