@@ -363,7 +363,7 @@ def _scenario(kw: dict[str, Any], seated: bool = False) -> Any:
     for axis, text in error.items():
         if len(text) > 80:
             raise ConfigError(f"--{axis} {shown(text)}: expected a quantity with its unit, e.g. 3mm or 2deg")
-    return Scenario(scene=scene or None, error=error, seed=seed, seated=seated)
+    return Scenario(scene=scene, error=error, seed=seed, seated=seated)
 
 
 def _run_profile(kw: dict[str, Any], seated: bool = False) -> Profile:
@@ -941,6 +941,8 @@ def design_cmd(file: str, as_json: bool, plots: tuple[str, ...], out: str) -> No
     engagement tolerances and the feature limiting each (beside Table 3.1), force closure and its quality of the
     seated contacts, the wrench they resist at the gripper's closing force, the slip of the flank pairs the
     closing fingers ride. Computed from the geometry alone; nothing moves."""
+    if not out.strip():
+        raise click.UsageError("-o '' names no folder; give the folder the figures go to (default: here, .)")
     from pathlib import Path
 
     from ftgrasp.design import analyse, load_design, parse_pair, plot_capture, table_lines

@@ -193,6 +193,8 @@ class Scenario:
     def __post_init__(self) -> None:
         """Refuse, with `ConfigError`, what no cell could stage: an axis not in `AXES`, a pose error without its
         unit (a bare number: mm or deg?), a seed beside an explicit error (the seed draws the whole error)."""
+        if self.scene is not None and not self.scene.strip():
+            raise ConfigError("--scene '' names no scene; give one the cell stages (the twin: lug, pin, block)")
         object.__setattr__(self, "error", {axis: str(text).strip() for axis, text in self.error.items()})
         unknown = sorted(set(self.error) - set(self.AXES))
         if unknown:

@@ -1343,7 +1343,8 @@ def format_validation_error(source: str, exc: ValidationError, limit: int = 3,
     ``model`` is the schema that was validated (default `Profile`), where "did you mean" looks for keys.
     """
     lines = []
-    errors = exc.errors(include_url=False)
+    # an unknown key first: a misspelt key is also a required one missing, and the misspelling is the news
+    errors = sorted(exc.errors(include_url=False), key=lambda e: e["type"] != "extra_forbidden")
     for err in errors[:limit]:
         loc = tuple(err["loc"])
         key = clip(".".join(str(p) for p in loc), 120)

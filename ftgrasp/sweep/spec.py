@@ -52,7 +52,7 @@ def _si(axis: str, value: Any, where: str) -> float:
 
 
 class Design(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     kind: Literal["corners", "grid", "uniform", "lhs", "sobol", "points", "bisect"]
     axes: list[Axis] = Field(default_factory=lambda: list(AXES))
@@ -115,7 +115,7 @@ class Design(BaseModel):
 class SweepSpec(BaseModel):
     """What ``SPEC.yaml`` holds (see the module doc)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     name: str = Field("sweep", min_length=1, max_length=100, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
                       description="the sweep's name, also its default folder sweeps/NAME: letters, digits, _ . -")
