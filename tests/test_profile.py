@@ -339,8 +339,9 @@ BAD: dict[str, Bad] = {
     "driver-options": Bad(
         "drivers:\n  ft: {driver: fake-ft, options: {rate: -5, prot: /dev/ttyUSB0}}\n"
         "  arm: {driver: fake-arm}\n",
-        # The first problem whole (the second is named when the one line has room for it, else counted).
-        ["drivers.ft.options: rate: Input should be greater than 0 (got -5)"],
+        # The first problem whole, an unknown key first (a misspelt key is also a required one missing); the
+        # second is named when the one line has room for it, else counted.
+        ["drivers.ft.options: prot: unknown key; did you mean 'port'?"],
         needs_registry=True),
     "options-on-optionless-driver": Bad(
         "drivers:\n  ft: {driver: fake-ft}\n  arm: {driver: fake-arm, options: {speed: 1}}\n",
