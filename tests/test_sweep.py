@@ -385,3 +385,4 @@ def test_a_sweep_with_a_crashed_trial_exits_1_naming_it(tmp_path: Path, monkeypa
     assert result.stderr.splitlines()[-1] == (
         f"ftgrasp: fault: 1 of 2 trials crashed (row 1: TypeError: system() takes at most 1 argument (2 given)); "
         f"`ftgrasp sweep rerun {out} 1` runs it again on its own")
+

@@ -138,17 +138,26 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
     n = workers if workers is not None else (os.cpu_count() or 1)
     if n < 1:
         raise ConfigError(f"--workers {n}: give at least 1")
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # type: ignore[no-untyped-call]
-                           dashboard_address=":0", silence_logs=logging.ERROR)
-    try:
-        local = Client(cluster)  # type: ignore[no-untyped-call]
+    # A stop while the cluster starts waits until it has (a second or two; nothing moves): interrupted half-way,
+    # the cluster's own exit handler found it neither started nor closed and printed its tracebacks.
+    with stopping.deferred():
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # type: ignore[no-untyped-call]
+                               dashboard_address=":0", silence_logs=logging.ERROR)
         try:
+            local = Client(cluster)  # type: ignore[no-untyped-call]
+        except BaseException:
+            with contextlib.suppress(Exception):
+                cluster.close()
+            raise
+    try:
+        try:
+            stopping.check()
             yield local
         finally:
-            with contextlib.suppress(Exception):
+            with stopping.deferred(), contextlib.suppress(Exception):
                 local.close()  # type: ignore[no-untyped-call]
     finally:
-        with contextlib.suppress(Exception):
+        with stopping.deferred(), contextlib.suppress(Exception):
             cluster.close()
 
 
