@@ -32,6 +32,7 @@ from ftgrasp.errors import ProfileError
 from ftgrasp.quantities import (
     Angle,
     AngularSpeed,
+    CountsAreNumbers,
     Force,
     ForceGain,
     Frequency,
@@ -185,8 +186,9 @@ def check_shape(data: Any, where: str) -> None:
             stack.extend((v, depth + 1) for v in node)
 
 
-class Section(BaseModel):
-    """Base of every profile section: unknown keys are errors, values are validated on assignment too."""
+class Section(CountsAreNumbers):
+    """Base of every profile section: unknown keys are errors, values are validated on assignment too, and a
+    count is a whole number, not a boolean (`CountsAreNumbers`)."""
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, PlainSerializer, SerializationInfo
+from pydantic import BaseModel, BeforeValidator, ConfigDict, PlainSerializer, SerializationInfo, field_validator
 from pydantic_core import PydanticCustomError
 
 from ftgrasp.errors import UnitError
@@ -99,3 +99,17 @@ class PoseError(BaseModel):
     rx: Angle = 0.0
     ry: Angle = 0.0
     rz: Angle = 0.0
+
+
+class CountsAreNumbers(BaseModel):
+    """A model whose whole-number fields refuse a boolean: pydantic reads ``retries: true`` as 1 and ``n: false``
+    as 0, where a person meant a flag or made a slip."""
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_a_count(cls, v: Any, info: Any) -> Any:
+        if isinstance(v, bool) and info.field_name is not None:
+            annotation = cls.model_fields[info.field_name].annotation
+            if annotation is int or annotation == (int | None):
+                raise PydanticCustomError("int_type", "expected a whole number, not a boolean")
+        return v

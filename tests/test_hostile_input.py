@@ -358,3 +358,17 @@ def test_a_start_the_arm_cannot_reach_is_a_profile_error(tmp_path: Path) -> None
     line = assert_one_line_error(run("approach", "--set", "drivers.arm.options.start_xyz=[0, 0, 0]",
                                      "--out", str(tmp_path)))
     assert "start_xyz (0.0, 0.0, 0.0) m: PUMA 560 IK" in line and "drivers.arm.options.start_xyz" in line, line
+
+
+@pytest.mark.parametrize("override", ["strategy.retries=true", "bias.samples=yes", "loop.stale_ticks=false"])
+def test_a_boolean_is_no_count(override: str) -> None:
+    """YAML reads true, yes and false as booleans, and pydantic would take them as 1 and 0: a count given a flag
+    is a slip (retries: true would mean one retry), refused in one line."""
+    line = assert_one_line_error(run("profile", "check", "sim", "--set", override))
+    assert "expected a whole number, not a boolean" in line, line
+
+
+def test_a_sweep_spec_count_that_is_a_boolean_is_refused(write_profile: Write, tmp_path: Path) -> None:
+    path = write_profile("name: a\ndesign: {kind: uniform, n: true}\n", "spec.yaml")
+    line = assert_one_line_error(run("sweep", "run", str(path), "--out", str(tmp_path / "s")))
+    assert "design.n: expected a whole number, not a boolean" in line, line

@@ -26,9 +26,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ftgrasp.errors import ConfigError, UnitError
+from ftgrasp.quantities import CountsAreNumbers
 from ftgrasp.units import to_si
 
 Axis = Literal["dx", "dy", "dz", "rx", "ry", "rz"]
@@ -51,7 +52,7 @@ def _si(axis: str, value: Any, where: str) -> float:
         raise ValueError(str(exc)) from None
 
 
-class Design(BaseModel):
+class Design(CountsAreNumbers):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     kind: Literal["corners", "grid", "uniform", "lhs", "sobol", "points", "bisect"]
@@ -112,7 +113,7 @@ class Design(BaseModel):
         return self
 
 
-class SweepSpec(BaseModel):
+class SweepSpec(CountsAreNumbers):
     """What ``SPEC.yaml`` holds (see the module doc)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
