@@ -104,16 +104,21 @@ def to_si(value: Any, kind: str, key: str = "value") -> float:
 
 #: A number as Python writes one (nan and inf included: `to_si` then says they are not finite).
 _NUMBER = re.compile(r"[+-]?(?:(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|nan|inf(?:inity)?)", re.IGNORECASE)
+_NAMES = re.compile(r"(?:[^\W\d]|[°%])+")
 #: What a unit expression is made of: unit names (letters of any script: mm, µm, Ω), °, %, the operators
-#: pint reads (* / · and a space between names), powers (** or ^ with an integer, ² ³) and parentheses.
-_UNIT_TOKEN = re.compile(r"\s*(?:(?P<name>(?:[^\W\d]|[°%])+)|(?P<op>\*\*|\^|[*/·])|(?P<open>\()|(?P<close>\))"
-                         r"|(?P<sup>[²³])|(?P<int>(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?))")
+#: pint reads (* / · ⋅ and a space between names), powers (** or ^ with a whole number, no leading zero: pint
+#: reads mm**02 as mm**0 times 2; superscripts ² ³ ⁻¹), parentheses, and a number opening a parenthesised
+#: quantity after an operator ("/(28 ms)").
+_UNIT_TOKEN = re.compile(r"\s*(?:(?P<name>(?:[^\W\d]|[°%])+)|(?P<pow>(?:\*\*|\^)\s*[+-]?[1-9]\d*)(?![\d.eE])"
+                         r"|(?P<op>[*/·⋅])|(?P<open>\()|(?P<close>\))|(?P<sup>⁻?[¹²³⁴⁵⁶⁷⁸⁹])(?![⁰¹²³⁴⁵⁶⁷⁸⁹])"
+                         r"|(?P<num>(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?))")
 
 
 def well_formed(text: str) -> bool:
     """Whether ``text`` is one number followed by at most a unit expression, and nothing else: pint reads more
-    (it drops what it cannot read, ``"5 mm!"`` is 5 mm, ``"∞ mm"`` 1 mm, and it multiplies numbers written side
-    by side, ``"2 5 mm"`` is 10 mm), which for a length an arm is sent by is a wrong move, not a guess."""
+    (it drops what it cannot read, ``"5 mm!"`` is 5 mm, ``"∞ mm"`` 1 mm; it multiplies numbers written side
+    by side, ``"2 5 mm"`` is 10 mm, ``"5 (3) mm"`` 15 mm, ``"5 mm**02"`` 10), which for a length an arm is sent
+    by is a wrong move, not a guess."""
     m = _NUMBER.match(text.strip())
     if m is None:
         return False
@@ -132,42 +137,45 @@ def well_formed(text: str) -> bool:
 
 def _unit_expression(tokens: list[tuple[str, str]]) -> bool:
     """Whether ``tokens`` form a unit expression: factors (a name or a parenthesised expression, each with an
-    optional power) joined by * · / or by nothing (a space), optionally led by a /; or nothing at all. Inside
-    parentheses a factor may also be a number where one may start ("0.1 mm/(28 ms)"), never beside another."""
-    depth = 0
+    optional power) joined by * · ⋅ / or by nothing (a space), optionally led by a /; or nothing at all. A
+    parenthesised group that follows an operator may open with a number if it then names a unit
+    ("0.1 mm/(28 ms)"); a number anywhere else is one more number multiplied in, and refused."""
+    groups: list[list[bool]] = []  # per open parenthesis: [opened with a number, has named a unit]
     expect_factor = True  # at the start, after an operator or an opening parenthesis
-    i = 0
-    if tokens and tokens[0] == ("op", "/"):
-        i = 1
-    while i < len(tokens):
-        kind, text = tokens[i]
+    start = 1 if tokens and tokens[0] == ("op", "/") else 0
+    for i in range(start, len(tokens)):
+        kind, _ = tokens[i]
+        before = tokens[i - 1][0] if i > 0 else ""
         if kind == "name":
             expect_factor = False
+            if groups:
+                groups[-1][1] = True
         elif kind == "open":
-            depth += 1
+            if not expect_factor and before not in ("close", "name", "pow", "sup"):
+                return False
+            groups.append([False, False])
             expect_factor = True
         elif kind == "close":
-            if expect_factor or depth == 0:
+            if expect_factor or not groups:
                 return False
-            depth -= 1
-        elif kind == "sup":
+            opened_with_number, named = groups.pop()
+            if opened_with_number and not named:
+                return False  # "(3)": a bare number multiplied in
+            if groups:
+                groups[-1][1] = groups[-1][1] or named
+        elif kind in ("pow", "sup"):
             if expect_factor:
                 return False
-        elif kind == "op" and text in ("**", "^"):
-            if expect_factor or i + 1 >= len(tokens) or not tokens[i + 1][1].isdigit():
-                return False
-            i += 1  # the power's integer
-        elif kind == "int" and i >= 1 and tokens[i - 1][0] == "open" and (
-                i == 1 or tokens[i - 2][0] in ("op", "open")):
-            expect_factor = False  # a number opening a parenthesised quantity after an operator: "/(28 ms)"
         elif kind == "op":
             if expect_factor:
                 return False
             expect_factor = True
+        elif kind == "num" and before == "open" and i >= 2 and tokens[i - 2][0] == "op":
+            groups[-1][0] = True  # a parenthesised quantity after an operator: "/(28 ms)"
+            expect_factor = False
         else:  # a number where a unit goes
             return False
-        i += 1
-    return depth == 0 and (not expect_factor or not tokens)
+    return not groups and (not expect_factor or len(tokens) == start == 0)
 
 
 def _number(value: Any, kind: str, key: str, expected: str) -> float:
@@ -194,6 +202,9 @@ def _number(value: Any, kind: str, key: str, expected: str) -> float:
     if not hasattr(parsed, "units"):  # pint evaluates some inputs to other objects
         raise UnitError(f"{key}: cannot read {shown(value)} as a quantity; expected {expected}")
     if parsed.units == ureg.dimensionless:  # a bare number such as "0.028" (pint wraps it): SI
+        if kind != "dimensionless" and _NAMES.search(text[_NUMBER.match(text).end():]):  # type: ignore[union-attr]
+            raise UnitError(f"{key}: {shown(value)} has units that cancel, leaving a bare number; expected "
+                            f"{expected}")
         return float(parsed.magnitude)
     try:
         return float(parsed.to(_unit(kind)).magnitude)

@@ -27,12 +27,22 @@ def test_ftu_is_five_ounce_force() -> None:
 
 
 @pytest.mark.parametrize("text", ["5 mm!", "∞ mm", "2 5 mm", "5 mm/s 3", "28 ms=3", "5 cm = 3", "5 mm §", "5 mm 😀",
-                                  "1 mm/(28 29 ms)", "1 mm (2)", "mm", "5 mm;", "1,5 mm", "5 mm/", "5 (mm"])
+                                  "1 mm/(28 29 ms)", "1 mm (2)", "mm", "5 mm;", "1,5 mm", "5 mm/", "5 (mm",
+                                  "5 mm**02", "5 m**01", "0.2 mm**0", "5 (3) mm", "5 (3)", "1 (2 mm)", "5 mm*(3)",
+                                  "5 mm/(2)", "0.005 (1)"])
 def test_a_quantity_is_one_number_and_its_unit_and_nothing_else(text: str) -> None:
     """pint drops what it cannot read and multiplies numbers written side by side ("5 mm!" is 5 mm, "∞ mm" 1 mm,
-    "2 5 mm" 10 mm, "28 ms=3" 84 ms): for a step the arm is sent by, a misread number is a wrong move."""
+    "2 5 mm" 10 mm, "28 ms=3" 84 ms, "5 (3) mm" 15 mm, "5 mm**02" mm**0 times 2: 10): for a step the arm is sent
+    by, a misread number is a wrong move."""
     with pytest.raises(UnitError, match="cannot read"):
         to_si(text, "length")
+
+
+@pytest.mark.parametrize(("text", "kind"), [("5 mm/mm", "length"), ("0.5 deg/deg", "angle")])
+def test_units_that_cancel_are_no_length(text: str, kind: str) -> None:
+    """pint reads "5 mm/mm" as the bare number 5, which would then count as 5 m (and 0.5 deg/deg as 0.5 rad)."""
+    with pytest.raises(UnitError, match="units that cancel"):
+        to_si(text, kind)
 
 
 def test_the_quantities_people_write_are_read() -> None:
@@ -44,6 +54,8 @@ def test_the_quantities_people_write_are_read() -> None:
     assert to_si("11.1°", "angle") == pytest.approx(math.radians(11.1), rel=1e-12)
     assert to_si("9 µm", "length") == pytest.approx(9e-6, rel=1e-12)
     assert to_si(".5e1 mm", "length") == pytest.approx(5e-3, rel=1e-12)
+    assert to_si("1.7 N⋅m", "torque") == pytest.approx(1.7, rel=1e-12)  # U+22C5, the dot operator
+    assert to_si("5 s⁻¹", "frequency") == to_si("5 s**-1", "frequency") == pytest.approx(5.0, rel=1e-12)
 
 
 def test_ltu_is_a_quarter_ftu_inch() -> None:
