@@ -100,20 +100,26 @@ class _LimitedLoader(yaml.SafeLoader):
             self._depth -= 1
 
 
-    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
-        # PyYAML keeps the last of two equal keys: a profile's second `loop:` would silently replace the first
+    def compose_mapping_node(self, anchor: Any) -> Any:
+        # PyYAML keeps the last of two equal keys: a profile's second `loop:` would silently replace the first.
+        # Checked as composed, on the keys as written: a merge (<<) adds its keys to the node later, which may
+        # then be overridden there, as YAML means.
+        node = super().compose_mapping_node(anchor)
         seen: dict[Any, Any] = {}
         for key_node, _ in node.value:
             if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
                 continue
-            key = (key_node.tag, key_node.value)
+            key: Any = (key_node.tag, key_node.value)
+            if key_node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:bool", "tag:yaml.org,2002:float"):
+                with contextlib.suppress(Exception):  # 1 and 0x1, yes and true: the same key once read
+                    key = (key_node.tag, self.construct_object(key_node))
             if key in seen:
                 first = seen[key].start_mark
                 raise yaml.constructor.ConstructorError(
                     None, None, f"duplicate key {clip(repr(key_node.value), 60)} (first at line {first.line + 1}): "
                     "the later would silently replace the first", key_node.start_mark)
             seen[key] = key_node
-        return super().construct_mapping(node, deep=deep)
+        return node
 
 
 class _YamlLimit(Exception):
@@ -1424,8 +1430,12 @@ def load_profile(name_or_path: str | Path | None = None, overrides: list[str] | 
         keys = [o.split("=", 1)[0].strip() for o in overrides or []]
         errors = exc.errors()
         loc = ".".join(str(part) for part in errors[0]["loc"]) if errors else ""
-        given = next((k for k in reversed(keys) if loc == k or loc.startswith(k + ".") or k.startswith(loc + ".")),
-                     None)
+        if loc:
+            given = next((k for k in reversed(keys) if loc == k or loc.startswith(k + ".") or k.startswith(loc + ".")),
+                         None)
+        else:  # a whole-profile check (the envelope, a cross-check) names its keys in its message
+            msg = str(errors[0].get("msg", "")) if errors else ""
+            given = next((k for k in reversed(keys) if re.search(rf"(?<![\w.]){re.escape(k)}(?![\w])", msg)), None)
         where = f"{path} + override {clip(given, 80)}" if given else str(path)
         raise ProfileError(format_validation_error(where, exc)) from None
     profile._written = written_units(data)

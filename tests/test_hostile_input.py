@@ -372,3 +372,15 @@ def test_a_sweep_spec_count_that_is_a_boolean_is_refused(write_profile: Write, t
     path = write_profile("name: a\ndesign: {kind: uniform, n: true}\n", "spec.yaml")
     line = assert_one_line_error(run("sweep", "run", str(path), "--out", str(tmp_path / "s")))
     assert "design.n: expected a whole number, not a boolean" in line, line
+
+
+def test_a_merge_that_overrides_a_key_is_no_duplicate_and_equal_keys_written_apart_are(write_profile: Write) -> None:
+    """YAML's merge (<<) adds keys that the mapping may then override, as YAML means; 1 and 0x1, or yes and
+    true, are the same key once read, and a duplicate."""
+    merged = write_profile("extends: sim\nstrategy:\n  tolerances: &t {<<: {dx: 1 mm, dy: 1 mm}, dx: 2 mm}\n"
+                           "  tolerance_allowance: {<<: *t, dx: 0.1 mm, dy: 0.1 mm}\n", "merged.yaml")
+    result = run("profile", "check", str(merged))
+    assert result.exit_code == 0, result.output
+    for text, key in (("{1: a, 0x1: b}", "0x1"), ("{yes: a, true: b}", "true")):
+        line = assert_one_line_error(run("profile", "check", str(write_profile(f"extends: sim\nloop: {text}\n"))))
+        assert f"duplicate key '{key}'" in line, line

@@ -358,7 +358,7 @@ def test_a_sweep_whose_profile_cannot_stage_a_trial_is_refused_before_any_runs(t
     assert result.exit_code == 2, result.output
     assert result.stderr.startswith("ftgrasp: error: sweep: a trial's profile does not load (profile sim: "
                                     "drivers.ft.options: scene: unknown key") and len(result.stderr.splitlines()) == 1
-    assert not (tmp_path / "out" / "results").exists()
+    assert not (tmp_path / "out").exists()  # nothing written: the same folder takes the corrected spec
 
 
 def test_a_sweep_with_a_crashed_trial_exits_1_naming_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -386,3 +386,15 @@ def test_a_sweep_with_a_crashed_trial_exits_1_naming_it(tmp_path: Path, monkeypa
         f"ftgrasp: fault: 1 of 2 trials crashed (row 1: TypeError: system() takes at most 1 argument (2 given)); "
         f"`ftgrasp sweep rerun {out} 1` runs it again on its own")
 
+
+
+def test_a_cut_line_whose_trial_ran_again_is_no_longer_reported_unreadable(tmp_path: Path) -> None:
+    table = Table(tmp_path, "csv")
+    table.append(_row(0))
+    with open(tmp_path / "results.csv", "a", encoding="utf-8") as f:
+        f.write("1,k1,,0,0\n")  # row 1 cut short by a kill (then a newline from a later append)
+    skipped: list[str] = []
+    assert [r["row"] for r in read_rows(tmp_path, skipped)] == [0] and skipped == ["results.csv line 3"]
+    table.append(_row(1))  # the sweep resumed: row 1's trial ran again
+    skipped = []
+    assert [r["row"] for r in read_rows(tmp_path, skipped)] == [0, 1] and skipped == []

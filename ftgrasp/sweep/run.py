@@ -217,8 +217,10 @@ def run_sweep(spec: SweepSpec | str | Path, folder: str | Path, *, scheduler: st
               client: Any = None, connect_timeout: float = CONNECT_TIMEOUT_S) -> SweepResult:
     """Run (or resume) the sweep ``spec`` into ``folder`` on Dask (see the module doc) and return its rows.
     ``client``: an open `distributed.Client` to use instead of making one."""
+    if not isinstance(spec, SweepSpec):
+        spec = load_spec(spec)
+    check_profiles(spec)  # before the folder holds the spec: a refused sweep leaves nothing to refuse its fix
     spec, out = prepare(spec, folder)
-    check_profiles(spec)
     _FOLDER[id(spec)] = out.resolve()
     table = Table(out, spec.table)
     t0 = time.monotonic()

@@ -161,17 +161,21 @@ def read_rows(folder: str | Path, skipped: list[str] | None = None) -> list[dict
         if records and records[0] != list(COLUMNS):
             raise ConfigError(f"{path}: a table from another version of ftgrasp (its columns differ); give the "
                               "sweep another folder")
+        bad: list[tuple[str, int | None]] = []  # each unreadable line, and its row number when that much reads
         for line, values in enumerate(records[1:], start=2):
+            number = int(values[0]) if values and values[0].isdigit() else None
             if len(values) != len(COLUMNS):
-                skipped.append(f"{path.name} line {line}")
+                bad.append((f"{path.name} line {line}", number))
                 continue
             try:
                 r = {c: _parse(c, v) for c, v in zip(COLUMNS, values, strict=True)}
             except ValueError:
-                skipped.append(f"{path.name} line {line}")
+                bad.append((f"{path.name} line {line}", number))
                 continue
             if isinstance(r.get("row"), int) and r.get("key"):
                 found[int(r["row"])] = r
             else:
-                skipped.append(f"{path.name} line {line}")
+                bad.append((f"{path.name} line {line}", number))
+        # a line whose row a later line gives whole (its trial run again) is no longer missing
+        skipped.extend(where for where, number in bad if number is None or number not in found)
     return [found[k] for k in sorted(found)]
