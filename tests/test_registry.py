@@ -152,9 +152,9 @@ def test_build_with_bad_options_is_a_profile_error() -> None:
     with pytest.raises(ProfileError) as info:
         registry.build("ft", "fake-ft", {"rate": 0, "prot": "x"}, DriverContext(),
                        "cell.yaml: drivers.ft.options")
-    assert str(info.value).splitlines() == [
-        "cell.yaml: drivers.ft.options: rate: Input should be greater than 0 (got 0)",
+    assert str(info.value).splitlines() == [  # an unknown key first: a misspelling is the likelier news
         "cell.yaml: drivers.ft.options: prot: unknown key; did you mean 'port'?",
+        "cell.yaml: drivers.ft.options: rate: Input should be greater than 0 (got 0)",
     ]
     assert info.value.exit_code == 2
 
