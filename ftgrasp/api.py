@@ -137,17 +137,17 @@ class Cell:
         """Open the fingers (if there is a gripper), bias, approach until contact, relieve."""
         self._require_open()
         from ftgrasp.strategy.approach import approach
-        from ftgrasp.strategy.grasp import open_for_approach
+        from ftgrasp.strategy.grasp import after_opening
 
-        return self._took(open_for_approach(self.session) + approach(self.session), None)
+        return self._took(after_opening(self.session, approach), None)
 
     def level(self) -> list[StepResult]:
         """Open the fingers, approach, identify the contact point, relieve and level."""
         self._require_open()
-        from ftgrasp.strategy.grasp import open_for_approach
+        from ftgrasp.strategy.grasp import after_opening
         from ftgrasp.strategy.level import level
 
-        return self._took(open_for_approach(self.session) + level(self.session), "level")
+        return self._took(after_opening(self.session, level), "level")
 
     def grasp(self) -> list[StepResult]:
         """The whole grasp, from the approach point to the verified seat."""

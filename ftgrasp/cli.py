@@ -546,10 +546,10 @@ def _finish(summary: dict[str, Any], as_json: bool, lines: list[str], folder: An
 def approach_cmd(**kw: Any) -> None:
     """Bias, approach along the tool Z axis until contact (translational accommodation), then relieve."""
     from ftgrasp.strategy.approach import approach
-    from ftgrasp.strategy.grasp import open_for_approach
+    from ftgrasp.strategy.grasp import after_opening
 
     def body(session: Any) -> list[Any]:
-        return open_for_approach(session) + approach(session)
+        return after_opening(session, approach)
 
     _run("approach", kw, body)
 
@@ -558,11 +558,11 @@ def approach_cmd(**kw: Any) -> None:
 @run_options
 def level_cmd(**kw: Any) -> None:
     """Approach, identify the contact point, relieve, and rotate about it until the finger bottoms are flush."""
-    from ftgrasp.strategy.grasp import open_for_approach
+    from ftgrasp.strategy.grasp import after_opening
     from ftgrasp.strategy.level import level
 
     def body(session: Any) -> list[Any]:
-        return open_for_approach(session) + level(session)
+        return after_opening(session, level)
 
     _run("level", kw, body, goal="level")
 

@@ -394,3 +394,15 @@ def test_the_cylinder_woken_mid_rest_is_the_cylinder_looked_at_every_step(
     assert rested[2] == every_step[2] == (event == "loss")
     if event == "loss":  # p·A (5 bar × π (20 mm)² / 4 = 157.08 N) one 1 ms step into its decay, τ the flow lag
         assert rested[1] == pytest.approx(5e5 * math.pi * 0.020**2 / 4 * math.exp(-0.001 / 0.02), rel=1e-9)
+
+
+@pytest.mark.parametrize("command", ["approach", "level"])
+def test_fingers_that_did_not_open_stop_the_run_before_anything_moves(command: str, tmp_path: Path) -> None:
+    """Fingers resting closed that do not open within the wait (here 50 ms, against the cylinder's 2 s stroke)
+    would land on the lug instead of straddling it: the run ends at the failed open, the arm never moved."""
+    result = CliRunner().invoke(cli, [command, "--set", "strategy.gripper_timeout=0.05 s", "--set",
+                                      "drivers.gripper.options.rest=closed", "--out", str(tmp_path), "--json"])
+    assert result.exit_code == 1, result.output
+    data = json.loads(result.stdout)
+    assert [(s["step"], s["ok"], s["reason"]) for s in data["steps"]] == [("open", False, "timeout")]
+    assert {m["motion"] for m in data["motions"]} <= {"hold"}  # waiting for the gripper, not a single move

@@ -180,6 +180,15 @@ def open_for_approach(session: Session) -> list[StepResult]:
     return [wait_gripper(session, GripperCommand.OPEN, "open")]
 
 
+def after_opening(session: Session, step: Callable[[Session], list[StepResult]]) -> list[StepResult]:
+    """The fingers opened (`open_for_approach`), then ``step`` (an approach, a level); when they did not open,
+    nothing moves: fingers that may be closed or half open do not straddle the lug, they land on it."""
+    opened = open_for_approach(session)
+    if not all(s.ok for s in opened):
+        return opened
+    return opened + step(session)
+
+
 def _pressure_lost(session: Session) -> str | None:
     """The reason to fail when the gripper's supply pressure is gone (the fingers no longer hold)."""
     if session.gripper is not None and not session.gripper.read().pressure_ok:

@@ -34,17 +34,17 @@ COLUMNS = ("row", "key", "probe", "round", "repeat", "seed", "fraction", "fracti
 
 
 def _body(command: str) -> Any:
-    from ftgrasp.strategy.grasp import grasp, open_for_approach
+    from ftgrasp.strategy.grasp import after_opening, grasp
 
     if command == "grasp":
         return grasp
     if command == "level":
         from ftgrasp.strategy.level import level
 
-        return lambda session: open_for_approach(session) + level(session)
+        return lambda session: after_opening(session, level)
     from ftgrasp.strategy.approach import approach
 
-    return lambda session: open_for_approach(session) + approach(session)
+    return lambda session: after_opening(session, approach)
 
 
 def trial_row(spec: SweepSpec, trial: Trial) -> dict[str, Any]:
