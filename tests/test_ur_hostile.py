@@ -230,6 +230,29 @@ def test_a_wrist_sample_with_nan_inf_or_an_overflowing_pose_is_refused(
     assert f"ur-ft: the controller at 127.0.0.1:{emu.rtde_port} sent {field} with NaN, inf" in str(error)
 
 
+def test_a_stream_whose_timestamp_stands_still_goes_stale_and_one_that_goes_back_is_refused(emu: UrEmulator) -> None:
+    """The controller stamps each package with its own clock (RTDE guide: timestamp, s since the controller
+    started). A package repeated (a stalled or replayed stream) is no new sample: the F/T sequence stands still and
+    the read goes stale after stale_after (50 ms); a timestamp that goes back is a replay or a restart."""
+    with UrForceTorque(ft_options(emu.rtde_port)) as ft:
+        ft.activate()
+        first = ft.read()
+        wait_until(lambda: ft.read().seq > first.seq, "a second package")
+        emu.force_output("timestamp", (1.0e6,))  # later than any real one: accepted once, then repeated
+        wait_until(lambda: ft.read().seq > first.seq + 1, "the forced package")
+        frozen = ft.read().seq
+        error = first_error(ft.read, "a read that goes stale")
+        assert isinstance(error, DeviceTimeout) and "no new RTDE data package" in str(error)
+        assert "timestamp stands at 1000000.0 s" in str(error)
+        assert frozen >= first.seq + 1
+    with UrForceTorque(ft_options(emu.rtde_port)) as ft:  # a fresh connection: its stream starts from 1e6 s
+        ft.activate()
+        ft.read()
+        emu.force_output("timestamp", (1.0,))
+        error = first_error(ft.read, "a read that refuses a timestamp going back")
+    assert "ur-ft: the controller's timestamp went back from 1000000.000 s to 1.000 s" in str(error)
+
+
 @pytest.mark.parametrize(("field", "value"), [
     ("actual_q", (0.0, NAN, 0.0, 0.0, 0.0, 0.0)),
     ("actual_TCP_pose", (NAN,) * 6),

@@ -114,6 +114,12 @@ class _RtdeDriver:
     MIN_VERSION: ClassVar[tuple[int, str]] = (10, "PolyScope 5.10 or newer")
     #: the driver's name when the profile gives none
     DEFAULT_NAME: ClassVar[str] = ""
+    # the newest package looked at (its count), the controller's timestamp on the newest new one, when that
+    # arrived, and how many new ones have (`_fresh`)
+    _seen: int | None = None
+    _controller_time: float | None = None
+    _new_at: float | None = None
+    _new_count: int = 0
 
     def __init__(self, options: BaseModel | None = None, context: DriverContext | None = None,
                  name: str | None = None) -> None:
@@ -143,23 +149,42 @@ class _RtdeDriver:
                 self.input = client.setup_inputs(inputs)
             client.start()
             client.wait_first(max(o.connect_timeout, 10.0 / o.frequency))
+            self._seen, self._controller_time, self._new_at, self._new_count = None, None, None, 0  # afresh
         except BaseException:
             client.close()
             raise
 
     def _fresh(self) -> tuple[dict[str, Any], float, int]:
+        """The newest data package, when it arrived and how many new ones have (a count). New means the
+        controller's own ``timestamp`` moved on: a package whose timestamp stands still is a repeat (a stalled
+        or replayed stream) and counts as none, so a stream of repeats goes stale; one whose timestamp went back
+        is refused (a replay, or a controller that restarted)."""
         values, stamp, count = self.client.latest()
-        age = time.monotonic() - stamp
-        if age > self.link.stale_after:
-            raise DeviceTimeout(f"{self.name}: no RTDE data package from {self.client.where} for {age * 1e3:.0f} ms "
-                                f"(stale_after {self.link.stale_after * 1e3:g} ms, {self.link.frequency:g} Hz "
-                                "expected); the controller or the network stalls")
         bad = _unusable(values)
         if bad:
             raise DriverError(f"{self.name}: the controller at {self.client.where} sent {', '.join(bad)} with NaN, "
                               "inf or a rotation vector longer than 2 pi; nothing of that data package is used: a "
                               "garbled stream or a controller fault, see the pendant's log")
-        return values, stamp, count
+        if count != self._seen:  # a package not looked at before
+            self._seen = count
+            ts = float(values.get("timestamp", math.nan))
+            last = self._controller_time
+            if last is not None and ts < last:
+                raise DriverError(f"{self.name}: the controller's timestamp went back from {last:.3f} s to {ts:.3f} s "
+                                  f"({self.client.where}): a replayed stream, or a controller that restarted; "
+                                  "nothing of it is used")
+            if last is None or ts > last:
+                self._controller_time = ts
+                self._new_at = stamp
+                self._new_count += 1
+        new_at = stamp if self._new_at is None else self._new_at
+        age = time.monotonic() - new_at
+        if age > self.link.stale_after:
+            raise DeviceTimeout(f"{self.name}: no new RTDE data package from {self.client.where} for {age * 1e3:.0f} "
+                                f"ms (stale_after {self.link.stale_after * 1e3:g} ms, {self.link.frequency:g} Hz "
+                                f"expected; the controller's timestamp stands at {self._controller_time} s); the "
+                                "controller or the network stalls, or a stream repeats itself")
+        return values, new_at, self._new_count
 
     def _on_close(self) -> None:
         self.client.close()
