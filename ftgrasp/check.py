@@ -39,6 +39,7 @@ def measure_sensor(ft: ForceTorqueSensor, seconds: float, context: DriverContext
     seqs: list[int] = []
     wrenches: list[np.ndarray] = []
     ages: list[float] = []
+    saturated = 0
     sim = context.simulation
     start = last = time.monotonic()
     while (now := time.monotonic()) - start < seconds:
@@ -49,15 +50,24 @@ def measure_sensor(ft: ForceTorqueSensor, seconds: float, context: DriverContext
         if not seqs or sample.seq != seqs[-1]:
             seqs.append(sample.seq)
             wrenches.append(sample.wrench.copy())
+            saturated += bool(sample.saturated)
             stamp_now = sim.time if sim is not None and ft.simulated else time.monotonic()
             ages.append(stamp_now - sample.stamp)
         time.sleep(0.001)
     elapsed = time.monotonic() - start
     w = np.array(wrenches) if wrenches else np.zeros((0, 6))
+    finite = np.all(np.isfinite(w), axis=1) if len(w) else np.zeros(0, dtype=bool)
+    peak = np.abs(w[finite]).max(axis=0) if finite.any() else np.zeros(6)
+    w = w[finite] if len(w) else w
     rate = (len(seqs) - 1) / elapsed if len(seqs) > 1 else 0.0
     return {
         "rate_hz": round(rate, 1),
         "samples": len(seqs),
+        # what the loop refuses (`ftgrasp.watchdog`): a saturated gauge, a NaN or inf, a value beyond the range
+        "saturated_samples": saturated,
+        "nonfinite_samples": int(len(finite) - int(finite.sum())),
+        "peak_force": round(float(peak[:3].max()), 3),
+        "peak_torque": round(float(peak[3:].max()), 4),
         "noise_std": [round(float(v), 4) for v in (w.std(axis=0) if len(w) > 1 else np.zeros(6))],
         "mean": [round(float(v), 3) for v in (w.mean(axis=0) if len(w) else np.zeros(6))],
         "age_ms_p99": round(float(np.percentile(ages, 99)) * 1e3, 2) if ages else None,
@@ -96,10 +106,24 @@ def check_profile(profile: Profile, seconds: float = 2.0, min_rate_hz: float = 1
 
 
 def _stale(measured: dict[str, Any], profile: Profile) -> str | None:
-    """What would stop every motion on its first ticks, as the loop judges samples (`ftgrasp.watchdog`): samples
-    older than ``loop.max_sample_age``, or new ones further apart than the sequence number may stand still
-    (``loop.stale_ticks`` ticks and ``loop.stale_time``); None when neither."""
-    loop = profile.loop
+    """What would stop every motion on its first ticks, as the loop judges samples (`ftgrasp.watchdog`): a
+    saturated gauge, a NaN or inf, a reading beyond the sensor's range, samples older than
+    ``loop.max_sample_age``, or new ones further apart than the sequence number may stand still
+    (``loop.stale_ticks`` ticks and ``loop.stale_time``); None when none of these."""
+    loop, lim = profile.loop, profile.limits
+    n = measured.get("samples") or 0
+    if measured.get("saturated_samples"):
+        return (f"the sensor reports a saturated gauge in {measured['saturated_samples']} of {n} samples: every "
+                "motion would stop on the first; unload it, or check its range and calibration")
+    if measured.get("nonfinite_samples"):
+        return (f"{measured['nonfinite_samples']} of {n} samples hold NaN or inf: every motion would stop on the "
+                "first; check the sensor and its cable")
+    if measured.get("peak_force", 0.0) > lim.sensor_force_range or measured.get("peak_torque", 0.0) > \
+            lim.sensor_torque_range:
+        return (f"readings up to {measured['peak_force']:g} N and {measured['peak_torque']:g} N*m, beyond the "
+                f"sensor's range (limits.sensor_force_range {lim.sensor_force_range:g} N, sensor_torque_range "
+                f"{lim.sensor_torque_range:g} N*m): every motion would stop on them; unload the sensor, or give "
+                "the range of the sensor fitted")
     age = measured.get("age_ms_p99")
     if age is not None and age > loop.max_sample_age * 1e3:
         return (f"samples arrive {age:g} ms old (p99), older than loop.max_sample_age "

@@ -233,3 +233,16 @@ def test_check_fails_a_sensor_whose_samples_every_motion_would_refuse_as_stale()
     ft = json.loads(result.stdout)["roles"][0]
     assert ft["ok"] is False and ft["measured"]["age_ms_p99"] > 400.0
     assert "older than loop.max_sample_age 150 ms" in ft["problem"]
+
+
+def test_check_fails_a_sensor_that_reports_saturation(tmp_path: Path) -> None:
+    """The FT 300 sends forces in 0.01 N counts as int16 (docs/protocols.md): 327.67 N is the count's limit, a
+    clipped gauge, which every motion refuses on its first tick (`ftgrasp.watchdog`): check says so."""
+    clipped = [0.5, -0.3, 327.67, 0.0, 0.0, 0.0]
+    with FT300Emulator(ConstantWrench(np.array(clipped))) as emu:
+        profile = _profile(tmp_path, f"{{driver: robotiq-ft300, options: {{port: {emu.port}, rate_check_s: 0.2}}}}")
+        result = CliRunner().invoke(cli, ["check", "--profile", profile, "--seconds", "0.4", "--json"])
+    assert result.exit_code == 1, result.output
+    ft = json.loads(result.stdout)["roles"][0]
+    assert ft["ok"] is False and ft["measured"]["saturated_samples"] == ft["measured"]["samples"] > 0
+    assert ft["problem"].startswith("the sensor reports a saturated gauge in ")
