@@ -286,6 +286,16 @@ def test_silence_longer_than_stale_after_is_a_stall(emulator: FT300Emulator, sen
         sensor.read()
 
 
+def test_a_stream_that_slows_while_it_runs_is_a_fault(emulator: FT300Emulator, sensor: RobotiqFT300) -> None:
+    """The FT 300 streams 100 frames/s (docs/protocols.md); slowed to 10 (a frame every 100 ms, inside the 160 ms
+    stale_after, so no stall) it is under min_rate_hz's 20 within a second: the fault configure gives at start."""
+    sensor.read()
+    emulator.set_rate(10.0)
+    with pytest.raises(DeviceTimeout, match=r"robotiq-ft300: the stream slowed to \d+ frames/s over the last 1 s "
+                                            r"\(min_rate_hz 20; it streams 100\)"):
+        read_until_it_fails(sensor)
+
+
 def test_too_many_bad_crcs_is_a_fault(emulator: FT300Emulator) -> None:
     # stale_after 1 s: the 100 ms without a valid frame must show as bad CRCs, not as a stall
     with ft300(emulator.port, max_bad_crc_per_s=5, stale_after=1.0) as d:

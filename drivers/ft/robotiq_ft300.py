@@ -60,6 +60,9 @@ OUTPUT_STREAM = 0x0200
 SCALE = np.array([100.0, 100.0, 100.0, 1000.0, 1000.0, 1000.0])
 _WRENCH = struct.Struct("<6h")
 _BAD_CRC_WINDOW_S = 1.0
+#: The window over which a running stream's rate is judged (s): ten frames at the 10 Hz a stream slowed tenfold
+#: keeps, against the 100 it should hold.
+_RATE_WINDOW_S = 1.0
 _READ_POLL_S = 0.02  # the reader thread's longest block, so close() never waits longer than this
 
 
@@ -244,6 +247,8 @@ class RobotiqFT300(ForceTorqueSensor):
         self._bad_crc = 0
         self._discarded = 0
         self._bad_times: deque[float] = deque()
+        self._frame_times: deque[float] = deque()  # valid frames' arrivals over the last `_RATE_WINDOW_S`
+        self._first_frame: float | None = None
         self._fault: tuple[type[DriverError], str, BaseException | None] | None = None
         self._start_rate: float | None = None
         self._stream_start: str | None = None
@@ -344,6 +349,25 @@ class RobotiqFT300(ForceTorqueSensor):
                     self._fault = (DeviceTimeout, self._stall_message(now - self._latest.stamp), None)
                 self._seq += 1
                 self._latest = WrenchSample(wrench, now, self._seq, _saturated(wrench))
+                self._frame_times.append(now)
+            if parsed.wrenches:
+                self._check_running_rate(now)
+
+    def _check_running_rate(self, now: float) -> None:
+        """A stream that slows down while it runs (frames still arriving within ``stale_after``, so the stall
+        check does not see it): fewer than ``min_rate_hz`` valid frames over the last `_RATE_WINDOW_S` is the
+        fault configure refuses at start-up. Caller holds the lock."""
+        if self._first_frame is None:
+            self._first_frame = now
+        while self._frame_times and self._frame_times[0] <= now - _RATE_WINDOW_S:
+            self._frame_times.popleft()
+        rate = len(self._frame_times) / _RATE_WINDOW_S
+        if (self.opts.min_rate_hz > 0 and now - self._first_frame >= _RATE_WINDOW_S and rate < self.opts.min_rate_hz
+                and self._fault is None):
+            self._fault = (DeviceTimeout, f"{self.name}: the stream slowed to {rate:g} frames/s over the last "
+                           f"{_RATE_WINDOW_S:g} s (min_rate_hz {self.opts.min_rate_hz:g}; it streams 100) on "
+                           f"{self.opts.port}: check the cable and the baud rate, and that nothing else shares the "
+                           "port", None)
 
     def _stall_message(self, age: float) -> str:
         bad = f"; {len(self._bad_times)} bad CRCs in the last second" if self._bad_times else ""
