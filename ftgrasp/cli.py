@@ -959,6 +959,13 @@ def design_cmd(file: str, as_json: bool, plots: tuple[str, ...], out: str) -> No
         click.echo(line)
 
 
+def _own_records(record: logging.LogRecord) -> bool:
+    """Only ftgrasp's and its drivers' log lines reach stderr: a library's (canopen, python-can, Dask) are the
+    driver's business, which turns a failure into its own one-line error; printed, they were a dozen lines
+    ("ERROR: 104", SDO aborts) around a dead bus's fault line."""
+    return record.name.split(".", 1)[0] in ("ftgrasp", "drivers", "root")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point.
 
@@ -969,6 +976,8 @@ def main(argv: list[str] | None = None) -> None:
     stopping.install()
     warnings.showwarning = _show_warning
     logging.basicConfig(format="ftgrasp: %(levelname)s: %(message)s", level=logging.WARNING)
+    for handler in logging.getLogger().handlers:
+        handler.addFilter(_own_records)
     logging.captureWarnings(False)
     try:
         stopping.started()

@@ -368,3 +368,17 @@ def test_profile_show_with_drivers_lists_every_driver_option_and_reloads(tmp_pat
     again = tmp_path / "again.yaml"
     again.write_text(result.stdout, encoding="utf-8")
     assert run("profile", "check", str(again)).exit_code == 0
+
+
+def test_only_ftgrasps_own_log_lines_reach_stderr() -> None:
+    """A library's log lines (canopen's "ERROR: 104", python-can's, Dask's) are the driver's business, which turns
+    a failure into its one-line error: around a dead bus's fault line they were a dozen more lines."""
+    import logging
+
+    from ftgrasp.cli import _own_records
+
+    def record(name: str) -> logging.LogRecord:
+        return logging.LogRecord(name, logging.ERROR, __file__, 1, "104", None, None)
+
+    assert _own_records(record("ftgrasp.loop")) and _own_records(record("drivers.arm.cia402"))
+    assert not _own_records(record("canopen.sdo.client")) and not _own_records(record("can.interfaces.socketcan"))

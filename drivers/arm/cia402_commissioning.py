@@ -226,12 +226,17 @@ class Cia402Drives:
             return
         try:
             if self.opts.master_node_id is not None and self._master_heartbeat is not None:
+                failed: list[str] = []
+                said = ""
                 for node in self._nodes:  # stop watching us before we stop the heartbeat
                     try:
                         node.sdo.download(0x1016, 1, struct.pack("<I", 0))
                     except Exception as exc:  # a dead drive must not stop the others' cleanup
-                        log.warning("%s: node %d: could not disable its heartbeat consumer: %s", self.name,
-                                    node.id, exc)
+                        failed.append(str(node.id) if str(exc) == said else f"{node.id} ({exc})")
+                        said = str(exc)
+                if failed:
+                    log.warning("%s: could not disable the heartbeat consumer of node%s %s", self.name,
+                                "s" if len(failed) > 1 else "", ", ".join(failed))
             for n in self.opts.node_ids:
                 net.send_message(0, bytes([NMT_PRE_OPERATIONAL, n]))
         except Exception as exc:
@@ -339,8 +344,10 @@ class Cia402Drives:
             states = [DriveState.of(s) for s in status]
             alive = [toward_enabled or self._sync_seq - seen[j] < MISSED_TPDO_LIMIT for j in range(6)]
             if all(done(s) or not alive[j] for j, s in enumerate(states)):
-                for j in (j for j in range(6) if not alive[j]):
-                    log.warning("%s: %s sends no TPDO; could not confirm %s", self.name, self.who(j), goal)
+                silent = [self.who(j) for j in range(6) if not alive[j]]
+                if silent:  # one line for all of them: a dead bus silences every drive at once
+                    log.warning("%s: %s send%s no TPDO; could not confirm %s", self.name, ", ".join(silent),
+                                "s" if len(silent) == 1 else "", goal)
                 return
             if time.monotonic() > deadline:
                 stuck = [f"{self.who(j)} {s.label} (statusword 0x{status[j]:04X})"
