@@ -221,7 +221,7 @@ class Recorder:
                     f.close()
         if summary is not None:
             write_json(self.folder / "summary.json", summary)
-        if self.rows and self.after_close is not None:
+        if self.after_close is not None:  # every session, a first-tick fault too: its events and summary
             self.after_close(self.folder)
 
     def __enter__(self) -> Recorder:

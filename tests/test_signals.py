@@ -149,6 +149,7 @@ def _assert_recorded_stop(out: Path, seen: dict[str, Any], signame: str) -> None
     assert seen["writes_at_exit"] == seen["writes"]
     assert seen["states"] and set(seen["states"]) == {"closed"}
     assert not list(folder.glob("*.tmp"))
+    assert (folder / "session.mcap").is_file()  # README: every session writes one, a stop before its first tick too
 
 
 @pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
