@@ -189,17 +189,9 @@ def profile_show(name: str, overrides: tuple[str, ...], si: bool, with_drivers: 
     data = profile.dump(units=not si)
     if with_drivers:
         from ftgrasp.profile import as_written
-        from ftgrasp.registry import driver_class, validate_options
+        from ftgrasp.registry import driver_options
 
-        for role in ("ft", "arm", "gripper"):
-            settings = getattr(profile.drivers, role)
-            if settings is None:
-                continue
-            try:
-                cls = driver_class(settings.driver, role)
-            except FtgraspError as exc:
-                raise ProfileError(f"{name}: drivers.{role}.driver: {exc}") from None
-            options = validate_options(cls, settings.options, f"{name}: drivers.{role}.options")
+        for role, _, options in driver_options(profile, name):
             shown = options.model_dump(mode="json", context={"units": not si})
             if not si:  # each in the unit it was written in, as the profile's own keys
                 as_written(shown, options.model_dump(mode="json"), profile.written_units, ("drivers", role, "options"))

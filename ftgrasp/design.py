@@ -68,7 +68,6 @@ Units SI throughout (m, rad, N, N·m); the result's ``to_json`` names the units 
 
 from __future__ import annotations
 
-import contextlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,7 +79,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ftgrasp import spatial
-from ftgrasp.errors import ConfigError, OutputError, ProfileError
+from ftgrasp.errors import ConfigError, ProfileError
 from ftgrasp.profile import format_validation_error, read_limited, safe_load
 from ftgrasp.quantities import Angle, Force, Length, Mass, Number, Pressure
 
@@ -839,13 +838,7 @@ def plot_capture(a: Analysis, name: str, folder: Path) -> Path:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise DesignError(f"{folder}: cannot create the folder ({exc.strerror})") from None
-    path = folder / f"capture-{u}-{v}.png"
-    tmp = path.with_name(f".{path.name}.tmp")  # renamed over it: a full disk leaves no cut-off figure behind
-    try:
-        fig.savefig(tmp, dpi=110, format="png")
-        tmp.replace(path)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        raise OutputError(f"{path}: cannot write the figure ({exc.strerror or exc})") from None
-    return path
+    from ftgrasp.record import write_whole
+
+    return write_whole(folder / f"capture-{u}-{v}.png", lambda tmp: fig.savefig(tmp, dpi=110, format="png"),
+                       "the figure")

@@ -19,7 +19,6 @@ state changed, so figures can be written headless, from a thread, or from a prog
 
 from __future__ import annotations
 
-import contextlib
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -31,8 +30,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ftgrasp import stopping
-from ftgrasp.errors import ConfigError, OutputError
-from ftgrasp.record import SessionLog, check_session_folder, read_session
+from ftgrasp.errors import ConfigError
+from ftgrasp.record import SessionLog, check_session_folder, read_session, write_whole
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -320,18 +319,8 @@ def _save(fig: Figure, path: Path) -> Path:
 
     stopping.check()  # a stop Python dropped inside a callback of the drawing (`ftgrasp.stopping`) ends it here
     FigureCanvasAgg(fig)
-    # Through a temporary file renamed over it: a full disk leaves no cut-off figure behind.
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        fig.savefig(tmp, dpi=DPI, format="png")
-        tmp.replace(path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise OutputError(f"{path}: cannot write the figure ({exc.strerror or exc})") from exc
-        raise
-    return path
+    # a full disk leaves no cut-off figure behind
+    return write_whole(path, lambda tmp: fig.savefig(tmp, dpi=DPI, format="png"), "the figure")
 
 
 def _legend(ax: Axes, outside: bool = True) -> None:

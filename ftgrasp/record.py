@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from ftgrasp.errors import ConfigError, SafetyFault
+from ftgrasp.errors import ConfigError, OutputError, SafetyFault
 
 Array = NDArray[np.float64]
 
@@ -261,6 +261,23 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
         if isinstance(exc, OSError):
             raise _record_error(path.name, path, exc) from exc
         raise
+
+
+def write_whole(path: Path, write: Callable[[Path], object], what: str) -> Path:
+    """``write(tmp)`` a temporary file beside ``path`` (``.<name>.tmp``), renamed over it once written: whole or
+    not at all; whatever stops the write (a full disk, a folder in the way, a signal) removes the temporary
+    file, and an `OSError` becomes an `OutputError` naming ``path`` and ``what`` it is."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        write(tmp)
+        tmp.replace(path)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise OutputError(f"{path}: cannot write {what} ({exc.strerror or exc})") from exc
+        raise
+    return path
 
 
 def append_event(folder: Path, kind: str, t: float | None = None, **data: Any) -> None:

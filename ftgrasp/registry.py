@@ -108,10 +108,9 @@ def profile_problems(profile: Any, where: str | None = None) -> list[str]:
     return list(dict.fromkeys(problems))  # a problem several drivers see is one problem
 
 
-def check_drivers(profile: Any, where: str) -> list[tuple[str, str]]:
-    """Each configured driver of ``profile`` found and its options valid for it, and the drivers consistent with
-    each other, as `ftgrasp profile check` checks them (nothing is opened): `ProfileError` naming ``where``.
-    Returns (role, driver name) for each."""
+def driver_options(profile: Any, where: str) -> list[tuple[str, str, BaseModel]]:
+    """(role, driver name, its options as its schema reads them) for each configured driver of ``profile``
+    (nothing is opened): `ProfileError` naming ``where`` for a driver not found or options it refuses."""
     found = []
     for role in ("ft", "arm", "gripper"):
         settings = getattr(profile.drivers, role)
@@ -121,8 +120,15 @@ def check_drivers(profile: Any, where: str) -> list[tuple[str, str]]:
             cls = driver_class(settings.driver, role)
         except FtgraspError as exc:
             raise ProfileError(f"{where}: drivers.{role}.driver: {exc}") from None
-        validate_options(cls, settings.options, f"{where}: drivers.{role}.options")
-        found.append((role, settings.driver))
+        options = validate_options(cls, settings.options, f"{where}: drivers.{role}.options")
+        found.append((role, settings.driver, options))
+    return found
+
+
+def check_drivers(profile: Any, where: str) -> list[tuple[str, str]]:
+    """Each configured driver of ``profile`` found and its options valid for it (`driver_options`), and the
+    drivers consistent with each other, as `ftgrasp profile check` checks them: (role, driver name) for each."""
+    found = [(role, name) for role, name, _ in driver_options(profile, where)]
     require_consistent(profile, where)
     return found
 

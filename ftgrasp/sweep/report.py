@@ -13,7 +13,6 @@ A *success* is the controller's verdict where the twin's truth agrees (``ok`` an
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 from collections import Counter
@@ -22,6 +21,7 @@ from typing import Any
 
 from ftgrasp import stopping
 from ftgrasp.errors import OutputError
+from ftgrasp.record import write_whole
 from ftgrasp.sweep.design import bisection_rounds
 from ftgrasp.sweep.spec import AXES, TABLE_3_1, SweepSpec
 from ftgrasp.sweep.table import read_rows
@@ -102,8 +102,8 @@ def write_report(folder: str | Path, spec: SweepSpec) -> dict[str, Any]:
     for draw, args, path in draws:
         try:
             drawn = draw(*args, path)
-        except OSError as exc:
-            failed.append(f"{path}: {exc.strerror or exc}")
+        except OutputError as exc:  # `write_whole`'s: the path and why
+            failed.append(str(exc))
             continue
         if drawn is not None:
             summary["figures"].append(str(drawn))
@@ -115,16 +115,8 @@ def write_report(folder: str | Path, spec: SweepSpec) -> dict[str, Any]:
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
     """``data`` into ``path`` through a temporary file renamed over it (a full disk leaves the old one whole)."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(json.dumps(data, indent=1, default=str), encoding="utf-8")
-        tmp.replace(path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise OutputError(f"{path}: cannot write the sweep's report ({exc.strerror or exc})") from None
-        raise
+    write_whole(path, lambda tmp: tmp.write_text(json.dumps(data, indent=1, default=str), encoding="utf-8"),
+                "the sweep's report")
 
 
 def _figure(width: float, height: float) -> Any:
@@ -138,15 +130,7 @@ def _save(fig: Any, path: Path) -> Path:
 
     stopping.check()  # a stop Python dropped inside a callback of the drawing ends it here (`ftgrasp.stopping`)
     FigureCanvasAgg(fig)
-    tmp = path.with_name(f".{path.name}.tmp")  # renamed over it: a full disk leaves no cut-off figure behind
-    try:
-        fig.savefig(tmp, dpi=DPI, format="png")
-        tmp.replace(path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        raise
-    return path
+    return write_whole(path, lambda tmp: fig.savefig(tmp, dpi=DPI, format="png"), "the figure")
 
 
 def _success_vs_fraction(rows: list[dict[str, Any]], path: Path) -> Path | None:
