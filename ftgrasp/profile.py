@@ -1436,7 +1436,7 @@ def load_profile(name_or_path: str | Path | None = None, overrides: list[str] | 
         else:  # a whole-profile check (the envelope, a cross-check) names its keys in its message
             msg = str(errors[0].get("msg", "")) if errors else ""
             given = next((k for k in reversed(keys) if re.search(rf"(?<![\w.]){re.escape(k)}(?![\w])", msg)), None)
-        where = f"{path}, as overridden" if given else str(path)  # the message names the key
+        where = f"{path.name} + override" if given else str(path)  # the message names the key
         raise ProfileError(format_validation_error(where, exc)) from None
     profile._written = written_units(data)
     return profile

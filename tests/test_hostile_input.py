@@ -347,9 +347,9 @@ def test_an_empty_record_folder_is_refused_and_an_override_is_named_as_such() ->
     """record.out '' would put the session folders into the current directory, among whatever is there; and the
     bad value came from the command line, which the line says, not from the profile file."""
     line = assert_one_line_error(run("approach", "--set", "record.out=''"))
-    assert "twin.yaml, as overridden: record.out: names no folder" in line, line
+    assert "twin.yaml + override: record.out: names no folder" in line, line
     line = assert_one_line_error(run("profile", "check", "twin", "--set", "loop.period=3 furlong"))
-    assert "twin.yaml, as overridden: loop.period: '3 furlong' has units of [length]" in line, line
+    assert "twin.yaml + override: loop.period: '3 furlong' has units of [length]" in line, line
 
 
 def test_a_start_the_arm_cannot_reach_is_a_profile_error(tmp_path: Path) -> None:

@@ -119,14 +119,16 @@ def _run_child(tmp_path: Path, phase: str, signame: str, inherit_ignored: bool =
     env = {**os.environ, "FTGRASP_SEEN": str(seen_path),
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
 
-    def ignore_sigint() -> None:  # what a shell does for a job started with `&` from a script, or nohup
-        signal.signal(getattr(signal, signame), signal.SIG_IGN)
+    def disposition() -> None:
+        # ignored: what a shell does for a job started with `&` from a script (SIGINT), or nohup (SIGHUP);
+        # otherwise the default, whatever this test run inherited (a run under nohup ignores SIGHUP)
+        signal.signal(getattr(signal, signame), signal.SIG_IGN if inherit_ignored else signal.SIG_DFL)
 
     # Twenty-second cap on a run that takes about two: a hung stop fails the test instead of the suite.
     proc = subprocess.run([sys.executable, "-c", CHILD, phase, signame, "approach", "--profile", "sim",
                            "--out", str(out), *extra],
                           capture_output=True, text=True, env=env, timeout=20,
-                          preexec_fn=ignore_sigint if inherit_ignored else None)
+                          preexec_fn=disposition)
     seen = json.loads(seen_path.read_text()) if seen_path.is_file() else {}
     return proc, seen, out
 
