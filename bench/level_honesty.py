@@ -29,7 +29,7 @@ from ftgrasp.errors import FtgraspError
 from ftgrasp.profile import load_profile
 from ftgrasp.report import Report, residual_tilt_deg
 from ftgrasp.session import Session
-from ftgrasp.strategy.grasp import open_for_approach
+from ftgrasp.strategy.grasp import after_opening
 from ftgrasp.strategy.level import level
 
 #: Thesis Table 3.1, the single-axis tolerances: dx, dy, dz (mm) and rx, ry (deg).
@@ -60,7 +60,7 @@ def trial(pose: dict[str, float], out: str, extra: list[str]) -> dict[str, Any]:
     tilt = math.nan
     try:
         with session:
-            steps = open_for_approach(session) + level(session)
+            steps = after_opening(session, level)
             tilt = residual_tilt_deg(session) or math.nan
     except FtgraspError as exc:
         fault = str(exc)

@@ -951,11 +951,16 @@ def design_cmd(file: str, as_json: bool, plots: tuple[str, ...], out: str) -> No
         click.echo(line)
 
 
+#: Libraries whose log lines are their caller's business: the driver (or the sweep) turns a failure into its own
+#: one-line error; printed, they were a dozen lines ("ERROR: 104", SDO aborts) around a dead bus's fault line.
+QUIET_LIBRARIES = frozenset({"canopen", "can", "distributed", "dask", "tornado", "asyncio", "matplotlib", "PIL",
+                             "urllib3", "pyarrow", "minimalmodbus", "serial", "pymodbus"})
+
+
 def _own_records(record: logging.LogRecord) -> bool:
-    """Only ftgrasp's and its drivers' log lines reach stderr: a library's (canopen, python-can, Dask) are the
-    driver's business, which turns a failure into its own one-line error; printed, they were a dozen lines
-    ("ERROR: 104", SDO aborts) around a dead bus's fault line."""
-    return record.name.split(".", 1)[0] in ("ftgrasp", "drivers", "root")
+    """A log line reaches stderr unless a library in `QUIET_LIBRARIES` wrote it (ftgrasp's, its drivers' and a
+    plug-in driver's do)."""
+    return record.name.split(".", 1)[0] not in QUIET_LIBRARIES
 
 
 def main(argv: list[str] | None = None) -> None:

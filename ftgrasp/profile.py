@@ -110,9 +110,10 @@ class _LimitedLoader(yaml.SafeLoader):
             if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
                 continue
             key: Any = (key_node.tag, key_node.value)
-            if key_node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:bool", "tag:yaml.org,2002:float"):
-                with contextlib.suppress(Exception):  # 1 and 0x1, yes and true: the same key once read
-                    key = (key_node.tag, self.construct_object(key_node))
+            with contextlib.suppress(Exception):  # 1 and 0x1, yes and true, 1 and 1.0, ~ and null: one key once read
+                built = self.construct_object(key_node)
+                hash(built)
+                key = ("value", built)
             if key in seen:
                 first = seen[key].start_mark
                 raise yaml.constructor.ConstructorError(

@@ -101,6 +101,32 @@ class PoseError(BaseModel):
     rz: Angle = 0.0
 
 
+def _counts(annotation: Any) -> bool:
+    """Whether a field of this type holds whole numbers: int, int | None, list[int], tuple[int, ...], ..."""
+    import types
+    import typing
+
+    if annotation is int:
+        return True
+    origin = typing.get_origin(annotation)
+    if origin in (list, tuple, set, frozenset, typing.Union, types.UnionType):
+        return any(_counts(a) for a in typing.get_args(annotation) if a is not Ellipsis and a is not type(None))
+    return False
+
+
+def boolean_count(model: type[BaseModel], data: Any) -> str | None:
+    """The first field of ``model`` whose values are whole numbers and that ``data`` (a mapping of raw values) gives
+    a boolean, in or out of a list; None when there is none. For option models that are not `CountsAreNumbers`."""
+    if not isinstance(data, dict):
+        return None
+    for name, field in model.model_fields.items():
+        value = data.get(name, data.get(field.alias) if field.alias else None)
+        values = value if isinstance(value, list | tuple) else [value]
+        if _counts(field.annotation) and any(isinstance(v, bool) for v in values):
+            return name
+    return None
+
+
 class CountsAreNumbers(BaseModel):
     """A model whose whole-number fields refuse a boolean: pydantic reads ``retries: true`` as 1 and ``n: false``
     as 0, where a person meant a flag or made a slip."""

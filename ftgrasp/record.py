@@ -146,6 +146,7 @@ class Recorder:
         self.failed: RecordError | None = None
         self._ticks: TextIO | None = None
         self._events: TextIO | None = None
+        self._started = False  # profile.yaml, ticks.csv's header and events.jsonl all written and open
         self._line = io.StringIO()
         path = folder / "profile.yaml"
         try:
@@ -157,6 +158,7 @@ class Recorder:
             path = folder / "ticks.csv"
             self._ticks.write(",".join(HEADER) + "\n")
             self._ticks.flush()
+            self._started = True
         except OSError as exc:
             self.close()
             raise _record_error(path.name, path, exc) from exc
@@ -221,7 +223,9 @@ class Recorder:
                     f.close()
         if summary is not None:
             write_json(self.folder / "summary.json", summary)
-        if self.after_close is not None:  # every session, a first-tick fault too: its events and summary
+        if self.after_close is not None and self._started:
+            # every session whose record started, a first-tick fault too (its events and summary); not one whose
+            # record could not start: its error is that, not that the folder holds no session
             self.after_close(self.folder)
 
     def __enter__(self) -> Recorder:

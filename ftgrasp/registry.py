@@ -47,7 +47,11 @@ def emulator_main(name: str) -> Any:
 def validate_options(cls: type[Driver], options: dict[str, Any], where: str) -> BaseModel:
     """Validate a driver's options from the profile with the driver's own schema."""
     from ftgrasp.profile import format_validation_error
+    from ftgrasp.quantities import boolean_count
 
+    flag = boolean_count(cls.Options, options)  # pydantic reads node_id: true as 1, output: true as output 1
+    if flag is not None:
+        raise ProfileError(f"{where}: {flag}: expected a whole number, not a boolean (got {options[flag]!r})")
     try:
         return cls.Options.model_validate(options)
     except ValidationError as exc:

@@ -13,6 +13,7 @@ Two units of the original testbed are defined here (``docs/thesis-numbers.md``):
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import reprlib
@@ -104,12 +105,12 @@ def to_si(value: Any, kind: str, key: str = "value") -> float:
 
 #: A number as Python writes one (nan and inf included: `to_si` then says they are not finite).
 _NUMBER = re.compile(r"[+-]?(?:(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|nan|inf(?:inity)?)", re.IGNORECASE)
-_NAMES = re.compile(r"(?:[^\W\d]|[°%])+")
+_NAMES = re.compile(r"[^\W\d]+|[°%]")
 #: What a unit expression is made of: unit names (letters of any script: mm, µm, Ω), °, %, the operators
 #: pint reads (* / · ⋅ and a space between names), powers (** or ^ with a whole number, no leading zero: pint
 #: reads mm**02 as mm**0 times 2; superscripts ² ³ ⁻¹), parentheses, and a number opening a parenthesised
 #: quantity after an operator ("/(28 ms)").
-_UNIT_TOKEN = re.compile(r"\s*(?:(?P<name>(?:[^\W\d]|[°%])+)|(?P<pow>(?:\*\*|\^)\s*[+-]?[1-9]\d*)(?![\d.eE])"
+_UNIT_TOKEN = re.compile(r"\s*(?:(?P<name>[^\W\d]+|[°%])|(?P<pow>(?:\*\*|\^)\s*[+-]?[1-9]\d*)(?![\d.eE])"
                          r"|(?P<op>[*/·⋅])|(?P<open>\()|(?P<close>\))|(?P<sup>⁻?[¹²³⁴⁵⁶⁷⁸⁹])(?![⁰¹²³⁴⁵⁶⁷⁸⁹])"
                          r"|(?P<num>(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?))")
 
@@ -178,6 +179,47 @@ def _unit_expression(tokens: list[tuple[str, str]]) -> bool:
     return not groups and (not expect_factor or len(tokens) == start == 0)
 
 
+#: Units without a dimension that are angles: read only where an angle goes (a kind whose SI unit has rad).
+ANGLE_UNITS = frozenset({"rad", "radian", "radians", "mrad", "µrad", "urad", "deg", "degree", "degrees", "°",
+                         "turn", "turns", "revolution", "revolutions", "arcmin", "arcminute", "arcsec", "arcsecond",
+                         "grad", "gon"})
+#: A parenthesised quantity that opens with a number: "(28 ms)" in "0.1 mm/(28 ms)".
+_GROUP = re.compile(r"\(\s*(?:\d|\.\d)[^()]*\)")
+
+
+def _multiplied_in(text: str, kind: str) -> str | None:
+    """What, in a well-formed quantity, multiplies its number by a factor a person does not read as its unit;
+    None when nothing does. pint takes a unit without a dimension as a factor: "5 mm%" is 0.05 mm, "5 mm/deg"
+    286 mm, "5 mm pi" 15.7 mm; and units that cancel leave a number: "5 m/mm" is 5000 (as an angle, rad), "5
+    mm*(3 s/s)" 15 mm."""
+    numeric = _NUMBER.match(text.strip())
+    unit_text = text.strip()[numeric.end():] if numeric is not None else text
+    angle_kind = "rad" in KINDS[kind][0]
+    dimensioned = False
+    angles = [m.group(0) for m in _NAMES.finditer(unit_text) if m.group(0) in ANGLE_UNITS]
+    if angle_kind and len(angles) > 1:  # "5 rad/deg" is 286 rad, "0.5 deg/deg" 0.5 rad: one angle unit at most
+        return f"has {len(angles)} angle units ({', '.join(angles)}); an angle is one"
+    for m in _NAMES.finditer(unit_text):
+        name = m.group(0)
+        try:
+            unit = ureg.parse_units(name)
+        except Exception:  # a name pint reads only in context (m², a prefix it joins): the whole parse judges it
+            continue
+        if not unit.dimensionless:
+            dimensioned = True
+        elif kind != "dimensionless" and not (angle_kind and name in ANGLE_UNITS):
+            return f"multiplies in {name!r}, a unit without dimension (pint would take it as a factor)"
+    for group in _GROUP.findall(unit_text):
+        with contextlib.suppress(Exception):
+            if ureg.parse_expression(group[1:-1]).dimensionless:
+                return f"holds {group}, whose units cancel: a bare factor"
+    if dimensioned and kind != "dimensionless":
+        with contextlib.suppress(Exception):
+            if ureg.parse_expression(text).dimensionless:
+                return "has units that cancel, leaving a bare number"
+    return None
+
+
 def _number(value: Any, kind: str, key: str, expected: str) -> float:
     if isinstance(value, int | float):
         return float(value)
@@ -201,10 +243,10 @@ def _number(value: Any, kind: str, key: str, expected: str) -> float:
         return float(parsed)
     if not hasattr(parsed, "units"):  # pint evaluates some inputs to other objects
         raise UnitError(f"{key}: cannot read {shown(value)} as a quantity; expected {expected}")
+    why = _multiplied_in(text, kind)
+    if why is not None:
+        raise UnitError(f"{key}: {shown(value)} {why}; expected {expected}")
     if parsed.units == ureg.dimensionless:  # a bare number such as "0.028" (pint wraps it): SI
-        if kind != "dimensionless" and _NAMES.search(text[_NUMBER.match(text).end():]):  # type: ignore[union-attr]
-            raise UnitError(f"{key}: {shown(value)} has units that cancel, leaving a bare number; expected "
-                            f"{expected}")
         return float(parsed.magnitude)
     try:
         return float(parsed.to(_unit(kind)).magnitude)

@@ -381,4 +381,5 @@ def test_only_ftgrasps_own_log_lines_reach_stderr() -> None:
         return logging.LogRecord(name, logging.ERROR, __file__, 1, "104", None, None)
 
     assert _own_records(record("ftgrasp.loop")) and _own_records(record("drivers.arm.cia402"))
+    assert _own_records(record("my_package.sensor"))  # a plug-in driver's own lines are shown
     assert not _own_records(record("canopen.sdo.client")) and not _own_records(record("can.interfaces.socketcan"))

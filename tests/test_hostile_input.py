@@ -384,3 +384,12 @@ def test_a_merge_that_overrides_a_key_is_no_duplicate_and_equal_keys_written_apa
     for text, key in (("{1: a, 0x1: b}", "0x1"), ("{yes: a, true: b}", "true")):
         line = assert_one_line_error(run("profile", "check", str(write_profile(f"extends: sim\nloop: {text}\n"))))
         assert f"duplicate key '{key}'" in line, line
+
+
+@pytest.mark.parametrize(("profile", "override"), [
+    ("ur5e-emulated", "drivers.gripper.options.output=true"),   # tool output 1 instead of 0
+    ("lab-example", "drivers.arm.options.node_ids=[true, 2, 3, 4, 5, 6]"),   # CAN node 1
+])
+def test_a_boolean_is_no_driver_count_either(profile: str, override: str) -> None:
+    line = assert_one_line_error(run("profile", "check", profile, "--set", override))
+    assert "expected a whole number, not a boolean" in line, line

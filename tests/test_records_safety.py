@@ -187,3 +187,14 @@ def test_a_disk_that_stays_full_is_still_one_fault_line(tmp_path: Path, monkeypa
     assert len(written) == 2  # the session's summary at its close, and the command's with the steps
     (folder,) = list(tmp_path.iterdir())
     assert sorted(p.name for p in folder.iterdir()) == ["events.jsonl", "profile.yaml", "ticks.csv"]
+
+
+def test_a_record_that_cannot_start_is_its_own_error_not_a_missing_session(tmp_path: Path) -> None:
+    """profile.yaml cannot be written (a folder in its place): the error names that file, and the MCAP writer,
+    which would read the folder as a session, is not asked to."""
+    from ftgrasp.mcaplog import write_mcap
+    from ftgrasp.record import Recorder, RecordError
+
+    (tmp_path / "profile.yaml").mkdir()
+    with pytest.raises(RecordError, match=r"profile\.yaml"):
+        Recorder(tmp_path, {}, after_close=write_mcap)

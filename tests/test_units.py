@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import pytest
@@ -38,11 +39,31 @@ def test_a_quantity_is_one_number_and_its_unit_and_nothing_else(text: str) -> No
         to_si(text, "length")
 
 
-@pytest.mark.parametrize(("text", "kind"), [("5 mm/mm", "length"), ("0.5 deg/deg", "angle")])
-def test_units_that_cancel_are_no_length(text: str, kind: str) -> None:
-    """pint reads "5 mm/mm" as the bare number 5, which would then count as 5 m (and 0.5 deg/deg as 0.5 rad)."""
-    with pytest.raises(UnitError, match="units that cancel"):
+@pytest.mark.parametrize(("text", "kind", "why"), [
+    ("5 mm/mm", "length", "units that cancel"),          # pint: the bare number 5, which would count as 5 m
+    ("5 m/mm", "angle", "units that cancel"),            # 5000, as an angle 5000 rad
+    ("5 mm*(3 s/s)", "length", "whose units cancel"),    # 15 mm
+    ("100 N*(1 mm/m)", "force", "whose units cancel"),   # 0.1 N
+    ("5 mm%", "length", "a unit without dimension"),     # 0.05 mm
+    ("5 mm/deg", "length", "a unit without dimension"),  # 286 mm: a degree is pi/180
+    ("5 mm pi", "length", "a unit without dimension"),   # 15.7 mm
+    ("1 mm/(2 %)", "length", "a unit without dimension"),  # 50 mm
+    ("10 %", "angle", "a unit without dimension"),       # 0.1 rad
+    ("5 rad/deg", "angle", "angle units"),               # 286 rad
+    ("0.5 deg/deg", "angle", "angle units"),             # 0.5 rad
+])
+def test_a_factor_no_one_reads_as_the_unit_is_refused(text: str, kind: str, why: str) -> None:
+    """pint takes a unit without a dimension (%, pi, an angle) as a factor and lets units cancel: each of these is
+    a number other than the one written, in the unit written."""
+    with pytest.raises(UnitError, match=re.escape(why)):
         to_si(text, kind)
+
+
+def test_angles_and_percentages_are_read_where_they_belong() -> None:
+    assert to_si("11.1°", "angle") == to_si("11.1 deg", "angle") == pytest.approx(math.radians(11.1), rel=1e-12)
+    assert to_si("1 deg/s", "angular_speed") == pytest.approx(math.radians(1.0), rel=1e-12)
+    assert to_si("50 N*m/rad", "rotational_stiffness") == pytest.approx(50.0, rel=1e-12)
+    assert to_si("5 %", "dimensionless") == pytest.approx(0.05, rel=1e-12)
 
 
 def test_the_quantities_people_write_are_read() -> None:

@@ -242,8 +242,8 @@ def test_a_stream_whose_timestamp_stands_still_goes_stale_and_one_that_goes_back
         wait_until(lambda: ft.read().seq > first.seq + 1, "the forced package")
         frozen = ft.read().seq
         error = first_error(ft.read, "a read that goes stale")
-        assert isinstance(error, DeviceTimeout) and "no new RTDE data package" in str(error)
-        assert "timestamp stands at 1000000.0 s" in str(error)
+        assert isinstance(error, DeviceTimeout) and "no RTDE data package" in str(error)
+        assert "none newer than the controller's timestamp 1000000.0 s" in str(error)
         assert frozen >= first.seq + 1
     with UrForceTorque(ft_options(emu.rtde_port)) as ft:  # a fresh connection: its stream starts from 1e6 s
         ft.activate()

@@ -180,10 +180,10 @@ class _RtdeDriver:
         new_at = stamp if self._new_at is None else self._new_at
         age = time.monotonic() - new_at
         if age > self.link.stale_after:
-            raise DeviceTimeout(f"{self.name}: no new RTDE data package from {self.client.where} for {age * 1e3:.0f} "
-                                f"ms (stale_after {self.link.stale_after * 1e3:g} ms, {self.link.frequency:g} Hz "
-                                f"expected; the controller's timestamp stands at {self._controller_time} s); the "
-                                "controller or the network stalls, or a stream repeats itself")
+            raise DeviceTimeout(f"{self.name}: no RTDE data package from {self.client.where} for {age * 1e3:.0f} ms "
+                                f"(stale_after {self.link.stale_after * 1e3:g} ms, {self.link.frequency:g} Hz "
+                                f"expected; none newer than the controller's timestamp {self._controller_time} s): "
+                                "the controller or the network stalls, or the stream repeats itself")
         return values, new_at, self._new_count
 
     def _on_close(self) -> None:

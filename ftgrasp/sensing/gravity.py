@@ -412,12 +412,12 @@ def load_payload(path: str | Path) -> Payload:
     from pydantic import ValidationError
 
     from ftgrasp.errors import ProfileError
-    from ftgrasp.profile import PayloadSettings, format_validation_error
+    from ftgrasp.profile import PayloadSettings, format_validation_error, read_limited, safe_load
 
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ProfileError(f"{path}: cannot read the payload file ({exc})") from exc
+    try:  # as a profile is read: a regular file, bounded, the loader's budget, no key given twice
+        data = safe_load(read_limited(Path(path), "payload"), str(path), kind="payload") or {}
+    except yaml.YAMLError as exc:
+        raise ProfileError(f"{path}: cannot read the payload file ({str(exc).splitlines()[0]})") from None
     if not isinstance(data, dict):
         raise ProfileError(f"{path}: a payload file must be a mapping of mass, com, force_offset, torque_offset")
     data.pop("fit", None)
