@@ -136,7 +136,8 @@ class Session:
     def open(self) -> Session:
         p = self.profile
         built: dict[str, Driver] = {}
-        self._owns_signals = stopping.install()  # a library user's session: handled for its lifetime
+        stopping.hold()  # a library user's session: handled until the last open session closes
+        self._owns_signals = True
         self._guard.enter_context(stopping.deferred())
         try:
             stopping.check()
@@ -207,7 +208,7 @@ class Session:
         self._guard.close()
         if self._owns_signals:
             self._owns_signals = False
-            stopping.uninstall()
+            stopping.release()
 
     def _driver_states(self) -> dict[str, str]:
         """Each driver's lifecycle state by role, for the ``close`` event: the record shows that the stop reached
@@ -478,7 +479,7 @@ class Session:
             for listener in tuple(self.listeners):
                 try:
                     listener(kind, data)
-                except Exception as exc:
+                except BaseException as exc:  # a listener's KeyboardInterrupt too: it is no Ctrl-C (that is a signal)
                     with contextlib.suppress(ValueError):
                         self.listeners.remove(listener)
                     if self.recorder is not None:
@@ -505,8 +506,10 @@ class Session:
         else:
             fault = SafetyFault(f"internal error in the control tick: {type(exc).__name__}: {exc}",
                                 {"exception": repr(exc)})
-        self._record_fault(fault)
-        self._close_drivers()
+        try:
+            self._record_fault(fault)
+        finally:
+            self._close_drivers()  # whatever the record does
         return fault
 
     def _record_fault(self, exc: BaseException) -> None:

@@ -146,6 +146,33 @@ def signal_name(signum: int) -> str:
         return f"signal {signum}"
 
 
+_holders = 0  # sessions open in this process that asked for the handlers (`hold`)
+_held = False  # whether `hold` installed them (the command installs its own, which stay)
+
+
+def hold() -> None:
+    """A session opens: the handlers are in place until the last session that asked for them releases them
+    (`release`); installed now unless they already are (the command's, or another session's)."""
+    global _holders, _held
+    if threading.current_thread() is not threading.main_thread():
+        return
+    _holders += 1
+    if _holders == 1 and install():
+        _held = True
+
+
+def release() -> None:
+    """A session closed: when it was the last one holding the handlers that `hold` installed, put back what was
+    there (`uninstall`); two cells open at once keep them until both are closed."""
+    global _holders, _held
+    if threading.current_thread() is not threading.main_thread() or _holders == 0:
+        return
+    _holders -= 1
+    if _holders == 0 and _held:
+        _held = False
+        uninstall()
+
+
 def uninstall() -> None:
     """Put back the dispositions `install` found and forget any signal received (a library user's next
     session starts afresh)."""

@@ -304,3 +304,33 @@ def test_a_signal_after_the_command_is_done_does_not_kill_it() -> None:
             "stopping.finishing(); os.kill(os.getpid(), signal.SIGTERM); print('done')")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and proc.stdout.strip() == "done", (proc.returncode, proc.stderr)
+
+
+def test_two_sessions_keep_the_handlers_until_the_last_one_closes(tmp_path: Path) -> None:
+    """Two cells open at once in a script: closing the first put back Python's default handler while the second
+    still ran, and a Ctrl-C then landed in its close's MCAP write, a traceback and the MCAP lost."""
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("Python handles signals in the main thread only")
+    before = signal.getsignal(signal.SIGINT)
+    a = Session(load_profile("sim"), "approach", out=tmp_path / "a").open()
+    b = Session(load_profile("sim"), "approach", out=tmp_path / "b").open()
+    a.close()
+    assert stopping.installed()  # b still open: still handled
+    b.close()
+    assert signal.getsignal(signal.SIGINT) is before and stopping.requested() is None
+
+
+def test_a_listener_that_raises_keyboardinterrupt_is_dropped_and_the_session_closes(tmp_path: Path) -> None:
+    """A listener's own KeyboardInterrupt (not a Ctrl-C: that is a signal, handled by the session) left the
+    drivers active, the record open and the handlers installed; it is a listener error like any other."""
+    s = Session(load_profile("sim"), "approach", out=tmp_path)
+
+    def listener(kind: str, data: dict[str, Any]) -> None:
+        raise KeyboardInterrupt
+
+    with s:
+        s.listeners.append(listener)
+        s.note("probe")
+    assert s.listeners == [] and {d.state.value for d in s.drivers} == {"closed"}
+    log = read_session(s.folder)
+    assert [e["kind"] for e in log.events].count("listener error") == 1 and (s.folder / "session.mcap").is_file()
