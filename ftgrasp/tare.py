@@ -96,6 +96,8 @@ def describe_age(seconds: float) -> str:
 def store_path() -> Path:
     """Where tares are kept (see the module doc)."""
     root = os.environ.get("FTGRASP_STATE_DIR")
+    if root is not None and root and not root.strip():  # " " is a folder named so, in the working folder
+        raise ConfigError(f"FTGRASP_STATE_DIR={root!r} names no folder; give a folder for the kept tares, or unset it")
     if root:
         return Path(root).expanduser() / STORE_NAME
     state = os.environ.get("XDG_STATE_HOME")
@@ -118,7 +120,7 @@ def _read_store(path: Path) -> dict[str, Any]:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return {}
-    except (OSError, ValueError) as exc:  # unreadable, not UTF-8, not JSON, a number too long to read
+    except (OSError, ValueError, RecursionError) as exc:  # unreadable, not UTF-8, not JSON, nested past the stack
         reason = getattr(exc, "strerror", None) or str(exc).splitlines()[0]
         raise ConfigError(f"{path}: cannot read the kept tares ({reason}); remove the file to start afresh") \
             from None

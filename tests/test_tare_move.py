@@ -231,3 +231,19 @@ def test_a_turn_of_more_than_half_a_turn_is_refused_before_anything_moves(turn: 
     result = CliRunner().invoke(cli, ["move", "--rz", turn, "--out", str(tmp_path)])
     assert result.exit_code == 2 and "at most 180°" in result.output, result.output
     assert "Traceback" not in result.output
+
+
+def test_a_tare_file_nested_past_the_stack_is_one_line(state: Path) -> None:
+    """JSON nested 100 000 deep: Python's decoder runs out of stack (RecursionError), which was a traceback in
+    every command that reads the kept tares."""
+    state.mkdir()
+    (state / "tare.json").write_text("[" * 100_000 + "]" * 100_000, encoding="utf-8")
+    result = CliRunner().invoke(cli, ["tare", "--forget"])
+    assert result.exit_code == 2 and "cannot read the kept tares" in result.output, result.output
+    assert "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def test_a_state_folder_of_blanks_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("FTGRASP_STATE_DIR", " ")
+    result = CliRunner().invoke(cli, ["tare", "--forget"])
+    assert result.exit_code == 2 and "names no folder" in result.output, result.output
