@@ -302,6 +302,9 @@ def emulate_cmd(device: str, args: tuple[str, ...]) -> None:
         code = main_fn(list(args))
     except KeyboardInterrupt:
         code = 0
+    except (ValueError, OverflowError, ZeroDivisionError) as exc:  # an option value the emulator cannot take
+        raise ConfigError(f"emulate {device}: {one_line(str(exc) or type(exc).__name__, 200)}; see `ftgrasp "
+                          f"emulate {device} --help`") from None
     if code:
         raise SystemExit(code)
 

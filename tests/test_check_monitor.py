@@ -246,3 +246,14 @@ def test_check_fails_a_sensor_that_reports_saturation(tmp_path: Path) -> None:
     ft = json.loads(result.stdout)["roles"][0]
     assert ft["ok"] is False and ft["measured"]["saturated_samples"] == ft["measured"]["samples"] > 0
     assert ft["problem"].startswith("the sensor reports a saturated gauge in ")
+
+
+@pytest.mark.parametrize("args", [["ft300", "--rate", "0"], ["atican", "--base-id", "0x200"],
+                                  ["arm", "--nodes", "1", "1", "1", "1", "1", "1"], ["ur", "--rtde-port", "70000"]])
+def test_an_emulator_option_it_cannot_take_is_one_line(args: list[str]) -> None:
+    """A zero rate, a CAN base id past 0x7F (11-bit ids: CiA 301), six equal node ids, a TCP port past 65535:
+    each was a traceback of the emulator's own; now one line naming the emulator, exit 2."""
+    result = CliRunner().invoke(cli, ["emulate", *args])
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"ftgrasp: error: emulate {args[0]}: "), result.stderr
