@@ -38,7 +38,7 @@ from types import TracebackType
 from typing import Any
 
 from ftgrasp.control.base import Finished, Motion
-from ftgrasp.errors import FtgraspError, SafetyFault
+from ftgrasp.errors import ConfigError, FtgraspError, SafetyFault
 from ftgrasp.profile import Profile, load_profile
 from ftgrasp.record import SessionLog, read_session, write_json
 from ftgrasp.report import Report
@@ -65,9 +65,9 @@ class Cell:
     # --- lifetime -----------------------------------------------------------------------------------------
     def __enter__(self) -> Cell:
         if self._closed:
-            raise RuntimeError("this cell is closed; open a new one with open_cell(...)")
+            raise ConfigError("this cell is closed; open a new one with open_cell(...)")
         if self._opened:
-            raise RuntimeError("this cell is open already")
+            raise ConfigError("this cell is open already")
         self._opened = True
         self.session.open()
         return self
@@ -98,9 +98,9 @@ class Cell:
 
     def _require_open(self) -> None:
         if not self._opened:
-            raise RuntimeError("open the cell first: `with open_cell(...) as cell:`")
+            raise ConfigError("open the cell first: `with open_cell(...) as cell:`")
         if self._closed:
-            raise RuntimeError("this cell is closed; open a new one with open_cell(...)")
+            raise ConfigError("this cell is closed; open a new one with open_cell(...)")
 
     def _finish(self) -> None:
         if self._closed:
@@ -119,7 +119,7 @@ class Cell:
     def record(self) -> SessionLog:
         """The session's record read back (ticks, events, summary, profile)."""
         if self.session.folder is None:
-            raise RuntimeError("the cell has no record yet: open it first")
+            raise ConfigError("the cell has no record yet: open it first")
         return read_session(self.session.folder)
 
     @staticmethod

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from ftgrasp.api import open_cell
 from ftgrasp.cli import cli
 from ftgrasp.control.move import PositionMove
-from ftgrasp.errors import SafetyFault
+from ftgrasp.errors import ConfigError, SafetyFault
 from ftgrasp.profile import load_profile
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -68,16 +68,16 @@ def test_a_fault_reaches_the_script_recorded_with_the_drivers_closed(tmp_path: P
 
 def test_a_cell_is_opened_once_and_the_scripts_own_errors_stay_its_own(tmp_path: Path) -> None:
     cell = open_cell("sim", out=tmp_path)
-    with pytest.raises(RuntimeError, match="open the cell first"):
+    with pytest.raises(ConfigError, match="open the cell first"):
         cell.approach()
     with pytest.raises(ValueError, match="the script's own"), cell:
-        with pytest.raises(RuntimeError, match="open already"):
+        with pytest.raises(ConfigError, match="open already"):
             cell.__enter__()
         raise ValueError("the script's own")
     # Closed for it: every driver, and the record holds the fault.
     assert all(d.state.value == "closed" for d in cell.session.drivers)
     assert "the script's own" in cell.summary["fault"]["message"]
-    with pytest.raises(RuntimeError, match="closed"), cell:
+    with pytest.raises(ConfigError, match="closed"), cell:
         pass
     cell.close()
     cell.close()
