@@ -725,7 +725,8 @@ class CalibrateSettings(Section):
                          description="readings averaged per pose (6 poses × 150 meet 1 % mass)")
     # At most a minute: a static reading taken later is the sensor's drift, not the pose's settling.
     settle: Time = Field(0.5, ge=0, le=60, description="wait after each move before sampling")
-    lift: Length = Field(0.03, description="back off along −Z of the tool first, so a tilted tool clears the part")
+    lift: Length = Field(0.03, ge=0, description="back off along −Z of the tool first, so a tilted tool clears the "
+                                                "part (0: none)")
 
 
 class RecordSettings(Section):

@@ -71,3 +71,18 @@ def test_a_cone_wider_than_the_tilt_limit_is_refused(tmp_path: Path) -> None:
                                       "--set", "calibrate.cone=30 deg", "--set", "limits.tilt_cone=20 deg"])
     assert result.exit_code == 2
     assert "wider than limits.tilt_cone" in result.output
+
+
+def test_a_lift_beyond_the_workspace_is_refused_before_anything_moves(tmp_path: Path) -> None:
+    """The kinematic cell's workspace reaches 100 mm from the start (profiles/sim.yaml, limits.workspace.z) and
+    the lift backs off that way: 600 mm is refused before the arm moves (it drove 100 mm and faulted at the
+    box's face); a negative lift, which meant none, is refused too."""
+    from click.testing import CliRunner
+
+    from ftgrasp.cli import cli
+
+    far = CliRunner().invoke(cli, ["calibrate", "-p", "sim", "--set", "calibrate.lift=0.6 m", "--out", str(tmp_path),
+                                   "--json"])
+    assert far.exit_code == 2 and "calibrate.lift 600 mm: the target is outside limits.workspace" in far.output
+    negative = CliRunner().invoke(cli, ["calibrate", "-p", "sim", "--set", "calibrate.lift=-5 mm"])
+    assert negative.exit_code == 2 and "calibrate.lift" in negative.output

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from ftgrasp import spatial
 from ftgrasp.control.move import PositionMove
-from ftgrasp.errors import ConfigError, StrategyFailure
+from ftgrasp.errors import ConfigError, OutputError, StrategyFailure
 from ftgrasp.sensing.gravity import PayloadFit, generate_poses, identify_payload, save_payload
 from ftgrasp.session import Hold, Session
 
@@ -50,6 +50,13 @@ def calibrate(session: Session, output: Path | None = None) -> Calibration:
                           f"{math.degrees(p.limits.tilt_cone):.1f} deg; narrow the cone or widen the limit")
     period = p.loop.period
     if c.lift > 0:  # a 120 mm plate tilted 20° drops its edge 20 mm: clear the part before turning
+        from ftgrasp.strategy.move import check_target, relative_target
+
+        try:  # refused before anything moves, as a move beyond the workspace is
+            check_target(session, relative_target(session, (0.0, 0.0, -c.lift, 0.0, 0.0, 0.0)))
+        except ConfigError as exc:
+            raise ConfigError(f"calibrate.lift {c.lift * 1e3:g} mm: {str(exc).removeprefix('move: ')}; lift "
+                              "less, or widen limits.workspace") from None
         _translate(session, (0.0, 0.0, -c.lift))
     R_tool0 = session.tool_cmd[:3, :3].copy()
     targets = generate_poses(c.poses, c.cone, base_R=R_tool0, g=p.gravity.g)
@@ -71,9 +78,10 @@ def calibrate(session: Session, output: Path | None = None) -> Calibration:
     if output is not None:
         try:
             file = save_payload(output, fit)
-        except OSError as exc:
-            raise ConfigError(f"cannot write the payload file {output}: {exc.strerror}; the fit was mass "
-                              f"{fit.mass:.4f} kg, centre of mass {[round(v * 1e3, 2) for v in fit.com]} mm") from exc
+        except OSError as exc:  # after the poses were driven: a fault (exit 1), with the fit to write down by hand
+            com = ", ".join(f"{float(v) * 1e3:.2f}" for v in fit.com)
+            raise OutputError(f"cannot write the payload file {output}: {exc.strerror}; the fit was mass "
+                              f"{fit.mass:.4f} kg, centre of mass [{com}] mm") from exc
     return Calibration(fit, orientations, readings, file)
 
 
