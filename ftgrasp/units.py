@@ -115,6 +115,7 @@ _UNIT_TOKEN = re.compile(r"\s*(?:(?P<name>[^\W\d]+|[°%])|(?P<pow>(?:\*\*|\^)\s*
                          r"|(?P<num>(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?))")
 
 
+@lru_cache(maxsize=4096)  # a profile's quantities are read again at every load
 def well_formed(text: str) -> bool:
     """Whether ``text`` is one number followed by at most a unit expression, and nothing else: pint reads more
     (it drops what it cannot read, ``"5 mm!"`` is 5 mm, ``"∞ mm"`` 1 mm; it multiplies numbers written side
@@ -187,6 +188,7 @@ ANGLE_UNITS = frozenset({"rad", "radian", "radians", "mrad", "µrad", "urad", "d
 _GROUP = re.compile(r"\(\s*(?:\d|\.\d)[^()]*\)")
 
 
+@lru_cache(maxsize=4096)
 def _multiplied_in(text: str, kind: str) -> str | None:
     """What, in a well-formed quantity, multiplies its number by a factor a person does not read as its unit;
     None when nothing does. pint takes a unit without a dimension as a factor: "5 mm%" is 0.05 mm, "5 mm/deg"
