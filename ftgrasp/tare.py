@@ -32,6 +32,7 @@ import math
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -156,14 +157,38 @@ def load_tare(profile: Profile, path: Path | None = None) -> Tare | None:
     return None if entry is None else _parse(entry, key, where)
 
 
+@contextlib.contextmanager
+def _store_lock(where: Path) -> Iterator[None]:
+    """The tare file held for one read-change-write (an advisory lock on ``<file>.lock`` beside it), so that two
+    runs keeping tares at once, for two cells that share a state folder, keep both. Where no lock can be had (no
+    fcntl, a folder that cannot hold the lock file), the write goes on unlocked and says its own error."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    fd = None
+    with contextlib.suppress(OSError):
+        where.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(where.with_name(where.name + ".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        if fd is not None:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        if fd is not None:
+            os.close(fd)  # releases the lock
+
+
 def save_tare(tare: Tare, path: Path | None = None) -> Path:
     """Keep ``tare`` for its sensor (others kept as they were); written whole or not at all."""
     where = store_path() if path is None else path
-    data = _read_store(where)
-    entry = tare.as_dict()
-    entry.pop("age_s")
-    data[tare.sensor] = entry
-    _write_store(where, data)
+    with _store_lock(where):
+        data = _read_store(where)
+        entry = tare.as_dict()
+        entry.pop("age_s")
+        data[tare.sensor] = entry
+        _write_store(where, data)
     return where
 
 
@@ -191,10 +216,14 @@ def _write_store(where: Path, data: dict[str, Any]) -> None:
 def forget_tare(profile: Profile, path: Path | None = None) -> bool:
     """Remove the tare kept for this profile's sensor; True if there was one."""
     where = store_path() if path is None else path
-    data = _read_store(where)
-    if data.pop(sensor_key(profile), None) is None:
+    if not where.exists():
+        _read_store(where)  # a state "folder" that is a file says so; nothing kept, nothing to forget
         return False
-    _write_store(where, data)
+    with _store_lock(where):
+        data = _read_store(where)
+        if data.pop(sensor_key(profile), None) is None:
+            return False
+        _write_store(where, data)
     return True
 
 

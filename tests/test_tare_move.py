@@ -247,3 +247,25 @@ def test_a_state_folder_of_blanks_is_refused(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setenv("FTGRASP_STATE_DIR", " ")
     result = CliRunner().invoke(cli, ["tare", "--forget"])
     assert result.exit_code == 2 and "names no folder" in result.output, result.output
+
+
+def test_two_runs_keeping_tares_at_once_keep_both(state: Path) -> None:
+    """Two writers (two cells sharing a state folder) each keep 40 tares of their own sensors: without a lock the
+    read-change-rename of one dropped the other's (60 of 120 lost)."""
+    import threading
+    import time
+
+    from ftgrasp.tare import Tare, save_tare
+
+    path = state / "tare.json"
+
+    def writer(cell: str) -> None:
+        for i in range(40):
+            save_tare(Tare(np.zeros(6), np.eye(3), time.time(), f"{cell}:{i}", "x", "none"), path)
+
+    threads = [threading.Thread(target=writer, args=(cell,)) for cell in ("a", "b")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(json.loads(path.read_text(encoding="utf-8"))) == 80
