@@ -105,7 +105,7 @@ def check_profile(profile: Profile, seconds: float = 2.0, min_rate_hz: float = 1
     return sorted(reports, key=lambda r: order[r.role])
 
 
-def _stale(measured: dict[str, Any], profile: Profile) -> str | None:
+def _refused(measured: dict[str, Any], profile: Profile) -> str | None:
     """What would stop every motion on its first ticks, as the loop judges samples (`ftgrasp.watchdog`): a
     saturated gauge, a NaN or inf, a reading beyond the sensor's range, samples older than
     ``loop.max_sample_age``, or new ones further apart than the sequence number may stand still
@@ -154,9 +154,9 @@ def _check_one(role: str, name: str, driver: Driver, context: DriverContext, sec
                 report.problem = (f"no new samples ({report.measured['rate_hz']} Hz over {seconds:g} s): "
                                   "the sensor is not streaming; check its link and power")
             elif profile is not None:
-                stale = _stale(report.measured, profile)
-                if stale is not None:
-                    report.ok, report.exit_code, report.problem = False, 1, stale
+                refused = _refused(report.measured, profile)
+                if refused is not None:
+                    report.ok, report.exit_code, report.problem = False, 1, refused
         elif isinstance(driver, Arm):
             state = driver.read()
             report.measured = {"flange_xyz_mm": [round(float(v) * 1e3, 2) for v in state.flange[:3, 3]],

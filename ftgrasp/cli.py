@@ -678,6 +678,7 @@ def move_cmd(name: str | None, dx: str | None, dy: str | None, dz: str | None, r
     """A guarded position move of the tool: to the profile's pose NAME (poses.NAME, e.g. home, approach), or by
     a relative step in the tool frame (--dz 10mm --rz 2deg). It stops on an unexpected force
     (motions.move.guard_force, guard_torque) and is refused beyond limits.workspace."""
+    from ftgrasp.hal import require_unit
     from ftgrasp.strategy.move import move, named_pose, relative_target
     from ftgrasp.units import to_si
 
@@ -689,13 +690,7 @@ def move_cmd(name: str | None, dx: str | None, dy: str | None, dz: str | None, r
         raise click.UsageError(f"either a pose NAME or a relative step, not both ({name} and "
                                f"{', '.join('--' + k for k in given)})")
     for k, text in given.items():
-        try:
-            float(text)
-        except ValueError:
-            continue
-        # a bare number is SI in a profile, but a step typed here is mm or deg far more often than m or rad
-        raise click.UsageError(f"--{k} {text.strip()}: give a unit, e.g. --{k} {text.strip()}"
-                               f"{'mm' if k[0] == 'd' else 'deg'}")
+        require_unit(k, text)
     step = tuple(to_si(steps[k], "length" if k[0] == "d" else "angle", f"--{k}") if steps[k] is not None else 0.0
                  for k in ("dx", "dy", "dz", "rx", "ry", "rz"))
 

@@ -177,6 +177,17 @@ class GroundTruth(Protocol):
         ...
 
 
+def require_unit(axis: str, text: str) -> None:
+    """Refuse (`ConfigError`) a pose error or step ``--axis`` typed as a bare number: SI in a profile, but mm or
+    deg far more often than m or rad where a person types it."""
+    text = text.strip()
+    try:
+        float(text)
+    except ValueError:
+        return
+    raise ConfigError(f"--{axis} {text}: give a unit, e.g. --{axis} {text}{'mm' if axis[0] == 'd' else 'deg'}")
+
+
 @dataclass(frozen=True)
 class Scenario:
     """What a run asks of a simulated cell, from the CLI: ``scene`` (its name), the fixture's pose ``error`` (axis
@@ -200,13 +211,7 @@ class Scenario:
         if unknown:
             raise ConfigError(f"--{unknown[0]}: not a pose error axis; choose {', '.join(self.AXES)}")
         for axis in self.AXES:
-            text = str(self.error.get(axis, "")).strip()
-            try:
-                float(text)
-            except ValueError:
-                continue
-            unit = "mm" if axis[0] == "d" else "deg"
-            raise ConfigError(f"--{axis} {text}: give a unit, e.g. --{axis} {text}{unit}")
+            require_unit(axis, str(self.error.get(axis, "")))
         if self.seed is not None and self.seed < 0:
             raise ConfigError(f"--seed {self.seed}: a seed is a whole number from 0 up")
         if self.seed is not None and self.error:

@@ -680,8 +680,8 @@ class StrategySettings(Section):
         default_factory=PoseErrorSettings,
         description="how far past a tolerance a reading may lie and still count as within it: what the readings "
                     "themselves are uncertain by, so that a lug on a bound is not refused by a coin flip of its "
-                    "readings (0: none; thesis.yaml: the lug's 0.15 mm fit, and 0.15 deg, that fit across its "
-                    "114 mm width)")
+                    "readings (0: none; thesis.yaml: the lug's 0.15 mm fit, and the 0.15 deg that fit each side "
+                    "turns it by across its 114 mm)")
     seat_offset: Length = Field(0.0, description="seated finger bottoms above the lug top (the grooves set it)")
     seat_lift_tolerance: Length = Field(
         0.15e-3, gt=0, description="with end switches only, verify wants the tool lifted seat_offset ± this off the "
@@ -1231,10 +1231,9 @@ def find_profile(name: str, relative_to: Path | None = None) -> Path:
                 return c.resolve()
         except (OSError, RuntimeError):  # a name the file system refuses, a symlink loop: not this candidate
             continue
-    for c in candidates:
-        with contextlib.suppress(OSError, RuntimeError):
-            if c == raw and c.exists():  # the path itself names something that is no file: say what it is
-                read_limited(c)
+    with contextlib.suppress(OSError, RuntimeError):
+        if raw.exists():  # the path itself names something that is no file: say what it is
+            read_limited(raw)
     shipped = ", ".join(sorted(p.stem for p in SHIPPED.glob("*.yaml"))) or "none"
     looked = clip(", ".join(str(c) for c in candidates[:3]), 60)
     # the shipped names first: when a long name makes the line too long, the cut falls on the paths looked at
@@ -1344,6 +1343,12 @@ def _model_at(loc: tuple[int | str, ...], root: type[BaseModel] | None = None) -
     return model
 
 
+def ordered_errors(exc: ValidationError) -> list[Any]:
+    """``exc``'s errors, an unknown key first: a misspelt key is also a required one missing, and the misspelling
+    is the news."""
+    return sorted(exc.errors(include_url=False), key=lambda e: e["type"] != "extra_forbidden")
+
+
 def format_validation_error(source: str, exc: ValidationError, limit: int = 3,
                             model: type[BaseModel] | None = None, max_chars: int = 260) -> str:
     """One line per problem — file, key path, bad value, expected form — at most ``limit`` of them and no more
@@ -1353,8 +1358,7 @@ def format_validation_error(source: str, exc: ValidationError, limit: int = 3,
     ``model`` is the schema that was validated (default `Profile`), where "did you mean" looks for keys.
     """
     lines = []
-    # an unknown key first: a misspelt key is also a required one missing, and the misspelling is the news
-    errors = sorted(exc.errors(include_url=False), key=lambda e: e["type"] != "extra_forbidden")
+    errors = ordered_errors(exc)
     for err in errors[:limit]:
         loc = tuple(err["loc"])
         key = clip(".".join(str(p) for p in loc), 120)
@@ -1430,7 +1434,7 @@ def load_profile(name_or_path: str | Path | None = None, overrides: list[str] | 
     except ValidationError as exc:
         # a value an override gave (--set, a sweep's set) is the override's, not the file's
         keys = [o.split("=", 1)[0].strip() for o in overrides or []]
-        errors = exc.errors()
+        errors = ordered_errors(exc)  # the first as format_validation_error shows it
         loc = ".".join(str(part) for part in errors[0]["loc"]) if errors else ""
         if loc:
             given = next((k for k in reversed(keys) if loc == k or loc.startswith(k + ".") or k.startswith(loc + ".")),

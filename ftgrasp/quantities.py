@@ -114,15 +114,19 @@ def _counts(annotation: Any) -> bool:
     return False
 
 
+def _boolean_for_a_count(annotation: Any, value: Any) -> bool:
+    """Whether ``value`` gives a boolean, in or out of a list, to a field of whole numbers."""
+    values = value if isinstance(value, list | tuple) else [value]
+    return any(isinstance(v, bool) for v in values) and _counts(annotation)
+
+
 def boolean_count(model: type[BaseModel], data: Any) -> str | None:
     """The first field of ``model`` whose values are whole numbers and that ``data`` (a mapping of raw values) gives
     a boolean, in or out of a list; None when there is none. For option models that are not `CountsAreNumbers`."""
     if not isinstance(data, dict):
         return None
     for name, field in model.model_fields.items():
-        value = data.get(name, data.get(field.alias) if field.alias else None)
-        values = value if isinstance(value, list | tuple) else [value]
-        if _counts(field.annotation) and any(isinstance(v, bool) for v in values):
+        if _boolean_for_a_count(field.annotation, data.get(name, data.get(field.alias) if field.alias else None)):
             return name
     return None
 
@@ -134,8 +138,6 @@ class CountsAreNumbers(BaseModel):
     @field_validator("*", mode="before")
     @classmethod
     def _no_bool_for_a_count(cls, v: Any, info: Any) -> Any:
-        if isinstance(v, bool) and info.field_name is not None:
-            annotation = cls.model_fields[info.field_name].annotation
-            if annotation is int or annotation == (int | None):
-                raise PydanticCustomError("int_type", "expected a whole number, not a boolean")
+        if info.field_name is not None and _boolean_for_a_count(cls.model_fields[info.field_name].annotation, v):
+            raise PydanticCustomError("int_type", "expected a whole number, not a boolean")
         return v
