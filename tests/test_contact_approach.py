@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import numpy as np
 import pytest
@@ -150,6 +151,64 @@ def test_the_hold_settles_on_its_force_learns_the_stiffness_and_does_not_wind_up
     assert hold.peak_hold <= 1.25 * THRESHOLD
     assert len(hold.collected) == 40
     assert hold.learned == pytest.approx(k_true, rel=0.05)
+
+
+class SlidingFoot(Wall):
+    """A foot on a sloped edge that slides down it as the load grows: each newton of new peak force lets the wall
+    give way ``kappa`` (m/N), up to ``slide`` (m) in all, where the foot comes to rest; below the peak reached it
+    is a plain wall of stiffness ``k``."""
+
+    def __init__(self, k: float, kappa: float, slide: float, **kw: Any) -> None:
+        super().__init__(k, 0.0, **kw)
+        self.kappa, self.slide, self.f_max = kappa, slide, 0.0
+
+    def force(self) -> float:
+        f = self.k * max(0.0, self.x - self.x_wall)
+        if f <= self.f_max:
+            return f
+        start = self.x_wall - min(self.slide, self.kappa * self.f_max)  # where the wall stood before any slide
+        f = self.k * (self.x - start) / (1.0 + self.k * self.kappa)  # sliding: the wall gives way as it loads
+        if self.kappa * f > self.slide:
+            f = self.k * (self.x - start - self.slide)  # slid all the way: a wall again
+        self.f_max = max(f, self.f_max)
+        self.x_wall = start + min(self.slide, self.kappa * self.f_max)
+        return self.k * max(0.0, self.x - self.x_wall)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_hold_whose_fitted_stiffness_is_half_the_contacts_does_not_cycle(seed: int) -> None:
+    """A foot met on a tilted lug's edge at 22 N slides 1 mm down it as the load grows to 70 N, then holds: 0.14 mm
+    of setpoint moved 16 N there (the twin's lug at a corner of the error box, 1.1e5 N/m), while the slope fitted
+    over every check, the slide included, says 6e4 N/m, less than half: sized by it, each step lands as far past
+    the hold's 50 FTU as it started short, a limit cycle (the error's factor per step is 1 − k_true / k ≤ −1). Two
+    steps past their aim in a row raise the stiffness to their secant: the hold settles within 1.5 s (its budget
+    is 3 s, motions.hold.max_time, plus the 40 samples) and ends on the true stiffness within 15 %. Without that it
+    took 2.3–2.8 s to settle, or never did."""
+    wall = SlidingFoot(1.1e5, 1.5e-5, 1e-3, delay=2, noise=0.7, seed=seed)
+    while wall.force() < 22.0:  # the contact declared by the force rise
+        wall.x += 1e-7
+    for _ in range(3):
+        wall.tick()
+    hold = ContactHold((0, 0, 1), THRESHOLD, 3.26e4, wait=3, tolerance=0.1 * THRESHOLD, samples=40,
+                       max_step=0.5 * 0.25 * PERIOD, max_ticks=round(3.0 / PERIOD) + 41, min_force=5.0,
+                       max_in_step=0.0036 * PERIOD)
+    x0 = wall.x
+    p, r = np.zeros(3), np.zeros(3)
+    end = None
+    for i in range(400):
+        reading = wall.tick()
+        tick = Tick(i, PERIOD, np.array([0.0, 0.0, -reading, 0, 0, 0], dtype=float), p.copy(), r.copy(),
+                    p_measured=p.copy(), new_sample=True)
+        out = hold.step(tick)
+        if isinstance(out, Finished):
+            end = out
+            break
+        p += out.dp
+        wall.x = x0 + float(p[2])
+    assert end is not None and end.ok, end
+    assert hold.settled_at is not None and hold.settled_at * PERIOD <= 1.5
+    assert hold.stiffness == pytest.approx(1.1e5, rel=0.15)
+    assert abs(wall.force() - THRESHOLD) <= 0.1 * THRESHOLD + 2.0
 
 
 def test_a_hold_that_finds_no_contact_ends_on_its_budget_not_pressing_on() -> None:

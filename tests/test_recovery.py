@@ -23,6 +23,7 @@ INCH = 0.0254
 CORNER = {"dx": 0.6 * 0.37 * INCH, "dy": 0.6 * 0.34 * INCH, "dz": 0.6 * 0.25 * INCH,
           "rx": 0.6 * math.radians(11.1), "ry": -0.6 * math.radians(6.3), "rz": 0.6 * math.radians(8.6)}
 SEATED_MM, SEATED_DEG = 0.5, 0.5  # the grasp's criterion against the true seat
+SHIFT_MM = load_profile("twin").strategy.retry_shift * 1e3  # the re-position after a wedge or finger met the lug
 
 
 def _grasp(tmp_path: Path, *extra: str, error: dict[str, float] | None = None,
@@ -56,7 +57,9 @@ def test_a_wedge_met_sideways_is_retried_and_seats(tmp_path: Path) -> None:
     assert names[:2] == ["open", "approach"] and not steps[1].ok
     assert steps[1].evidence["failure"] == "lateral"
     retry = steps[names.index("retry")]
-    assert retry.ok and retry.evidence["move_mm"] == pytest.approx([3.0, 0.0], abs=1.0)  # strategy.retry_shift
+    move = retry.evidence["move_mm"]
+    # strategy.retry_shift along the side force, which the +X wedge met: within 25° of +X
+    assert retry.ok and math.hypot(*move) == pytest.approx(SHIFT_MM, abs=0.01) and move[0] >= 0.9 * SHIFT_MM
     assert names[-3:] == ["inward finger motion", "center", "verify"]
     assert summary["ok"] and summary["attempts"] == 2
     seat = summary["seat_error"]
@@ -71,13 +74,37 @@ def test_without_retries_the_same_corner_fails_and_says_so(tmp_path: Path) -> No
 
 
 @pytest.mark.long
-def test_a_retry_beyond_the_tolerance_is_refused(tmp_path: Path) -> None:
-    """With an X tolerance of 2 mm, the 3 mm re-position would put the approach point beyond it: refused, and
-    the grasp fails (the design promises nothing there)."""
+def test_a_retry_asked_past_the_tolerance_stops_at_it_and_is_refused_there(tmp_path: Path) -> None:
+    """With an X tolerance of 2 mm, the re-position of strategy.retry_shift along +X would put the approach point
+    beyond it: it goes to 2 mm and says so; asked further that way again it is refused, and the grasp fails (the
+    lug is 5.6 mm off: the design promises nothing there, and verify compares the seat with the 2 mm bound)."""
     steps, summary = _grasp(tmp_path, "strategy.tolerances.dx=2 mm")
-    retry = next(s for s in steps if s.step == "retry")
-    assert not retry.ok and retry.reason.startswith("refused") and "along x" in retry.reason
-    assert steps[-1] is retry and not summary["ok"]
+    retries = [s for s in steps if s.step == "retry"]
+    first = retries[0]
+    assert first.ok and "held at the design's tolerance along x" in first.reason
+    assert first.evidence["held_at_tolerance"] == ["x"] and first.evidence["offset_mm"][0] == pytest.approx(2.0)
+    assert first.evidence["asked_mm"][0] == pytest.approx(SHIFT_MM, abs=1.0)
+    assert all(abs(s.evidence["offset_mm"][0]) <= 2.0 + 1e-9 for s in retries)
+    refused = [s for s in retries if not s.ok]
+    assert all(s.reason.startswith("refused") and "already stands at" in s.reason for s in refused)
+    assert not summary["ok"]
+
+
+def test_a_re_position_is_held_within_the_tolerances() -> None:
+    """`within_tolerance`: Table 3.1's X, Y and Z-turn bounds (0.37 in, 0.34 in, 8.6°) bound the approach point's
+    re-position; a move asked past one goes to it, the others as asked."""
+    import numpy as np
+
+    from ftgrasp.strategy.grasp import within_tolerance
+
+    tol = load_profile("twin").strategy.tolerances.model_dump()
+    x, y, z = 0.37 * INCH, 0.34 * INCH, math.radians(8.6)
+    target, beyond = within_tolerance(np.array([0.006, 0.0, 0.0]), np.array([0.005, -0.002, 0.0]), tol)
+    assert target == pytest.approx([x, -0.002, 0.0]) and beyond == ["x"]
+    target, beyond = within_tolerance(np.array([0.0, -0.008, -0.1]), np.array([0.0, -0.005, -0.1]), tol)
+    assert target == pytest.approx([0.0, -y, -z]) and beyond == ["y", "about z"]
+    target, beyond = within_tolerance(np.array([x, 0.0, 0.0]), np.array([-0.005, 0.0, 0.0]), tol)
+    assert target == pytest.approx([x - 0.005, 0.0, 0.0]) and beyond == []  # back from the bound: as asked
 
 
 @pytest.mark.long
@@ -141,20 +168,21 @@ def _approach(ok: bool, reason: str, wrench: list[float], **evidence: Any) -> St
 
 
 @pytest.mark.parametrize(("steps", "move_mm"), [
-    # across the approach: 3 mm (strategy.retry_shift) along the side force
+    # across the approach: strategy.retry_shift along the side force
     ([StepResult("open", True, "open"), _approach(False, "lateral force ...", [33.0, 0.0, -10.0, 0, 0, 0],
-                                                  failure="lateral")], (3.0, 0.0)),
+                                                  failure="lateral")], (SHIFT_MM, 0.0)),
     # met 26 mm early with the moment of a contact 60 mm out along −X (τ = r × F: τy = −rx·fz): toward −X
     ([StepResult("open", True, "open"), _approach(True, "contact", [0.0, 0.0, -10.0, 0.0, -0.6, 0.0]),
-      StepResult("check height", False, "the lug is not where it should be", {"dz_mm": 26.0})], (-3.0, 0.0)),
+      StepResult("check height", False, "the lug is not where it should be", {"dz_mm": 26.0})], (-SHIFT_MM, 0.0)),
     # a held contact that slid, 40 mm out along +Y (τx = ry·fz): toward +Y
     ([StepResult("open", True, "open"),
-      _approach(False, "contact, then the hold did not settle: ...", [0.0, 0.0, -10.0, -0.4, 0.0, 0.0])], (0.0, 3.0)),
+      _approach(False, "contact, then the hold did not settle: ...", [0.0, 0.0, -10.0, -0.4, 0.0, 0.0])],
+     (0.0, SHIFT_MM)),
     # relieved along the approach but still pressed sideways (a finger against the lug's side): along the force
     ([StepResult("open", True, "open"), _approach(True, "contact", [0.0, 0.0, -10.0, 0, 0, 0]),
       StepResult("relieve", False, "no relief: ... still 23.3 N sideways ...",
                  {"backdrive_reason": "relieved", "lateral_force": 23.3, "wrench": [0.0, -23.3, -1.0, 0, 0, 0]})],
-     (0.0, -3.0)),
+     (0.0, -SHIFT_MM)),
 ])
 def test_each_explained_failure_moves_the_approach_point_its_way(steps: list[StepResult],
                                                                  move_mm: tuple[float, float]) -> None:

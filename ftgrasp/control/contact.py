@@ -22,7 +22,8 @@ gives 0.4 kN: the ~500 % the thesis measured (6.5.2). Only v, F_d and T_d can be
 - `ContactHold` replaces a frozen setpoint after contact. A setpoint frozen inside the part lets the arm's servo
   (its integral) push on toward it: the held force climbed to 3.6–5.3 × the threshold on the twin's lug. The hold
   regulates the force along the approach to ``target``: first secant steps (move by the force error over the
-  stiffness, wait until the sensor shows the result, learn the stiffness from what it showed), then, once within
+  stiffness, wait until the sensor shows the result, learn the stiffness from what it showed; a step that went
+  past its aim shows the stiffness is at least its own secant, and the gain stays below that), then, once within
   ``tolerance``, a slow integral regulation while it collects ``samples`` for contact identification. Its fixed
   point is the target force whatever the servo does, so nothing winds up.
 
@@ -265,6 +266,11 @@ class ContactHold(Motion):
         self._moved_at = 0  # the approach's stop is the first move to see the result of
         self._last_move = 0.0  # the latest secant move (m along u)
         self._points: list[tuple[float, float]] = []  # (position along u m, force N) at each settled check
+        self._travel = 0.0  # the setpoint's travel along u so far (m)
+        #: the last secant move's start: (force N, the force it aimed at N, the setpoint's travel m)
+        self._aim: tuple[float, float, float] | None = None
+        self.overshoot_stiffness: float | None = None  # the least stiffness two moves that overshot showed
+        self._last_secant: float | None = None  # the secant of the last move, when it overshot its aim (N/m)
         self._dp: Array = np.zeros(3)
         self._dr: Array = np.zeros(3)
         self._out = Step(self._dp, self._dr)
@@ -282,6 +288,7 @@ class ContactHold(Motion):
         """Move the setpoint by ``dx`` (m) along u this tick (clipped to max_step; the rest on later ticks)."""
         step = max(-self.max_step, min(self.max_in_step, dx))
         self._dp[:] = step * self.u
+        self._travel += step
         return self._out
 
     def _step(self, tick: Tick) -> Step | Finished:
@@ -330,15 +337,19 @@ class ContactHold(Motion):
                 if k is not None:
                     k = min(max(k, self.stiffness / 3.0, STIFFNESS_RANGE[0]), 3.0 * self.stiffness, STIFFNESS_RANGE[1])
                     self.learned = k
-                    self.stiffness = k
+                    self.stiffness = max(k, self.overshoot_stiffness or 0.0)
+            self._overshot(f)
             error = f - self.target
             if abs(error) <= 0.5 * self.tolerance and (self.learned is not None or self._checks >= 4):
                 self.settled_at = tick.index  # settled well inside the band (a contact too stiff to move measurably
                 return self._move(0.0)        # in a probe gives no slope: then after a few checks)
+            aim = self.target
             if self._first_move is None:
                 # a probe first: to half the force (from above or below), so that two readings far apart give
                 # the stiffness before a step sized by it goes for the whole force
-                error = f - 0.5 * self.target
+                aim = 0.5 * self.target
+                error = f - aim
+            self._aim = (f, aim, self._travel) if aim == self.target else None  # not the probe
             self._last_move = -error / self.stiffness  # along u: back off when pressing too hard
             if self._first_move is None:
                 self._first_move = tick.index
@@ -356,6 +367,37 @@ class ContactHold(Motion):
         self.collected.append(tick.wrench.copy())
         gain = 0.5 / (self.wait * self.stiffness)
         return self._move(-(f - self.target) * gain)
+
+    def _overshot(self, f: float) -> None:
+        """After a secant move has shown (force ``f``): whether it went past the force it aimed at, by more than
+        half the band and a tenth of the target (a count of noise is not an overshoot). Two such moves in a row,
+        each back past the aim of the other, are the signature of a gain too high: a step sized by a stiffness half
+        the true one or less lands as far past the aim as it started short of it, and the next one back again, a
+        limit cycle that never settles (the error's factor per step is 1 − k_true / k), which a slope fitted over
+        every check, a soft first contact and sliding included, need not see. The stiffness is then raised to the
+        smaller of the two moves' secants Δf / Δx (at most 3× in one step), and kept at least that from then on.
+        The probe is left out (its start is the approach's transient, which relaxes whatever the move), and a
+        single overshoot too (a contact that slipped once); raised only: a stiffness too high just settles
+        more slowly."""
+        if self._aim is None:
+            return
+        f0, aim, x0 = self._aim
+        self._aim = None
+        dx, df = self._travel - x0, f - f0
+        before, after = f0 - aim, f - aim
+        past = (dx != 0.0 and before * after < 0.0 and abs(after) > 0.5 * self.tolerance
+                and abs(df) >= 0.1 * self.target and df / dx > 0.0)
+        if not past:
+            self._last_secant = None
+            return
+        k, previous = df / dx, self._last_secant
+        self._last_secant = k
+        if previous is None:
+            return
+        k = min(k, previous, 3.0 * self.stiffness, STIFFNESS_RANGE[1])
+        if k > self.stiffness:
+            self.overshoot_stiffness = max(k, self.overshoot_stiffness or 0.0)
+            self.stiffness = self.overshoot_stiffness
 
     def _data(self, tick: Tick, force: float) -> dict[str, Any]:
         held = [-float((w[:3] - self.f_init) @ self.u) for w in self.collected]

@@ -661,7 +661,7 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
         held = _held_off(session, start_R, now, close_starts or [contact]) if rested else None
         if held is not None:
             move[:2] += held[:2]
-        if float(np.hypot(move[0], move[1])) < COMPLIED_MIN and abs(move[2]) < math.radians(0.5):
+        if not _moves(move):
             return None
         if held is not None:
             return (f"the close moved the tool {moved * 1e3:.1f} mm and {math.degrees(move[2]):+.1f} deg toward the "
@@ -673,31 +673,55 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
     return None
 
 
+def _moves(change: np.ndarray) -> bool:
+    """Whether a change of the approach point (x, y m, the turn about Z rad) is one a retry is worth: at least
+    `COMPLIED_MIN` sideways or half a degree about Z."""
+    return float(np.hypot(change[0], change[1])) >= COMPLIED_MIN or abs(float(change[2])) >= math.radians(0.5)
+
+
+def within_tolerance(offset: np.ndarray, move: np.ndarray,
+                     tolerances: dict[str, float]) -> tuple[np.ndarray, list[str]]:
+    """The approach point's re-position ``offset`` + ``move`` (x, y m, the turn about Z rad, frame S0) held within
+    Table 3.1's X, Y and Z-turn ``tolerances`` of where the lug should be, and the axes (x, y, about z) on which the
+    move asked for more. The lug lies within those bounds, or the design promises nothing: a move that asks past
+    one goes as far as the bound, the most the lug can be off that way."""
+    limit = np.array([tolerances["dx"], tolerances["dy"], tolerances["rz"]])
+    wanted = np.asarray(offset, dtype=float) + np.asarray(move, dtype=float)
+    beyond = [name for name, value, bound in zip(("x", "y", "about z"), wanted, limit, strict=True)
+              if abs(value) > bound]
+    return np.clip(wanted, -limit, limit), beyond
+
+
 def recover(session: Session, steps: list[StepResult], contact: np.ndarray | None,
             offset: np.ndarray, close_starts: list[np.ndarray] | None = None
             ) -> tuple[list[StepResult], np.ndarray | None]:
     """After a failed capture: if its evidence says where the lug is (`_diagnose`), open the fingers, rise
     ``strategy.retry_clearance`` along the tool's −Z, and go to the approach point moved by what was learnt (the
-    start pose's orientation, turned about Z by the learnt turn). Refused, with the step saying why, when the
-    move would take the approach point beyond Table 3.1's X, Y or Z-turn tolerance from where the lug should be,
-    or out of the workspace. Returns the steps and the new offset (None: no retry)."""
+    start pose's orientation, turned about Z by the learnt turn). A move past Table 3.1's X, Y or Z-turn tolerance
+    from where the lug should be stops at it (`within_tolerance`), the step saying so; refused, with the step
+    saying why, when the approach point already stands there (nothing would change) or the move leaves the
+    workspace. Returns the steps and the new offset (None: no retry)."""
     p = session.profile
     s, period = p.strategy, p.loop.period
     found = _diagnose(session, steps, contact, close_starts)
     if found is None:
         return [], None
     why, move = found
-    target = offset + move
-    tol = s.tolerances
+    target, beyond = within_tolerance(offset, move, s.tolerances.model_dump())
+    moved = target - offset
     evidence = {"offset_mm": [round(float(v) * 1e3, 3) for v in target[:2]],
                 "turn_deg": round(math.degrees(target[2]), 3),
-                "move_mm": [round(float(v) * 1e3, 3) for v in move[:2]],
-                "move_turn_deg": round(math.degrees(move[2]), 3)}
-    beyond = [name for name, value, limit in (("x", target[0], tol.dx), ("y", target[1], tol.dy),
-                                              ("about z", target[2], tol.rz)) if abs(value) > limit]
+                "move_mm": [round(float(v) * 1e3, 3) for v in moved[:2]],
+                "move_turn_deg": round(math.degrees(moved[2]), 3),
+                **({"held_at_tolerance": beyond,
+                    "asked_mm": [round(float(v) * 1e3, 3) for v in move[:2]],
+                    "asked_turn_deg": round(math.degrees(move[2]), 3)} if beyond else {})}
     if beyond:
-        return [finished(session, "retry", False, f"refused: {why}, but that takes it beyond the design's tolerance "
-                         f"along {', '.join(beyond)} (Table 3.1)", evidence)], None
+        along = ", ".join(beyond)
+        if not _moves(moved):
+            return [finished(session, "retry", False, f"refused: {why}, but the approach point already stands at "
+                             f"the design's tolerance along {along} (Table 3.1)", evidence)], None
+        why += f", held at the design's tolerance along {along} (Table 3.1)"
     ws = p.limits.workspace
     if not (ws.x[0] <= target[0] <= ws.x[1] and ws.y[0] <= target[1] <= ws.y[1]):
         return [finished(session, "retry", False, f"refused: {why}, but that leaves the workspace "
