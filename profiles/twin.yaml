@@ -45,9 +45,9 @@ strategy:
   # not seat it) is tried again from the approach point re-positioned by what was learnt, at most three times (the
   # envelope's most), never beyond Table 3.1's X, Y and Z-turn tolerances: a move asked past them stops there
   # (docs/design.md, Recovery). A finger's re-position is 5 mm, about half the X tolerance, so that two reach the
-  # bound: at the corners of the error box at 1.0 x every bound a lug off 9.4 mm and turned 8.6 deg puts a finger
-  # its wedge 6 mm onto the top. Measured on the 64 corners at 1.0 x (bench/capture_region.py): 2 retries of 3 mm
-  # seated 10, 3 of 5 mm held at the bound 41.
+  # bound: at the corners of the error box at 1.0 x every bound a lug off 9.4 mm and turned 8.6 deg puts a
+  # finger's wedge 6 mm onto its top. Measured on the 64 corners at 1.0 x (bench/capture_region.py), before the
+  # contact hold's limit-cycle guard: 2 retries of 3 mm seated 10, 3 of 5 mm held at the bound 41.
   retries: 3
   retry_shift: 5 mm
   # Fingers that stopped wider than a seated lug gives (a wedge or ridge held on a face or flank by friction, the

@@ -151,6 +151,7 @@ def test_the_hold_settles_on_its_force_learns_the_stiffness_and_does_not_wind_up
     assert hold.peak_hold <= 1.25 * THRESHOLD
     assert len(hold.collected) == 40
     assert hold.learned == pytest.approx(k_true, rel=0.05)
+    assert hold.overshoot_stiffness is None  # no step went past its aim twice in a row: the fitted slope rules
 
 
 class SlidingFoot(Wall):
@@ -177,13 +178,14 @@ class SlidingFoot(Wall):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_a_hold_whose_fitted_stiffness_is_half_the_contacts_does_not_cycle(seed: int) -> None:
-    """A foot met on a tilted lug's edge at 22 N slides 1 mm down it as the load grows to 70 N, then holds: 0.14 mm
-    of setpoint moved 16 N there (the twin's lug at a corner of the error box, 1.1e5 N/m), while the slope fitted
-    over every check, the slide included, says 6e4 N/m, less than half: sized by it, each step lands as far past
-    the hold's 50 FTU as it started short, a limit cycle (the error's factor per step is 1 − k_true / k ≤ −1). Two
-    steps past their aim in a row raise the stiffness to their secant: the hold settles within 1.5 s (its budget
-    is 3 s, motions.hold.max_time, plus the 40 samples) and ends on the true stiffness within 15 %. Without that it
-    took 2.3–2.8 s to settle, or never did."""
+    """A foot met on a tilted lug's edge at 22 N slides down it as the load grows, 1.5e-5 m/N, 1 mm in all (at
+    67 N), then holds: the twin's lug at a corner of the error box, where 0.14 mm of setpoint moved 16 N (1.1e5
+    N/m) and the hold had learned 3.26e4 N/m on the attempt before. The slope fitted over every check, the slide
+    included, says about 6e4 N/m, less than half the wall's: sized by it, each step lands as far past the hold's
+    50 FTU as it started short, a limit cycle (the error's factor per step is 1 − k_true / k ≤ −1). Two steps past
+    their aim in a row raise the stiffness to their secant: the hold settles within half its 3 s budget
+    (motions.hold.max_time) and ends within 15 % of the wall's stiffness. Without that it took 2.3–2.8 s to
+    settle, or never did."""
     wall = SlidingFoot(1.1e5, 1.5e-5, 1e-3, delay=2, noise=0.7, seed=seed)
     while wall.force() < 22.0:  # the contact declared by the force rise
         wall.x += 1e-7
@@ -209,6 +211,37 @@ def test_a_hold_whose_fitted_stiffness_is_half_the_contacts_does_not_cycle(seed:
     assert hold.settled_at is not None and hold.settled_at * PERIOD <= 1.5
     assert hold.stiffness == pytest.approx(1.1e5, rel=0.15)
     assert abs(wall.force() - THRESHOLD) <= 0.1 * THRESHOLD + 2.0
+
+
+def test_a_force_swinging_by_itself_cannot_ratchet_the_holds_stiffness() -> None:
+    """A 10 N vibration at 5.9 Hz on the wall (a seventh of the 50 FTU held), whose swing flips sign between the
+    hold's checks, three ticks apart, as a limit cycle's would: it may raise the stiffness, but never past 3× the
+    prior (here the wall's own, 1.1e5 N/m); unbounded, steps ever smaller against the same swing read as ever
+    stiffer, to the 1e8 N/m top of the range, and the hold then never moves."""
+    k = 1.1e5
+    wall = Wall(k, 0.0, delay=2, noise=0.7, seed=0)
+    wall.x = 1.5 * THRESHOLD / k
+    tick_index = 0
+    spring = wall.force
+    wall.force = lambda: spring() + 10.0 * math.sin(2 * math.pi * tick_index * PERIOD / 0.17 + math.pi / 2)
+    for _ in range(3):
+        wall.tick()
+    hold = ContactHold((0, 0, 1), THRESHOLD, k, wait=3, tolerance=0.1 * THRESHOLD, samples=40,
+                       max_step=0.5 * 0.25 * PERIOD, max_ticks=round(3.0 / PERIOD) + 41, min_force=5.0,
+                       max_in_step=0.0036 * PERIOD)
+    x0 = wall.x
+    p, r = np.zeros(3), np.zeros(3)
+    highest = 0.0
+    for tick_index in range(400):
+        tick = Tick(tick_index, PERIOD, np.array([0.0, 0.0, -wall.tick(), 0, 0, 0], dtype=float), p.copy(),
+                    r.copy(), p_measured=p.copy(), new_sample=True)
+        out = hold.step(tick)
+        highest = max(highest, hold.stiffness)
+        if isinstance(out, Finished):
+            break
+        p += out.dp
+        wall.x = x0 + float(p[2])
+    assert highest <= 3.0 * k * (1 + 1e-9)
 
 
 def test_a_hold_that_finds_no_contact_ends_on_its_budget_not_pressing_on() -> None:

@@ -76,8 +76,9 @@ def test_without_retries_the_same_corner_fails_and_says_so(tmp_path: Path) -> No
 @pytest.mark.long
 def test_a_retry_asked_past_the_tolerance_stops_at_it_and_is_refused_there(tmp_path: Path) -> None:
     """With an X tolerance of 2 mm, the re-position of strategy.retry_shift along +X would put the approach point
-    beyond it: it goes to 2 mm and says so; asked further that way again it is refused, and the grasp fails (the
-    lug is 5.6 mm off: the design promises nothing there, and verify compares the seat with the 2 mm bound)."""
+    beyond it: it goes to 2 mm and says so; the lug is 5.6 mm off, so each close complies further along +X, and a
+    retry asked that way with less than 0.5 mm left to the bound is refused. The grasp fails: the design promises
+    nothing there, and verify compares the seat with the 2 mm bound."""
     steps, summary = _grasp(tmp_path, "strategy.tolerances.dx=2 mm")
     retries = [s for s in steps if s.step == "retry"]
     first = retries[0]
@@ -86,7 +87,7 @@ def test_a_retry_asked_past_the_tolerance_stops_at_it_and_is_refused_there(tmp_p
     assert first.evidence["asked_mm"][0] == pytest.approx(SHIFT_MM, abs=1.0)
     assert all(abs(s.evidence["offset_mm"][0]) <= 2.0 + 1e-9 for s in retries)
     refused = [s for s in retries if not s.ok]
-    assert all(s.reason.startswith("refused") and "already stands at" in s.reason for s in refused)
+    assert refused and all(s.reason.startswith("refused") and "leaves less than 0.5 mm" in s.reason for s in refused)
     assert not summary["ok"]
 
 
@@ -133,7 +134,13 @@ def test_beyond_the_bound_the_retries_never_make_a_success(tmp_path: Path) -> No
     steps, summary = _grasp(tmp_path, error={"dx": 0.0141})
     assert not summary["ok"]
     retries = [s for s in steps if s.step == "retry"]
-    assert retries and all(abs(v) <= 0.37 * INCH * 1e3 for s in retries for v in s.evidence["offset_mm"])
+    assert retries and all(_within_bounds(s) for s in retries)
+
+
+def _within_bounds(retry: StepResult) -> bool:
+    """The retry's approach point within Table 3.1's X and Y bounds (0.37 in, 0.34 in) of the nominal one."""
+    x, y = retry.evidence["offset_mm"]
+    return abs(x) <= 0.37 * INCH * 1e3 + 1e-9 and abs(y) <= 0.34 * INCH * 1e3 + 1e-9
 
 
 # --- what each failure says, without the twin ----------------------------------------------------------------------
@@ -327,7 +334,7 @@ def test_a_finger_held_off_after_the_re_closes_is_retried_from_the_lugs_centre_a
     steps, summary = _grasp(tmp_path, error=error, seed=26)
     retries = [s for s in steps if s.step == "retry"]
     assert retries and retries[0].ok and "wider than seated" in retries[0].reason
-    assert all(abs(v) <= 0.37 * INCH * 1e3 for s in retries for v in s.evidence["offset_mm"])
+    assert all(_within_bounds(s) for s in retries)
     assert summary["ok"] and steps[-1].step == "verify" and steps[-1].ok
     seat = summary["seat_error"]
     assert seat["position_mm"] <= SEATED_MM and seat["rotation_deg"] <= SEATED_DEG

@@ -22,8 +22,9 @@ gives 0.4 kN: the ~500 % the thesis measured (6.5.2). Only v, F_d and T_d can be
 - `ContactHold` replaces a frozen setpoint after contact. A setpoint frozen inside the part lets the arm's servo
   (its integral) push on toward it: the held force climbed to 3.6–5.3 × the threshold on the twin's lug. The hold
   regulates the force along the approach to ``target``: first secant steps (move by the force error over the
-  stiffness, wait until the sensor shows the result, learn the stiffness from what it showed; a step that went
-  past its aim shows the stiffness is at least its own secant, and the gain stays below that), then, once within
+  stiffness, wait until the sensor shows the result, learn the stiffness from what it showed; two steps in a row
+  that went past their aims show the stiffness is at least their secants, and the gain is kept below that), then,
+  once within
   ``tolerance``, a slow integral regulation while it collects ``samples`` for contact identification. Its fixed
   point is the target force whatever the servo does, so nothing winds up.
 
@@ -269,7 +270,8 @@ class ContactHold(Motion):
         self._travel = 0.0  # the setpoint's travel along u so far (m)
         #: the last secant move's start: (force N, the force it aimed at N, the setpoint's travel m)
         self._aim: tuple[float, float, float] | None = None
-        self.overshoot_stiffness: float | None = None  # the least stiffness two moves that overshot showed
+        #: the stiffness two moves in a row past their aim showed, kept as the gain's floor (`_overshot`)
+        self.overshoot_stiffness: float | None = None
         self._last_secant: float | None = None  # the secant of the last move, when it overshot its aim (N/m)
         self._dp: Array = np.zeros(3)
         self._dr: Array = np.zeros(3)
@@ -374,17 +376,24 @@ class ContactHold(Motion):
         each back past the aim of the other, are the signature of a gain too high: a step sized by a stiffness half
         the true one or less lands as far past the aim as it started short of it, and the next one back again, a
         limit cycle that never settles (the error's factor per step is 1 − k_true / k), which a slope fitted over
-        every check, a soft first contact and sliding included, need not see. The stiffness is then raised to the
-        smaller of the two moves' secants Δf / Δx (at most 3× in one step), and kept at least that from then on.
-        The probe is left out (its start is the approach's transient, which relaxes whatever the move), and a
-        single overshoot too (a contact that slipped once); raised only: a stiffness too high just settles
-        more slowly."""
+        every check, a soft first contact and sliding included, need not see. When the two moves' secants Δf / Δx
+        agree (within 30 %: one stiffness, as a limit cycle shows), the stiffness is raised to the smaller: at most
+        3× in one step, and never past 3× the prior, so that a force that swings by itself (a vibration,
+        stick-slip) cannot ratchet it up through ever smaller moves. The raised stiffness is kept as a floor
+        (`overshoot_stiffness`) until a move falls short of its aim by more than half the way (the gain now too
+        low), when the fitted slope takes over again. The probe is left out (its start is the approach's
+        transient, which relaxes whatever the move), and a single overshoot too (a contact that slipped once)."""
         if self._aim is None:
             return
         f0, aim, x0 = self._aim
         self._aim = None
         dx, df = self._travel - x0, f - f0
         before, after = f0 - aim, f - aim
+        if (self.overshoot_stiffness is not None and before * after > 0.0 and abs(after) > 0.5 * abs(before)
+                and abs(before) >= 0.1 * self.target):
+            self.overshoot_stiffness = None  # fell short: the floor was too high
+            if self.learned is not None:
+                self.stiffness = self.learned
         past = (dx != 0.0 and before * after < 0.0 and abs(after) > 0.5 * self.tolerance
                 and abs(df) >= 0.1 * self.target and df / dx > 0.0)
         if not past:
@@ -392,12 +401,13 @@ class ContactHold(Motion):
             return
         k, previous = df / dx, self._last_secant
         self._last_secant = k
-        if previous is None:
-            return
-        k = min(k, previous, 3.0 * self.stiffness, STIFFNESS_RANGE[1])
+        if previous is None or min(k, previous) < 0.7 * max(k, previous):
+            return  # a limit cycle's two steps show one stiffness; a force swinging by itself shows two at random
+        ceiling = 3.0 * self.prior_stiffness
+        k = min(k, previous, 3.0 * self.stiffness, ceiling, STIFFNESS_RANGE[1])
         if k > self.stiffness:
-            self.overshoot_stiffness = max(k, self.overshoot_stiffness or 0.0)
-            self.stiffness = self.overshoot_stiffness
+            self.overshoot_stiffness = k
+            self.stiffness = k
 
     def _data(self, tick: Tick, force: float) -> dict[str, Any]:
         held = [-float((w[:3] - self.f_init) @ self.u) for w in self.collected]
@@ -406,7 +416,8 @@ class ContactHold(Motion):
                 "peak_regulating": self.peak_regulating,
                 "peak_hold": self.peak_hold,
                 "settled_after": self.settled_at, "ticks": tick.index, "stiffness": self.stiffness,
-                "stiffness_learned": self.learned, "moved": float(tick.p @ self.u), "samples": len(self.collected)}
+                "stiffness_learned": self.learned, "stiffness_overshoot": self.overshoot_stiffness,
+                "moved": float(tick.p @ self.u), "samples": len(self.collected)}
 
     def evidence(self, tick: Tick) -> dict[str, Any]:
         f = self._pressing(tick)

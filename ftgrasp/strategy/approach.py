@@ -213,7 +213,8 @@ def hold_contact(session: Session, forward: TranslationalAccommodation, contact:
                 "hold": {k: held.data.get(k) for k in ("force", "force_mean", "target", "peak_settle",
                                                          "peak_regulating", "peak_hold",
                                                          "settled_after",
-                                                         "ticks", "stiffness", "stiffness_learned", "moved",
+                                                         "ticks", "stiffness", "stiffness_learned",
+                                                         "stiffness_overshoot", "moved",
                                                          "samples")}}
     at = forward.at_contact
     if hold.learned is not None and at is not None:

@@ -699,8 +699,8 @@ def recover(session: Session, steps: list[StepResult], contact: np.ndarray | Non
     ``strategy.retry_clearance`` along the tool's −Z, and go to the approach point moved by what was learnt (the
     start pose's orientation, turned about Z by the learnt turn). A move past Table 3.1's X, Y or Z-turn tolerance
     from where the lug should be stops at it (`within_tolerance`), the step saying so; refused, with the step
-    saying why, when the approach point already stands there (nothing would change) or the move leaves the
-    workspace. Returns the steps and the new offset (None: no retry)."""
+    saying why, when the bound leaves less than a retry is worth (`_moves`: 0.5 mm or 0.5°) or the move leaves
+    the workspace. Returns the steps and the new offset (None: no retry)."""
     p = session.profile
     s, period = p.strategy, p.loop.period
     found = _diagnose(session, steps, contact, close_starts)
@@ -719,8 +719,9 @@ def recover(session: Session, steps: list[StepResult], contact: np.ndarray | Non
     if beyond:
         along = ", ".join(beyond)
         if not _moves(moved):
-            return [finished(session, "retry", False, f"refused: {why}, but the approach point already stands at "
-                             f"the design's tolerance along {along} (Table 3.1)", evidence)], None
+            return [finished(session, "retry", False, f"refused: {why}, but the design's tolerance along {along} "
+                             f"(Table 3.1) leaves less than {COMPLIED_MIN * 1e3:.1f} mm or 0.5 deg to move that way",
+                             evidence)], None
         why += f", held at the design's tolerance along {along} (Table 3.1)"
     ws = p.limits.workspace
     if not (ws.x[0] <= target[0] <= ws.x[1] and ws.y[0] <= target[1] <= ws.y[1]):
