@@ -47,7 +47,7 @@ strategy:
   # (docs/design.md, Recovery). A finger's re-position is 5 mm, about half the X tolerance, so that two reach the
   # bound: at the corners of the error box at 1.0 x every bound a lug off 9.4 mm and turned 8.6 deg puts a
   # finger's wedge 6 mm onto its top. Measured on the 64 corners at 1.0 x (bench/capture_region.py), before the
-  # contact hold's limit-cycle guard: 2 retries of 3 mm seated 10, 3 of 5 mm held at the bound 41.
+  # contact hold's limit-cycle guard: 2 retries of 3 mm seated 10, 3 of 5 mm held at the bound 41; with it 53.
   retries: 3
   retry_shift: 5 mm
   # Fingers that stopped wider than a seated lug gives (a wedge or ridge held on a face or flank by friction, the

@@ -398,3 +398,24 @@ def test_a_cut_line_whose_trial_ran_again_is_no_longer_reported_unreadable(tmp_p
     table.append(_row(1))  # the sweep resumed: row 1's trial ran again
     skipped = []
     assert [r["row"] for r in read_rows(tmp_path, skipped)] == [0, 1] and skipped == []
+
+
+def test_the_capture_map_counts_the_trials_that_share_a_corner() -> None:
+    """The 64 corners of six axes land 16 on each corner of a pair's map (2⁶ / 2²): drawn one over another, a
+    seated marker on top hid the failures under it. `stacked` counts them: with the trials that have +dx and +dz
+    failing 5 of 16 times (as the corners at 1.0 × did), that corner reads 11/16, the others 16/16, and the
+    counts add up to the 64 trials."""
+    import itertools
+
+    from ftgrasp.sweep.report import stacked
+
+    rows = []
+    for signs in itertools.product((-1.0, 1.0), repeat=6):
+        row = {f"f_{a}": s for a, s in zip(AXES, signs, strict=True)}
+        corner = signs[0] > 0 and signs[2] > 0
+        index = sum(1 for r in rows if r["f_dx"] > 0 and r["f_dz"] > 0) if corner else 0
+        row.update(ok=not (corner and index < 5), true_ok=True)
+        rows.append(row)
+    points = {(x, y): (won, n) for x, y, won, n in stacked(rows, "dx", "dz")}
+    assert points == {(1.0, 1.0): (11, 16), (1.0, -1.0): (16, 16), (-1.0, 1.0): (16, 16), (-1.0, -1.0): (16, 16)}
+    assert sum(n for *_, n in stacked(rows, "rx", "rz")) == 64

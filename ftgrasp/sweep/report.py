@@ -4,7 +4,8 @@ from the table by ``ftgrasp sweep report DIR``:
 - ``success_vs_fraction.png``: the share of trials that succeeded (reported and true) against the error's size,
   the largest |fraction of its bound| over the axes, with every false success marked;
 - ``capture_maps.png``: for each pair of the axes the sweep varied, its trials at their two fractions, success
-  or failure (and false success), the ±1 bound box drawn;
+  or failure (and false success), the ±1 bound box drawn; where trials share a point (`stacked`: a corner design
+  puts 16 of 64 on each corner of a pair) one marker coloured by the share seated, labelled seated/trials;
 - ``failing_steps.png``: how many trials each step ended, and faults;
 - ``tolerances.png`` (bisection sweeps): the measured single-axis tolerance per axis and sign beside Table 3.1.
 
@@ -167,6 +168,19 @@ def _success_vs_fraction(rows: list[dict[str, Any]], path: Path) -> Path | None:
     return _save(fig, path)
 
 
+def stacked(rows: list[dict[str, Any]], a: str, b: str) -> list[tuple[float, float, int, int]]:
+    """The trials projected onto the pair of axes ``a``, ``b`` (their error fractions), grouped where they land on
+    one point (a corner design puts 2ⁿ⁻² trials on each corner of every pair): per point (x, y, seated, trials),
+    in the order first met."""
+    groups: dict[tuple[float, float], list[int]] = {}
+    for r in rows:
+        key = (round(float(r[f"f_{a}"]), 6), round(float(r[f"f_{b}"]), 6))
+        count = groups.setdefault(key, [0, 0])
+        count[0] += int(success(r))
+        count[1] += 1
+    return [(x, y, won, n) for (x, y), (won, n) in groups.items()]
+
+
 def _capture_maps(spec: SweepSpec, rows: list[dict[str, Any]], path: Path) -> Path | None:
     varied = [a for a in AXES if any(abs(float(r.get(f"f_{a}") or 0.0)) > 0 for r in rows)]
     pairs = [(a, b) for i, a in enumerate(varied) for b in varied[i + 1:]]
@@ -175,21 +189,39 @@ def _capture_maps(spec: SweepSpec, rows: list[dict[str, Any]], path: Path) -> Pa
     cols = min(5, len(pairs))
     nrows = math.ceil(len(pairs) / cols)
     fig = _figure(2.6 * cols, 2.5 * nrows + 0.4)
+    shared = False
     for k, (a, b) in enumerate(pairs):
         ax = fig.add_subplot(nrows, cols, k + 1)
-        for kind, colour, marker in (("fail", "tab:red", "x"), ("win", "tab:green", "o"), ("false", "black", "*")):
-            pick = [r for r in rows if (kind == "false" and r.get("false_success"))
-                    or (kind == "win" and success(r)) or (kind == "fail" and not success(r)
-                                                            and not r.get("false_success"))]
-            if pick:
-                ax.scatter([float(r[f"f_{a}"]) for r in pick], [float(r[f"f_{b}"]) for r in pick], s=14,
-                           c=colour, marker=marker, alpha=0.6, linewidths=0.8)
+        points = stacked(rows, a, b)
+        if any(n > 1 for *_, n in points):
+            # trials on one point: one marker coloured by the share seated, labelled seated/trials (drawn one
+            # over another, a green marker on top would hide the red under it)
+            shared = True
+            ax.scatter([p[0] for p in points], [p[1] for p in points], c=[p[2] / p[3] for p in points],
+                       cmap="RdYlGn", vmin=0.0, vmax=1.0, s=46, edgecolors="0.3", linewidths=0.5)
+            for x, y, won, n in points:
+                if n > 1:
+                    ax.annotate(f"{won}/{n}", (x, y), xytext=(0, 5), textcoords="offset points", fontsize=6,
+                                ha="center")
+        else:
+            for kind, colour, marker in (("fail", "tab:red", "x"), ("win", "tab:green", "o")):
+                pick = [r for r in rows if (kind == "win" and success(r))
+                        or (kind == "fail" and not success(r) and not r.get("false_success"))]
+                if pick:
+                    ax.scatter([float(r[f"f_{a}"]) for r in pick], [float(r[f"f_{b}"]) for r in pick], s=14,
+                               c=colour, marker=marker, alpha=0.6, linewidths=0.8)
+        false = [r for r in rows if r.get("false_success")]
+        if false:  # on top, whatever shares their point
+            ax.scatter([float(r[f"f_{a}"]) for r in false], [float(r[f"f_{b}"]) for r in false], s=30,
+                       c="black", marker="*")
         ax.plot([-1, 1, 1, -1, -1], [-1, -1, 1, 1, -1], color="0.5", lw=0.7, ls=":")
+        ax.margins(0.12)
         ax.set_xlabel(f"{a} / bound", fontsize=8)
         ax.set_ylabel(f"{b} / bound", fontsize=8)
         ax.tick_params(labelsize=7)
-    fig.suptitle("capture maps: green succeeded, red failed, black star false success (dotted: Table 3.1)",
-                 fontsize=9)
+    what = ("colour: the share of the trials on a point that seated (green all, red none), labelled seated/trials"
+            if shared else "green succeeded, red failed")
+    fig.suptitle(f"capture maps: {what}; black star false success (dotted: Table 3.1)", fontsize=9)
     return _save(fig, path)
 
 
