@@ -119,6 +119,25 @@ def test_the_detector_waits_for_its_window_and_counts_only_new_samples() -> None
     assert d.update(50.0, True)
 
 
+def hold_on(hold: ContactHold, wall: Wall, ticks: int = 400) -> tuple[Finished | None, float]:
+    """Step ``hold`` against ``wall`` from where the tool is (the hold's moves are relative to its start): its end
+    (None: still holding after ``ticks``) and the highest stiffness it used on the way."""
+    x0 = wall.x
+    p, r = np.zeros(3), np.zeros(3)
+    highest = hold.stiffness
+    for i in range(ticks):
+        reading = wall.tick()
+        tick = Tick(i, PERIOD, np.array([0.0, 0.0, -reading, 0, 0, 0], dtype=float), p.copy(), r.copy(),
+                    p_measured=p.copy(), new_sample=True)
+        out = hold.step(tick)
+        highest = max(highest, hold.stiffness)
+        if isinstance(out, Finished):
+            return out, highest
+        p += out.dp
+        wall.x = x0 + float(p[2])
+    return None, highest
+
+
 # --- the hold ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize(("k_true", "k_prior"), [(3e6, 3e6), (2e5, 3e6), (3e6, 3e5)])
 def test_the_hold_settles_on_its_force_learns_the_stiffness_and_does_not_wind_up(k_true: float,
@@ -132,20 +151,7 @@ def test_the_hold_settles_on_its_force_learns_the_stiffness_and_does_not_wind_up
         wall.tick()
     hold = ContactHold((0, 0, 1), THRESHOLD, k_prior, wait=3, tolerance=0.1 * THRESHOLD, samples=40,
                        max_step=0.0007, max_ticks=400, min_force=5.0)
-    # the hold's moves are relative: start its setpoint where the tool is
-    x0 = wall.x
-    p, r = np.zeros(3), np.zeros(3)
-    end = None
-    for i in range(400):
-        reading = wall.tick()
-        tick = Tick(i, PERIOD, np.array([0.0, 0.0, -reading, 0, 0, 0], dtype=float), p.copy(), r.copy(),
-                    p_measured=p.copy(), new_sample=True)
-        out = hold.step(tick)
-        if isinstance(out, Finished):
-            end = out
-            break
-        p += out.dp
-        wall.x = x0 + float(p[2])
+    end, _ = hold_on(hold, wall)
     assert end is not None and end.ok, end
     assert abs(wall.force() - THRESHOLD) <= 0.1 * THRESHOLD + 1.0
     assert hold.peak_hold <= 1.25 * THRESHOLD
@@ -194,23 +200,27 @@ def test_a_hold_whose_fitted_stiffness_is_half_the_contacts_does_not_cycle(seed:
     hold = ContactHold((0, 0, 1), THRESHOLD, 3.26e4, wait=3, tolerance=0.1 * THRESHOLD, samples=40,
                        max_step=0.5 * 0.25 * PERIOD, max_ticks=round(3.0 / PERIOD) + 41, min_force=5.0,
                        max_in_step=0.0036 * PERIOD)
-    x0 = wall.x
-    p, r = np.zeros(3), np.zeros(3)
-    end = None
-    for i in range(400):
-        reading = wall.tick()
-        tick = Tick(i, PERIOD, np.array([0.0, 0.0, -reading, 0, 0, 0], dtype=float), p.copy(), r.copy(),
-                    p_measured=p.copy(), new_sample=True)
-        out = hold.step(tick)
-        if isinstance(out, Finished):
-            end = out
-            break
-        p += out.dp
-        wall.x = x0 + float(p[2])
+    end, _ = hold_on(hold, wall)
     assert end is not None and end.ok, end
     assert hold.settled_at is not None and hold.settled_at * PERIOD <= 1.5
     assert hold.stiffness == pytest.approx(1.1e5, rel=0.15)
     assert abs(wall.force() - THRESHOLD) <= 0.1 * THRESHOLD + 2.0
+
+
+class Vibrating(Wall):
+    """A wall of stiffness ``k`` at 0 whose force swings by ``amplitude`` (N) with ``period`` (s) by itself."""
+
+    def __init__(self, k: float, amplitude: float, period: float, **kw: Any) -> None:
+        super().__init__(k, 0.0, **kw)
+        self.amplitude, self.period, self.ticks = amplitude, period, 0
+
+    def force(self) -> float:
+        swing = self.amplitude * math.sin(2 * math.pi * self.ticks * PERIOD / self.period + math.pi / 2)
+        return super().force() + swing
+
+    def tick(self) -> float:
+        self.ticks += 1
+        return super().tick()
 
 
 def test_a_force_swinging_by_itself_cannot_ratchet_the_holds_stiffness() -> None:
@@ -219,28 +229,15 @@ def test_a_force_swinging_by_itself_cannot_ratchet_the_holds_stiffness() -> None
     prior (here the wall's own, 1.1e5 N/m); unbounded, steps ever smaller against the same swing read as ever
     stiffer, to the 1e8 N/m top of the range, and the hold then never moves."""
     k = 1.1e5
-    wall = Wall(k, 0.0, delay=2, noise=0.7, seed=0)
+    wall = Vibrating(k, 10.0, 0.17, delay=2, noise=0.7, seed=0)
     wall.x = 1.5 * THRESHOLD / k
-    tick_index = 0
-    spring = wall.force
-    wall.force = lambda: spring() + 10.0 * math.sin(2 * math.pi * tick_index * PERIOD / 0.17 + math.pi / 2)
     for _ in range(3):
         wall.tick()
+    wall.ticks = -1  # the swing's crest on the hold's first tick
     hold = ContactHold((0, 0, 1), THRESHOLD, k, wait=3, tolerance=0.1 * THRESHOLD, samples=40,
                        max_step=0.5 * 0.25 * PERIOD, max_ticks=round(3.0 / PERIOD) + 41, min_force=5.0,
                        max_in_step=0.0036 * PERIOD)
-    x0 = wall.x
-    p, r = np.zeros(3), np.zeros(3)
-    highest = 0.0
-    for tick_index in range(400):
-        tick = Tick(tick_index, PERIOD, np.array([0.0, 0.0, -wall.tick(), 0, 0, 0], dtype=float), p.copy(),
-                    r.copy(), p_measured=p.copy(), new_sample=True)
-        out = hold.step(tick)
-        highest = max(highest, hold.stiffness)
-        if isinstance(out, Finished):
-            break
-        p += out.dp
-        wall.x = x0 + float(p[2])
+    _, highest = hold_on(hold, wall)
     assert highest <= 3.0 * k * (1 + 1e-9)
 
 
