@@ -382,13 +382,17 @@ class ContactHold(Motion):
         stick-slip) cannot ratchet it up through ever smaller moves. The raised stiffness is kept as a floor
         (`overshoot_stiffness`) until a move falls short of its aim by more than half the way (the gain now too
         low), when the fitted slope takes over again. The probe is left out (its start is the approach's
-        transient, which relaxes whatever the move), and a single overshoot too (a contact that slipped once)."""
+        transient, which relaxes whatever the move), a single overshoot too (a contact that slipped once), and a
+        step that began or ended out of contact (at most ``min_force``)."""
         if self._aim is None:
             return
         f0, aim, x0 = self._aim
         self._aim = None
         dx, df = self._travel - x0, f - f0
         before, after = f0 - aim, f - aim
+        if min(f0, f) <= self.min_force:
+            self._last_secant = None
+            return  # out of contact at either end: the step says nothing of the contact's stiffness
         if (self.overshoot_stiffness is not None and before * after > 0.0 and abs(after) > 0.5 * abs(before)
                 and abs(before) >= 0.1 * self.target):
             self.overshoot_stiffness = None  # fell short: the floor was too high
