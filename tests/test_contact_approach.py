@@ -241,6 +241,26 @@ def test_a_force_swinging_by_itself_cannot_ratchet_the_holds_stiffness() -> None
     assert highest <= 3.0 * k * (1 + 1e-9)
 
 
+def test_a_step_that_lost_the_contact_says_nothing_of_its_stiffness() -> None:
+    """A step that ends out of contact (at most the least force a contact point needs, here 5 N) fell short of its
+    aim because there was nothing to press, not because the gain was too low: the raised stiffness stays. Let go,
+    the fitted slope's smaller stiffness sized the next step in, 0.5 mm at 0.1 mm a tick into a 1.4e6 N/m wall
+    read three ticks late, and the force peaked at 603 N, beyond the 400 N force ceiling the loop faults on
+    (limits.max_force)."""
+    hold = ContactHold((0, 0, 1), THRESHOLD, 1.4e5, wait=4, tolerance=0.1 * THRESHOLD, samples=40,
+                       max_step=0.5 * 0.25 * PERIOD, max_ticks=148, min_force=5.0)
+    hold.overshoot_stiffness = hold.stiffness = 2.4e5
+    hold.learned = 1.4e5
+    hold._aim = (0.0, THRESHOLD, 0.0)  # from no force, a step in aimed at the target ...
+    hold._travel = 1e-4
+    hold._overshot(0.3)  # ... still reads no contact
+    assert hold.overshoot_stiffness == 2.4e5 and hold.stiffness == 2.4e5
+    hold._aim = (40.0, THRESHOLD, hold._travel)  # in contact, a step that fell short by more than half its way
+    hold._travel += 1e-4
+    hold._overshot(50.0)
+    assert hold.overshoot_stiffness is None and hold.stiffness == 1.4e5  # the fitted slope again
+
+
 def test_a_hold_that_finds_no_contact_ends_on_its_budget_not_pressing_on() -> None:
     wall = Wall(3e6, 0.01, delay=1)  # the wall 10 mm away: nothing to hold
     hold = ContactHold((0, 0, 1), THRESHOLD, 3e6, wait=2, tolerance=7.0, samples=10, max_step=0.0001,
