@@ -250,37 +250,35 @@ def finite(value: Any) -> Any:
     return value
 
 
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` to ``path`` whole or not at all: through ``<name>.tmp``, renamed over ``path`` once
-    written; whatever stops the write (a full disk, a removed folder, a signal) removes the temporary file.
-    An `OSError` becomes a `RecordError`."""
-    text = json.dumps(finite(data), indent=2, default=_jsonable, allow_nan=False) + "\n"
-    tmp = path.with_suffix(".json.tmp")
-    try:
-        tmp.write_text(text)
-        tmp.replace(path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise _record_error(path.name, path, exc) from exc
-        raise
-
-
-def write_whole(path: Path, write: Callable[[Path], object], what: str) -> Path:
-    """``write(tmp)`` a temporary file beside ``path`` (``.<name>.tmp``), renamed over it once written: whole or
-    not at all; whatever stops the write (a full disk, a folder in the way, a signal) removes the temporary
-    file, and an `OSError` becomes an `OutputError` naming ``path`` and ``what`` it is."""
-    tmp = path.with_name(f".{path.name}.tmp")
+def _replace_whole(path: Path, tmp: Path, write: Callable[[Path], object]) -> None:
+    """``write(tmp)``, then rename ``tmp`` over ``path``: whole or not at all; whatever stops the write (a full
+    disk, a removed folder, a signal) removes the temporary file and is raised as it was."""
     try:
         write(tmp)
         tmp.replace(path)
-    except BaseException as exc:
+    except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise OutputError(f"{path}: cannot write {what} ({exc.strerror or exc})") from exc
         raise
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` to ``path`` whole or not at all (`_replace_whole`, through ``<name>.tmp``); an `OSError`
+    becomes a `RecordError`."""
+    text = json.dumps(finite(data), indent=2, default=_jsonable, allow_nan=False) + "\n"
+    try:
+        _replace_whole(path, path.with_suffix(".json.tmp"), lambda tmp: tmp.write_text(text))
+    except OSError as exc:
+        raise _record_error(path.name, path, exc) from exc
+
+
+def write_whole(path: Path, write: Callable[[Path], object], what: str) -> Path:
+    """``write(tmp)`` a temporary file beside ``path`` (``.<name>.tmp``), renamed over it once written
+    (`_replace_whole`); an `OSError` becomes an `OutputError` naming ``path`` and ``what`` it is."""
+    try:
+        _replace_whole(path, path.with_name(f".{path.name}.tmp"), write)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write {what} ({exc.strerror or exc})") from exc
     return path
 
 

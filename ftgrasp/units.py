@@ -198,11 +198,11 @@ def _multiplied_in(text: str, kind: str) -> str | None:
     unit_text = text.strip()[numeric.end():] if numeric is not None else text
     angle_kind = "rad" in KINDS[kind][0]
     dimensioned = False
-    angles = [m.group(0) for m in _NAMES.finditer(unit_text) if m.group(0) in ANGLE_UNITS]
+    names = _NAMES.findall(unit_text)
+    angles = [name for name in names if name in ANGLE_UNITS]
     if angle_kind and len(angles) > 1:  # "5 rad/deg" is 286 rad, "0.5 deg/deg" 0.5 rad: one angle unit at most
         return f"has {len(angles)} angle units ({', '.join(angles)}); an angle is one"
-    for m in _NAMES.finditer(unit_text):
-        name = m.group(0)
+    for name in names:
         try:
             unit = ureg.parse_units(name)
         except Exception:  # a name pint reads only in context (m², a prefix it joins): the whole parse judges it

@@ -24,9 +24,8 @@ gives 0.4 kN: the ~500 % the thesis measured (6.5.2). Only v, F_d and T_d can be
   regulates the force along the approach to ``target``: first secant steps (move by the force error over the
   stiffness, wait until the sensor shows the result, learn the stiffness from what it showed; two steps in a row
   that went past their aims show the stiffness is at least their secants, and the gain is kept below that), then,
-  once within
-  ``tolerance``, a slow integral regulation while it collects ``samples`` for contact identification. Its fixed
-  point is the target force whatever the servo does, so nothing winds up.
+  once within ``tolerance``, a slow integral regulation while it collects ``samples`` for contact identification.
+  Its fixed point is the target force whatever the servo does, so nothing winds up.
 
 Sign convention as in `ftgrasp.control.translational`: the wrench is the force on the tool; pressing along +u
 makes the force along u negative, so the pressing force is F_n = −(f − f_init)·u.

@@ -556,8 +556,10 @@ def _jammed(session: Session) -> bool:
     return g is not None and g.opening is not None and g.opening > session.profile.strategy.opening_window[1]
 
 
-#: A close that moved the tool less than this (m) sideways says nothing about where the lug is.
+#: A close that moved the tool less than this (m) sideways, or turned it less than `TURNED_MIN` (rad) about Z, says
+#: nothing about where the lug is; a retry that would move the approach point less is not worth one.
 COMPLIED_MIN = 0.5e-3
+TURNED_MIN = math.radians(0.5)
 
 
 def _held_off(session: Session, start_R: np.ndarray, now: np.ndarray, starts: list[np.ndarray]) -> np.ndarray | None:
@@ -675,8 +677,8 @@ def _diagnose(session: Session, steps: list[StepResult], contact: np.ndarray | N
 
 def _moves(change: np.ndarray) -> bool:
     """Whether a change of the approach point (x, y m, the turn about Z rad) is one a retry is worth: at least
-    `COMPLIED_MIN` sideways or half a degree about Z."""
-    return float(np.hypot(change[0], change[1])) >= COMPLIED_MIN or abs(float(change[2])) >= math.radians(0.5)
+    `COMPLIED_MIN` sideways or `TURNED_MIN` about Z."""
+    return float(np.hypot(change[0], change[1])) >= COMPLIED_MIN or abs(float(change[2])) >= TURNED_MIN
 
 
 def within_tolerance(offset: np.ndarray, move: np.ndarray,
@@ -699,7 +701,7 @@ def recover(session: Session, steps: list[StepResult], contact: np.ndarray | Non
     ``strategy.retry_clearance`` along the tool's −Z, and go to the approach point moved by what was learnt (the
     start pose's orientation, turned about Z by the learnt turn). A move past Table 3.1's X, Y or Z-turn tolerance
     from where the lug should be stops at it (`within_tolerance`), the step saying so; refused, with the step
-    saying why, when the bound leaves less than a retry is worth (`_moves`: 0.5 mm or 0.5°) or the move leaves
+    saying why, when the bound leaves less than a retry is worth (`_moves`) or the move leaves
     the workspace. Returns the steps and the new offset (None: no retry)."""
     p = session.profile
     s, period = p.strategy, p.loop.period
@@ -720,7 +722,8 @@ def recover(session: Session, steps: list[StepResult], contact: np.ndarray | Non
         along = ", ".join(beyond)
         if not _moves(moved):
             return [finished(session, "retry", False, f"refused: {why}, but the design's tolerance along {along} "
-                             f"(Table 3.1) leaves less than {COMPLIED_MIN * 1e3:.1f} mm or 0.5 deg to move that way",
+                             f"(Table 3.1) leaves less than {COMPLIED_MIN * 1e3:.1f} mm or "
+                             f"{math.degrees(TURNED_MIN):.1f} deg to move that way",
                              evidence)], None
         why += f", held at the design's tolerance along {along} (Table 3.1)"
     ws = p.limits.workspace
