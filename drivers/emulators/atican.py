@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.can_link import open_bus, standard_frame
-from drivers.emulators.base import ThreadedEmulator, point_profile, serve_until_stopped
+from drivers.emulators.base import Parser, ThreadedEmulator, finite, non_negative, point_profile, serve_until_stopped
 from drivers.emulators.sources import ConstantWrench, ReplayWrench, SpringContact, WrenchSource
 from ftgrasp.errors import ConfigError
 
@@ -308,16 +308,15 @@ def run_cli(interface: str = "udp_multicast", channel: str = DEFAULT_UDP_GROUP, 
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
     """``ftgrasp emulate atican [--interface udp_multicast] [--channel GROUP] [--base-id 10] [--source spring]``"""
-    import argparse
 
-    ap = argparse.ArgumentParser(prog="ftgrasp emulate atican", description="an ATI Net CAN OEM node on a CAN bus")
+    ap = Parser(prog="ftgrasp emulate atican", description="an ATI Net CAN OEM node on a CAN bus")
     ap.add_argument("--interface", default="udp_multicast", help="python-can interface (udp_multicast, virtual, ...)")
     ap.add_argument("--channel", default=DEFAULT_UDP_GROUP, help="python-can channel (a multicast group for UDP)")
     ap.add_argument("--base-id", type=lambda s: int(s, 0), default=0x0A, help="the node's base id, 0-0x7F")
     ap.add_argument("--source", choices=["constant", "replay", "spring"], default="spring")
-    ap.add_argument("--wrench", type=float, nargs=6, metavar=("FX", "FY", "FZ", "TX", "TY", "TZ"))
+    ap.add_argument("--wrench", type=finite, nargs=6, metavar=("FX", "FY", "FZ", "TX", "TY", "TZ"))
     ap.add_argument("--replay", metavar="CSV", help="t, fx, fy, fz, tx, ty, tz per line")
-    ap.add_argument("--for", dest="duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--for", dest="duration", type=non_negative, help="stop after this many seconds")
     a = ap.parse_args(argv)
     stop = threading.Event()
     timer = threading.Timer(a.duration, stop.set) if a.duration is not None else None

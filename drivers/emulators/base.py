@@ -8,14 +8,16 @@ will not) and `ThreadedEmulator._close` (what to release after the thread has st
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import math
 import os
 import threading
 import time
 import tty
 from collections.abc import Callable
 from types import TracebackType
-from typing import ClassVar, Self
+from typing import ClassVar, NoReturn, Self
 
 from ftgrasp.errors import DriverError
 
@@ -113,6 +115,41 @@ class PtyEmulator(ThreadedEmulator):
                 with contextlib.suppress(OSError):
                     os.close(fd)
         self._master = self._slave = -1
+
+
+class Parser(argparse.ArgumentParser):
+    """An emulator's command line: a bad option is one line (what was wrong, and where the help is) and exit 2,
+    not argparse's usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
+
+
+def finite(text: str) -> float:
+    """An argparse ``type``: a finite number (``nan`` and ``inf`` are refused with what was given)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def positive(text: str) -> float:
+    """An argparse ``type``: a finite number above 0 (a rate, a stiffness, a limit, a duration)."""
+    value = finite(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not above 0")
+    return value
+
+
+def non_negative(text: str) -> float:
+    """An argparse ``type``: a finite number of at least 0."""
+    value = finite(text)
+    if value < 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is below 0")
+    return value
 
 
 def profile_line(role: str, driver: str, options: str) -> str:

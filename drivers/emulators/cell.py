@@ -26,7 +26,7 @@ import numpy as np
 
 from drivers.arm import puma560
 from drivers.emulators.atican import AtiCanEmulator
-from drivers.emulators.base import EmulatorContext
+from drivers.emulators.base import EmulatorContext, Parser, non_negative, positive
 from drivers.emulators.cia401 import Cia401ValveEmulator, PneumaticCylinder
 from drivers.emulators.cia402 import DEFAULT_UDP_GROUP, START_JOINTS, Cia402ArmEmulator
 from drivers.emulators.sources import SpringContact
@@ -81,18 +81,18 @@ SOLVER_ITERATIONS = 10
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="ftgrasp emulate cell", description=__doc__.splitlines()[0])
+    ap = Parser(prog="ftgrasp emulate cell", description=__doc__.splitlines()[0])
     ap.add_argument("--interface", default="udp_multicast", help="python-can interface")
     ap.add_argument("--channel", default=DEFAULT_UDP_GROUP, help="python-can channel")
     ap.add_argument("--physics", choices=["spring", "twin"], default="spring",
                     help="spring: a spring plane under the tool (default); twin: the PyBullet twin of the cell")
-    ap.add_argument("--surface-below", type=float, default=0.02, help="spring: plane below the tool at start, m")
+    ap.add_argument("--surface-below", type=positive, default=0.02, help="spring: plane below the tool at start, m")
     ap.add_argument("--scene", choices=["lug", "pin", "block"], default="lug", help="twin: the scene")
     for axis in _AXES:
         ap.add_argument(f"--{axis}", metavar="QTY", help=f"twin: the fixture's pose error {axis}, with a unit "
                                                          f"(e.g. {'3mm' if axis[0] == 'd' else '2deg'})")
     ap.add_argument("--seed", type=int, help="twin: draw the pose error (± error-fraction × Table 3.1 per axis)")
-    ap.add_argument("--error-fraction", type=float, help="twin: with --seed, the fraction of Table 3.1 (0.5)")
+    ap.add_argument("--error-fraction", type=non_negative, help="twin: with --seed, the fraction of Table 3.1 (0.5)")
     ap.add_argument("--approach-height", metavar="QTY", help="twin lug: lug top below the tool at start (50 mm); "
                     "the profile's strategy.approach_height must be the same")
     ap.add_argument("--stroke-time", metavar="QTY", default="2 s",
@@ -110,7 +110,7 @@ def _parser() -> argparse.ArgumentParser:
                                                     "to FILE.N (N = 1, 2, ...) at each SIGUSR1 (the truth then)")
     ap.add_argument("--realtime", action="store_true",
                     help="run the emulators under SCHED_FIFO (priority 10, below the control loop's) when permitted")
-    ap.add_argument("--for", dest="duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--for", dest="duration", type=non_negative, help="stop after this many seconds")
     return ap
 
 
@@ -159,8 +159,13 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
         sys.setswitchinterval(0.0005)
         try:
             cell: Any = twin_cell_from_args(a)
-        except ValueError as exc:
-            echo(f"error: {exc}")
+        except ValueError as exc:  # an option pydantic or the twin refused: one line, as every command's
+            from pydantic import ValidationError
+
+            from ftgrasp.profile import format_validation_error
+
+            text = format_validation_error("emulate cell", exc) if isinstance(exc, ValidationError) else str(exc)
+            echo(f"error: {' '.join(text.split())[:400]}")
             return 2
         what = describe(cell)
     else:

@@ -20,7 +20,6 @@ outputs whose bit is set in 0x6206 take their value from 0x6207, and the valve f
 
 from __future__ import annotations
 
-import argparse
 import math
 import threading
 import time
@@ -32,7 +31,7 @@ import can
 import canopen
 
 from drivers.can_link import connect_network, open_bus
-from drivers.emulators.base import point_profile, serve_until_stopped
+from drivers.emulators.base import Parser, point_profile, positive, serve_until_stopped
 from drivers.emulators.cylinder import AnalogScaling as AnalogScaling
 from drivers.emulators.cylinder import CylinderRig as CylinderRig
 from drivers.emulators.cylinder import PneumaticCylinder as PneumaticCylinder
@@ -396,13 +395,13 @@ def run_cli(interface: str = "udp_multicast", channel: str = DEFAULT_UDP_GROUP, 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m drivers.emulators.cia401 [--channel GROUP] [--node-id 1] [--valve double] [--part-mm 40]``"""
-    ap = argparse.ArgumentParser(prog="python -m drivers.emulators.cia401", description=__doc__.splitlines()[0])
+    ap = Parser(prog="python -m drivers.emulators.cia401", description=__doc__.splitlines()[0])
     ap.add_argument("--interface", default="udp_multicast")
     ap.add_argument("--channel", default=DEFAULT_UDP_GROUP)
     ap.add_argument("--node-id", type=int, default=1)
     ap.add_argument("--valve", choices=["single", "double"], default="single")
     ap.add_argument("--rest", choices=["closed", "open"], default="closed")
-    ap.add_argument("--part-mm", type=float, help="put a part this wide between the fingers")
+    ap.add_argument("--part-mm", type=positive, help="put a part this wide between the fingers")
     a = ap.parse_args(argv)
     run_cli(a.interface, a.channel, a.node_id, a.valve, a.rest, a.part_mm)
     return 0

@@ -53,7 +53,7 @@ from numpy.typing import NDArray
 from drivers.arm import puma560
 from drivers.arm.cia402_protocol import CW_FAULT_RESET, MODE_CSP, SW_FOLLOWING_ERROR, DriveState, JointScaling
 from drivers.can_link import connect_network, open_bus
-from drivers.emulators.base import ThreadedEmulator, point_profile, serve_until_stopped
+from drivers.emulators.base import Parser, ThreadedEmulator, non_negative, point_profile, serve_until_stopped
 from drivers.emulators.cia402_od import MAPPABLE, PDO_INVALID, build_drive_od
 
 Array = NDArray[np.float64]
@@ -559,13 +559,12 @@ def run_cli(interface: str = "udp_multicast", channel: str = DEFAULT_UDP_GROUP,
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
     """``ftgrasp emulate arm [--interface udp_multicast] [--channel GROUP] [--for S]``"""
-    import argparse
 
-    ap = argparse.ArgumentParser(prog="ftgrasp emulate arm", description="six CiA 402 drives of a PUMA 560")
+    ap = Parser(prog="ftgrasp emulate arm", description="six CiA 402 drives of a PUMA 560")
     ap.add_argument("--interface", default="udp_multicast", help="python-can interface")
     ap.add_argument("--channel", default=DEFAULT_UDP_GROUP, help="python-can channel")
     ap.add_argument("--nodes", type=int, nargs=6, default=(1, 2, 3, 4, 5, 6), help="the six node ids")
-    ap.add_argument("--for", dest="duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--for", dest="duration", type=non_negative, help="stop after this many seconds")
     a = ap.parse_args(argv)
     stop = threading.Event()
     if a.duration is not None:

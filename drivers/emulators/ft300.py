@@ -17,7 +17,6 @@ frame). Requests with a valid CRC are kept in `requests`, so a test can check th
 
 from __future__ import annotations
 
-import argparse
 import os
 import random
 import select
@@ -28,7 +27,15 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from drivers.emulators.base import PtyEmulator, profile_line, serve_until_stopped
+from drivers.emulators.base import (
+    Parser,
+    PtyEmulator,
+    finite,
+    non_negative,
+    positive,
+    profile_line,
+    serve_until_stopped,
+)
 from drivers.emulators.sources import ConstantWrench, ReplayWrench, SpringContact, WrenchSource
 from drivers.ft.robotiq_ft300 import OUTPUT_STREAM, REG_OUTPUT, SCALE, encode_frame
 from drivers.serial_link import crc16_modbus, with_crc
@@ -339,13 +346,13 @@ def run_cli(rate_hz: float = 100.0, source_kind: str = "constant", wrench: Seque
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m drivers.emulators.ft300 [--rate 62] [--source spring] ...``"""
-    ap = argparse.ArgumentParser(prog="python -m drivers.emulators.ft300", description=__doc__.splitlines()[0])
-    ap.add_argument("--rate", type=float, default=100.0, help="stream rate, Hz")
+    ap = Parser(prog="python -m drivers.emulators.ft300", description=__doc__.splitlines()[0])
+    ap.add_argument("--rate", type=positive, default=100.0, help="stream rate, Hz")
     ap.add_argument("--source", choices=["constant", "replay", "spring"], default="constant")
-    ap.add_argument("--wrench", type=float, nargs=6, metavar=("FX", "FY", "FZ", "TX", "TY", "TZ"))
+    ap.add_argument("--wrench", type=finite, nargs=6, metavar=("FX", "FY", "FZ", "TX", "TY", "TZ"))
     ap.add_argument("--replay", metavar="CSV", help="t, fx, fy, fz, tx, ty, tz per line")
     ap.add_argument("--slave-id", type=int, default=9)
-    ap.add_argument("--for", dest="duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--for", dest="duration", type=non_negative, help="stop after this many seconds")
     a = ap.parse_args(argv)
     return run_cli(a.rate, a.source, a.wrench, a.replay, a.slave_id, a.duration)
 

@@ -18,7 +18,6 @@ answering), a different slave id (`set_slave_id`), `lose_power` (coils off, sile
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
 import select
@@ -26,7 +25,7 @@ import struct
 import time
 from collections.abc import Callable, Sequence
 
-from drivers.emulators.base import PtyEmulator, profile_line, serve_until_stopped
+from drivers.emulators.base import Parser, PtyEmulator, non_negative, positive, profile_line, serve_until_stopped
 from drivers.emulators.cylinder import AnalogScaling, CylinderRig, PneumaticCylinder, Position, ValveKind, Wiring
 from drivers.serial_link import crc16_modbus as crc16_modbus
 from drivers.serial_link import with_crc as with_crc
@@ -258,12 +257,12 @@ def run_cli(slave_id: int = 1, valve: ValveKind = "single", rest: Position = "cl
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m drivers.emulators.modbus_io [--slave-id 1] [--valve double] [--part-mm 40]``"""
-    ap = argparse.ArgumentParser(prog="python -m drivers.emulators.modbus_io", description=__doc__.splitlines()[0])
+    ap = Parser(prog="python -m drivers.emulators.modbus_io", description=__doc__.splitlines()[0])
     ap.add_argument("--slave-id", type=int, default=1)
     ap.add_argument("--valve", choices=["single", "double"], default="single")
     ap.add_argument("--rest", choices=["closed", "open"], default="closed")
-    ap.add_argument("--part-mm", type=float, help="put a part this wide between the fingers")
-    ap.add_argument("--for", dest="duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--part-mm", type=positive, help="put a part this wide between the fingers")
+    ap.add_argument("--for", dest="duration", type=non_negative, help="stop after this many seconds")
     a = ap.parse_args(argv)
     return run_cli(a.slave_id, a.valve, a.rest, a.part_mm, a.duration)
 

@@ -102,7 +102,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.emulators import ur5e
-from drivers.emulators.base import ThreadedEmulator, profile_line, serve_until_stopped
+from drivers.emulators.base import (
+    Parser,
+    ThreadedEmulator,
+    finite,
+    non_negative,
+    positive,
+    profile_line,
+    serve_until_stopped,
+)
 from drivers.emulators.cylinder import PneumaticCylinder, Position, ValveKind, Wiring
 from drivers.emulators.sources import WrenchSource
 
@@ -1172,20 +1180,20 @@ def profile_lines(host: str, rtde_port: int, script_port: int, valve: ValveKind 
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="ftgrasp emulate ur",
-                                 description="a UR5e controller: RTDE and URScript on localhost, a spring plane "
-                                             "under the tool, a pneumatic gripper on the tool connector")
+    ap = Parser(prog="ftgrasp emulate ur",
+                description="a UR5e controller: RTDE and URScript on localhost, a spring plane under the tool, a "
+                            "pneumatic gripper on the tool connector")
     ap.add_argument("--host", default="127.0.0.1", help="address to listen on")
     ap.add_argument("--rtde-port", type=int, default=30004, help="RTDE port (0: any free one)")
     ap.add_argument("--script-port", type=int, default=30002, help="secondary client (URScript) port")
-    ap.add_argument("--surface-below", type=float, default=20.0, metavar="MM",
+    ap.add_argument("--surface-below", type=positive, default=20.0, metavar="MM",
                     help="the plane under the tool plate at the start pose, mm")
-    ap.add_argument("--tilt-x", type=float, default=0.0, metavar="DEG", help="the plane's tilt about base x")
-    ap.add_argument("--tilt-y", type=float, default=0.0, metavar="DEG", help="the plane's tilt about base y")
-    ap.add_argument("--stiffness", type=float, default=2e4, help="spring per probe point, N/m")
-    ap.add_argument("--force-limit", type=float, default=150.0, help="protective stop above this force, N")
+    ap.add_argument("--tilt-x", type=finite, default=0.0, metavar="DEG", help="the plane's tilt about base x")
+    ap.add_argument("--tilt-y", type=finite, default=0.0, metavar="DEG", help="the plane's tilt about base y")
+    ap.add_argument("--stiffness", type=positive, default=2e4, help="spring per probe point, N/m")
+    ap.add_argument("--force-limit", type=positive, default=150.0, help="protective stop above this force, N")
     ap.add_argument("--valve", choices=["single", "double"], default="single", help="gripper valve")
-    ap.add_argument("--for", dest="duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--for", dest="duration", type=non_negative, help="stop after this many seconds")
     ap.add_argument("--seed", type=int, help="noise seed")
     return ap
 
