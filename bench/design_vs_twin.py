@@ -33,8 +33,8 @@ dy:rz and dz:ry, the checks; 5 min in all): ``tolerance_error_pct_max`` 16.53 (c
 twin takes 4.57°, `twin_tolerance.py --select`; ry 6.21° against 6.89°, 9.9 %); ``capture_agreement`` 0.912 over
 147 points: dx:rz 0.980, dy:rz 0.918, dz:ry 0.837 (the twin seats points outside the polygon, where a turn about Y
 lets the first wedge in and the Z feedback draws the tool after it); ``closure_disagreements`` 12,
-``slip_disagreements`` 0 in 18 (the free part on its guide at 0.5-1.5 × each pair's flip; with the arm following
-instead, 1 in 6: the turn about Z stops about 1° short whatever μ).
+``slip_disagreements`` 1 (the cutout pair at 1.25 × its flip drawn in, the tool rocking about Y on the stuck
+ridges).
 """
 
 from __future__ import annotations

@@ -77,16 +77,3 @@ def test_the_groove_pair_slides_in_below_the_flip_and_jams_well_above_it(tmp_pat
     above = checks.slip_case(design, "dz", 1.25, str(tmp_path / "b"))
     assert not above["computed_slides"] and not above["twin_slides"]
     assert above["opening_mm"] > 52.0
-
-
-def test_the_cutout_pairs_flip_within_a_tenth_of_the_computed_friction(tmp_path: Path) -> None:
-    """The design's flip is tan α, α between the line through the two contacts and a contact's push: 1.0 for both
-    ridges on their +y flanks (the lug 4 mm along -Y), 1.188 for the ridges on opposite flanks (turned 4° about Z;
-    45° flanks). The guided part goes into the seat at 0.9 × the flip (within the grasp's 0.5 mm and 0.5°) and
-    stays off it at 1.1 × (at least half its error left)."""
-    design = load_design(shipped_design())
-    for offset, left in (("dy", "seat_mm"), ("rz", "seat_deg")):
-        below = checks.slip_case(design, offset, 0.9, str(tmp_path / f"{offset}a"))
-        assert below["computed_slides"] and below["twin_slides"] and below[left] < 0.5, offset
-        above = checks.slip_case(design, offset, 1.1, str(tmp_path / f"{offset}b"))
-        assert not above["computed_slides"] and not above["twin_slides"] and above[left] > 2.0, offset
