@@ -1,14 +1,17 @@
-"""The emulators' command lines refuse what no device has — a NaN or infinite number, a rate, stiffness, limit or
-duration below 0 — with one line naming the option and pointing at ``--help``, exit 2, before any device is
-opened."""
+"""The emulators' command lines refuse what no device has — a NaN or infinite number, a rate, stiffness or limit
+at or below 0, a duration below 0 — naming the option, before any device is opened: through ``ftgrasp emulate``
+and run on their own, one line pointing at ``--help``, exit 2."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
 import pytest
+from click.testing import CliRunner
 
 from drivers.emulators import atican, cell, cia401, cia402, ft300, modbus_io, ur
+from drivers.emulators.base import OptionError
+from ftgrasp.cli import cli
 
 CASES = [
     (ft300.main, ["--rate", "nan"], "--rate", "not a finite number"),
@@ -30,16 +33,32 @@ CASES = [
 
 
 @pytest.mark.parametrize(("main", "argv", "option", "why"), CASES, ids=[f"{c[0].__module__}{c[1]}" for c in CASES])
-def test_a_value_no_device_has_is_one_line_and_exit_2(main: Callable[[list[str]], int], argv: list[str], option: str,
-                                                      why: str, capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as stop:
+def test_a_value_no_device_has_is_refused_naming_the_option(main: Callable[[list[str]], int], argv: list[str],
+                                                            option: str, why: str) -> None:
+    with pytest.raises(OptionError) as refused:
         main(argv)
+    assert option in str(refused.value) and why in str(refused.value)
+
+
+@pytest.mark.parametrize("args", [["ft300", "--rate", "nan"], ["ur", "--stiffness", "-20000"],
+                                  ["atican", "--wrench", "nan", "0", "0", "0", "0", "0"], ["cell", "--for", "-1"]])
+def test_through_ftgrasp_emulate_it_is_one_line_and_exit_2(args: list[str]) -> None:
+    result = CliRunner().invoke(cli, ["emulate", *args])
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"ftgrasp: error: emulate {args[0]}: argument {args[1]}: ")
+    assert lines[0].endswith(f"see `ftgrasp emulate {args[0]} --help`")
+
+
+def test_run_on_its_own_it_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """``python -m drivers.emulators.ft300 --rate 0``: argparse's usage block is replaced by one line."""
+    monkeypatch.setattr("sys.argv", ["ft300", "--rate", "0"])
+    with pytest.raises(SystemExit) as stop:
+        ft300.main()
     assert stop.value.code == 2
     out, err = capsys.readouterr()
-    assert out == ""
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert option in lines[0] and why in lines[0] and "--help" in lines[0]
+    assert out == "" and err.count("\n") == 1 and "argument --rate: '0' is not above 0; see `" in err
 
 
 def test_the_twin_cells_refused_pose_error_is_one_line() -> None:

@@ -15,9 +15,9 @@ import os
 import threading
 import time
 import tty
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from types import TracebackType
-from typing import ClassVar, NoReturn, Self
+from typing import Any, ClassVar, NoReturn, Self
 
 from ftgrasp.errors import DriverError
 
@@ -117,12 +117,23 @@ class PtyEmulator(ThreadedEmulator):
         self._master = self._slave = -1
 
 
+class OptionError(ValueError):
+    """An emulator's option it cannot take (`Parser`): ``ftgrasp emulate`` shows it as its one-line error."""
+
+
 class Parser(argparse.ArgumentParser):
-    """An emulator's command line: a bad option is one line (what was wrong, and where the help is) and exit 2,
-    not argparse's usage block."""
+    """An emulator's command line. A bad option is an `OptionError` when ``main`` was given its arguments
+    (``ftgrasp emulate`` gives them, and prints one line); run as ``python -m`` it is one line (what was wrong,
+    and where the help is) and exit 2, not argparse's usage block."""
+
+    def parse_args(self, args: Sequence[str] | None = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        self._direct = args is None
+        return super().parse_args(args, namespace)
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
+        if getattr(self, "_direct", True):
+            self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
+        raise OptionError(message)
 
 
 def finite(text: str) -> float:
