@@ -24,25 +24,47 @@ closing force, and the load as a fraction of the resisted value scaled to that s
 (``closure_cases``, the design's closing force) and of it scaled to the squeeze the twin measured in the settle
 (``closure_cases_at_twin_squeeze``), which tests the contact model apart from the clamp force.
 
-**Slip.** For the groove pair (A, dz) and the cutout pairs (B, dy and rz) the lug (static, as in every grasp) is
-put off its nominal pose so that both wedges land on their upper flanks (dz = `SLIP_OFFSETS`), both ridges on
-their +y flanks (dy) or on opposite flanks (rz), the friction of the lug's faces set to μ (the fingers' is 1:
-Bullet multiplies them, so μ is the pair's), at `SLIP_FACTORS` × the computed flip (0.8: the design says it
-slides into the seat; 1.25: it jams). The arm takes the open fingers to the pre-grasp pose (where they would be
-seated on a lug at its nominal pose) and the grasp's inward step closes them with its direct force feedback on
-all six axes (thesis 5.4; ``motions.grasp``), the arm giving way to the wrench it feels, which is what lets the
-tool follow the flanks along Z (or Y, or about Z). The grasp's Z tracking (``motions.grasp.follow``, 1 in the
-profile) is off for ``slip_cases``: it moves the arm along Z by the fingers' travel whenever the Z force passes
-``engage_force``, a kinematic feed-forward that drags the wedges down flanks friction would hold them on; the
-cases are run again with it on (``slip_cases_z_tracking``), as a grasp runs. The part is *drawn into the seat*
-when the fingers end with the opening in ``strategy.opening_window``
-(47-50 mm around the seated 48.5 mm; a wedge held on a flank 3 mm off the groove's centre line leaves about
-6 mm more). The sensor is the ideal model in both experiments (the true wrench, no noise).
+**Slip.** The two-finger condition is the mechanics of a part squeezed between two fingers: whether the squeeze
+slides it along the flanks into the seat, or friction holds it where it first touched. For the groove pair (A, dz)
+and the cutout pairs (B, dy and rz) the lug is a free body (weight cancelled, as for closure) put off its nominal
+pose so that both wedges land on their upper flanks (dz = `SLIP_OFFSETS`), both ridges on their +y flanks (dy) or
+on opposite flanks (rz). It sits on an ideal guide that leaves it the one degree of freedom the pair would move it
+in (``scene.guide``: a frictionless slide along L's Z or Y, or a pivot about L's Z, a joint of its multibody): the
+planar problem the condition is stated for, without the free block's tipping about the other axes, which a lug
+on its satellite does not have. Its contacts are anchored (``scene.friction_anchors``): Bullet solves friction on
+velocities, and a contact held below its friction limit creeps (measured: the guided part crept into the seat
+over 3-13 s at 1.05-1.5 × the friction that holds it, against about 1 s for a slide). The friction of the lug's
+faces is set to μ (the fingers' is 1: Bullet multiplies them, so μ is the pair's) at `SLIP_FACTORS` × the
+computed flip: below 1 the design says the part slides into the seat, above it jams. The arm holds the open
+fingers at the pre-grasp pose (where they would be seated on a lug at its nominal pose) and the gripper closes
+(`wait_gripper`, for up to `CLOSE_S` s). The part is *drawn into the seat* when the fingers end at rest with the
+opening in ``strategy.opening_window`` (47-50 mm around the seated 48.5 mm; a wedge held on a flank 3 mm off the
+groove's centre line leaves about 6 mm more); each case also reports the part's remaining error from its seat
+(``seat_mm``, ``seat_deg``). A case whose μ is above the twin's friction limit (`MU_LIMIT`), or whose fingers
+were still moving at the end, has no verdict (``agree`` None; counted in ``slip_undecided``). The same is run at
+`NEAR_FLIP` × the flip (``slip_cases_near_flip``, counted apart): how closely the twin resolves the flip.
+
+The same pairs are also run the way a grasp meets them (``slip_cases_arm``): the lug static, the grasp's inward
+step closing the fingers with its direct force feedback on all six axes (thesis 5.4; ``motions.grasp``), the arm
+giving way to the wrench it feels, so the *tool* follows the flanks (``mode="arm"``). The grasp's Z tracking
+(``motions.grasp.follow``, 1 in the profile) is off for those: it moves the arm along Z by the fingers' travel
+whenever the Z force passes ``engage_force``, a kinematic feed-forward that drags the wedges down flanks friction
+would hold them on; they are run again with it on (``slip_cases_z_tracking``), as a grasp runs. That reading tests
+the controller as much as the contact: the arm's turn about Z stops about 1° short whatever μ (measured on the
+shipped design: 1.04° left at 0.8 × the flip, 1.19° at 1.25 ×), so the turned pair's opening ends 0.5-1.5 mm
+above the window on either side of the flip. Its disagreements are counted apart (``slip_disagreements_arm``).
+The sensor is the ideal model in both experiments (the true wrench, no noise).
 
     python bench/design_twin_checks.py [--design designs/twin-lug.yaml] [--only closure|slip] [--axes Fx,Tz]
 
 Prints a table (stderr) and one JSON object (stdout): ``closure_cases``, ``slip_cases``, ``closure_disagreements``,
 ``slip_disagreements``, and the second readings and runs above with their disagreement counts.
+
+Measured on the shipped design (70 s): slip, the guided part drawn in at 0.5 and 0.8 × each pair's flip (within
+0.2 mm or 0.08° of the seat) and held at 1.25 and 1.5 × (3.0 mm, 4.2 mm or 4.2° off, three quarters of the
+error at least), 0 disagreements in 12; near the flip 1 in 6 (the twin resolves it to about ± 5 %, and which side
+a case at 0.95 or 1.05 × lands on varies with the build); the arm's reading 1 in 6. The same 0 in 12 with the
+lug put off the other way or further (dz -2 and +4.5 mm, dy +6 and -2 mm, rz -6.5° and 2°).
 """
 
 from __future__ import annotations
@@ -59,6 +81,7 @@ import numpy as np
 
 from drivers.twin import puma_urdf
 from drivers.twin.lug import finger_geometry, options_from_design
+from drivers.twin.options import SceneOptions
 from ftgrasp import spatial
 from ftgrasp.control.move import PositionMove
 from ftgrasp.design import WRENCH_AXES, Design, Geometry, contacts, load_design, resisted, shipped_design, slip
@@ -79,8 +102,16 @@ REST_MM_S = 1.0
 SETTLE, RAMP, HOLD = 0.5, 0.3, 0.7
 #: The lug's mass when free (kg): a steel block of its 114 x 90 x 50 mm outline (5.13e-4 m3 x 7850 kg/m3).
 PART_MASS = 4.0
-#: Friction as multiples of the computed flip: below it the design says the pair slides, above it jams.
-SLIP_FACTORS = (0.8, 1.25)
+#: Friction as multiples of the computed flip: below it the design says the pair slides, above it jams. The guided
+#: part is run at `SLIP_FACTORS` and, apart, at `NEAR_FLIP`; the arm's reading (`slip_case` ``mode="arm"``) at
+#: `ARM_FACTORS`.
+SLIP_FACTORS = (0.5, 0.8, 1.25, 1.5)
+NEAR_FLIP = (0.95, 1.05)
+ARM_FACTORS = (0.8, 1.25)
+#: The largest friction coefficient the twin's scene takes (``drivers.ft.options.scene.friction``).
+MU_LIMIT = next(float(m.le) for m in SceneOptions.model_fields["friction"].metadata if hasattr(m, "le"))
+#: How long the guided part's close may take (s): a part still moving when the gripper's wait ends has no verdict.
+CLOSE_S = 30.0
 #: The pose error that puts each pair in contact (SI): both wedges on the upper flanks (the lug 3 mm lower than
 #: believed, about half the groove's 6.35 mm half-mouth), both ridges on the +y flanks (the lug 4 mm along -Y,
 #: under half the cutout's 9 mm), the ridges on opposite flanks (4 deg about Z, under half of its 9 deg).
@@ -240,25 +271,37 @@ def closure_cases(design: Design, axes: Sequence[str] = WRENCH_AXES,
     return cases
 
 
-def slip_case(design: Design, offset: str, factor: float, out: str, follow: float = 0.0) -> dict[str, Any]:
-    """One slip experiment: the pair ``offset`` puts in contact, friction ``factor`` × the computed flip; the
-    grasp's Z tracking scaled by ``follow`` (0: force feedback alone, the arm giving way to what it feels)."""
+def slip_case(design: Design, offset: str, factor: float, out: str, follow: float = 0.0,
+              mode: str = "guided") -> dict[str, Any]:
+    """One slip experiment: the pair ``offset`` puts in contact, friction ``factor`` × the computed flip. ``mode``
+    ``"guided"``: the free part on its guide, its contacts anchored, the arm still, the gripper closing; ``"arm"``:
+    the static lug, the grasp's inward step, its Z tracking scaled by ``follow`` (0: force feedback alone; the
+    guided part's close has none)."""
     g = Geometry.of(design)
     computed = next(s for s in slip(g) if s.offset == offset)
     mu = factor * computed.flip_mu
     verdict = next(s for s in slip(g, mu) if s.offset == offset)
     axis, value, shown = SLIP_OFFSETS[offset]
-    overrides = [IDEAL, *design_overrides(design, mu), f"drivers.ft.options.scene.error.{axis}={value!r}",
-                 f"motions.grasp.follow={follow!r}"]
+    row: dict[str, Any] = {"pair": computed.pair, "offset": f"{offset} {shown}", "mode": mode, "mu": round(mu, 4),
+                           "flip_mu": round(computed.flip_mu, 4), "factor": factor,
+                           "z_tracking": follow if mode == "arm" else None,
+                           "computed_verdict": verdict.verdict, "computed_slides": verdict.slides}
+    if mu > MU_LIMIT * (1.0 + 1e-9):
+        return {**row, "twin_outcome": f"not run: mu {mu:.3g} is above the twin's {MU_LIMIT:g}", "agree": None}
+    overrides = [IDEAL, *design_overrides(design, mu), f"drivers.ft.options.scene.error.{axis}={value!r}"]
+    if mode == "guided":
+        overrides += ["drivers.ft.options.scene.free_part=true", f"drivers.ft.options.scene.part_mass={PART_MASS!r}",
+                      f"drivers.ft.options.scene.guide={offset}", "drivers.ft.options.scene.friction_anchors=true",
+                      f"strategy.gripper_timeout={CLOSE_S!r}",
+                      "drivers.ft.options.scene.lug.colliding_feet=false"]  # the feet would brush the floating top
+    else:
+        overrides.append(f"motions.grasp.follow={follow!r}")
     profile: Profile = load_profile("twin", overrides)
     s = profile.strategy
     lo, hi = s.opening_window
     seated_opening = finger_geometry(options_from_design(design), float(design.gripper.stroke))
-    row: dict[str, Any] = {"pair": computed.pair, "offset": f"{offset} {shown}", "mu": round(mu, 4),
-                           "flip_mu": round(computed.flip_mu, 4), "factor": factor, "z_tracking": follow,
-                           "computed_verdict": verdict.verdict, "computed_slides": verdict.slides,
-                           "seated_opening_mm": round(seated_opening.opening(seated_opening.q_seat) * 1e3, 3),
-                           "opening_window_mm": [round(lo * 1e3, 3), round(hi * 1e3, 3)]}
+    row.update({"seated_opening_mm": round(seated_opening.opening(seated_opening.q_seat) * 1e3, 3),
+                "opening_window_mm": [round(lo * 1e3, 3), round(hi * 1e3, 3)]})
     try:
         with Session(profile, "slip", out=out) as session:
             opened = wait_gripper(session, GripperCommand.OPEN, "open")
@@ -270,17 +313,20 @@ def slip_case(design: Design, offset: str, factor: float, out: str, follow: floa
             end = session.run(down)
             if not end.ok:
                 return {**row, "twin_outcome": f"pre-grasp move failed: {end.reason}", "agree": None}
-            closed = inward(session)
+            closed = wait_gripper(session, GripperCommand.CLOSE, "close") if mode == "guided" else inward(session)
             seat = seat_error(session)
             state = session.gripper.read() if session.gripper is not None else None
     except FtgraspError as exc:
         return {**row, "twin_outcome": f"fault: {str(exc)[:200]}", "agree": None}
     opening = state.opening if state is not None else None
+    if mode == "guided" and not closed.ok:
+        return {**row, "twin_outcome": f"no verdict: {closed.reason} after {CLOSE_S:g} s",
+                "opening_mm": None if opening is None else round(opening * 1e3, 3), "agree": None}
     drawn = opening is not None and lo <= opening <= hi
     row.update({"twin_outcome": "drawn into the seat" if drawn else "held off the seat",
                 "twin_slides": drawn, "opening_mm": None if opening is None else round(opening * 1e3, 3),
-                "inward": closed.reason, "inward_evidence": {k: v for k, v in closed.evidence.items()
-                                                              if k in ("opening", "z_followed", "ticks")},
+                "closed": closed.reason, "closed_evidence": {k: v for k, v in closed.evidence.items()
+                                                            if k in ("opening", "z_followed", "ticks", "after_s")},
                 "seat_mm": None if seat is None else seat["position_mm"],
                 "seat_deg": None if seat is None else seat["rotation_deg"],
                 "agree": drawn == verdict.slides})
@@ -288,12 +334,14 @@ def slip_case(design: Design, offset: str, factor: float, out: str, follow: floa
 
 
 def slip_cases(design: Design, offsets: Sequence[str] = ("dz", "dy", "rz"),
-               factors: Sequence[float] = SLIP_FACTORS, out: str | None = None,
-               follow: float = 0.0) -> list[dict[str, Any]]:
-    """Every slip experiment of ``offsets`` × ``factors`` (see the module doc), with Z tracking ``follow``."""
+               factors: Sequence[float] | None = None, out: str | None = None,
+               follow: float = 0.0, mode: str = "guided") -> list[dict[str, Any]]:
+    """Every slip experiment of ``offsets`` × ``factors`` (see the module doc; `SLIP_FACTORS` guided, `ARM_FACTORS`
+    with the arm), in ``mode``, with Z tracking ``follow`` (the arm's)."""
+    chosen = factors if factors is not None else SLIP_FACTORS if mode == "guided" else ARM_FACTORS
     with tempfile.TemporaryDirectory(prefix="design_twin_") as folder:
-        return [slip_case(design, offset, factor, out or folder, follow) for offset in offsets
-                for factor in factors]
+        return [slip_case(design, offset, factor, out or folder, follow, mode) for offset in offsets
+                for factor in chosen]
 
 
 def _disagreements(cases: list[dict[str, Any]]) -> int:
@@ -312,7 +360,9 @@ def main() -> None:
     closure_rows = [] if args.only == "slip" else closure_cases(design, axes)
     closure_twin = [] if args.only == "slip" else closure_cases(design, axes, basis="twin")
     slip_rows = [] if args.only == "closure" else slip_cases(design, offsets)
-    slip_tracking = [] if args.only == "closure" else slip_cases(design, offsets, follow=1.0)
+    slip_near = [] if args.only == "closure" else slip_cases(design, offsets, NEAR_FLIP)
+    slip_arm = [] if args.only == "closure" else slip_cases(design, offsets, mode="arm")
+    slip_tracking = [] if args.only == "closure" else slip_cases(design, offsets, follow=1.0, mode="arm")
     err = sys.stderr
     for title, block in (("closure, loads of the computed resisted wrench", closure_rows),
                          ("closure, loads of it scaled to the twin's squeeze", closure_twin)):
@@ -330,15 +380,22 @@ def main() -> None:
                   f"{'yes' if c['arrested'] else 'no':>7}{'yes' if c['slipped_at_full_load'] else 'no':>7}"
                   f"{c['twin_squeeze_N']:>10.1f}{c['fraction_at_twin_squeeze']:>7.2f}  {c['agree']!s:<6} "
                   f"{c['agree_by_creep']}", file=err)
-    for title, block in (("slip, force feedback alone", slip_rows),
-                         ("slip, with the grasp's Z tracking", slip_tracking)):
+    for title, block in (("slip, the free part on its guide, the gripper closing", slip_rows),
+                         ("slip, the same near the flip", slip_near),
+                         ("slip, the arm following with force feedback alone", slip_arm),
+                         ("slip, the arm following with the grasp's Z tracking", slip_tracking)):
         if not block:
             continue
         print(f"\n{title}", file=err)
-        print(f"{'pair':<10}{'mu':>7}{'flip':>7}  {'design':<50}{'twin':<20}{'opening mm':>11}  agree", file=err)
+        print(f"{'pair':<10}{'x flip':>7}{'mu':>7}{'flip':>7}  {'design':<50}{'twin':<20}{'opening mm':>11}"
+              f"{'seat mm':>8}{'deg':>7}  agree", file=err)
+        nan = float("nan")
         for r in block:
-            print(f"{r['offset']:<10}{r['mu']:>7.3f}{r['flip_mu']:>7.3f}  {r['computed_verdict']:<50}"
-                  f"{r['twin_outcome']:<20}{r.get('opening_mm') or float('nan'):>11.3f}  {r['agree']}", file=err)
+            seat_mm, seat_deg = r.get("seat_mm"), r.get("seat_deg")
+            print(f"{r['offset']:<10}{r['factor']:>7.2f}{r['mu']:>7.3f}{r['flip_mu']:>7.3f}  "
+                  f"{r['computed_verdict']:<50}{r['twin_outcome']:<20}"
+                  f"{r.get('opening_mm') or nan:>11.3f}{nan if seat_mm is None else seat_mm:>8.3f}"
+                  f"{nan if seat_deg is None else seat_deg:>7.3f}  {r['agree']}", file=err)
     print(json.dumps({"design": args.design, "closure_cases": closure_rows, "slip_cases": slip_rows,
                       "closure_disagreements": _disagreements(closure_rows),
                       "slip_disagreements": _disagreements(slip_rows),
@@ -348,6 +405,12 @@ def main() -> None:
                           sum(1 for c in closure_rows if c.get("agree_by_creep") is False),
                       "closure_disagreements_at_twin_squeeze_by_creep":
                           sum(1 for c in closure_twin if c.get("agree_by_creep") is False),
+                      "slip_undecided": sum(1 for c in slip_rows if c.get("agree") is None),
+                      "closure_undecided": sum(1 for c in closure_rows if c.get("agree") is None),
+                      "slip_cases_near_flip": slip_near,
+                      "slip_disagreements_near_flip": _disagreements(slip_near),
+                      "slip_cases_arm": slip_arm,
+                      "slip_disagreements_arm": _disagreements(slip_arm),
                       "slip_cases_z_tracking": slip_tracking,
                       "slip_disagreements_z_tracking": _disagreements(slip_tracking)}))
 

@@ -3,6 +3,7 @@ case each way, one slip case each side of the flip."""
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import pytest
 from drivers.twin import puma_urdf
 from ftgrasp import spatial
 from ftgrasp.design import Geometry, contacts, load_design, resisted, shipped_design
+from ftgrasp.errors import ProfileError
 from ftgrasp.profile import load_profile
 from ftgrasp.session import Session
 from tests.fixtures import world_of
@@ -51,6 +53,72 @@ def test_the_lug_is_static_unless_asked_and_a_free_one_stays_in_the_clamp(tmp_pa
         assert np.allclose(truth["lug_pose"], world.scene.part_pose())
 
 
+def _seated_opening(tmp_path: Path, extra: list[str]) -> float:
+    """The opening (m) the fingers rest at after 1 s pressing on the lug, seated, with ``extra`` overrides."""
+    design = load_design(shipped_design())
+    with Session(load_profile("twin", [*SEATED, *checks.design_overrides(design), *extra]), "t", out=tmp_path) as s:
+        world = world_of(s)
+        world.advance(1.0)
+        return float(world.jaws.opening())
+
+
+def test_a_free_or_guided_lug_seats_the_fingers_where_the_static_one_does(tmp_path: Path) -> None:
+    """The lug's shape is the same however it is built: the fingers rest at the same opening, seated, on the static
+    lug, the free one and the guided one. PyBullet keeps a multibody link's convex hulls at its default margin
+    (1 mm) whatever `changeDynamics` sets, so a link's prisms are built inset by it; without that the fingers
+    stopped 0.6 mm (free) and 2.9 mm (guided) wider. 0.1 mm: under the 0.15 mm fit of each finger face."""
+    static = _seated_opening(tmp_path / "s", [])
+    assert static == pytest.approx(0.0485, abs=0.5e-3)  # the seated opening of the twin's geometry, 48.5 mm
+    free = _seated_opening(tmp_path / "f", ["drivers.ft.options.scene.free_part=true"])
+    assert free == pytest.approx(static, abs=0.1e-3)
+    for guide in ("dz", "dy", "rz"):
+        guided = _seated_opening(tmp_path / guide, ["drivers.ft.options.scene.free_part=true",
+                                                     f"drivers.ft.options.scene.guide={guide}"])
+        assert guided == pytest.approx(static, abs=0.1e-3), guide
+
+
+def _shoved(folder: Path, guide: str) -> list[float]:
+    """How far a guided free lug moves in 0.2 s pushed along and about every axis of L (down along Z: the feet are
+    0.5 mm above its top), the fingers open around it: the translation (m) and the small-angle turns about X, Y and
+    Z (rad), in L at the start."""
+    profile = load_profile("twin", [*SEATED[:2], "drivers.gripper.options.rest=open",  # the fingers clear of it
+                                    "drivers.ft.options.scene.free_part=true",
+                                    f"drivers.ft.options.scene.guide={guide}"])
+    with Session(profile, "t", out=folder) as s:
+        world = world_of(s)
+        scene, p, cid = world.scene, world.p, world.client
+        start = scene.part_pose()
+        body = scene.bodies[0]
+
+        def shove() -> None:
+            L = scene.part_pose()
+            com = (L @ np.array([0.0, 0.0, -0.025, 1.0]))[:3].tolist()
+            p.applyExternalForce(body, 0, (L[:3, :3] @ [3.0, 2.0, -1.0]).tolist(), com, p.WORLD_FRAME,
+                                 physicsClientId=cid)
+            p.applyExternalTorque(body, 0, (L[:3, :3] @ [0.3, 0.2, 0.01]).tolist(), p.WORLD_FRAME, physicsClientId=cid)
+
+        scene.loads.append(shove)
+        world.advance(0.2)
+        d = spatial.inverse(start) @ scene.part_pose()
+    return [*d[:3, 3], d[2, 1], d[0, 2], d[1, 0]]
+
+
+def test_the_guide_leaves_the_lug_its_one_degree_of_freedom(tmp_path: Path) -> None:
+    """Pushed along and about every axis, a lug on the slide along L's Z moves along L's Z only, and one on the
+    pivot about L's Z only turns about it (a joint of the multibody: exact, not a correction)."""
+    for guide, free_axis in (("dz", 2), ("dy", 1), ("rz", 5)):
+        moved = _shoved(tmp_path / guide, guide)
+        # 1-2 N on 4 kg for 0.2 s: 5-10 mm; 0.01 N·m on its 0.007 kg·m² about Z: 1.6° (at least 40 % of it)
+        assert abs(moved[free_axis]) > (2e-3 if free_axis < 3 else 0.011), (guide, moved)
+        assert max(abs(v) for k, v in enumerate(moved) if k != free_axis) < 1e-6, (guide, moved)
+
+
+def test_a_guide_needs_a_free_lug(tmp_path: Path) -> None:
+    with pytest.raises(ProfileError, match=re.escape("guide: dz holds a free lug on its guide: it needs scene.name "
+                                                     "lug and scene.free_part true")):
+        Session(load_profile("twin", ["drivers.ft.options.scene.guide=dz"]), "t", out=tmp_path).open()
+
+
 def test_the_fingers_friction_is_one_so_a_lug_faces_mu_is_the_pairs(tmp_path: Path) -> None:
     """Bullet multiplies the two bodies' coefficients: the design file's μ (0.4) is set on the lug's faces and
     acts as the pair's only with the fingers at 1 (PyBullet's URDF default is 0.5)."""
@@ -69,11 +137,16 @@ def test_pushed_past_its_resisted_fx_the_lug_slips_out(tmp_path: Path) -> None:
     assert beyond["moved_mm"] > 5.0 and beyond["slipped_at_full_load"] and beyond["agree"] is True
 
 
-def test_the_groove_pair_slides_in_below_the_flip_and_jams_well_above_it(tmp_path: Path) -> None:
+def test_each_flank_pair_slides_in_below_its_flip_and_jams_above_it(tmp_path: Path) -> None:
+    """The free lug on its guide, squeezed with the arm still. Below the flip (tan α: 1 for the 45° flanks along a
+    line through the contacts; 1.188 for the ridges on opposite flanks, whose line is turned atan(4.5 / 52.5))
+    the part is drawn into the seat, within the grasp's 0.5 mm and 0.5°; at 1.25 × it stays where it touched:
+    the wedges 3 mm up their flanks, the ridges 4 mm along theirs or the lug turned 4°, at least three quarters
+    of it left."""
     design = load_design(shipped_design())
-    below = checks.slip_case(design, "dz", 0.8, str(tmp_path / "a"))
-    assert below["computed_slides"] and below["twin_slides"]  # mu 0.8: drawn into the seat, 48.5 mm opening
-    # At 1.25 x the flip it jams on the flanks some 5 mm open (two wedges 3 mm up 45 deg flanks).
-    above = checks.slip_case(design, "dz", 1.25, str(tmp_path / "b"))
-    assert not above["computed_slides"] and not above["twin_slides"]
-    assert above["opening_mm"] > 52.0
+    for offset, left, start in (("dz", "seat_mm", 3.0), ("dy", "seat_mm", 4.0), ("rz", "seat_deg", 4.0)):
+        below = checks.slip_case(design, offset, 0.8, str(tmp_path / f"{offset}a"))
+        assert below["computed_slides"] and below["twin_slides"] and below[left] < 0.5, (offset, below)
+        above = checks.slip_case(design, offset, 1.25, str(tmp_path / f"{offset}b"))
+        assert not above["computed_slides"] and not above["twin_slides"], (offset, above)
+        assert above[left] > 0.75 * start, (offset, above)

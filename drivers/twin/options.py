@@ -86,11 +86,28 @@ class SceneOptions(BaseModel):
                                                "(weight cancelled), not fixed to the ORU")
     # A steel block of the lug's 114 x 90 x 50 mm outline: 5.13e-4 m3 x 7850 kg/m3 = 4.0 kg.
     part_mass: Mass = Field(4.0, gt=0.0, le=50.0, description="lug scene, free_part: the lug's mass")
+    # An ideal guide for the free lug: a frictionless joint to the world that leaves it one degree of freedom, the
+    # translation along L's Z or Y or the turn about L's Z: the planar problem of a part squeezed between two
+    # fingers, without a free block's tipping, which a lug on its ORU does not have.
+    guide: Literal["dz", "dy", "rz"] | None = Field(
+        None, description="lug scene, free_part: hold the lug on a frictionless slide along L's Z (dz) or Y (dy), "
+                          "or a pivot about L's Z (rz)")
+    # Bullet's friction is solved on velocities: a contact under a steady tangential load below its friction limit
+    # creeps (measured: a free lug squeezed on 45° flanks at 1.05-1.5 x the friction that should hold it crept
+    # into the seat over 3-13 s). Anchored, a contact point that sticks stays where it first touched.
+    friction_anchors: bool = Field(False, description="lug scene: anchor the lug's contacts (PyBullet's "
+                                                      "frictionAnchor): a contact below its friction limit sticks "
+                                                      "instead of creeping")
 
     @model_validator(mode="after")
     def _plausible(self) -> SceneOptions:
         """A scene the twin can stage: one source of the pose error, a fixture below the tool at the start, a
         tilt the arm can follow, a pin under the plate."""
+        if self.guide is not None and not (self.free_part and self.name == "lug"):
+            raise ValueError(f"guide: {self.guide} holds a free lug on its guide: it needs scene.name lug and "
+                             "scene.free_part true")
+        if self.friction_anchors and self.name != "lug":
+            raise ValueError("friction_anchors: the lug scene's option; this scene is " + repr(self.name))
         for key in ("block_size", "pin_block_size"):
             size = getattr(self, key)
             if not all(0.0 < v <= 2.0 for v in size):

@@ -166,6 +166,30 @@ class PinScene:
         return None
 
 
+#: The collision margin PyBullet keeps on a convex hull that is a multibody link's (m): its default, which
+#: `changeDynamics` does not change on links (`LugScene._guided_part`).
+LINK_HULL_MARGIN = 0.001
+
+
+def _inset_hull(path: str, margin: float) -> str:
+    """An OBJ file beside ``path`` with the convex hull of ``path``'s vertices moved in by ``margin`` on every
+    face: the hull Bullet inflates by its margin back to the original (edges rounded by it)."""
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+    with open(path, encoding="utf-8") as f:
+        vertices = np.array([[float(v) for v in line.split()[1:4]] for line in f if line.startswith("v ")])
+    hull = ConvexHull(vertices)
+    faces = np.unique(np.round(hull.equations, 12), axis=0)
+    faces[:, 3] += margin  # each face plane n·x + d ≤ 0 moved inwards
+    inner = HalfspaceIntersection(faces, vertices.mean(axis=0)).intersections
+    out = ConvexHull(inner)
+    inset = path[:-4] + "_inset.obj"
+    with open(inset, "w", encoding="utf-8") as f:
+        f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in inner.tolist())
+        f.writelines(f"f {i + 1} {j + 1} {k + 1}\n" for i, j, k in out.simplices.tolist())
+    return inset
+
+
 class LugScene:
     """The lug, ``approach_height`` below S at the start (the approach point is 5 cm above the lug frame).
 
@@ -237,6 +261,8 @@ class LugScene:
                 p.changeDynamics(body, link, contactStiffness=options.stiffness / POINTS_PER_FACE,
                                  contactDamping=options.damping / POINTS_PER_FACE, lateralFriction=options.friction,
                                  physicsClientId=cid)
+                if options.friction_anchors:  # one body of a pair anchored anchors the pair's contacts
+                    p.changeDynamics(body, link, frictionAnchor=1, physicsClientId=cid)
         self._weights: list[tuple[int, float]] = []
         if options.free_part:
             body = self.bodies[0]
@@ -280,7 +306,13 @@ class LugScene:
         a solid block's inertia about the outline's centre, the others fixed links of `LINK_MASS`."""
         p, cid = self.p, self.client
         o, mass = self.lug, float(self.options.part_mass)
-        shapes = [self._shapes(group, colour) for group in groups]
+        # The base's margin reaches its compound's children; a link's keep PyBullet's default (`LINK_HULL_MARGIN`),
+        # so the links' prisms are built inset by it.
+        shapes = [self._shapes(group if k == 0 else [(kind, half, centre, _inset_hull(path, LINK_HULL_MARGIN) if path
+                                                      else path) for kind, half, centre, path in group], colour)
+                  for k, group in enumerate(groups)]
+        if self.options.guide is not None:
+            return self._guided_part([piece for group in groups for piece in group], shapes, quat)
         rest = shapes[1:]
         n = len(rest)
         still = [0.0, 0.0, 0.0, 1.0]
@@ -304,6 +336,54 @@ class LugScene:
             raise DriverError("twin: PyBullet dropped pieces of the lug's shape")
         return body
 
+    def _guided_part(self, pieces: list[tuple[int, list[float], list[float], str]], shapes: list[tuple[int, int]],
+                     quat: list[float]) -> int:
+        """The free lug on its ideal guide (`SceneOptions.guide`): a massless anchor fixed at the lug frame, a first
+        link on a prismatic joint along L's Z or Y or a revolute one about L's Z (through the centre of mass) with
+        the lug's mass and inertia, its motor off, and each of the lug's ``pieces`` a link of its own fixed to it.
+        The guide is a joint of the multibody, solved in its reduced coordinates: it neither gives nor adds energy.
+        PyBullet sets a collision margin on a multibody's base only (`changeDynamics` on a link leaves it: measured,
+        the prisms kept their margin and the fingers stopped 1.1 mm short of the seat), so each prism is built
+        inset by the margin it keeps (`LINK_HULL_MARGIN`, `_inset_hull`): inflated by it, it is the prism again,
+        its edges rounded by the margin."""
+        p, cid = self.p, self.client
+        o, mass = self.lug, float(self.options.part_mass)
+        guide = self.options.guide
+        joint = p.JOINT_REVOLUTE if guide == "rz" else p.JOINT_PRISMATIC
+        axis = [0.0, 1.0, 0.0] if guide == "dy" else [0.0, 0.0, 1.0]
+        still = [0.0, 0.0, 0.0, 1.0]
+        n = len(pieces)
+        com = [0.0, 0.0, -0.5 * o.height]
+        colliders = []
+        for kind, half, centre, path in pieces:
+            shape = (p.createCollisionShape(p.GEOM_BOX, halfExtents=half, collisionFramePosition=centre,
+                                            physicsClientId=cid) if kind == p.GEOM_BOX else
+                     p.createCollisionShape(p.GEOM_MESH, fileName=_inset_hull(path, LINK_HULL_MARGIN),
+                                            meshScale=[1.0, 1.0, 1.0], collisionFramePosition=centre,
+                                            physicsClientId=cid))
+            if shape < 0:
+                raise DriverError("twin: PyBullet could not build the lug's shape")
+            colliders.append(int(shape))
+        visuals = [vi for _, vi in shapes]
+        links = 1 + n + len(visuals)
+        part_mass = mass - (links - 1) * self.LINK_MASS
+        body: int = p.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=-1,
+            basePosition=self.pose[:3, 3].tolist(), baseOrientation=quat,
+            linkMasses=[part_mass] + [self.LINK_MASS] * (links - 1),
+            linkCollisionShapeIndices=[-1, *colliders] + [-1] * len(visuals),
+            linkVisualShapeIndices=[-1] * (1 + n) + visuals, linkPositions=[[0.0, 0.0, 0.0]] * links,
+            linkOrientations=[still] * links, linkInertialFramePositions=[com] * links,
+            linkInertialFrameOrientations=[still] * links, linkParentIndices=[0] + [1] * (links - 1),
+            linkJointTypes=[joint] + [p.JOINT_FIXED] * (links - 1),
+            linkJointAxis=[axis] + [[0.0, 0.0, 1.0]] * (links - 1), physicsClientId=cid)
+        sx, sy, sz = 2.0 * o.half_width, 2.0 * o.half_depth, o.height
+        inertia = [part_mass * (sy**2 + sz**2) / 12.0, part_mass * (sx**2 + sz**2) / 12.0,
+                   part_mass * (sx**2 + sy**2) / 12.0]
+        p.changeDynamics(body, 0, localInertiaDiagonal=inertia, jointDamping=0.0, physicsClientId=cid)
+        p.setJointMotorControl2(body, 0, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0, physicsClientId=cid)
+        return body
+
     @property
     def free(self) -> bool:
         """Whether the lug is a free body (``free_part``)."""
@@ -314,6 +394,10 @@ class LugScene:
         if not self.free:
             return self.pose
         p, cid = self.p, self.client
+        if self.options.guide is not None:  # the lug is the guide's link, whose link frame is L
+            state = p.getLinkState(self.bodies[0], 0, computeForwardKinematics=True, physicsClientId=cid)
+            guided: Array = pose_of(state[4], state[5], p)
+            return guided
         position, orientation = p.getBasePositionAndOrientation(self.bodies[0], physicsClientId=cid)
         com = pose_of(position, orientation, p)  # the base's inertial frame: L · Trans(0, 0, −height / 2)
         out: Array = com @ spatial.transform(None, (0.0, 0.0, 0.5 * self.lug.height))
