@@ -32,17 +32,20 @@ on opposite flanks (rz). It sits on an ideal guide that leaves it the one degree
 in (``scene.guide``: a frictionless slide along L's Z or Y, or a pivot about L's Z, a joint of its multibody): the
 planar problem the condition is stated for, without the free block's tipping about the other axes, which a lug
 on its satellite does not have. Its contacts are anchored (``scene.friction_anchors``): Bullet solves friction on
-velocities, and a contact held below its friction limit creeps (measured: the guided part crept into the seat
-over 3-13 s at 1.05-1.5 × the friction that holds it, against about 1 s for a slide). The friction of the lug's
-faces is set to μ (the fingers' is 1: Bullet multiplies them, so μ is the pair's) at `SLIP_FACTORS` × the
-computed flip: below 1 the design says the part slides into the seat, above it jams. The arm holds the open
-fingers at the pre-grasp pose (where they would be seated on a lug at its nominal pose) and the gripper closes
-(`wait_gripper`, for up to `CLOSE_S` s). The part is *drawn into the seat* when the fingers end at rest with the
-opening in ``strategy.opening_window`` (47-50 mm around the seated 48.5 mm; a wedge held on a flank 3 mm off the
-groove's centre line leaves about 6 mm more); each case also reports the part's remaining error from its seat
-(``seat_mm``, ``seat_deg``). A case whose μ is above the twin's friction limit (`MU_LIMIT`), or whose fingers
-were still moving at the end, has no verdict (``agree`` None; counted in ``slip_undecided``). The same is run at
-`NEAR_FLIP` × the flip (``slip_cases_near_flip``, counted apart): how closely the twin resolves the flip.
+velocities, and a contact held below its friction limit creeps (measured: unanchored, the guided part crept into
+the seat over 3-13 s at 1.05-1.5 × the friction that holds it, against about 1 s for a slide); anchored, it creeps
+far less, but still creeps. The friction of the lug's faces is set to μ (the fingers' is 1: Bullet multiplies them,
+so μ is the pair's) at `SLIP_FACTORS` × the computed flip: below 1 the design says the part slides into the seat,
+above it jams. The arm holds the open fingers at the pre-grasp pose (where they would be seated on a lug at its
+nominal pose) and the gripper closes (`wait_gripper`, for up to `CLOSE_S` s); then the gripper and the arm are held
+`OBSERVE_S` s more, for a part held by friction must stay held. The part is *drawn into the seat* when the fingers
+end with the opening in ``strategy.opening_window`` (47-50 mm around the seated 48.5 mm; a wedge held on a flank
+3 mm off the groove's centre line leaves about 6 mm more). Each case also reports the part's remaining error from
+its seat (``seat_mm``, ``seat_deg``), the opening and the error when the fingers stopped (``*_at_stop``) and when
+the opening was first in the window (``drawn_after_s``, from the stop). A case whose μ is above the twin's friction
+limit (`MU_LIMIT`), or whose fingers were still moving after `CLOSE_S`, has no verdict (``agree`` None; counted in
+``slip_undecided``). The same is run at `NEAR_FLIP` × the flip (``slip_cases_near_flip``, counted apart): how
+closely the twin resolves the flip.
 
 The same pairs are also run the way a grasp meets them (``slip_cases_arm``): the lug static, the grasp's inward
 step closing the fingers with its direct force feedback on all six axes (thesis 5.4; ``motions.grasp``), the arm
@@ -60,11 +63,15 @@ The sensor is the ideal model in both experiments (the true wrench, no noise).
 Prints a table (stderr) and one JSON object (stdout): ``closure_cases``, ``slip_cases``, ``closure_disagreements``,
 ``slip_disagreements``, and the second readings and runs above with their disagreement counts.
 
-Measured on the shipped design (70 s): slip, the guided part drawn in at 0.5 and 0.8 × each pair's flip (within
-0.2 mm or 0.08° of the seat) and held at 1.25 and 1.5 × (3.0 mm, 4.2 mm or 4.2° off, three quarters of the
-error at least), 0 disagreements in 12; near the flip 1 in 6 (the twin resolves it to about ± 5 %, and which side
-a case at 0.95 or 1.05 × lands on varies with the build); the arm's reading 1 in 6. The same 0 in 12 with the
-lug put off the other way or further (dz -2 and +4.5 mm, dy +6 and -2 mm, rz -6.5° and 2°).
+Measured on the shipped design (about 4 min): slip, the guided part drawn in at 0.5 and 0.8 × each pair's flip
+(within 0.2 mm or 0.02° of the seat) and stopped where it touched at 1.25 and 1.5 × (3.0 mm, 4.2 mm or 4.2°
+off). Over the next 30 s the wedges stayed, the ridges along their flanks crept from 4.2 to 1.8-2.0 mm (still
+off the window), and the lug turned 4° at 1.25 × let go after 2.4 s and slid into the seat: 1 disagreement in
+12. Near the flip 3 in 6: all three cases at 1.05 × end in the seat (one at once, two after 0.3 and 12.5 s). The
+arm's reading disagrees once in 6. With the lug put off the other way or nearer the seat (dz -2 and +4.5 mm,
+dy +6 and -2 mm, rz -6.5° and 2°), every case below the flip slid in (12 of 12), and of the 12 above it 5 let go
+within the 30 s and slid in (dy -2 mm and rz 2° at 1.25 and 1.5 ×, rz -6.5° at 1.5 ×): the twin never jammed a
+part the design says slides, but does not hold for long one it says jams.
 """
 
 from __future__ import annotations
@@ -89,7 +96,7 @@ from ftgrasp.errors import FtgraspError
 from ftgrasp.hal import GripperCommand
 from ftgrasp.profile import Profile, load_profile
 from ftgrasp.report import seat_error
-from ftgrasp.session import Session
+from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.grasp import inward, wait_gripper
 
 #: Loads as fractions of the computed resisted value: held, and beyond.
@@ -112,6 +119,9 @@ ARM_FACTORS = (0.8, 1.25)
 MU_LIMIT = next(float(m.le) for m in SceneOptions.model_fields["friction"].metadata if hasattr(m, "le"))
 #: How long the guided part's close may take (s): a part still moving when the gripper's wait ends has no verdict.
 CLOSE_S = 30.0
+#: How long the closed gripper and the arm are then held before the verdict (s): a part held by friction must
+#: stay held, and Bullet's friction, anchored or not, lets a loaded contact creep or let go after a while.
+OBSERVE_S = 30.0
 #: The pose error that puts each pair in contact (SI): both wedges on the upper flanks (the lug 3 mm lower than
 #: believed, about half the groove's 6.35 mm half-mouth), both ridges on the +y flanks (the lug 4 mm along -Y,
 #: under half the cutout's 9 mm), the ridges on opposite flanks (4 deg about Z, under half of its 9 deg).
@@ -316,12 +326,17 @@ def slip_case(design: Design, offset: str, factor: float, out: str, follow: floa
             closed = wait_gripper(session, GripperCommand.CLOSE, "close") if mode == "guided" else inward(session)
             seat = seat_error(session)
             state = session.gripper.read() if session.gripper is not None else None
+            watched: dict[str, Any] = {}
+            if mode == "guided" and closed.ok and state is not None and state.opening is not None:
+                watched = _watch(session, state.opening, seat, lo, hi)
+                seat, state = seat_error(session), session.gripper.read() if session.gripper is not None else None
     except FtgraspError as exc:
         return {**row, "twin_outcome": f"fault: {str(exc)[:200]}", "agree": None}
     opening = state.opening if state is not None else None
     if mode == "guided" and not closed.ok:
         return {**row, "twin_outcome": f"no verdict: {closed.reason} after {CLOSE_S:g} s",
                 "opening_mm": None if opening is None else round(opening * 1e3, 3), "agree": None}
+    row.update(watched)
     drawn = opening is not None and lo <= opening <= hi
     row.update({"twin_outcome": "drawn into the seat" if drawn else "held off the seat",
                 "twin_slides": drawn, "opening_mm": None if opening is None else round(opening * 1e3, 3),
@@ -331,6 +346,26 @@ def slip_case(design: Design, offset: str, factor: float, out: str, follow: floa
                 "seat_deg": None if seat is None else seat["rotation_deg"],
                 "agree": drawn == verdict.slides})
     return row
+
+
+def _watch(session: Session, opening: float, seat: dict[str, float] | None, lo: float, hi: float) -> dict[str, Any]:
+    """Hold the closed gripper and the arm for `OBSERVE_S` s after the fingers stopped, and say what the part did
+    meanwhile: the opening and the seat error at the stop (``*_at_stop``), and when the opening was first in the
+    window [``lo``, ``hi``] (``drawn_after_s``, from the stop; None: never)."""
+    period = session.profile.loop.period
+    chunk = max(1, round(0.1 / period))
+    first = 0.0 if lo <= opening <= hi else None
+    ticks = 0
+    while ticks * period < OBSERVE_S:
+        session.run(Hold(chunk))
+        ticks += chunk
+        now = session.gripper.read().opening if session.gripper is not None else None
+        if first is None and now is not None and lo <= now <= hi:
+            first = ticks * period
+    return {"opening_at_stop_mm": round(opening * 1e3, 3),
+            "seat_mm_at_stop": None if seat is None else seat["position_mm"],
+            "seat_deg_at_stop": None if seat is None else seat["rotation_deg"],
+            "drawn_after_s": None if first is None else round(first, 3), "observed_s": round(ticks * period, 3)}
 
 
 def slip_cases(design: Design, offsets: Sequence[str] = ("dz", "dy", "rz"),

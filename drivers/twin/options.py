@@ -93,11 +93,12 @@ class SceneOptions(BaseModel):
         None, description="lug scene, free_part: hold the lug on a frictionless slide along L's Z (dz) or Y (dy), "
                           "or a pivot about L's Z (rz)")
     # Bullet's friction is solved on velocities: a contact under a steady tangential load below its friction limit
-    # creeps (measured: a free lug squeezed on 45° flanks at 1.05-1.5 x the friction that should hold it crept
-    # into the seat over 3-13 s). Anchored, a contact point that sticks stays where it first touched.
+    # creeps (measured: a guided free lug squeezed on 45° flanks at 1.05-1.5 x the friction that should hold it
+    # crept into the seat over 3-13 s). Anchored contacts creep far less, but do not stop: at 1.25 x, ridges held
+    # 4.2 mm along their flanks crept to 1.8 mm in 30 s, and a lug turned 4° let go after 2.4 s.
     friction_anchors: bool = Field(False, description="lug scene: anchor the lug's contacts (PyBullet's "
-                                                      "frictionAnchor): a contact below its friction limit sticks "
-                                                      "instead of creeping")
+                                                      "frictionAnchor): a contact below its friction limit creeps "
+                                                      "far less")
 
     @model_validator(mode="after")
     def _plausible(self) -> SceneOptions:

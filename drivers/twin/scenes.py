@@ -166,14 +166,18 @@ class PinScene:
         return None
 
 
-#: The collision margin PyBullet keeps on a convex hull that is a multibody link's (m): its default, which
-#: `changeDynamics` does not change on links (`LugScene._guided_part`).
+#: The collision margin PyBullet keeps on a convex hull that is a multibody link's (m): its default (pybullet's
+#: m_defaultCollisionMargin), which `changeDynamics` on a link sets on the link's compound but not on its
+#: children (`LugScene._guided_part`; measured on pybullet 3.2.7: a 1.000 mm gap on a link's hull).
 LINK_HULL_MARGIN = 0.001
 
 
 def _inset_hull(path: str, margin: float) -> str:
     """An OBJ file beside ``path`` with the convex hull of ``path``'s vertices moved in by ``margin`` on every
-    face: the hull Bullet inflates by its margin back to the original (edges rounded by it)."""
+    face: the hull Bullet inflates by its margin back to the original, its faces where they were and its edges
+    rounded by the margin. A hull too thin to be moved in (its inscribed sphere's radius not above ``margin``) is
+    returned as it is: ``path``, which Bullet inflates by the margin."""
+    from scipy.optimize import linprog
     from scipy.spatial import ConvexHull, HalfspaceIntersection
 
     with open(path, encoding="utf-8") as f:
@@ -181,7 +185,13 @@ def _inset_hull(path: str, margin: float) -> str:
     hull = ConvexHull(vertices)
     faces = np.unique(np.round(hull.equations, 12), axis=0)
     faces[:, 3] += margin  # each face plane n·x + d ≤ 0 moved inwards
-    inner = HalfspaceIntersection(faces, vertices.mean(axis=0)).intersections
+    # The moved-in hull's Chebyshev centre: the point deepest inside it, the interior point the intersection needs.
+    normals, offsets = faces[:, :3], faces[:, 3]
+    centre = linprog([0.0, 0.0, 0.0, -1.0], A_ub=np.hstack([normals, np.ones((len(faces), 1))]), b_ub=-offsets,
+                     bounds=[(None, None)] * 3 + [(0.0, None)], method="highs")
+    if centre.status != 0 or centre.x[3] <= 1e-9:
+        return path
+    inner = HalfspaceIntersection(faces, centre.x[:3]).intersections
     out = ConvexHull(inner)
     inset = path[:-4] + "_inset.obj"
     with open(inset, "w", encoding="utf-8") as f:
@@ -342,10 +352,9 @@ class LugScene:
         link on a prismatic joint along L's Z or Y or a revolute one about L's Z (through the centre of mass) with
         the lug's mass and inertia, its motor off, and each of the lug's ``pieces`` a link of its own fixed to it.
         The guide is a joint of the multibody, solved in its reduced coordinates: it neither gives nor adds energy.
-        PyBullet sets a collision margin on a multibody's base only (`changeDynamics` on a link leaves it: measured,
-        the prisms kept their margin and the fingers stopped 1.1 mm short of the seat), so each prism is built
-        inset by the margin it keeps (`LINK_HULL_MARGIN`, `_inset_hull`): inflated by it, it is the prism again,
-        its edges rounded by the margin."""
+        A link's convex hulls keep PyBullet's default collision margin whatever `changeDynamics` sets (measured: the
+        fingers stopped 2.4-2.9 mm wider than on the static lug), so each prism is built inset by it
+        (`LINK_HULL_MARGIN`, `_inset_hull`): inflated by it, it is the prism again, its edges rounded by it."""
         p, cid = self.p, self.client
         o, mass = self.lug, float(self.options.part_mass)
         guide = self.options.guide
