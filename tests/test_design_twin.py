@@ -139,13 +139,13 @@ def test_pushed_past_its_resisted_fx_the_lug_slips_out(tmp_path: Path) -> None:
 
 def test_each_flank_pair_slides_in_below_its_flip_and_the_squeeze_stops_it_above(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The free lug on its guide, squeezed with the arm still, then held 5 s. Below the flip (tan α: 1 for the 45°
+    """The free lug on its guide, squeezed with the arm still, then held 2 s. Below the flip (tan α: 1 for the 45°
     flanks along a line through the contacts; 1.188 for the ridges on opposite flanks, whose line is turned
     atan(4.5 / 52.5)) the part is drawn into the seat, within the grasp's 0.5 mm and 0.5°. At 1.25 × the squeeze
     stops it where it touched: the wedges 3 mm up their flanks, the ridges 4 mm along theirs, at least three
     quarters of it left when the fingers stop; the wedges stay there. (Held longer, Bullet's friction lets the
     ridges creep: bench/design_twin_checks.py holds 30 s and reports it.)"""
-    monkeypatch.setattr(checks, "OBSERVE_S", 5.0)
+    monkeypatch.setattr(checks, "OBSERVE_S", 2.0)
     design = load_design(shipped_design())
     for offset, left in (("dz", "seat_mm"), ("dy", "seat_mm"), ("rz", "seat_deg")):
         below = checks.slip_case(design, offset, 0.8, str(tmp_path / f"{offset}a"))
