@@ -1,28 +1,36 @@
 """The design file's closure and slip verdicts (`ftgrasp.design`) against the twin, each as an experiment.
 
 **Closure.** The session starts seated on the lug (``drivers.arm.options.start: seated``) with the lug a free body
-that only the fingers hold (``drivers.ft.options.scene.free_part``: `part_mass`, weight cancelled at each step),
-the gripper pressing at its closing force. After `SETTLE` s an external force or torque along one axis of the lug
-frame L is applied to the part, ramped over `RAMP` s and held for `HOLD` s (1.5 s of sim in all): forces at the
-seated contacts' centroid (the point `ftgrasp.design.resisted` takes torques about), torques as pure couples, both
-turning with the part. The same wrench, opposite, is applied to the palm (the tool link) at the same point, so the
-grasp carries the load and the arm none: the arm's position servos hold the tool still, as the design's "fingers
-rigid but for their common closing travel" assumes, instead of yielding (about 30 N/mm) or saturating (the PUMA's
-wrist joints are limited to 20-24 N·m, 100 N on the part 0.2 m below the wrist). Each axis and sign is loaded at
-`FRACTIONS` of the computed resisted value (0.8: the grasp must hold; 1.5: it must not). The part *holds* when,
-at the end, it has moved by less than `BOUND_MM` and `BOUND_DEG` relative to the tool from where the clamp had
-settled it: the grasp's own seated criterion (``bench/twin_tolerance.py``'s 0.5 mm and 0.5°): a part moved
-further no longer counts as seated. That bound also takes in the contacts' own give, which in the twin is not
-small (200 N/mm per flat face, split among its points: ``at_full_load_mm``/``_deg``, the displacement at the
-ramp's end), so each case also gives a second reading, ``slipped_at_full_load`` and ``agree_by_creep``: the part
-slipped when it kept moving while the full load was held (``creep_mm``/``_deg`` at least the bound, or not at
-rest at the end, under `REST_MM_S`: ``arrested``). Each case also reports the squeeze the twin's fingers really
-exerted before the load (the mean of the two
-fingers' contact forces along their closing direction over the last 0.2 s of the settle) against the design's
-closing force, and the load as a fraction of the resisted value scaled to that squeeze (the linear programme of
-`resisted` is linear in the closing force). The cases are run twice: loads of the computed resisted value
-(``closure_cases``, the design's closing force) and of it scaled to the squeeze the twin measured in the settle
-(``closure_cases_at_twin_squeeze``), which tests the contact model apart from the clamp force.
+that only the fingers hold (``drivers.ft.options.scene.free_part``: `part_mass`, weight cancelled at each step).
+The design's grasp is two rigid fingers pressed together with the cylinder's force, free only in their common
+closing travel, on rigid flanks with Coulomb friction. The twin is made to match it where its grasp model does not:
+- the jaws are pressed with the cylinder's force itself (`press_with_cylinder`): the twin's velocity-driven jaws
+  press with what PyBullet's iterative solver reaches, 62-64 N against the cylinder's 157 N, yet resist opening up
+  to the full 157 N, which no single closing force describes;
+- the contacts are anchored (``scene.friction_anchors``: Bullet's friction is solved on velocities and a held
+  contact creeps) and as stiff as `CLOSURE_STIFFNESS`, the finger plate's own (the twin's 200 N/mm is the arm's
+  and wrist's compliance in series with the contact: with it and the twin's own jaws, the loads that must hold
+  moved the lug up to 3.4 mm or 3.1°).
+After `SETTLE` s an external force or torque along one axis of the lug frame L is applied to the part, ramped over
+`RAMP` s and held for `HOLD` s (1.5 s of sim in all): forces at the seated contacts' centroid (the point
+`ftgrasp.design.resisted` takes torques about), torques as pure couples, both turning with the part. The same
+wrench, opposite, is applied to the palm (the tool link) at the same point, so the grasp carries the load and the
+arm none: the arm's position servos hold the tool still, as the design's "fingers rigid but for their common
+closing travel" assumes, instead of yielding (about 30 N/mm) or saturating (the PUMA's wrist joints are limited
+to 20-24 N·m, 100 N on the part 0.2 m below the wrist). Each axis and sign is loaded at `FRACTIONS` of the
+computed resisted value (0.8: the grasp must hold; 1.5: it must not), and apart at `NEAR_LIMIT` (0.9 and 1.1:
+``closure_cases_near_limit``). The part *holds* when, at the end, it has moved by less than `BOUND_MM` and
+`BOUND_DEG` relative to the tool from where the clamp had settled it: the grasp's own seated criterion
+(``bench/twin_tolerance.py``'s 0.5 mm and 0.5°): a part moved further no longer counts as seated. A force pushing
+the lug towards the palm (`ftgrasp.design.feet_stop`: +Fz) is held by the flanks up to the resisted value; past
+it the lug rises by the 0.5 mm seat gap onto the feet (feature C), which hold it: that case agrees when the part
+moved less than the seat gap plus the bound and came to rest. Each case also gives a second reading,
+``slipped_at_full_load`` and ``agree_by_creep``: the part slipped when it kept moving while the full load was held
+(``creep_mm``/``_deg`` at least the bound, or not at rest at the end, under `REST_MM_S`: ``arrested``); a part that
+slid during the ramp and stopped on something else reads as held there. Each case reports the squeeze the fingers
+really exerted before the load (the mean of the two fingers' contact forces along their closing direction over
+the last 0.2 s of the settle). The cases are run again with the twin's gripper and contacts as every grasp has
+them (``closure_cases_motor_jaws``, ``jaws="motors"``), the reading that shows why the experiment needs the above.
 
 **Slip.** The two-finger condition is the mechanics of a part squeezed between two fingers: whether the squeeze
 slides it along the flanks into the seat, or friction holds it where it first touched. For the groove pair (A, dz)
@@ -63,8 +71,12 @@ The sensor is the ideal model in both experiments (the true wrench, no noise).
 Prints a table (stderr) and one JSON object (stdout): ``closure_cases``, ``slip_cases``, ``closure_disagreements``,
 ``slip_disagreements``, and the second readings and runs above with their disagreement counts.
 
-Measured on the shipped design (about 4 min): slip, the guided part drawn in at 0.5 and 0.8 × each pair's flip
-(within 0.2 mm or 0.02° of the seat) and stopped where it touched at 1.25 and 1.5 × (3.0 mm, 4.2 mm or 4.2°
+Measured on the shipped design (about 5 min): closure, 0 disagreements in 24: every load of 0.8 × held within
+0.12 mm and 0.09°, every one of 1.5 × moved the lug past the bound (0.9° to metres), and +Fz at 1.5 × lifted it
+0.51 mm onto the feet. Near the limit 4 in 24: at 1.1 × the torques about Y and Z still hold (0.29-0.49°; about Z
+it lets go by 1.5 ×). With the twin's own jaws and contacts, 13 in 24.
+
+Slip: the guided part drawn in at 0.5 and 0.8 × each pair's flip (within 0.2 mm or 0.02° of the seat) and stopped where it touched at 1.25 and 1.5 × (3.0 mm, 4.2 mm or 4.2°
 off). Over the next 30 s the wedges stayed, the ridges along their flanks crept from 4.2 to 1.8-2.0 mm (still
 off the window), and the lug turned 4° at 1.25 × let go after 2.4 s and slid into the seat: 1 disagreement in
 12. Near the flip 3 in 6: all three cases at 1.05 × end in the seat (one at once, two after 0.3 and 12.5 s). The
@@ -91,7 +103,17 @@ from drivers.twin.lug import finger_geometry, options_from_design
 from drivers.twin.options import SceneOptions
 from ftgrasp import spatial
 from ftgrasp.control.move import PositionMove
-from ftgrasp.design import WRENCH_AXES, Design, Geometry, contacts, load_design, resisted, shipped_design, slip
+from ftgrasp.design import (
+    WRENCH_AXES,
+    Design,
+    Geometry,
+    contacts,
+    feet_stop,
+    load_design,
+    resisted,
+    shipped_design,
+    slip,
+)
 from ftgrasp.errors import FtgraspError
 from ftgrasp.hal import GripperCommand
 from ftgrasp.profile import Profile, load_profile
@@ -99,8 +121,9 @@ from ftgrasp.report import seat_error
 from ftgrasp.session import Hold, Session
 from ftgrasp.strategy.grasp import inward, wait_gripper
 
-#: Loads as fractions of the computed resisted value: held, and beyond.
+#: Loads as fractions of the computed resisted value: held, and beyond; and, counted apart, near the limit.
 FRACTIONS = (0.8, 1.5)
+NEAR_LIMIT = (0.9, 1.1)
 #: The grasp's seated criterion (bench/twin_tolerance.py SEATED_MM, SEATED_DEG): a part moved less still sits.
 BOUND_MM, BOUND_DEG = 0.5, 0.5
 #: A part moving slower than this at the end (mm/s, or deg/s) has stopped.
@@ -109,6 +132,16 @@ REST_MM_S = 1.0
 SETTLE, RAMP, HOLD = 0.5, 0.3, 0.7
 #: The lug's mass when free (kg): a steel block of its 114 x 90 x 50 mm outline (5.13e-4 m3 x 7850 kg/m3).
 PART_MASS = 4.0
+#: The flat-face contact stiffness of the closure experiment (N/m, each face): finger on lug, with no arm between.
+#: The twin's 200 N/mm (`drivers.twin.options.SceneOptions.stiffness`) is what the tool feels pressing the lug, the
+#: PUMA's wrist and the plate tool in series with the contact; loaded palm against part, only the fingers and the
+#: contact are in the path. 20 N/µm is the twin's finger plate as a steel cantilever from the palm to the wedge:
+#: E w t³ / (4 L³) with E 200 GPa, w 66 mm, t 10 mm and L 55.5 mm (`drivers.twin.lug.finger_geometry`: the plate
+#: reaches 30 mm above S, the wedge's line is 25.5 mm below it) is 19 N/µm. Measured: 5 and 100 N/µm give the same
+#: verdicts.
+CLOSURE_STIFFNESS = 2.0e7
+#: The rack's strength (N): the gear constraint that keeps the pressed jaws' half gaps equal.
+RACK_FORCE = 1.0e4
 #: Friction as multiples of the computed flip: below it the design says the pair slides, above it jams. The guided
 #: part is run at `SLIP_FACTORS` and, apart, at `NEAR_FLIP`; the arm's reading (`slip_case` ``mode="arm"``) at
 #: `ARM_FACTORS`.
@@ -171,15 +204,45 @@ def _squeeze(world: Any) -> float:
     return 0.5 * sum(pushes)
 
 
+def press_with_cylinder(world: Any, force: float) -> None:
+    """Drive the twin's jaws with the cylinder's force itself: each jaw's joint pushed closed with ``force`` (N)
+    before every physics step (TORQUE_CONTROL), the jaws' motors and the gripper's flow model taken off them, and
+    a gear constraint between the two joints for the rack that keeps their half gaps equal. A pneumatic cylinder
+    presses with p·A however its jaws are loaded, which the twin's velocity-driven jaws do not (they press with
+    what PyBullet's iterative solver reaches, about 40 % of it, yet resist opening up to all of it)."""
+    p, cid, robot, jaws = world.p, world.client, world.robot, world.jaws
+    world.pre_step[:] = [hook for hook in world.pre_step if type(hook).__name__ != "JawDrive"]
+    jaws.unlock()
+    for link in jaws.links:
+        p.setJointMotorControl2(robot, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0, physicsClientId=cid)
+    rack = p.createConstraint(robot, jaws.links[0], robot, jaws.links[1], p.JOINT_GEAR, [1.0, 0.0, 0.0],
+                              [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=cid)
+    p.changeConstraint(rack, gearRatio=-1.0, maxForce=RACK_FORCE, erp=0.2, physicsClientId=cid)
+
+    def press() -> None:
+        p.setJointMotorControlArray(robot, jaws.links, p.TORQUE_CONTROL, forces=[-force, -force],
+                                    physicsClientId=cid)
+
+    world.scene.loads.insert(0, press)
+
+
 def closure_case(design: Design, axis: str, sign: float, fraction: float, computed: float,
-                 centroid: Sequence[float], out: str, basis: str = "design") -> dict[str, Any]:
+                 centroid: Sequence[float], out: str, basis: str = "design", jaws: str = "cylinder") -> dict[str, Any]:
     """One closure experiment: ``fraction`` × ``computed`` (N or N·m) along ``sign`` × ``axis`` of L; with
     ``basis`` ``"twin"`` ``computed`` is first scaled by the squeeze measured in the settle over the design's
-    closing force (the resisted value at the clamp the twin really exerts)."""
+    closing force (the resisted value at the clamp the twin really exerts). ``jaws`` ``"cylinder"``: the jaws
+    pressed with the cylinder's force (`press_with_cylinder`), the contacts anchored and as stiff as
+    `CLOSURE_STIFFNESS`; ``"motors"``: the twin's gripper and contacts as every grasp has them."""
     overrides = [IDEAL, "drivers.arm.options.start=seated", "drivers.gripper.options.rest=closed",
                  "drivers.ft.options.scene.free_part=true", f"drivers.ft.options.scene.part_mass={PART_MASS!r}",
                  *design_overrides(design)]
+    if jaws == "cylinder":  # no arm in the load path: the grasp's force-gain check on the stiffness does not apply
+        overrides += ["drivers.ft.options.scene.friction_anchors=true",
+                      f"drivers.ft.options.scene.stiffness={CLOSURE_STIFFNESS!r}",
+                      "envelope.widen=[motions.grasp.force_gain]"]
     force = design.gripper.closing_force()
+    g = Geometry.of(design)
+    feet = feet_stop(g) == (axis, "+" if sign > 0 else "-")
     k = WRENCH_AXES.index(axis)
     unit = np.zeros(3)
     unit[k % 3] = sign
@@ -188,6 +251,8 @@ def closure_case(design: Design, axis: str, sign: float, fraction: float, comput
         world = _world(session)
         scene, p, cid = world.scene, world.p, world.client
         body = scene.bodies[0]
+        if jaws == "cylinder":
+            press_with_cylinder(world, force)
 
         def push() -> None:
             if state["scale"] == 0.0:
@@ -238,11 +303,18 @@ def closure_case(design: Design, axis: str, sign: float, fraction: float, comput
     arrested = speed[0] < REST_MM_S and speed[1] < REST_MM_S
     crept = creep[0] >= BOUND_MM or creep[1] >= BOUND_DEG or not arrested
     expect_held = fraction < 1.0
+    verdict, outcome = ("holds" if expect_held else "does not hold"), ("holds" if held else "moved beyond the bound")
+    agree = held == expect_held
+    if feet and not expect_held:  # past the flanks' limit the lug rises by the seat gap onto the feet, which hold it
+        gap_mm = g.seat_gap * 1e3
+        on_feet = moved[0] < gap_mm + BOUND_MM and moved[1] < BOUND_DEG and arrested
+        verdict = f"lifts {gap_mm:g} mm onto the feet (C), held there"
+        outcome = "held within the seat gap" if on_feet else "moved beyond the seat gap"
+        agree = on_feet
     unit_name = "N" if k < 3 else "N*m"
     return {"axis": axis, "sign": "+" if sign > 0 else "-", "fraction": fraction, "unit": unit_name, "basis": basis,
-            "computed_resisted": round(computed, 3), "reference": round(reference, 3), "load": round(load, 3),
-            "computed_verdict": "holds" if expect_held else "does not hold",
-            "twin_outcome": "holds" if held else "moved beyond the bound",
+            "jaws": jaws, "computed_resisted": round(computed, 3), "reference": round(reference, 3),
+            "load": round(load, 3), "computed_verdict": verdict, "twin_outcome": outcome,
             "moved_mm": round(moved[0], 4), "moved_deg": round(moved[1], 4),
             "peak_mm": round(peak[0], 4), "peak_deg": round(peak[1], 4),
             "at_full_load_mm": round(elastic[0], 4), "at_full_load_deg": round(elastic[1], 4),
@@ -251,12 +323,12 @@ def closure_case(design: Design, axis: str, sign: float, fraction: float, comput
             "end_speed_mm_s": round(speed[0], 3), "end_speed_deg_s": round(speed[1], 3),
             "twin_squeeze_N": round(squeeze, 2), "design_force_N": round(force, 2),
             "fraction_at_twin_squeeze": round(load / (computed * squeeze / force), 3) if squeeze > 0 else None,
-            "agree": held == expect_held}
+            "agree": agree}
 
 
 def closure_cases(design: Design, axes: Sequence[str] = WRENCH_AXES,
                   fractions: Sequence[float] = FRACTIONS, signs: Sequence[float] = (1.0, -1.0),
-                  out: str | None = None, basis: str = "design") -> list[dict[str, Any]]:
+                  out: str | None = None, basis: str = "design", jaws: str = "cylinder") -> list[dict[str, Any]]:
     """Every closure experiment of ``axes`` × ``signs`` × ``fractions`` (see the module doc), the loads fractions
     of the computed resisted value (``basis`` ``"design"``) or of it scaled to the twin's measured squeeze
     (``"twin"``). An axis whose computed resisted value is unbounded (wedged) has no load to scale and is
@@ -277,7 +349,7 @@ def closure_cases(design: Design, axes: Sequence[str] = WRENCH_AXES,
                                       "twin_outcome": "not loaded: no finite load to scale", "agree": None})
                         continue
                     cases.append(closure_case(design, axis, sign, fraction, computed, centroid, out or folder,
-                                              basis))
+                                              basis, jaws))
     return cases
 
 
@@ -393,14 +465,16 @@ def main() -> None:
     design = load_design(args.design)
     axes, offsets = args.axes.split(","), args.offsets.split(",")
     closure_rows = [] if args.only == "slip" else closure_cases(design, axes)
-    closure_twin = [] if args.only == "slip" else closure_cases(design, axes, basis="twin")
+    closure_near = [] if args.only == "slip" else closure_cases(design, axes, NEAR_LIMIT)
+    closure_motors = [] if args.only == "slip" else closure_cases(design, axes, jaws="motors")
     slip_rows = [] if args.only == "closure" else slip_cases(design, offsets)
     slip_near = [] if args.only == "closure" else slip_cases(design, offsets, NEAR_FLIP)
     slip_arm = [] if args.only == "closure" else slip_cases(design, offsets, mode="arm")
     slip_tracking = [] if args.only == "closure" else slip_cases(design, offsets, follow=1.0, mode="arm")
     err = sys.stderr
     for title, block in (("closure, loads of the computed resisted wrench", closure_rows),
-                         ("closure, loads of it scaled to the twin's squeeze", closure_twin)):
+                         ("closure, the same near the limit", closure_near),
+                         ("closure, the twin's own jaws and contacts", closure_motors)):
         if not block:
             continue
         print(f"\n{title}", file=err)
@@ -434,12 +508,12 @@ def main() -> None:
     print(json.dumps({"design": args.design, "closure_cases": closure_rows, "slip_cases": slip_rows,
                       "closure_disagreements": _disagreements(closure_rows),
                       "slip_disagreements": _disagreements(slip_rows),
-                      "closure_cases_at_twin_squeeze": closure_twin,
-                      "closure_disagreements_at_twin_squeeze": _disagreements(closure_twin),
                       "closure_disagreements_by_creep":
                           sum(1 for c in closure_rows if c.get("agree_by_creep") is False),
-                      "closure_disagreements_at_twin_squeeze_by_creep":
-                          sum(1 for c in closure_twin if c.get("agree_by_creep") is False),
+                      "closure_cases_near_limit": closure_near,
+                      "closure_disagreements_near_limit": _disagreements(closure_near),
+                      "closure_cases_motor_jaws": closure_motors,
+                      "closure_disagreements_motor_jaws": _disagreements(closure_motors),
                       "slip_undecided": sum(1 for c in slip_rows if c.get("agree") is None),
                       "closure_undecided": sum(1 for c in closure_rows if c.get("agree") is None),
                       "slip_cases_near_flip": slip_near,

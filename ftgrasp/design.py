@@ -669,6 +669,13 @@ def resisted(g: Geometry, features: str = "AB") -> dict[str, dict[str, float]]:
     return out
 
 
+def feet_stop(g: Geometry) -> tuple[str, str] | None:
+    """The load the feet (feature C) take once it has closed the seat gap: ("Fz", "+"), a force pushing the lug
+    towards the palm, lifts it off the flanks by ``seat_gap`` onto the feet, which hold any load; None when the
+    feet already touch (a seat gap of 0, and `contacts` has them)."""
+    return ("Fz", "+") if g.seat_gap > 0.0 else None
+
+
 # --- slip ------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Slip:
