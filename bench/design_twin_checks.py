@@ -76,14 +76,14 @@ Measured on the shipped design (about 5 min): closure, 0 disagreements in 24: ev
 0.51 mm onto the feet. Near the limit 4 in 24: at 1.1 × the torques about Y and Z still hold (0.29-0.49°; about Z
 it lets go by 1.5 ×). With the twin's own jaws and contacts, 13 in 24.
 
-Slip: the guided part drawn in at 0.5 and 0.8 × each pair's flip (within 0.2 mm or 0.02° of the seat) and stopped where it touched at 1.25 and 1.5 × (3.0 mm, 4.2 mm or 4.2°
-off). Over the next 30 s the wedges stayed, the ridges along their flanks crept from 4.2 to 1.8-2.0 mm (still
-off the window), and the lug turned 4° at 1.25 × let go after 2.4 s and slid into the seat: 1 disagreement in
-12. Near the flip 3 in 6: all three cases at 1.05 × end in the seat (one at once, two after 0.3 and 12.5 s). The
-arm's reading disagrees once in 6. With the lug put off the other way or nearer the seat (dz -2 and +4.5 mm,
-dy +6 and -2 mm, rz -6.5° and 2°), every case below the flip slid in (12 of 12), and of the 12 above it 5 let go
-within the 30 s and slid in (dy -2 mm and rz 2° at 1.25 and 1.5 ×, rz -6.5° at 1.5 ×): the twin never jammed a
-part the design says slides, but does not hold for long one it says jams.
+Slip: the guided part drawn in at 0.5 and 0.8 × each pair's flip (within 0.2 mm or 0.02° of the seat) and stopped
+where it touched at 1.25 and 1.5 × (3.0 mm, 4.2 mm or 4.2° off). Over the next 30 s the wedges stayed, the ridges
+along their flanks crept from 4.2 to 1.8-2.0 mm (still off the window), and the lug turned 4° at 1.25 × let go after
+2.4 s and slid into the seat: 1 disagreement in 12. Near the flip 3 in 6: all three cases at 1.05 × end in the seat
+(one at once, two after 0.3 and 12.5 s). The arm's reading disagrees once in 6. With the lug put off the other way
+or nearer the seat (dz -2 and +4.5 mm, dy +6 and -2 mm, rz -6.5° and 2°), every case below the flip slid in (12 of
+12), and of the 12 above it 5 let go within the 30 s and slid in (dy -2 mm and rz 2° at 1.25 and 1.5 ×, rz -6.5° at
+1.5 ×): the twin never jammed a part the design says slides, but does not hold for long one it says jams.
 """
 
 from __future__ import annotations
