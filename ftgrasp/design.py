@@ -759,6 +759,8 @@ class Analysis:
                         "weakest_axis": c.weakest_axis, "contacts": c.contacts, "cone_edges": CONE_EDGES},
             "resisted": {axis: {s: (None if math.isinf(v) else round(v, 3)) for s, v in d.items()}
                          for axis, d in self.resisted.items()},
+            "feet_stop": (None if (stop := feet_stop(self.geometry)) is None else
+                          {"axis": stop[0], "sign": stop[1], "after_mm": round(self.geometry.seat_gap * 1e3, 4)}),
             "slip": [{"pair": s.pair, "offset": s.offset, "faces": list(s.faces),
                       "psi_deg": round(math.degrees(s.psi), 3),
                       "two_phi_deg": round(math.degrees(2.0 * s.phi), 3), "alpha_deg": round(math.degrees(s.alpha), 3),
@@ -809,6 +811,11 @@ def table_lines(a: Analysis) -> list[str]:
         v = min(d.values())
         unit = "N" if axis.startswith("F") else "N*m"
         lines.append(f"  {axis}: {'any load (wedged)' if math.isinf(v) else f'{v:.1f} {unit}'}")
+    stop = feet_stop(a.geometry)
+    if stop is not None:
+        axis, sign = stop
+        lines.append(f"  {sign}{axis} past {a.resisted[axis][sign]:.1f} N: the lug rises the "
+                     f"{a.geometry.seat_gap * 1e3:g} mm seat gap onto the feet (C), which hold it")
     lines += ["", "slip (two fingers, psi against 2*atan(mu)):"]
     for s in a.slip:
         lines.append(f"  {s.offset}: {s.pair}: psi {math.degrees(s.psi):.1f} deg, 2phi "

@@ -262,3 +262,22 @@ def test_the_command_refuses_in_one_line_with_exit_2(tmp_path: Path, raw: dict[s
 def test_analyse_returns_the_requested_captures() -> None:
     a = analyse(load_design(SHIPPED), [("dy", "rz")])
     assert set(a.captures) == {"dy:rz"} and len(a.captures["dy:rz"]) == 48
+
+
+def test_the_feet_take_a_push_towards_the_palm_once_the_seat_gap_closes() -> None:
+    """The feet (C) sit the 0.5 mm seat gap above the top: a force along +Z of L (out of the top, towards the palm)
+    beyond the flanks' 733 N lifts the lug onto them, and ``design`` says so; with no gap they touch already and
+    are in the contact set, and along +Fz nothing is left to slip."""
+    from dataclasses import replace
+
+    from ftgrasp.design import contacts, feet_stop
+
+    geo = Geometry.of(load_design(shipped_design()))
+    assert feet_stop(geo) == ("Fz", "+")
+    assert geo.seat_gap == pytest.approx(0.5e-3)
+    touching = replace(geo, seat_gap=0.0)
+    assert feet_stop(touching) is None
+    assert any(c.flank.startswith("C") for c in contacts(touching, "ABC"))
+    assert math.isinf(resisted(touching, "ABC")["Fz"]["+"])
+    out = CliRunner().invoke(cli, ["design", str(shipped_design()), "--json"])
+    assert json.loads(out.output)["feet_stop"] == {"axis": "Fz", "sign": "+", "after_mm": 0.5}
