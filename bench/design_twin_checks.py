@@ -15,21 +15,21 @@ After `SETTLE` s an external force or torque along one axis of the lug frame L i
 `RAMP` s and held for `HOLD` s (1.5 s of sim in all): forces at the seated contacts' centroid (the point
 `ftgrasp.design.resisted` takes torques about), torques as pure couples, both turning with the part. The same
 wrench, opposite, is applied to the palm (the tool link) at the same point, so the grasp carries the load and the
-arm none: the arm's position servos hold the tool still, as the design's "fingers rigid but for their common
-closing travel" assumes, instead of yielding (about 30 N/mm) or saturating (the PUMA's wrist joints are limited
-to 20-24 N·m, 100 N on the part 0.2 m below the wrist). Each axis and sign is loaded at `FRACTIONS` of the
-computed resisted value (0.8: the grasp must hold; 1.5: it must not), and apart at `NEAR_LIMIT` (0.9 and 1.1:
+arm none: the arm's position servos hold the tool still, as the design's "fingers rigid but for their common closing
+travel" assumes, instead of yielding (about 30 N/mm) or saturating (the PUMA's wrist joints are limited to 20-24
+N·m, 100 N on the part 0.2 m below the wrist). Each axis and sign is loaded at `FRACTIONS` of the computed resisted
+value (0.8: the grasp must hold; 1.5: it must not), and apart at `NEAR_LIMIT` (0.9-1.1:
 ``closure_cases_near_limit``). The part *holds* when, at the end, it has moved by less than `BOUND_MM` and
 `BOUND_DEG` relative to the tool from where the clamp had settled it: the grasp's own seated criterion
 (``bench/twin_tolerance.py``'s 0.5 mm and 0.5°): a part moved further no longer counts as seated. A force pushing
-the lug towards the palm (`ftgrasp.design.feet_stop`: +Fz) is held by the flanks up to the resisted value; past
-it the lug rises by the 0.5 mm seat gap onto the feet (feature C), which hold it: that case agrees when the part
-moved less than the seat gap plus the bound and came to rest. Each case also gives a second reading,
-``slipped_at_full_load`` and ``agree_by_creep``: the part slipped when it kept moving while the full load was held
-(``creep_mm``/``_deg`` at least the bound, or not at rest at the end, under `REST_MM_S`: ``arrested``); a part that
-slid during the ramp and stopped on something else reads as held there. Each case reports the squeeze the fingers
-really exerted before the load (the mean of the two fingers' contact forces along their closing direction over
-the last 0.2 s of the settle). The cases are run again with the twin's gripper and contacts as every grasp has
+the lug towards the palm (`ftgrasp.design.feet_stop`: +Fz) is held by the flanks up to the resisted value; past it
+the lug rises by the 0.5 mm seat gap onto the feet (feature C), which hold it: that case agrees when the part rose
+at least half the seat gap, no more than the gap plus the bound, and came to rest. Each case also gives a second
+reading, ``slipped_at_full_load`` and ``agree_by_creep``: the part slipped when it kept moving while the full load
+was held (``creep_mm``/``_deg`` at least the bound, or not at rest at the end, under `REST_MM_S`: ``arrested``); a
+part that slid during the ramp and stopped on something else reads as held there. Each case reports the squeeze the
+fingers really exerted before the load (the mean of the two fingers' contact forces along their closing direction
+over the last 0.2 s of the settle). The cases are run again with the twin's gripper and contacts as every grasp has
 them (``closure_cases_motor_jaws``, ``jaws="motors"``), the reading that shows why the experiment needs the above.
 
 **Slip.** The two-finger condition is the mechanics of a part squeezed between two fingers: whether the squeeze
@@ -73,8 +73,10 @@ Prints a table (stderr) and one JSON object (stdout): ``closure_cases``, ``slip_
 
 Measured on the shipped design (about 5 min): closure, 0 disagreements in 24: every load of 0.8 × held within
 0.12 mm and 0.09°, every one of 1.5 × moved the lug past the bound (0.9° to metres), and +Fz at 1.5 × lifted it
-0.51 mm onto the feet. Near the limit 4 in 24: at 1.1 × the torques about Y and Z still hold (0.29-0.49°; about Z
-it lets go by 1.5 ×). With the twin's own jaws and contacts, 13 in 24.
+0.51 mm onto the feet. Near the limit (0.9, 0.95, 1.05 and 1.1 ×) 9 in 48: the torques about Y and Z still
+hold at 1.05 and 1.1 × (0.09-0.49°; at 1.5 × they turn 1-29° and come to rest), on the safe side; and -Fy at 0.95 ×
+turns the lug 0.81° and comes to rest, past the bound: the design promises about 5 % more along -Y than the twin
+holds. With the twin's own jaws and contacts, 13 in 24.
 
 Slip: the guided part drawn in at 0.5 and 0.8 × each pair's flip (within 0.2 mm or 0.02° of the seat) and stopped
 where it touched at 1.25 and 1.5 × (3.0 mm, 4.2 mm or 4.2° off). Over the next 30 s the wedges stayed, the ridges
@@ -99,6 +101,7 @@ from typing import Any
 import numpy as np
 
 from drivers.twin import puma_urdf
+from drivers.twin.gripper import JawDrive
 from drivers.twin.lug import finger_geometry, options_from_design
 from drivers.twin.options import SceneOptions
 from ftgrasp import spatial
@@ -114,7 +117,7 @@ from ftgrasp.design import (
     shipped_design,
     slip,
 )
-from ftgrasp.errors import FtgraspError
+from ftgrasp.errors import DriverError, FtgraspError
 from ftgrasp.hal import GripperCommand
 from ftgrasp.profile import Profile, load_profile
 from ftgrasp.report import seat_error
@@ -123,7 +126,7 @@ from ftgrasp.strategy.grasp import inward, wait_gripper
 
 #: Loads as fractions of the computed resisted value: held, and beyond; and, counted apart, near the limit.
 FRACTIONS = (0.8, 1.5)
-NEAR_LIMIT = (0.9, 1.1)
+NEAR_LIMIT = (0.9, 0.95, 1.05, 1.1)
 #: The grasp's seated criterion (bench/twin_tolerance.py SEATED_MM, SEATED_DEG): a part moved less still sits.
 BOUND_MM, BOUND_DEG = 0.5, 0.5
 #: A part moving slower than this at the end (mm/s, or deg/s) has stopped.
@@ -137,8 +140,9 @@ PART_MASS = 4.0
 #: PUMA's wrist and the plate tool in series with the contact; loaded palm against part, only the fingers and the
 #: contact are in the path. 20 N/µm is the twin's finger plate as a steel cantilever from the palm to the wedge:
 #: E w t³ / (4 L³) with E 200 GPa, w 66 mm, t 10 mm and L 55.5 mm (`drivers.twin.lug.finger_geometry`: the plate
-#: reaches 30 mm above S, the wedge's line is 25.5 mm below it) is 19 N/µm. Measured: 5 and 100 N/µm give the same
-#: verdicts.
+#: reaches 30 mm above S, the wedge's line is 25.5 mm below it) is 19 N/µm. Like the scene's, it is per flat face,
+#: split among the face's contact points, so a finger on its four flanks is stiffer along X than its plate alone.
+#: Measured: 5 and 50 N/µm give the same verdicts; at 100 N/µm Ty+ at 1.5 × holds (0.46°).
 CLOSURE_STIFFNESS = 2.0e7
 #: The rack's strength (N): the gear constraint that keeps the pressed jaws' half gaps equal.
 RACK_FORCE = 1.0e4
@@ -211,7 +215,10 @@ def press_with_cylinder(world: Any, force: float) -> None:
     presses with p·A however its jaws are loaded, which the twin's velocity-driven jaws do not (they press with
     what PyBullet's iterative solver reaches, about 40 % of it, yet resist opening up to all of it)."""
     p, cid, robot, jaws = world.p, world.client, world.robot, world.jaws
-    world.pre_step[:] = [hook for hook in world.pre_step if type(hook).__name__ != "JawDrive"]
+    drives = [hook for hook in world.pre_step if isinstance(hook, JawDrive)]
+    if len(drives) != 1:
+        raise DriverError(f"twin: expected one jaw drive before the physics step, found {len(drives)}")
+    world.pre_step.remove(drives[0])
     jaws.unlock()
     for link in jaws.links:
         p.setJointMotorControl2(robot, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0, physicsClientId=cid)
@@ -307,7 +314,8 @@ def closure_case(design: Design, axis: str, sign: float, fraction: float, comput
     agree = held == expect_held
     if feet and not expect_held:  # past the flanks' limit the lug rises by the seat gap onto the feet, which hold it
         gap_mm = g.seat_gap * 1e3
-        on_feet = moved[0] < gap_mm + BOUND_MM and moved[1] < BOUND_DEG and arrested
+        # off the flanks (it rose at least half the gap) and no further than the feet (the gap and the bound)
+        on_feet = 0.5 * gap_mm <= moved[0] < gap_mm + BOUND_MM and moved[1] < BOUND_DEG and arrested
         verdict = f"lifts {gap_mm:g} mm onto the feet (C), held there"
         outcome = "held within the seat gap" if on_feet else "moved beyond the seat gap"
         agree = on_feet

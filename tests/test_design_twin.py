@@ -141,6 +141,9 @@ def test_pressed_with_the_cylinders_force_the_grasp_holds_what_the_design_says(t
         assert case["moved_mm"] < 0.5 and case["moved_deg"] < 0.5 and case["agree"] is True, case
     feet = checks.closure_case(design, "Fz", 1.0, 1.5, limits["Fz"]["+"], _centroid(), str(tmp_path / "feet"))
     assert 0.4 < feet["moved_mm"] < 1.0 and feet["arrested"] and feet["agree"] is True, feet
+    # A lug that never left its flanks is no evidence of the feet: 1.5 × a made-up 10 N moves it 0.01 mm.
+    flanks = checks.closure_case(design, "Fz", 1.0, 1.5, 10.0, _centroid(), str(tmp_path / "flanks"))
+    assert flanks["moved_mm"] < 0.25 and flanks["agree"] is False, flanks
 
 
 def test_pushed_past_its_resisted_fx_the_lug_slips_out(tmp_path: Path) -> None:
