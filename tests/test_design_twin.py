@@ -156,6 +156,7 @@ def test_pushed_past_its_resisted_fx_the_lug_slips_out(tmp_path: Path) -> None:
     assert beyond["moved_mm"] > 5.0 and beyond["agree"] is True
 
 
+@pytest.mark.long  # five closes of the free lug, each held 2 s (about 6 s)
 def test_each_flank_pair_slides_in_below_its_flip_and_the_squeeze_stops_it_above(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The free lug on its guide, squeezed with the arm still, then held 2 s. Below the flip (tan α: 1 for the 45°
@@ -202,6 +203,7 @@ def test_a_hull_is_inset_by_the_margin_bullet_adds_and_one_too_thin_is_left(tmp_
     assert _inset_hull(thin, LINK_HULL_MARGIN) == thin
 
 
+@pytest.mark.long  # three seated sessions (about 2 s)
 def test_a_lug_with_small_notches_builds_free_and_guided(tmp_path: Path) -> None:
     """A 4 mm notch half-width (its flank prisms' legs about 4 mm, an inscribed radius of 1.2 mm): the free and
     guided lugs build and seat the fingers where the static one does, within 0.1 mm."""
