@@ -62,6 +62,7 @@ def _seated_opening(tmp_path: Path, extra: list[str]) -> float:
         return float(world.jaws.opening())
 
 
+@pytest.mark.long  # five seated sessions (about 4 s)
 def test_a_free_or_guided_lug_seats_the_fingers_where_the_static_one_does(tmp_path: Path) -> None:
     """The lug's shape is the same however it is built: the fingers rest at the same opening, seated, on the static
     lug, the free one and the guided one. PyBullet keeps a multibody link's convex hulls at its default margin
