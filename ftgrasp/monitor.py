@@ -165,10 +165,11 @@ def _row(value: float, unit: str, limit: AxisLimit) -> tuple[Text, Text, Text, T
 
 
 def view(w: np.ndarray, biased: bool | str, limits: tuple[AxisLimit, ...], rate: float | None, seq: int,
-         redraw: float | None, stalled: float | None = None) -> Group:
+         redraw: float | None, stalled: float | None = None, saturated: int = 0) -> Group:
     """One frame: the wrench ``w`` against ``limits``, the sensor's sample ``rate`` (Hz) and newest ``seq``,
-    the display's ``redraw`` rate (Hz), and ``stalled``: seconds without a new sample, when stalled. ``biased``
-    names the bias in use (e.g. "tared 5.0 min ago"); True is "biased", False "raw"."""
+    the display's ``redraw`` rate (Hz), ``stalled``: seconds without a new sample, when stalled, and
+    ``saturated``: how many of the samples read in a row the sensor has flagged as saturated (0: the newest is
+    not). ``biased`` names the bias in use (e.g. "tared 5.0 min ago"); True is "biased", False "raw"."""
     how = biased if isinstance(biased, str) else "biased" if biased else "raw"
     table = Table(title=f"wrist wrench ({how})", expand=False, box=box.SIMPLE_HEAD,
                   pad_edge=False, show_edge=False, collapse_padding=True)
@@ -184,7 +185,14 @@ def view(w: np.ndarray, biased: bool | str, limits: tuple[AxisLimit, ...], rate:
               f"sensor {rate:5.1f} Hz" if rate is not None else "sensor   - Hz")
     shown = f"redraw {redraw:4.1f} Hz" if redraw is not None else "redraw  - Hz"
     status = Text(f"|F| = {f:7.2f} N   {sensor} (seq {seq})   {shown}")
-    return Group(table, status, Text("keys: b bias here, t kept tare, u unbias, q quit", style="dim"))
+    parts: list[Any] = [table, status]
+    if saturated:
+        # What the sensor flags it cannot measure: every motion and `check` refuse such a sample (ftgrasp.watchdog).
+        parts.append(Text(f"SATURATED: the sensor flags a gauge at its limit ({saturated} reading"
+                          f"{'s' if saturated != 1 else ''} in a row); these values are not the load",
+                          style="bold red reverse"))
+    parts.append(Text("keys: b bias here, t kept tare, u unbias, q quit", style="dim"))
+    return Group(*parts)
 
 
 def watch(ft: Any, limits: tuple[AxisLimit, ...], live: Any, *, seconds: float | None = None,
@@ -194,7 +202,7 @@ def watch(ft: Any, limits: tuple[AxisLimit, ...], live: Any, *, seconds: float |
     """The display's loop: read ``ft`` (anything with ``read() -> WrenchSample``), redraw on ``live`` (its
     ``update(renderable, refresh=True)``) ``refresh_hz`` times a second by ``clock`` until ``q`` from ``key``,
     Ctrl-C or ``seconds``, advancing a ``simulation`` by the time that passed. Returns the last reading, the
-    sensor's samples and rate and the redraw rate."""
+    sensor's samples and rate, the redraw rate and how many of the readings the sensor flagged saturated."""
     period = 1.0 / max(0.5, float(refresh_hz))
     bias = np.zeros(6) if tare is None else np.asarray(tare.bias, dtype=float).copy()
     how = "raw" if tare is None else f"tared {describe_age(tare.age())} ago"
@@ -204,6 +212,7 @@ def watch(ft: Any, limits: tuple[AxisLimit, ...], live: Any, *, seconds: float |
     start = last = clock()
     new_at = start
     due = start
+    saturated_run = saturated_reads = 0
     try:
         while seconds is None or clock() - start < seconds:
             now = clock()
@@ -213,6 +222,8 @@ def watch(ft: Any, limits: tuple[AxisLimit, ...], live: Any, *, seconds: float |
             sample = ft.read()
             if rate.add(sample):
                 new_at = now
+            saturated_run = saturated_run + 1 if sample.saturated else 0
+            saturated_reads += bool(sample.saturated)
             w = sample.wrench - bias
             k = key()
             if k == "b":
@@ -226,7 +237,7 @@ def watch(ft: Any, limits: tuple[AxisLimit, ...], live: Any, *, seconds: float |
             redraws.append(now)
             shown = (len(redraws) - 1) / (redraws[-1] - redraws[0]) if redraws[-1] > redraws[0] else None
             stalled = now - new_at if now - new_at >= STALL_AFTER else None
-            live.update(view(w, how, limits, rate.hz, sample.seq, shown, stalled), refresh=True)
+            live.update(view(w, how, limits, rate.hz, sample.seq, shown, stalled, saturated_run), refresh=True)
             due += period
             pause = due - clock()
             if pause > 0:
@@ -238,7 +249,7 @@ def watch(ft: Any, limits: tuple[AxisLimit, ...], live: Any, *, seconds: float |
     redraw = (len(redraws) - 1) / (redraws[-1] - redraws[0]) if len(redraws) > 1 and redraws[-1] > redraws[0] \
         else None
     return {"wrench": w.tolist(), "samples": rate.samples, "rate_hz": rate.hz, "redraw_hz": redraw,
-            "seconds": round(clock() - start, 3), "bias": how}
+            "seconds": round(clock() - start, 3), "bias": how, "saturated_reads": saturated_reads}
 
 
 def monitor(profile: Profile, console: Console, seconds: float | None = None,

@@ -173,6 +173,30 @@ def test_a_sensor_that_stops_is_shown_stalled() -> None:
     assert "sensor  83.0 Hz" in screen.text(10)  # while it streamed
 
 
+def test_a_saturated_reading_is_marked_and_the_mark_goes_with_it() -> None:
+    """The FT 300 clips at ±327.67 N (its 16-bit frame, 0.01 N a count) and flags it; the monitor marks those
+    readings, which every motion and `check` refuse, and drops the mark once the sensor reads in range."""
+    clock = Clock()
+    sensor = Sensor(clock, 100.0, wrench=[0.5, -0.3, 327.67, 0.0, 0.0, 0.0])
+    real_read = sensor.read
+
+    def read() -> WrenchSample:
+        sample = real_read()
+        clipped = clock() - sensor.t0 < 0.95  # the first ten readings at the gauge's limit, then back in range
+        if not clipped:
+            sample.wrench[2] = -10.0
+        return WrenchSample(sample.wrench, stamp=sample.stamp, seq=sample.seq, saturated=clipped)
+
+    sensor.read = read  # type: ignore[method-assign]
+    screen = Screen()
+    out = watch(sensor, axis_limits(load_profile("twin")), screen, seconds=2.0, refresh_hz=10.0, clock=clock,
+                sleep=clock.sleep)
+    assert out["saturated_reads"] == 10  # 10 redraws a second, each reading once, for the first 0.95 s
+    during, after = screen.text(5), screen.text()
+    assert "SATURATED" in during and "6 readings in a row" in during and "+327.670 N" in during
+    assert "SATURATED" not in after
+
+
 def test_the_sample_rate_starts_again_when_the_sensor_restarts() -> None:
     rate = SampleRate(window=1.0)
     for k in range(50):
