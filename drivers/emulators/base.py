@@ -148,7 +148,7 @@ def finite(text: str) -> float:
 
 
 def positive(text: str) -> float:
-    """An argparse ``type``: a finite number above 0 (a rate, a stiffness, a limit, a duration)."""
+    """An argparse ``type``: a finite number above 0 (a rate, a stiffness, a limit, a part's width)."""
     value = finite(text)
     if value <= 0.0:
         raise argparse.ArgumentTypeError(f"{text!r} is not above 0")
@@ -156,7 +156,7 @@ def positive(text: str) -> float:
 
 
 def non_negative(text: str) -> float:
-    """An argparse ``type``: a finite number of at least 0."""
+    """An argparse ``type``: a finite number of at least 0 (a duration, a fraction)."""
     value = finite(text)
     if value < 0.0:
         raise argparse.ArgumentTypeError(f"{text!r} is below 0")

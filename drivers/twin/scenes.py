@@ -317,12 +317,13 @@ class LugScene:
         p, cid = self.p, self.client
         o, mass = self.lug, float(self.options.part_mass)
         # The base's margin reaches its compound's children; a link's keep PyBullet's default (`LINK_HULL_MARGIN`),
-        # so the links' prisms are built inset by it.
-        shapes = [self._shapes(group if k == 0 else [(kind, half, centre, _inset_hull(path, LINK_HULL_MARGIN) if path
-                                                      else path) for kind, half, centre, path in group], colour)
-                  for k, group in enumerate(groups)]
-        if self.options.guide is not None:
-            return self._guided_part([piece for group in groups for piece in group], shapes, quat)
+        # so every prism on a link (all of them when guided, where the base is the anchor) is built inset by it.
+        guided = self.options.guide is not None
+        linked = [[(kind, half, centre, _inset_hull(path, LINK_HULL_MARGIN) if path and (guided or k > 0) else path)
+                   for kind, half, centre, path in group] for k, group in enumerate(groups)]
+        shapes = [self._shapes(group, colour) for group in linked]
+        if guided:
+            return self._guided_part([piece for group in linked for piece in group], shapes, quat)
         rest = shapes[1:]
         n = len(rest)
         still = [0.0, 0.0, 0.0, 1.0]
@@ -353,8 +354,9 @@ class LugScene:
         the lug's mass and inertia, its motor off, and each of the lug's ``pieces`` a link of its own fixed to it.
         The guide is a joint of the multibody, solved in its reduced coordinates: it neither gives nor adds energy.
         A link's convex hulls keep PyBullet's default collision margin whatever `changeDynamics` sets (measured: the
-        fingers stopped 2.4-2.9 mm wider than on the static lug), so each prism is built inset by it
-        (`LINK_HULL_MARGIN`, `_inset_hull`): inflated by it, it is the prism again, its edges rounded by it."""
+        fingers stopped 2.4-2.9 mm wider than on the static lug), so ``pieces`` come with each prism already inset
+        by it (`LINK_HULL_MARGIN`, `_inset_hull`): inflated by it, it is the prism again, its edges rounded by it.
+        Of ``shapes`` (the compounds) only the visuals are used."""
         p, cid = self.p, self.client
         o, mass = self.lug, float(self.options.part_mass)
         guide = self.options.guide
@@ -367,9 +369,8 @@ class LugScene:
         for kind, half, centre, path in pieces:
             shape = (p.createCollisionShape(p.GEOM_BOX, halfExtents=half, collisionFramePosition=centre,
                                             physicsClientId=cid) if kind == p.GEOM_BOX else
-                     p.createCollisionShape(p.GEOM_MESH, fileName=_inset_hull(path, LINK_HULL_MARGIN),
-                                            meshScale=[1.0, 1.0, 1.0], collisionFramePosition=centre,
-                                            physicsClientId=cid))
+                     p.createCollisionShape(p.GEOM_MESH, fileName=path, meshScale=[1.0, 1.0, 1.0],
+                                            collisionFramePosition=centre, physicsClientId=cid))
             if shape < 0:
                 raise DriverError("twin: PyBullet could not build the lug's shape")
             colliders.append(int(shape))
