@@ -7,10 +7,11 @@ closing travel, on rigid flanks with Coulomb friction. The twin is made to match
 - the jaws are pressed with the cylinder's force itself (`press_with_cylinder`): the twin's velocity-driven jaws
   press with what PyBullet's iterative solver reaches, 62-64 N against the cylinder's 157 N, yet resist opening up
   to the full 157 N, which no single closing force describes;
-- the contacts are anchored (``scene.friction_anchors``: Bullet's friction is solved on velocities and a held
-  contact creeps) and as stiff as `CLOSURE_STIFFNESS`, the finger plate's own (the twin's 200 N/mm is the arm's
-  and wrist's compliance in series with the contact: with it and the twin's own jaws, the loads that must hold
-  moved the lug up to 3.4 mm or 3.1°).
+- the contacts are anchored (``scene.friction_anchors``), their friction the linearised Coulomb law
+  (``scene.friction_model: pyramid``, `PYRAMID`; see Slip: Bullet's default cone lets a held contact creep), and
+  as stiff as `CLOSURE_STIFFNESS`, the finger plate's own (the twin's 200 N/mm is the arm's and wrist's compliance
+  in series with the contact: with it and the twin's own jaws, the loads that must hold moved the lug up to 3.4 mm
+  or 3.1°).
 After `SETTLE` s an external force or torque along one axis of the lug frame L is applied to the part, ramped over
 `RAMP` s and held for `HOLD` s (1.5 s of sim in all): forces at the seated contacts' centroid (the point
 `ftgrasp.design.resisted` takes torques about), torques as pure couples, both turning with the part. The same
@@ -39,11 +40,16 @@ pose so that both wedges land on their upper flanks (dz = `SLIP_OFFSETS`), both 
 on opposite flanks (rz). It sits on an ideal guide that leaves it the one degree of freedom the pair would move it
 in (``scene.guide``: a frictionless slide along L's Z or Y, or a pivot about L's Z, a joint of its multibody): the
 planar problem the condition is stated for, without the free block's tipping about the other axes, which a lug
-on its satellite does not have. Its contacts are anchored (``scene.friction_anchors``): Bullet solves friction on
-velocities, and a contact held below its friction limit creeps (measured: unanchored, the guided part crept into
-the seat over 3-13 s at 1.05-1.5 × the friction that holds it, against about 1 s for a slide); anchored, it creeps
-far less, but still creeps. The friction of the lug's faces is set to μ (the fingers' is 1: Bullet multiplies them,
-so μ is the pair's) at `SLIP_FACTORS` × the computed flip: below 1 the design says the part slides into the seat,
+on its satellite does not have. Its contacts are anchored (``scene.friction_anchors``) and their friction is the
+pyramid (``scene.friction_model``, `PYRAMID`): each tangent direction bounded by μN apart, the linearised Coulomb
+law, exact for a slide along one direction. Bullet's default is its implicit cone, and under it a contact held
+below its friction limit creeps: unanchored, the guided part crept into the seat over 3-13 s at 1.05-1.5 × the
+friction that holds it, against about 1 s for a slide; anchored, the ridges held 4.2 mm along their flanks at
+1.25 × crept to 1.8-2.0 mm in 30 s and the lug turned 4° let go after 2.4 s. With 200 solver iterations it let
+go after 16 s; with 500 and no early exit it crept 2.5 mm in the 30 s; the friction ERP (0 or 0.8) and split
+impulses did not change it. Under the pyramid it stays where it stopped. The friction of the lug's
+faces is set to μ (the fingers' is 1: Bullet multiplies them, so μ is the pair's) at `SLIP_FACTORS` × the computed
+flip: below 1 the design says the part slides into the seat,
 above it jams. The arm holds the open fingers at the pre-grasp pose (where they would be seated on a lug at its
 nominal pose) and the gripper closes (`wait_gripper`, for up to `CLOSE_S` s); then the gripper and the arm are held
 `OBSERVE_S` s more, for a part held by friction must stay held. The part is *drawn into the seat* when the fingers
@@ -71,21 +77,20 @@ The sensor is the ideal model in both experiments (the true wrench, no noise).
 Prints a table (stderr) and one JSON object (stdout): ``closure_cases``, ``slip_cases``, ``closure_disagreements``,
 ``slip_disagreements``, and the second readings and runs above with their disagreement counts.
 
-Measured on the shipped design (about 5 min): closure, 0 disagreements in 24: every load of 0.8 × held within
-0.12 mm and 0.09°, every one of 1.5 × moved the lug past the bound (0.9° to metres), and +Fz at 1.5 × lifted it
-0.51 mm onto the feet. Near the limit (0.9, 0.95, 1.05 and 1.1 ×) 9 in 48: the torques about Y and Z still
-hold at 1.05 and 1.1 × (0.09-0.49°; at 1.5 × they turn 1-29° and come to rest), on the safe side; and -Fy at 0.95 ×
-turns the lug 0.81° and comes to rest, past the bound: the design promises about 5 % more along -Y than the twin
-holds. With the twin's own jaws and contacts, 13 in 24.
+Measured on the shipped design (about 8 min): closure, 0 disagreements in 24: every load of 0.8 × held within
+0.07 mm and 0.13°, every one of 1.5 × moved the lug past the bound (0.9° to metres), and +Fz at 1.5 × lifted it
+0.51 mm onto the feet. Near the limit (0.9, 0.95, 1.05 and 1.1 ×) 8 in 48, all on the safe side: the torques about
+Y and Z still hold at 1.05 and 1.1 × (0.03-0.49°; at 1.5 × they turn 1-29° and come to rest), as the pyramid, whose
+corners reach √2 μ, holds more across its directions than the design's 8-edge cones inscribed in the circle. (With
+Bullet's cone, -Fy at 0.95 × turned the lug 0.81°, past the bound.) With the twin's own jaws and contacts (and its
+cone), 13 in 24.
 
-Slip: the guided part drawn in at 0.5 and 0.8 × each pair's flip (within 0.2 mm or 0.02° of the seat) and stopped
-where it touched at 1.25 and 1.5 × (3.0 mm, 4.2 mm or 4.2° off). Over the next 30 s the wedges stayed, the ridges
-along their flanks crept from 4.2 to 1.8-2.0 mm (still off the window), and the lug turned 4° at 1.25 × let go after
-2.4 s and slid into the seat: 1 disagreement in 12. Near the flip 3 in 6: all three cases at 1.05 × end in the seat
-(one at once, two after 0.3 and 12.5 s). The arm's reading disagrees once in 6. With the lug put off the other way
-or nearer the seat (dz -2 and +4.5 mm, dy +6 and -2 mm, rz -6.5° and 2°), every case below the flip slid in (12 of
-12), and of the 12 above it 5 let go within the 30 s and slid in (dy -2 mm and rz 2° at 1.25 and 1.5 ×, rz -6.5° at
-1.5 ×): the twin never jammed a part the design says slides, but does not hold for long one it says jams.
+Slip: 0 disagreements in 12. The guided part drawn in at 0.5 and 0.8 × each pair's flip (within 0.22 mm or 0.05°
+of the seat) and stopped where it touched at 1.25 and 1.5 ×, where it stayed the 30 s: the wedges 3.0 mm up their
+flanks, the ridges 4.25 mm along theirs, the turned lug 4.15-4.24° off. Near the flip (0.95 and 1.05 ×) 0 in 6:
+drawn in at 0.95 ×, held 2.8 mm, 4.2 mm and 3.9° off at 1.05 ×. With the lug put off the other way or nearer the
+seat (dz -2 and +4.5 mm, dy +6 and -2 mm, rz -6.5° and 2°), 24 of 24 agree: all below the flip slid in, all above
+it stayed where they touched. The arm's reading (the twin's cone, as a grasp has it) disagrees once in 6.
 """
 
 from __future__ import annotations
@@ -157,13 +162,16 @@ MU_LIMIT = next(float(m.le) for m in SceneOptions.model_fields["friction"].metad
 #: How long the guided part's close may take (s): a part still moving when the gripper's wait ends has no verdict.
 CLOSE_S = 30.0
 #: How long the closed gripper and the arm are then held before the verdict (s): a part held by friction must
-#: stay held, and Bullet's friction, anchored or not, lets a loaded contact creep or let go after a while.
+#: stay held (under Bullet's default cone friction a loaded contact crept or let go within it).
 OBSERVE_S = 30.0
 #: The pose error that puts each pair in contact (SI): both wedges on the upper flanks (the lug 3 mm lower than
 #: believed, about half the groove's 6.35 mm half-mouth), both ridges on the +y flanks (the lug 4 mm along -Y,
 #: under half the cutout's 9 mm), the ridges on opposite flanks (4 deg about Z, under half of its 9 deg).
 SLIP_OFFSETS = {"dz": ("dz", -0.003, "-3 mm"), "dy": ("dy", -0.004, "-4 mm"), "rz": ("rz", math.radians(4.0), "4 deg")}
 IDEAL = "drivers.ft.options.model=ideal"
+#: The friction law of both experiments (``scene.friction_model``): the pyramid, the linearised Coulomb law, holds a
+#: contact below its limit where it is, and Bullet's default cone lets it creep (see the module doc).
+PYRAMID = "drivers.ft.options.scene.friction_model=pyramid"
 
 
 def design_overrides(design: Design, friction: float | None = None) -> list[str]:
@@ -244,7 +252,7 @@ def closure_case(design: Design, axis: str, sign: float, fraction: float, comput
                  "drivers.ft.options.scene.free_part=true", f"drivers.ft.options.scene.part_mass={PART_MASS!r}",
                  *design_overrides(design)]
     if jaws == "cylinder":  # no arm in the load path: the grasp's force-gain check on the stiffness does not apply
-        overrides += ["drivers.ft.options.scene.friction_anchors=true",
+        overrides += ["drivers.ft.options.scene.friction_anchors=true", PYRAMID,
                       f"drivers.ft.options.scene.stiffness={CLOSURE_STIFFNESS!r}",
                       "envelope.widen=[motions.grasp.force_gain]"]
     force = design.gripper.closing_force()
@@ -382,6 +390,7 @@ def slip_case(design: Design, offset: str, factor: float, out: str, follow: floa
     if mode == "guided":
         overrides += ["drivers.ft.options.scene.free_part=true", f"drivers.ft.options.scene.part_mass={PART_MASS!r}",
                       f"drivers.ft.options.scene.guide={offset}", "drivers.ft.options.scene.friction_anchors=true",
+                      PYRAMID,
                       f"strategy.gripper_timeout={CLOSE_S!r}",
                       "drivers.ft.options.scene.lug.colliding_feet=false"]  # the feet would brush the floating top
     else:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from drivers.twin import puma_urdf
+from drivers.twin.options import SceneOptions
 from ftgrasp import spatial
 from ftgrasp.design import Geometry, contacts, load_design, resisted, shipped_design
 from ftgrasp.errors import ProfileError
@@ -157,25 +158,47 @@ def test_pushed_past_its_resisted_fx_the_lug_slips_out(tmp_path: Path) -> None:
     assert beyond["moved_mm"] > 5.0 and beyond["agree"] is True
 
 
-@pytest.mark.long  # five closes of the free lug, each held 2 s (about 6 s)
+@pytest.mark.long  # six closes of the free lug, each held 3 s (about 12 s)
 def test_each_flank_pair_slides_in_below_its_flip_and_the_squeeze_stops_it_above(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The free lug on its guide, squeezed with the arm still, then held 2 s. Below the flip (tan α: 1 for the 45°
-    flanks along a line through the contacts; 1.188 for the ridges on opposite flanks, whose line is turned
-    atan(4.5 / 52.5)) the part is drawn into the seat, within the grasp's 0.5 mm and 0.5°. At 1.25 × the squeeze
-    stops it where it touched: the wedges 3 mm up their flanks, the ridges 4 mm along theirs, at least three
-    quarters of it left when the fingers stop; the wedges stay there. (Held longer, Bullet's friction lets the
-    ridges creep: bench/design_twin_checks.py holds 30 s and reports it.)"""
-    monkeypatch.setattr(checks, "OBSERVE_S", 2.0)
+    """The free lug on its guide, squeezed with the arm still, then held 3 s, its friction the pyramid. Below the
+    flip (tan α: 1 for the 45° flanks along a line through the contacts; 1.188 for the ridges on opposite flanks,
+    whose line is turned atan(4.5 / 52.5)) the part is drawn into the seat, within the grasp's 0.5 mm and 0.5°.
+    At 1.25 × the squeeze stops it where it touched and it stays there: the wedges 3 mm up their flanks, the
+    ridges 4 mm along theirs, the lug turned 4°, at least three quarters of each left at the end."""
+    monkeypatch.setattr(checks, "OBSERVE_S", 3.0)
     design = load_design(shipped_design())
     for offset, left in (("dz", "seat_mm"), ("dy", "seat_mm"), ("rz", "seat_deg")):
         below = checks.slip_case(design, offset, 0.8, str(tmp_path / f"{offset}a"))
         assert below["computed_slides"] and below["twin_slides"] and below[left] < 0.5, (offset, below)
-    for offset, start in (("dz", 3.0), ("dy", 4.0)):
+    for offset, left, start in (("dz", "seat_mm", 3.0), ("dy", "seat_mm", 4.0), ("rz", "seat_deg", 4.0)):
         above = checks.slip_case(design, offset, 1.25, str(tmp_path / f"{offset}b"))
-        assert not above["computed_slides"] and above["seat_mm_at_stop"] > 0.75 * start, (offset, above)
-        if offset == "dz":
-            assert not above["twin_slides"] and above["seat_mm"] > 0.75 * start, above
+        assert not above["computed_slides"] and not above["twin_slides"], (offset, above)
+        assert above[f"{left}_at_stop"] > 0.75 * start and above[left] > 0.75 * start, (offset, above)
+
+
+@pytest.mark.long  # two closes of the free lug, each held 5 s (about 12 s)
+def test_bullets_cone_lets_a_held_lug_go_and_the_pyramid_keeps_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The lug turned 4° on its pivot, squeezed at 1.25 × the friction that holds it (the design's flip, tan α =
+    1.188), then held 5 s: with Bullet's default cone friction it creeps, lets go and slides in (the fingers in the
+    seated opening window, under a quarter of the 4° left); with the pyramid it stays where it stopped (at least
+    three quarters of the 4° left)."""
+    monkeypatch.setattr(checks, "OBSERVE_S", 5.0)
+    design = load_design(shipped_design())
+    monkeypatch.setattr(checks, "PYRAMID", "drivers.ft.options.scene.friction_model=cone")
+    cone = checks.slip_case(design, "rz", 1.25, str(tmp_path / "cone"))
+    monkeypatch.setattr(checks, "PYRAMID", "drivers.ft.options.scene.friction_model=pyramid")
+    pyramid = checks.slip_case(design, "rz", 1.25, str(tmp_path / "pyramid"))
+    assert cone["seat_deg_at_stop"] > 3.0 and cone["twin_slides"] and cone["seat_deg"] < 1.0, cone
+    assert pyramid["seat_deg_at_stop"] > 3.0 and not pyramid["twin_slides"] and pyramid["seat_deg"] > 3.0, pyramid
+
+
+def test_the_friction_law_is_bullets_cone_unless_asked(tmp_path: Path) -> None:
+    """The twin keeps PyBullet's default friction law; a law it does not have is refused, naming the choices."""
+    assert SceneOptions().friction_model == "cone"
+    with pytest.raises(ProfileError, match=r"friction_model.*(cone|pyramid)"):
+        Session(load_profile("twin", ["drivers.ft.options.scene.friction_model=coulomb"]), "t", out=tmp_path).open()
 
 
 def test_a_hull_is_inset_by_the_margin_bullet_adds_and_one_too_thin_is_left(tmp_path: Path) -> None:

@@ -99,6 +99,17 @@ class SceneOptions(BaseModel):
     friction_anchors: bool = Field(False, description="lug scene: anchor the lug's contacts (PyBullet's "
                                                       "frictionAnchor): a contact below its friction limit creeps "
                                                       "far less")
+    # Bullet's default friction is its implicit cone: |f_t| <= mu N solved jointly over the contact's two tangent
+    # directions, and a contact held under a steady tangential load below that limit still creeps (measured: a
+    # guided free lug squeezed at 1.25 x the friction that holds it, anchored, let go after 2.4 s; unanchored,
+    # 3-13 s). The pyramid bounds each tangent direction apart, |f_1|, |f_2| <= mu N: the linearised Coulomb law,
+    # exact for a slide along one of them and up to sqrt 2 x mu across both; it holds a loaded contact where it is
+    # (the same lug: 56.90 mm held at 56.65 mm 30 s later). The twin keeps the cone, what its grasps are measured
+    # with.
+    friction_model: Literal["cone", "pyramid"] = Field(
+        "cone", description="PyBullet's friction law for every contact: its implicit cone (the default), or the "
+                            "pyramid, each tangent direction bounded by mu N apart, which holds a loaded contact "
+                            "without creeping")
 
     @model_validator(mode="after")
     def _plausible(self) -> SceneOptions:

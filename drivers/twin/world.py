@@ -254,9 +254,9 @@ class TwinWorld:
     def _build(self, context: DriverContext) -> None:
         p, cid = self.p, self.client
         p.setGravity(0.0, 0.0, GRAVITY, physicsClientId=cid)
-        p.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, contactBreakingThreshold=CONTACT_BREAKING_THRESHOLD,
-                                    physicsClientId=cid)
         scene = self.sensor_options.scene
+        p.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, contactBreakingThreshold=CONTACT_BREAKING_THRESHOLD,
+                                    enableConeFriction=int(scene.friction_model == "cone"), physicsClientId=cid)
         self.fingers: FingerGeometry | None = None
         self.jaws: Jaws | None = None
         self._payload: PayloadBalance | None = None
