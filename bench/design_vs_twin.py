@@ -33,9 +33,10 @@ dy:rz and dz:ry, the checks; 7 min in all): ``tolerance_error_pct_max`` 16.53 (c
 twin takes 4.57°, `twin_tolerance.py --select`; ry 6.21° against 6.89°, 9.9 %); ``capture_agreement`` 0.912 over
 147 points: dx:rz 0.980, dy:rz 0.918, dz:ry 0.837 (the twin seats points outside the polygon, where a turn about Y
 lets the first wedge in and the Z feedback draws the tool after it); ``closure_disagreements`` 0 in 24 (the
-jaws pressed with the cylinder's force, the contacts the finger plate's stiffness; the twin's own jaws, 13),
-``slip_disagreements`` 1 in 12 (the free lug on its guide at 0.5, 0.8, 1.25 and 1.5 × each pair's flip, held
-30 s: the lug turned 4° at 1.25 × lets go after 2.4 s; with the arm following the flanks instead, 1 in 6). About
+jaws pressed with the cylinder's force, the contacts the finger plate's stiffness, the friction the pyramid; the
+twin's own jaws, 13), ``slip_disagreements`` 0 in 12 (the free lug on its guide at 0.5, 0.8, 1.25 and 1.5 × each
+pair's flip, held 30 s, the friction the pyramid; under Bullet's default cone the lug turned 4° at 1.25 × let go
+after 2.4 s; with the arm following the flanks instead, 1 in 6). About
 Z the measured value is not a geometric limit: past 9° the arm's accommodation slides the ridges' apexes across
 the faces into their notches, and with a 3000-tick budget for the inward step the twin engaged the lug turned
 16.5°.
