@@ -8,7 +8,7 @@ closing travel, on rigid flanks with Coulomb friction. The twin is made to match
   press with what PyBullet's iterative solver reaches, 62-64 N against the cylinder's 157 N, yet resist opening up
   to the full 157 N, which no single closing force describes;
 - the contacts are anchored (``scene.friction_anchors``), their friction the linearised Coulomb law
-  (``scene.friction_model: pyramid``, `PYRAMID`; see Slip: Bullet's default cone lets a held contact creep), and
+  (``scene.friction_model: pyramid``, `FRICTION_MODEL`; see Slip: Bullet's default cone lets a held contact creep), and
   as stiff as `CLOSURE_STIFFNESS`, the finger plate's own (the twin's 200 N/mm is the arm's and wrist's compliance
   in series with the contact: with it and the twin's own jaws, the loads that must hold moved the lug up to 3.4 mm
   or 3.1°).
@@ -41,13 +41,17 @@ on opposite flanks (rz). It sits on an ideal guide that leaves it the one degree
 in (``scene.guide``: a frictionless slide along L's Z or Y, or a pivot about L's Z, a joint of its multibody): the
 planar problem the condition is stated for, without the free block's tipping about the other axes, which a lug
 on its satellite does not have. Its contacts are anchored (``scene.friction_anchors``) and their friction is the
-pyramid (``scene.friction_model``, `PYRAMID`): each tangent direction bounded by μN apart, the linearised Coulomb
-law, exact for a slide along one direction. Bullet's default is its implicit cone, and under it a contact held
-below its friction limit creeps: unanchored, the guided part crept into the seat over 3-13 s at 1.05-1.5 × the
-friction that holds it, against about 1 s for a slide; anchored, the ridges held 4.2 mm along their flanks at
-1.25 × crept to 1.8-2.0 mm in 30 s and the lug turned 4° let go after 2.4 s. With 200 solver iterations it let
-go after 16 s; with 500 and no early exit it crept 2.5 mm in the 30 s; the friction ERP (0 or 0.8) and split
-impulses did not change it. Under the pyramid it stays where it stopped. The friction of the lug's
+pyramid (``scene.friction_model``, `FRICTION_MODEL`): each of the contact's two tangent axes bounded by μN apart, the
+linearised Coulomb law, exact along either axis (Bullet picks them from the normal; on these flanks one runs down
+the slope the part slides along). Bullet's default is its implicit cone, and under it a contact held below its
+friction limit creeps: unanchored, the guided part crept into the seat over 3-13 s at 1.05-1.5 × the friction
+that holds it, against about 1 s for a slide; anchored, the ridges held 4.2 mm along their flanks at 1.25 and
+1.5 × crept to 1.8-2.0 mm in 30 s, and the lug turned 4° at 1.25 × let go after 2.4 s. With 200 solver
+iterations that lug let go after 16 s; with 500 and no early exit the fingers' opening closed from 55.6 to
+53.1 mm in the 30 s and it ended 2.9° off, still out of the window; the friction ERP (0 or 0.8) and split
+impulses did not change it. Under the pyramid it creeps far less (4.27° off at the stop, 4.15° 30 s later).
+The experiments with the twin as its grasps have it (``jaws="motors"``, ``mode="arm"``) keep the cone; each case
+says which law it ran under (``friction_model``). The friction of the lug's
 faces is set to μ (the fingers' is 1: Bullet multiplies them, so μ is the pair's) at `SLIP_FACTORS` × the computed
 flip: below 1 the design says the part slides into the seat,
 above it jams. The arm holds the open fingers at the pre-grasp pose (where they would be seated on a lug at its
@@ -80,15 +84,18 @@ Prints a table (stderr) and one JSON object (stdout): ``closure_cases``, ``slip_
 Measured on the shipped design (about 8 min): closure, 0 disagreements in 24: every load of 0.8 × held within
 0.07 mm and 0.13°, every one of 1.5 × moved the lug past the bound (0.9° to metres), and +Fz at 1.5 × lifted it
 0.51 mm onto the feet. Near the limit (0.9, 0.95, 1.05 and 1.1 ×) 8 in 48, all on the safe side: the torques about
-Y and Z still hold at 1.05 and 1.1 × (0.03-0.49°; at 1.5 × they turn 1-29° and come to rest), as the pyramid, whose
-corners reach √2 μ, holds more across its directions than the design's 8-edge cones inscribed in the circle. (With
-Bullet's cone, -Fy at 0.95 × turned the lug 0.81°, past the bound.) With the twin's own jaws and contacts (and its
-cone), 13 in 24.
+Y and Z still hold at 1.05 and 1.1 × (0.03-0.49°; at 1.5 × they turn 1-29° and come to rest), as they did under
+Bullet's cone: the design is conservative there, under either law. The pyramid changed one case: under the cone
+at PyBullet's 50 solver iterations, -Fy at 0.95 × turned the lug 0.81°, past the bound; under the cone solved to
+500 iterations with no early exit it held (0.37°) and at 1.05 × moved (0.83°), as under the pyramid at 50 (0.04°
+held, 0.70° moved): the unconverged cone's, not the design's. With the twin's own jaws and contacts (and its cone),
+13 in 24.
 
 Slip: 0 disagreements in 12. The guided part drawn in at 0.5 and 0.8 × each pair's flip (within 0.22 mm or 0.05°
 of the seat) and stopped where it touched at 1.25 and 1.5 ×, where it stayed the 30 s: the wedges 3.0 mm up their
-flanks, the ridges 4.25 mm along theirs, the turned lug 4.15-4.24° off. Near the flip (0.95 and 1.05 ×) 0 in 6:
-drawn in at 0.95 ×, held 2.8 mm, 4.2 mm and 3.9° off at 1.05 ×. With the lug put off the other way or nearer the
+flanks, the ridges 4.25 mm along theirs, the turned lug 4.15-4.24° off (at most 0.12° or 0.08 mm of creep). Near
+the flip (0.95 and 1.05 ×) 0 in 6: drawn in at 0.95 ×, held at 1.05 × 2.8 mm, 4.2 mm and 3.9° off, after creeping
+0.24 mm, 0.01 mm and 0.27° in the 30 s. With the lug put off the other way or nearer the
 seat (dz -2 and +4.5 mm, dy +6 and -2 mm, rz -6.5° and 2°), 24 of 24 agree: all below the flip slid in, all above
 it stayed where they touched. The arm's reading (the twin's cone, as a grasp has it) disagrees once in 6.
 """
@@ -169,9 +176,10 @@ OBSERVE_S = 30.0
 #: under half the cutout's 9 mm), the ridges on opposite flanks (4 deg about Z, under half of its 9 deg).
 SLIP_OFFSETS = {"dz": ("dz", -0.003, "-3 mm"), "dy": ("dy", -0.004, "-4 mm"), "rz": ("rz", math.radians(4.0), "4 deg")}
 IDEAL = "drivers.ft.options.model=ideal"
-#: The friction law of both experiments (``scene.friction_model``): the pyramid, the linearised Coulomb law, holds a
-#: contact below its limit where it is, and Bullet's default cone lets it creep (see the module doc).
-PYRAMID = "drivers.ft.options.scene.friction_model=pyramid"
+#: The friction law of the closure experiment with the cylinder's jaws and of the guided slip experiment
+#: (``scene.friction_model``): under the pyramid, the linearised Coulomb law, a contact below its limit creeps far
+#: less than under Bullet's default cone (see the module doc).
+FRICTION_MODEL = "pyramid"
 
 
 def design_overrides(design: Design, friction: float | None = None) -> list[str]:
@@ -252,7 +260,8 @@ def closure_case(design: Design, axis: str, sign: float, fraction: float, comput
                  "drivers.ft.options.scene.free_part=true", f"drivers.ft.options.scene.part_mass={PART_MASS!r}",
                  *design_overrides(design)]
     if jaws == "cylinder":  # no arm in the load path: the grasp's force-gain check on the stiffness does not apply
-        overrides += ["drivers.ft.options.scene.friction_anchors=true", PYRAMID,
+        overrides += ["drivers.ft.options.scene.friction_anchors=true",
+                      f"drivers.ft.options.scene.friction_model={FRICTION_MODEL}",
                       f"drivers.ft.options.scene.stiffness={CLOSURE_STIFFNESS!r}",
                       "envelope.widen=[motions.grasp.force_gain]"]
     force = design.gripper.closing_force()
@@ -329,7 +338,8 @@ def closure_case(design: Design, axis: str, sign: float, fraction: float, comput
         agree = on_feet
     unit_name = "N" if k < 3 else "N*m"
     return {"axis": axis, "sign": "+" if sign > 0 else "-", "fraction": fraction, "unit": unit_name, "basis": basis,
-            "jaws": jaws, "computed_resisted": round(computed, 3), "reference": round(reference, 3),
+            "jaws": jaws, "friction_model": FRICTION_MODEL if jaws == "cylinder" else "cone",
+            "computed_resisted": round(computed, 3), "reference": round(reference, 3),
             "load": round(load, 3), "computed_verdict": verdict, "twin_outcome": outcome,
             "moved_mm": round(moved[0], 4), "moved_deg": round(moved[1], 4),
             "peak_mm": round(peak[0], 4), "peak_deg": round(peak[1], 4),
@@ -370,11 +380,12 @@ def closure_cases(design: Design, axes: Sequence[str] = WRENCH_AXES,
 
 
 def slip_case(design: Design, offset: str, factor: float, out: str, follow: float = 0.0,
-              mode: str = "guided") -> dict[str, Any]:
+              mode: str = "guided", friction: str = FRICTION_MODEL) -> dict[str, Any]:
     """One slip experiment: the pair ``offset`` puts in contact, friction ``factor`` × the computed flip. ``mode``
     ``"guided"``: the free part on its guide, its contacts anchored, the arm still, the gripper closing; ``"arm"``:
     the static lug, the grasp's inward step, its Z tracking scaled by ``follow`` (0: force feedback alone; the
-    guided part's close has none)."""
+    guided part's close has none); ``friction`` the guided part's friction law (``scene.friction_model``; the arm's
+    reading keeps the twin's cone)."""
     g = Geometry.of(design)
     computed = next(s for s in slip(g) if s.offset == offset)
     mu = factor * computed.flip_mu
@@ -383,6 +394,7 @@ def slip_case(design: Design, offset: str, factor: float, out: str, follow: floa
     row: dict[str, Any] = {"pair": computed.pair, "offset": f"{offset} {shown}", "mode": mode, "mu": round(mu, 4),
                            "flip_mu": round(computed.flip_mu, 4), "factor": factor,
                            "z_tracking": follow if mode == "arm" else None,
+                           "friction_model": friction if mode == "guided" else "cone",
                            "computed_verdict": verdict.verdict, "computed_slides": verdict.slides}
     if mu > MU_LIMIT * (1.0 + 1e-9):
         return {**row, "twin_outcome": f"not run: mu {mu:.3g} is above the twin's {MU_LIMIT:g}", "agree": None}
@@ -390,7 +402,7 @@ def slip_case(design: Design, offset: str, factor: float, out: str, follow: floa
     if mode == "guided":
         overrides += ["drivers.ft.options.scene.free_part=true", f"drivers.ft.options.scene.part_mass={PART_MASS!r}",
                       f"drivers.ft.options.scene.guide={offset}", "drivers.ft.options.scene.friction_anchors=true",
-                      PYRAMID,
+                      f"drivers.ft.options.scene.friction_model={friction}",
                       f"strategy.gripper_timeout={CLOSE_S!r}",
                       "drivers.ft.options.scene.lug.colliding_feet=false"]  # the feet would brush the floating top
     else:

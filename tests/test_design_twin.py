@@ -175,6 +175,8 @@ def test_each_flank_pair_slides_in_below_its_flip_and_the_squeeze_stops_it_above
         above = checks.slip_case(design, offset, 1.25, str(tmp_path / f"{offset}b"))
         assert not above["computed_slides"] and not above["twin_slides"], (offset, above)
         assert above[f"{left}_at_stop"] > 0.75 * start and above[left] > 0.75 * start, (offset, above)
+        # Held: it crept less than the grasp's seated 0.5 mm or 0.5° (bench/twin_tolerance.py) in the 3 s.
+        assert above[left] > above[f"{left}_at_stop"] - 0.5, (offset, above)
 
 
 @pytest.mark.long  # two closes of the free lug, each held 5 s (about 12 s)
@@ -186,18 +188,20 @@ def test_bullets_cone_lets_a_held_lug_go_and_the_pyramid_keeps_it(
     three quarters of the 4° left)."""
     monkeypatch.setattr(checks, "OBSERVE_S", 5.0)
     design = load_design(shipped_design())
-    monkeypatch.setattr(checks, "PYRAMID", "drivers.ft.options.scene.friction_model=cone")
-    cone = checks.slip_case(design, "rz", 1.25, str(tmp_path / "cone"))
-    monkeypatch.setattr(checks, "PYRAMID", "drivers.ft.options.scene.friction_model=pyramid")
-    pyramid = checks.slip_case(design, "rz", 1.25, str(tmp_path / "pyramid"))
+    cone = checks.slip_case(design, "rz", 1.25, str(tmp_path / "cone"), friction="cone")
+    pyramid = checks.slip_case(design, "rz", 1.25, str(tmp_path / "pyramid"), friction="pyramid")
+    assert cone["friction_model"] == "cone" and pyramid["friction_model"] == "pyramid"
     assert cone["seat_deg_at_stop"] > 3.0 and cone["twin_slides"] and cone["seat_deg"] < 1.0, cone
-    assert pyramid["seat_deg_at_stop"] > 3.0 and not pyramid["twin_slides"] and pyramid["seat_deg"] > 3.0, pyramid
+    # Held: it has crept back less than the grasp's seated 0.5° (bench/twin_tolerance.py SEATED_DEG) in the 5 s.
+    assert pyramid["seat_deg_at_stop"] > 3.0 and not pyramid["twin_slides"], pyramid
+    assert pyramid["seat_deg"] > pyramid["seat_deg_at_stop"] - 0.5, pyramid
 
 
 def test_the_friction_law_is_bullets_cone_unless_asked(tmp_path: Path) -> None:
     """The twin keeps PyBullet's default friction law; a law it does not have is refused, naming the choices."""
     assert SceneOptions().friction_model == "cone"
-    with pytest.raises(ProfileError, match=r"friction_model.*(cone|pyramid)"):
+    with pytest.raises(ProfileError, match=re.escape("scene.friction_model: Input should be 'cone' or 'pyramid' "
+                                                     "(got 'coulomb')")):
         Session(load_profile("twin", ["drivers.ft.options.scene.friction_model=coulomb"]), "t", out=tmp_path).open()
 
 

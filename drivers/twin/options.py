@@ -92,24 +92,25 @@ class SceneOptions(BaseModel):
     guide: Literal["dz", "dy", "rz"] | None = Field(
         None, description="lug scene, free_part: hold the lug on a frictionless slide along L's Z (dz) or Y (dy), "
                           "or a pivot about L's Z (rz)")
-    # Bullet's friction is solved on velocities: a contact under a steady tangential load below its friction limit
-    # creeps (measured: a guided free lug squeezed on 45° flanks at 1.05-1.5 x the friction that should hold it
-    # crept into the seat over 3-13 s). Anchored contacts creep far less, but do not stop: at 1.25 x, ridges held
-    # 4.2 mm along their flanks crept to 1.8 mm in 30 s, and a lug turned 4° let go after 2.4 s.
+    # Under Bullet's default friction law, its cone (`friction_model`), a contact under a steady tangential load
+    # below its friction limit creeps (measured: a guided free lug squeezed on 45° flanks at 1.05-1.5 x the friction
+    # that should hold it crept into the seat over 3-13 s). Anchored contacts creep far less, but do not stop: at
+    # 1.25 x, ridges held 4.2 mm along their flanks crept to 1.8 mm in 30 s, and a lug turned 4° let go after 2.4 s.
     friction_anchors: bool = Field(False, description="lug scene: anchor the lug's contacts (PyBullet's "
                                                       "frictionAnchor): a contact below its friction limit creeps "
                                                       "far less")
-    # Bullet's default friction is its implicit cone: |f_t| <= mu N solved jointly over the contact's two tangent
-    # directions, and a contact held under a steady tangential load below that limit still creeps (measured: a
-    # guided free lug squeezed at 1.25 x the friction that holds it, anchored, let go after 2.4 s; unanchored,
-    # 3-13 s). The pyramid bounds each tangent direction apart, |f_1|, |f_2| <= mu N: the linearised Coulomb law,
-    # exact for a slide along one of them and up to sqrt 2 x mu across both; it holds a loaded contact where it is
-    # (the same lug: 56.90 mm held at 56.65 mm 30 s later). The twin keeps the cone, what its grasps are measured
-    # with.
+    # Bullet's default friction is its implicit cone: |f_t| <= mu N over the contact's two tangent axes together.
+    # Solved at its 50 iterations a step, a contact held under a steady tangential load below that limit creeps
+    # (above). The pyramid bounds each tangent axis apart, |f_1|, |f_2| <= mu N: the linearised Coulomb law, up to
+    # sqrt 2 x mu across both axes and exact along one of them (Bullet picks them from the normal: for a flank
+    # whose normal has no component along the flank's length, one runs down its slope). It creeps far less: the
+    # lug turned 4° above, anchored, was 4.27° off when the fingers stopped and 4.15° off 30 s later (opening
+    # 56.90 and 56.65 mm). Bullet solves no spinning friction under the pyramid (the twin sets none).
+    # The twin keeps the cone, what its grasps are measured with.
     friction_model: Literal["cone", "pyramid"] = Field(
         "cone", description="PyBullet's friction law for every contact: its implicit cone (the default), or the "
-                            "pyramid, each tangent direction bounded by mu N apart, which holds a loaded contact "
-                            "without creeping")
+                            "pyramid, each tangent axis bounded by mu N apart, under which a loaded contact "
+                            "creeps far less")
 
     @model_validator(mode="after")
     def _plausible(self) -> SceneOptions:
