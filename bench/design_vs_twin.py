@@ -28,15 +28,15 @@ Three comparisons, one JSON object:
                                    [--checks] [--workers 1]
 
 Measured on 2 workers (7-step bisection judged at the fingers' first stop, 7 x 7 grids at ± 1.3 x for dx:rz,
-dy:rz and dz:ry, the checks; 7 min in all): ``tolerance_error_pct_max`` 16.53 (case VI, rz: 8.97° computed,
+dy:rz and dz:ry, the checks; 17 min in all on a shared 2-core host): ``tolerance_error_pct_max`` 16.53 (case VI, rz: 8.97° computed,
 10.75° measured: the arm gives way about Z while the fingers close, which the model does not; held about Z the
 twin takes 4.57°, `twin_tolerance.py --select`; ry 6.21° against 6.89°, 9.9 %); ``capture_agreement`` 0.912 over
 147 points: dx:rz 0.980, dy:rz 0.918, dz:ry 0.837 (the twin seats points outside the polygon, where a turn about Y
 lets the first wedge in and the Z feedback draws the tool after it); ``closure_disagreements`` 0 in 24 (the
 jaws pressed with the cylinder's force, the contacts the finger plate's stiffness, the friction the pyramid; the
 twin's own jaws, 13), ``slip_disagreements`` 0 in 12 (the free lug on its guide at 0.5, 0.8, 1.25 and 1.5 × each
-pair's flip, held 30 s, the friction the pyramid; under Bullet's default cone the lug turned 4° at 1.25 × let go
-after 2.4 s; with the arm following the flanks instead, 1 in 6). About
+pair's flip, held 30 s, the friction the pyramid; ``bench/design_twin_checks.py`` gives the readings under
+Bullet's default cone and with the arm following the flanks). About
 Z the measured value is not a geometric limit: past 9° the arm's accommodation slides the ridges' apexes across
 the faces into their notches, and with a 3000-tick budget for the inward step the twin engaged the lug turned
 16.5°.
