@@ -69,16 +69,27 @@ def tool_z_tilt(emu: UrEmulator) -> float:
 
 
 # --- check ---------------------------------------------------------------------------------------------------
-def test_check_reads_all_three_at_the_rtde_rate(emu: UrEmulator) -> None:
+def _check_roles(emu: UrEmulator) -> dict[str, Any]:
     result = CliRunner().invoke(cli, ["check", "--profile", "ur5e-emulated", "--seconds", "0.5", "--json",
                                       *cli_set(emu)])
     assert result.exit_code == 0, result.output
-    roles = {r["role"]: r for r in json.loads(result.output)["roles"]}
+    return {r["role"]: r for r in json.loads(result.output)["roles"]}
+
+
+def test_check_reads_all_three_over_rtde(emu: UrEmulator) -> None:
+    roles = _check_roles(emu)
     assert roles["ft"]["driver"] == "ur-ft"
-    # the measured rate: the controller's 500 Hz, less what a loaded machine drops
-    assert 0.8 * RTDE_RATE_HZ <= roles["ft"]["measured"]["rate_hz"] <= 1.02 * RTDE_RATE_HZ
+    # New samples came (check fails a role without), and never more than the controller's cycle sends.
+    assert 0.0 < roles["ft"]["measured"]["rate_hz"] <= 1.02 * RTDE_RATE_HZ
     assert np.allclose(roles["arm"]["measured"]["joints_deg"], [0, -90, 90, -90, -90, 0], atol=1e-6)
     assert roles["gripper"]["measured"]["closed_switch"] is True  # rest closed, unpowered at start
+
+
+@pytest.mark.hil  # the emulator's 500 Hz is wall-clock: beside other test workers a loaded host dropped 44 %
+def test_check_reads_the_ft_at_the_rtde_rate(emu: UrEmulator) -> None:
+    roles = _check_roles(emu)
+    # the measured rate: the controller's 500 Hz, less what a loaded machine drops
+    assert 0.8 * RTDE_RATE_HZ <= roles["ft"]["measured"]["rate_hz"] <= 1.02 * RTDE_RATE_HZ
 
 
 # --- the servo program's watchdog ----------------------------------------------------------------------------
