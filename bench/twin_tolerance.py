@@ -9,14 +9,26 @@ arm takes the fingers (open) to where a seated lug would have them if the lug we
 (``strategy.approach_height − seat_offset`` below the approach point), the lug really being displaced by e on
 that one axis, and the fingers close with the grasp's direct force feedback on the axes of thesis 5.4 (X, Y, Z
 and about Z; about X and Y the levelling of the real sequence has already aligned them). A trial is within the
-tolerance when the features engaged as the fingers first stopped on the lug (`features_engaged` at `first_stop`,
-from the twin's ground truth): every wedge's apex reached its lug face between the V-groove's mouth edges at both
-ends, and every ridge's between the notch's. The first stop, not the end of the inward motion, because that is
-where the geometry decides: past it, a lug turned about Y (which the levelling of the real sequence takes out, and
-which the arm here does not give way to) leaves the near wedge low on its groove's lower flank and the far one
-high on its upper flank, and the Z force feedback walks the tool up by the residual (about 25 N, 5-6 mm over
-15-20 s) until the near wedge is centred and the far one out of its groove, which judged at rest takes about a
-fifth off the tolerance about Y; on the other five axes the two agree to a bisection step.
+tolerance when every feature landed in its mouth (`features_engaged`'s terms, from the twin's ground truth, judged
+for each feature at the tick its apex first reached its lug face: `first_reach`): every wedge's apex between the
+V-groove's mouth edges at both ends, every ridge's between the notch's. That is Table 3.1's criterion, the one
+`ftgrasp design` computes: an apex that lands inside its mouth is guided by the flanks, one that lands outside
+is not. The tool is as the arm has moved it by then. (A trial whose open fingers came down on the lug on the way to
+the pre-grasp pose fails there: `LANDED`, from the twin's contact forces. It once read the sensor, whose
+speed-dependent noise on that move tripped it on half the probes of +dz with nothing touching: 0.60 mm.)
+
+Two later moments are kept as ``--judge``; neither measures the geometry alone:
+- ``first-stop``, the fingers' first stop after both wedges touch: about Z past the geometric limit the ridges land
+  on the flat faces outside their notches, and the arm's accommodation about Z then slides them across the faces
+  (about 0.4° a second) into the notches, the opening still changing, so the first stop comes late: 10.1-10.8°
+  (with a 3000-tick budget for the inward step the twin engaged the lug turned 16.5°): the controller's rate and
+  budget;
+- ``rest``, the end of the inward motion: a lug turned about Y (which the levelling of the real sequence takes out,
+  and which the arm here does not give way to) leaves the near wedge low on its groove's lower flank and the far
+  one high on its upper flank, and the Z force feedback walks the tool up by the residual (about 25 N, 5-6 mm over
+  15-20 s) until the near wedge is centred and the far one out of its groove, which takes about a fifth off the
+  tolerance about Y.
+
 Then the center step (all six axes) removes the remaining error, and each trial
 also reports whether the tool ended seated, within 0.5 mm and 0.5° of the true seat with the opening in
 ``strategy.opening_window``: the full law can seat beyond the features' reach (a lug turned about Y, whose
@@ -70,17 +82,19 @@ SEATED_MM, SEATED_DEG = 0.5, 0.5
 #: The axes the arm gives way on while the fingers close (thesis 5.4: Y, Z and about Z, X by the fingers'
 #: travel; "the alignment about both the X and Y axis [has] already been performed").
 THESIS_5_4 = "[true, true, true, false, false, true]"
-#: A force this large (N) while the open fingers go down to the pre-grasp pose means they came down on the lug.
+#: A contact force this large (N) between the tool and the lug while the open fingers go down to the pre-grasp pose
+#: means they came down on it. From the twin's truth (the summed normal forces of the contacts), not the sensor's
+#: reading: the testbed sensor's speed-dependent noise alone reads up to 17-24 N on that move (measured with no
+#: contact at all), which judged from the reading failed trials at random ("landed" on 4 of 8 probes of +dz).
 LANDED = 20.0
 #: A wedge or ridge whose apex is within this (m) of the lug's face line has reached it.
 REACHED = 0.0005
-#: When a trial judges engagement (``--judge``; the environment carries it to the sweep's workers): ``first-stop``
-#: (the default, see the module doc), ``first-reach`` (each feature as its apex arrived at its face) or ``rest``
-#: (the end of the inward motion). Measured on the shipped design, 7 steps: first-stop dz 6.35-6.45 mm, ry
-#: 6.79-6.89°, rz 10.08-10.75° (three runs, as the twin's servo timing changed); first-reach dz 0.60 mm (+: a
-#: ridge end arrives outside its notch before the clamp has pushed it in), ry 5.41°, rz 8.87°; rest ry 5.32-6.20°
-#: (with the trials' noise seeds of a six-case and a one-case run), rz 9.27°; the other axes within a bisection
-#: step of first-stop.
+#: When a trial judges engagement (``--judge``; the environment carries it to the sweep's workers): ``first-reach``
+#: (the default: each feature as its apex arrived at its face), ``first-stop`` (the fingers' first stop) or
+#: ``rest`` (the end of the inward motion); see the module doc. Measured on the shipped design, 7 steps, one run
+#: each: first-reach dx 9.40, dy 8.87, dz 6.25 mm, rx 10.41, ry 6.01, rz 8.87°; first-stop dx 9.40, dy 9.27,
+#: dz 6.45 mm, rx 10.58, ry 6.89, rz 10.75° (10.08-10.75° over earlier runs, as the twin's servo timing changed);
+#: rest, before the landing check used the twin's truth: ry 5.32-6.20°, rz 9.27°.
 JUDGE_ENV = "FTGRASP_TOLERANCE_JUDGE"
 
 
@@ -171,6 +185,12 @@ def first_stop(world: Any, stopped: float) -> tuple[Any, dict[str, Any]]:
     return watch, state
 
 
+def contact_force(world: Any) -> float:
+    """The summed normal force (N) of every contact between the arm (tool, fingers) and the scene's bodies now."""
+    return float(sum(c[9] for body in world.scene.bodies
+                     for c in world.p.getContactPoints(bodyA=world.robot, bodyB=body, physicsClientId=world.client)))
+
+
 def capture(profile: Any, out: str) -> dict[str, Any]:
     """One trial (a sweep's own, ``trial: twin_tolerance:capture``): the lug displaced as ``profile`` says; did the
     closing fingers engage it? The row's verdict: ``ok`` (engaged), the reason (with whether it also seated)."""
@@ -183,11 +203,11 @@ def capture(profile: Any, out: str) -> dict[str, Any]:
             session.take_bias()
             down = PositionMove.from_settings(profile.motions.move, profile.loop.period,
                                               (0.0, 0.0, s.approach_height - s.seat_offset))
-            bias = session.pipeline.bias.copy()
+            world = session.context.shared["twin.world"]
             peak = [0.0]
 
             def watch(raw: Any, flange: Any) -> None:
-                peak[0] = max(peak[0], float(np.linalg.norm(raw[:3] - bias[:3])))
+                peak[0] = max(peak[0], contact_force(world))
 
             end = session.run(down, on_sample=watch)
             if not end.ok:
@@ -195,7 +215,6 @@ def capture(profile: Any, out: str) -> dict[str, Any]:
             if peak[0] > LANDED:  # a wedge or ridge came down on the lug: the fingers cannot get there
                 return {"ok": False, "failed_step": "pre-grasp move",
                         "reason": f"fingers landed on the lug ({peak[0]:.0f} N)"}
-            world = session.context.shared["twin.world"]
             watch_stop, stop = first_stop(world, profile.motions.grasp.stopped_speed * profile.loop.period)
             watch_reach, reach = first_reach(world)
 
@@ -205,7 +224,7 @@ def capture(profile: Any, out: str) -> dict[str, Any]:
 
             closed = inward(session, on_sample=watch_both)
             at_rest = features_engaged(world)
-            judge = os.environ.get(JUDGE_ENV, "first-stop")
+            judge = os.environ.get(JUDGE_ENV, "first-reach")
             judged = reach if judge == "first-reach" else stop if judge == "first-stop" else {"engagement": None}
             engagement = judged["engagement"] or at_rest
             centred = center(session) if closed.ok else closed
@@ -237,7 +256,7 @@ def main() -> None:
     ap.add_argument("--scheduler", default=None, help="an existing Dask cluster (tcp://HOST:8786)")
     ap.add_argument("--out", default=None, help="keep the sweep's folder here")
     ap.add_argument("--verbose", action="store_true", help="include every trial")
-    ap.add_argument("--judge", choices=("first-stop", "first-reach", "rest"), default="first-stop",
+    ap.add_argument("--judge", choices=("first-reach", "first-stop", "rest"), default="first-reach",
                     help="when engagement is judged (see JUDGE_ENV)")
     ap.add_argument("--select", default=THESIS_5_4,
                     help="the axes the arm gives way on while the fingers close (motions.grasp.select; default "
