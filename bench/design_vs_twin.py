@@ -27,19 +27,18 @@ Three comparisons, one JSON object:
                                    [--pairs dx:rz,dz:ry --grid 7 --span 1.3 | --capture capture.json]
                                    [--checks] [--workers 1]
 
-Measured on 2 workers (7-step bisection judged at the fingers' first stop, 7 x 7 grids at ± 1.3 x for dx:rz,
-dy:rz and dz:ry, the checks; 17 min in all on a shared 2-core host): ``tolerance_error_pct_max`` 16.53 (case VI, rz: 8.97° computed,
-10.75° measured: the arm gives way about Z while the fingers close, which the model does not; held about Z the
-twin takes 4.57°, `twin_tolerance.py --select`; ry 6.21° against 6.89°, 9.9 %); ``capture_agreement`` 0.912 over
-147 points: dx:rz 0.980, dy:rz 0.918, dz:ry 0.837 (the twin seats points outside the polygon, where a turn about Y
-lets the first wedge in and the Z feedback draws the tool after it); ``closure_disagreements`` 0 in 24 (the
-jaws pressed with the cylinder's force, the contacts the finger plate's stiffness, the friction the pyramid; the
-twin's own jaws, 13), ``slip_disagreements`` 0 in 12 (the free lug on its guide at 0.5, 0.8, 1.25 and 1.5 × each
-pair's flip, held 30 s, the friction the pyramid; ``bench/design_twin_checks.py`` gives the readings under
-Bullet's default cone and with the arm following the flanks). About
-Z the measured value is not a geometric limit: past 9° the arm's accommodation slides the ridges' apexes across
-the faces into their notches, and with a 3000-tick budget for the inward step the twin engaged the lug turned
-16.5°.
+Measured on 2 workers (7-step bisection, each feature judged as its apex reaches its face; 7 x 7 grids at ± 1.3 x
+for dx:rz, dy:rz and dz:ry; the checks; 10 min in all on a shared 2-core host): ``tolerance_error_pct_max`` 3.42
+(case V, ry: 6.21° computed, 6.01° measured; the others within 1.6 %); ``capture_agreement`` 0.925 over 147
+points: dx:rz 1.0, dy:rz 0.939, dz:ry 0.837, every disagreement a point outside the polygon that the whole law
+still seated (``capture_agreement_engaged``, against the features' engagement alone: 1.0);
+``closure_disagreements`` 0 in 24 (the jaws pressed with the cylinder's force, the contacts the finger plate's
+stiffness, the friction the pyramid; the twin's own jaws, 13); ``slip_disagreements`` 0 in 12 (the free lug on its
+guide at 0.5, 0.8, 1.25 and 1.5 × each pair's flip, held 30 s, the friction the pyramid;
+``bench/design_twin_checks.py`` gives the readings under Bullet's default cone and with the arm following the
+flanks). Judged at the fingers' first stop instead (``bench/twin_tolerance.py --judge first-stop``), about Z the
+twin takes 10.1-10.8°: past 9° the arm's accommodation slides the ridges' apexes across the faces into their
+notches, and with a 3000-tick budget for the inward step the twin engaged the lug turned 16.5°.
 """
 
 from __future__ import annotations

@@ -35,10 +35,12 @@ What is computed, and the model behind each:
   rotations are about the top's centre, not the groove line). The tool is held still until each apex reaches its
   face: what the fingers' geometry allows, not what a controller then does with the contacts. The twin's
   ``bench/twin_tolerance.py`` closes from the pre-grasp pose without levelling, the arm giving way on X, Y, Z and
-  about Z, and judges the features when the fingers first stop: about Z it takes more (10.1-10.5° against 9.0°), the
-  arm turning with the first contacts, which this model holds still. Judged at the end of the inward step instead,
-  about Y can take less: turned by ry about the top's centre, one groove stands 2d·sin ry further out along the
-  closing direction than the other (d the grooves' depth below the top), so its wedge meets it first; the two
+  about Z, and judges each feature as its apex reaches its face, this criterion, with the tool wherever the arm
+  has taken it by then. Judged when the fingers first stop instead, about Z it takes more (10.1-10.8° against
+  9.0°): past the limit the ridges land on the flat faces, and the arm's turn about Z slides them into their
+  notches over the next seconds, which this model does not. Judged at the end of the inward step, about Y can take
+  less: turned by ry about the top's centre, one groove stands 2d·sin ry further out along the closing direction
+  than the other (d the grooves' depth below the top), so its wedge meets it first; the two
   wedges then jam on opposite flanks with a couple about Y the arm does not turn to, and the Z force feedback walks
   the tool along its Z until the near wedge is centred, which carries the far one 2a·tan ry above its groove
   (10.9 mm at 5.5°). With the levelling of the whole grasp the twin seated at 5.5°.
