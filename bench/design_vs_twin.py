@@ -69,14 +69,21 @@ from ftgrasp.design import (
 HERE = Path(__file__).resolve().parent
 CASE_AXIS = {"I": "dx", "II": "dy", "III": "dz", "IV": "rx", "V": "ry", "VI": "rz"}
 NOT_MEASURED = "not measured"
+#: How the twin's trials judge engagement (``bench/twin_tolerance.py --judge``): each feature as its apex reaches
+#: its face, the criterion `ftgrasp.design` computes.
+JUDGE = "first-reach"
 
 
 def measure(args: argparse.Namespace) -> dict[str, Any]:
     """The twin's tolerances: ``--twin``'s file, else a run of ``bench/twin_tolerance.py``."""
     if args.twin:
         data: dict[str, Any] = json.loads(Path(args.twin).read_text())
+        if data.get("judge") != JUDGE:
+            raise SystemExit(f"{args.twin}: judged {data.get('judge') or 'at the first stop (no judge recorded)'}, "
+                             f"not {JUDGE}: rerun bench/twin_tolerance.py (its default) or leave out --twin")
         return data
-    cmd = [sys.executable, str(HERE / "twin_tolerance.py"), "--steps", str(args.steps), "--cases", args.cases]
+    cmd = [sys.executable, str(HERE / "twin_tolerance.py"), "--steps", str(args.steps), "--cases", args.cases,
+           "--judge", JUDGE]
     if args.workers is not None:
         cmd += ["--workers", str(args.workers)]
     run = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -101,11 +108,11 @@ def twin_capture(points: list[dict[str, float]], folder: Path, workers: int | No
     """Each point run as `twin_tolerance.capture` through a sweep in ``folder``: per point, engaged and seated."""
     sys.path.insert(0, str(HERE))
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(HERE), os.environ.get("PYTHONPATH", "")) if p)
-    from twin_tolerance import THESIS_5_4
+    from twin_tolerance import THESIS_5_4, TRIALS
 
     from ftgrasp.sweep import run_sweep, spec_from_dict
 
-    spec = {"name": folder.name, "command": "grasp", "trial": "twin_tolerance:capture", "seed": 1, "table": "csv",
+    spec = {"name": folder.name, "command": "grasp", "trial": TRIALS[JUDGE], "seed": 1, "table": "csv",
             "set": ["drivers.ft.options.scene.lug.colliding_feet=false", f"motions.grasp.select={THESIS_5_4}"],
             "design": {"kind": "points", "points": points}}
     rows = run_sweep(spec_from_dict(spec), folder, workers=workers).rows
@@ -215,7 +222,12 @@ def main() -> None:
               f"{r['limit']}", file=sys.stderr)
     errors = [r["error_pct"] for r in rows.values() if r["error_pct"] is not None]
     if args.capture:
-        maps: dict[str, Any] = json.loads(Path(args.capture).read_text())["capture"]
+        earlier = json.loads(Path(args.capture).read_text())
+        if earlier.get("judge") != JUDGE:
+            judged = earlier.get("judge") or "at the first stop"
+            raise SystemExit(f"{args.capture}: its capture maps were judged {judged}, not {JUDGE}: leave out "
+                             "--capture to run them")
+        maps: dict[str, Any] = earlier["capture"]
     else:
         pairs = [parse_pair(p) for p in args.pairs.split(",") if p.strip()]
         maps = compare_capture(design, pairs, args.grid, args.span, Path(args.capture_out), args.workers)
@@ -226,7 +238,7 @@ def main() -> None:
     judged = sum(m["judged"] for m in maps.values())
     agreement = round(sum(m["seated_agree"] for m in maps.values()) / judged, 4) if judged else NOT_MEASURED
     closure_dis, slip_dis = checks(design) if args.checks else (NOT_MEASURED, NOT_MEASURED)
-    print(json.dumps({"design": args.design, "cases": rows,
+    print(json.dumps({"design": args.design, "judge": JUDGE, "cases": rows,
                       "tolerance_error_pct_max": max(errors) if errors else NOT_MEASURED,
                       "capture_agreement": agreement,
                       "capture_agreement_engaged": (round(sum(m["engaged_agree"] for m in maps.values()) / judged, 4)

@@ -12,8 +12,12 @@ and about Z; about X and Y the levelling of the real sequence has already aligne
 tolerance when every feature landed in its mouth (`features_engaged`'s terms, from the twin's ground truth, judged
 for each feature at the tick its apex first reached its lug face: `first_reach`): every wedge's apex between the
 V-groove's mouth edges at both ends, every ridge's between the notch's. That is Table 3.1's criterion, the one
-`ftgrasp design` computes: an apex that lands inside its mouth is guided by the flanks, one that lands outside
-is not. The tool is as the arm has moved it by then. (A trial whose open fingers came down on the lug on the way to
+`ftgrasp design` computes, taken in the physics with the tool as the arm has moved it by then: it measures where
+the apexes land, not what the controller makes of it afterwards. The two can differ either way: on the capture
+maps of ``bench/design_vs_twin.py``, a wedge that landed in its groove with the lug turned 5.4° about Y was walked
+out of it by the Z feedback (+0.77 mm on arrival, -0.61 mm at rest; the center step still seated the lug), and
+ridges that landed outside their notches at the corners of dy:rz were drawn in (-2.8 mm on arrival, +6.3 mm at
+rest). Each row's reason gives the margin as judged, at the first stop and at rest. (A trial whose open fingers came down on the lug on the way to
 the pre-grasp pose fails there: `LANDED`, from the twin's contact forces. It once read the sensor, whose
 speed-dependent noise on that move tripped it on half the probes of +dz with nothing touching: 0.60 mm.)
 
@@ -26,8 +30,8 @@ Two later moments are kept as ``--judge``; neither measures the geometry alone:
 - ``rest``, the end of the inward motion: a lug turned about Y (which the levelling of the real sequence takes out,
   and which the arm here does not give way to) leaves the near wedge low on its groove's lower flank and the far
   one high on its upper flank, and the Z force feedback walks the tool up by the residual (about 25 N, 5-6 mm over
-  15-20 s) until the near wedge is centred and the far one out of its groove, which takes about a fifth off the
-  tolerance about Y.
+  15-20 s) until the near wedge is centred and the far one out of its groove, which took about a fifth off the
+  tolerance about Y (measured before the landing check read the twin's contacts; it depends on the noise seed).
 
 Then the center step (all six axes) removes the remaining error, and each trial
 also reports whether the tool ended seated, within 0.5 mm and 0.5° of the true seat with the opening in
@@ -53,7 +57,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -89,13 +92,15 @@ THESIS_5_4 = "[true, true, true, false, false, true]"
 LANDED = 20.0
 #: A wedge or ridge whose apex is within this (m) of the lug's face line has reached it.
 REACHED = 0.0005
-#: When a trial judges engagement (``--judge``; the environment carries it to the sweep's workers): ``first-reach``
-#: (the default: each feature as its apex arrived at its face), ``first-stop`` (the fingers' first stop) or
-#: ``rest`` (the end of the inward motion); see the module doc. Measured on the shipped design, 7 steps, one run
-#: each: first-reach dx 9.40, dy 8.87, dz 6.25 mm, rx 10.41, ry 6.01, rz 8.87°; first-stop dx 9.40, dy 9.27,
-#: dz 6.45 mm, rx 10.58, ry 6.89, rz 10.75° (10.08-10.75° over earlier runs, as the twin's servo timing changed);
-#: rest, before the landing check used the twin's truth: ry 5.32-6.20°, rz 9.27°.
-JUDGE_ENV = "FTGRASP_TOLERANCE_JUDGE"
+#: When a trial judges engagement (``--judge``): ``first-reach`` (the default: each feature as its apex arrived at
+#: its face), ``first-stop`` (the fingers' first stop) or ``rest`` (the end of the inward motion); see the module
+#: doc. Each is its own trial (`TRIALS`: ``twin_tolerance:capture_first_reach``, ...), so the judge is in the
+#: sweep's spec and a folder swept with one judge is not resumed with another. Measured on the shipped design,
+#: 7 steps, one run each: first-reach dx 9.40, dy 8.87, dz 6.25 mm, rx 10.41, ry 6.01, rz 8.87°; first-stop dx
+#: 9.40, dy 9.27, dz 6.45 mm, rx 10.58, ry 6.89, rz 10.75° (10.08-10.75° over earlier runs, as the twin's servo
+#: timing changed); rest, before the landing check used the twin's truth: ry 5.32-6.20°, rz 9.27°.
+JUDGES = ("first-reach", "first-stop", "rest")
+TRIALS = {judge: "twin_tolerance:capture_" + judge.replace("-", "_") for judge in JUDGES}
 
 
 def features_engaged(world: Any) -> dict[str, Any]:
@@ -143,10 +148,11 @@ def first_reach(world: Any) -> tuple[Any, dict[str, Any]]:
         if state["engagement"] is not None:
             return
         first = state["slack"]
-        for i, (reached, value) in enumerate(feature_slack(world)):
+        features = feature_slack(world)
+        for i, (reached, value) in enumerate(features):
             if reached and i not in first:
                 first[i] = value
-        if len(first) == 8:
+        if len(first) == len(features):
             margin = min(first.values())
             state["engagement"] = {"engaged": bool(margin > 0.0), "margin_mm": round(margin * 1e3, 3)}
 
@@ -191,9 +197,30 @@ def contact_force(world: Any) -> float:
                      for c in world.p.getContactPoints(bodyA=world.robot, bodyB=body, physicsClientId=world.client)))
 
 
-def capture(profile: Any, out: str) -> dict[str, Any]:
-    """One trial (a sweep's own, ``trial: twin_tolerance:capture``): the lug displaced as ``profile`` says; did the
-    closing fingers engage it? The row's verdict: ``ok`` (engaged), the reason (with whether it also seated)."""
+def capture_first_reach(profile: Any, out: str) -> dict[str, Any]:
+    """A sweep's trial (``trial: twin_tolerance:capture_first_reach``): `capture`, each feature judged as its apex
+    reaches its face."""
+    return capture(profile, out, "first-reach")
+
+
+def capture_first_stop(profile: Any, out: str) -> dict[str, Any]:
+    """A sweep's trial: `capture` judged at the fingers' first stop."""
+    return capture(profile, out, "first-stop")
+
+
+def capture_rest(profile: Any, out: str) -> dict[str, Any]:
+    """A sweep's trial: `capture` judged at the end of the inward motion."""
+    return capture(profile, out, "rest")
+
+
+def capture(profile: Any, out: str, judge: str = "first-reach") -> dict[str, Any]:
+    """One trial: the lug displaced as ``profile`` says; did the closing fingers engage it, judged by ``judge``
+    (`JUDGES`)? The row's verdict: ``ok`` (engaged), the reason (with whether it also seated). Under
+    ``first-reach`` a trial whose eight apexes all reached their faces is judged by them even if the inward motion
+    then failed (the geometry decided before); one where some never arrived is judged at rest, where a feature off
+    its face counts as missed."""
+    if judge not in JUDGES:
+        raise ValueError(f"judge {judge!r}: one of {', '.join(JUDGES)}")
     s = profile.strategy
     try:
         with Session(profile, "tolerance", out=out) as session:
@@ -224,7 +251,6 @@ def capture(profile: Any, out: str) -> dict[str, Any]:
 
             closed = inward(session, on_sample=watch_both)
             at_rest = features_engaged(world)
-            judge = os.environ.get(JUDGE_ENV, "first-reach")
             judged = reach if judge == "first-reach" else stop if judge == "first-stop" else {"engagement": None}
             engagement = judged["engagement"] or at_rest
             centred = center(session) if closed.ok else closed
@@ -256,21 +282,20 @@ def main() -> None:
     ap.add_argument("--scheduler", default=None, help="an existing Dask cluster (tcp://HOST:8786)")
     ap.add_argument("--out", default=None, help="keep the sweep's folder here")
     ap.add_argument("--verbose", action="store_true", help="include every trial")
-    ap.add_argument("--judge", choices=("first-reach", "first-stop", "rest"), default="first-reach",
-                    help="when engagement is judged (see JUDGE_ENV)")
+    ap.add_argument("--judge", choices=JUDGES, default="first-reach",
+                    help="when engagement is judged (see JUDGES)")
     ap.add_argument("--select", default=THESIS_5_4,
                     help="the axes the arm gives way on while the fingers close (motions.grasp.select; default "
                          "thesis 5.4's: X, Y, Z and about Z)")
     args = ap.parse_args()
-    os.environ[JUDGE_ENV] = args.judge  # the sweep's local workers inherit it
     wanted = [c for c in CASES if c[0] in set(args.cases.split(","))]
-    spec = {"name": "twin-tolerance", "command": "grasp", "trial": "twin_tolerance:capture", "seed": args.seed,
+    spec = {"name": "twin-tolerance", "command": "grasp", "trial": TRIALS[args.judge], "seed": args.seed,
             "set": ["drivers.ft.options.scene.lug.colliding_feet=false", f"motions.grasp.select={args.select}"],
             "design": {"kind": "bisect", "axes": [c[1] for c in wanted], "low": 0.0, "high": 2.0,
                        "steps": args.steps}}
     rows = sweep(spec, args.out, args.workers, args.scheduler)
     _, state = bisection_rounds(spec_from_dict(spec), rows)
-    out: dict[str, Any] = {"cases": {}}
+    out: dict[str, Any] = {"judge": args.judge, "cases": {}}
     for case, axis, bound, unit in wanted:
         scale = 1e3 if unit == "mm" else math.degrees(1.0)
         sides = {sign: state.get(f"{axis}{sign}", {}) for sign in "+-"}
