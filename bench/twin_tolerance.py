@@ -17,9 +17,10 @@ the apexes land, not what the controller makes of it afterwards. The two can dif
 maps of ``bench/design_vs_twin.py``, a wedge that landed in its groove with the lug turned 5.4° about Y was walked
 out of it by the Z feedback (+0.77 mm on arrival, -0.61 mm at rest; the center step still seated the lug), and
 ridges that landed outside their notches at the corners of dy:rz were drawn in (-2.8 mm on arrival, +6.3 mm at
-rest). Each row's reason gives the margin as judged, at the first stop and at rest. (A trial whose open fingers came down on the lug on the way to
-the pre-grasp pose fails there: `LANDED`, from the twin's contact forces. It once read the sensor, whose
-speed-dependent noise on that move tripped it on half the probes of +dz with nothing touching: 0.60 mm.)
+rest). Each row's reason gives the margin as judged, at the first stop and at rest. (A trial whose open fingers
+came down on the lug on the way to the pre-grasp pose fails there: `LANDED`, from the twin's contact forces. It
+once read the sensor, whose speed-dependent noise on that move tripped it on half the probes of +dz with nothing
+touching: 0.60 mm.)
 
 Two later moments are kept as ``--judge``; neither measures the geometry alone:
 - ``first-stop``, the fingers' first stop after both wedges touch: about Z past the geometric limit the ridges land
