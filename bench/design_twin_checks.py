@@ -259,9 +259,10 @@ def closure_case(design: Design, axis: str, sign: float, fraction: float, comput
     overrides = [IDEAL, "drivers.arm.options.start=seated", "drivers.gripper.options.rest=closed",
                  "drivers.ft.options.scene.free_part=true", f"drivers.ft.options.scene.part_mass={PART_MASS!r}",
                  *design_overrides(design)]
+    friction = FRICTION_MODEL if jaws == "cylinder" else "cone"  # the motor jaws' reading: the twin as grasps run
     if jaws == "cylinder":  # no arm in the load path: the grasp's force-gain check on the stiffness does not apply
         overrides += ["drivers.ft.options.scene.friction_anchors=true",
-                      f"drivers.ft.options.scene.friction_model={FRICTION_MODEL}",
+                      f"drivers.ft.options.scene.friction_model={friction}",
                       f"drivers.ft.options.scene.stiffness={CLOSURE_STIFFNESS!r}",
                       "envelope.widen=[motions.grasp.force_gain]"]
     force = design.gripper.closing_force()
@@ -338,7 +339,7 @@ def closure_case(design: Design, axis: str, sign: float, fraction: float, comput
         agree = on_feet
     unit_name = "N" if k < 3 else "N*m"
     return {"axis": axis, "sign": "+" if sign > 0 else "-", "fraction": fraction, "unit": unit_name, "basis": basis,
-            "jaws": jaws, "friction_model": FRICTION_MODEL if jaws == "cylinder" else "cone",
+            "jaws": jaws, "friction_model": friction,
             "computed_resisted": round(computed, 3), "reference": round(reference, 3),
             "load": round(load, 3), "computed_verdict": verdict, "twin_outcome": outcome,
             "moved_mm": round(moved[0], 4), "moved_deg": round(moved[1], 4),

@@ -74,14 +74,19 @@ NOT_MEASURED = "not measured"
 JUDGE = "first-reach"
 
 
+def earlier_run(path: str, option: str) -> dict[str, Any]:
+    """An earlier run's JSON output (``option``'s file), refused unless its trials were judged by `JUDGE`."""
+    data: dict[str, Any] = json.loads(Path(path).read_text())
+    if data.get("judge") != JUDGE:
+        judged = data.get("judge") or "at the first stop (no judge recorded)"
+        raise SystemExit(f"{path}: judged {judged}, not {JUDGE}: rerun it, or leave out {option}")
+    return data
+
+
 def measure(args: argparse.Namespace) -> dict[str, Any]:
     """The twin's tolerances: ``--twin``'s file, else a run of ``bench/twin_tolerance.py``."""
     if args.twin:
-        data: dict[str, Any] = json.loads(Path(args.twin).read_text())
-        if data.get("judge") != JUDGE:
-            raise SystemExit(f"{args.twin}: judged {data.get('judge') or 'at the first stop (no judge recorded)'}, "
-                             f"not {JUDGE}: rerun bench/twin_tolerance.py (its default) or leave out --twin")
-        return data
+        return earlier_run(args.twin, "--twin")
     cmd = [sys.executable, str(HERE / "twin_tolerance.py"), "--steps", str(args.steps), "--cases", args.cases,
            "--judge", JUDGE]
     if args.workers is not None:
@@ -222,12 +227,7 @@ def main() -> None:
               f"{r['limit']}", file=sys.stderr)
     errors = [r["error_pct"] for r in rows.values() if r["error_pct"] is not None]
     if args.capture:
-        earlier = json.loads(Path(args.capture).read_text())
-        if earlier.get("judge") != JUDGE:
-            judged = earlier.get("judge") or "at the first stop"
-            raise SystemExit(f"{args.capture}: its capture maps were judged {judged}, not {JUDGE}: leave out "
-                             "--capture to run them")
-        maps: dict[str, Any] = earlier["capture"]
+        maps: dict[str, Any] = earlier_run(args.capture, "--capture")["capture"]
     else:
         pairs = [parse_pair(p) for p in args.pairs.split(",") if p.strip()]
         maps = compare_capture(design, pairs, args.grid, args.span, Path(args.capture_out), args.workers)
